@@ -1,0 +1,28 @@
+"""The one family of errors cavilib raises for a user's mistake.
+
+Every message names the file, the key or the argument at fault and says how to fix it.
+"""
+
+
+class CavilibError(Exception):
+    """Base class of every error cavilib raises on purpose."""
+
+
+class ParamsError(CavilibError, ValueError):
+    """A params file is malformed: unknown key, wrong type, out-of-range value, missing file."""
+
+
+class InputError(CavilibError, ValueError):
+    """An input file or array is unusable: missing, corrupt, wrong size, board not found, ..."""
+
+
+class ModelError(CavilibError):
+    """A model file (e.g. an ONNX segmenter) is missing or does not have the expected interface."""
+
+
+class ChainError(CavilibError):
+    """A notebook of the chain failed, or an upstream result it needs is missing."""
+
+
+class PhysicsError(CavilibError, ValueError):
+    """A physical argument is out of its domain (R0 <= 0, negative density, ...)."""
