@@ -1,0 +1,43 @@
+# cavilib: two commands on a fresh machine with Python 3.11:
+#   make reproduce   create .venv, install, generate the twin campaign, run the chain for A, B, C
+#   make test        install if needed, run pytest and nbval
+PY ?= python3.11
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: install reproduce test pytest nbval lab notebooks bench clean-runs
+
+$(STAMP): pyproject.toml constraints.txt
+	@command -v $(PY) >/dev/null 2>&1 || { echo "need $(PY) (set PY=/path/to/python3.11)"; exit 1; }
+	test -x $(BIN)/python || $(PY) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade "pip>=24"
+	$(BIN)/python -m pip install --quiet -c constraints.txt -e ".[test,dask,bench]"
+	$(BIN)/python -m ipykernel install --sys-prefix --name python3 --display-name "Python 3 (cavilib)" >/dev/null
+	touch $(STAMP)
+
+install: $(STAMP)
+
+reproduce: $(STAMP)
+	$(BIN)/cavilib run params/condition_A.yaml params/condition_B.yaml params/condition_C.yaml --index
+	@echo "executed notebooks and figures: runs/<condition>/ ; index: runs/index.md"
+
+test: $(STAMP)
+	$(BIN)/python -m pytest -q tests
+	$(BIN)/python -m pytest -q --nbval-lax --sanitize-with tests/nbval_sanitize.cfg -p no:cacheprovider \
+		$(sort $(wildcard notebooks/0*.ipynb))
+
+pytest: $(STAMP)
+	$(BIN)/python -m pytest -q tests
+
+lab: $(STAMP)
+	$(BIN)/jupyter lab notebooks/
+
+notebooks: $(STAMP)
+	$(BIN)/python tools/build_notebooks.py
+
+bench: $(STAMP)
+	for b in benchmarks/bench_*.py; do $(BIN)/python $$b; done
+
+clean-runs:
+	rm -rf runs/

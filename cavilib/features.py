@@ -1,0 +1,479 @@
+"""Per-bubble key events and the features of Table 4, their distributions and correlations (§4.2).
+
+Key events of one bubble's life (Fig. 14): first detection, maximum extension, first collapse,
+maximum of the rebound (if any) and disappearance. From them, Table 4:
+
+=====================  ======================================================================
+``max_area_mm2``       maximum cavity extension
+``max_rebound_area_mm2``  maximum area of the rebound (0 where no rebound)
+``growth_time_s``      first detection -> maximum
+``collapse_time_s``    maximum -> first collapse
+``rebound_time_s``     first collapse -> rebound maximum (0 where no rebound)
+``lifetime_s``         first -> last detection
+``growth_slope_mm2_s`` slope of a straight-line fit of area against time during growth
+``speed_m_s``          mean convection speed from the centroid displacement, reliable part only
+=====================  ======================================================================
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from itertools import combinations
+
+import numpy as np
+import pandas as pd
+
+from .errors import InputError
+
+log = logging.getLogger(__name__)
+
+__all__ = ["KeyEvents", "key_events", "speed_curve", "bubble_features", "correlations",
+           "correlation_matrix", "distribution_summary", "FEATURE_COLUMNS"]
+
+FEATURE_COLUMNS = ("max_area_mm2", "max_rebound_area_mm2", "growth_time_s", "collapse_time_s",
+                   "rebound_time_s", "lifetime_s", "growth_slope_mm2_s", "speed_m_s")
+
+
+# ----------------------------------------------------------------------------- helpers
+def _as_1d(x, name):
+    try:
+        a = np.asarray(x, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        raise InputError(f"`{name}` must be a numeric 1-D array") from None
+    if not np.all(np.isfinite(a)):
+        raise InputError(f"`{name}` holds NaN/inf values; drop those samples first")
+    return a
+
+
+def _check_columns(df, columns, argname):
+    if not isinstance(df, pd.DataFrame):
+        raise InputError(f"`{argname}` must be a pandas DataFrame, got {type(df).__name__}")
+    missing = [c for c in columns if c not in df.columns]
+    if missing:
+        raise InputError(f"`{argname}` lacks column(s) {missing}; it has {list(df.columns)}. "
+                         f"Rename the columns or pass the matching `*_column` option.")
+
+
+def _smooth(a, n):
+    if n <= 1:
+        return a
+    k = np.ones(n) / n
+    pad = n // 2
+    ap = np.pad(a, pad, mode="edge")
+    return np.convolve(ap, k, mode="valid")[: a.size]
+
+
+def _refine(t, a, i):
+    """Parabolic refinement of a sampled extremum at index ``i`` -> (t, value)."""
+    if i <= 0 or i >= a.size - 1:
+        return float(t[i]), float(a[i])
+    t0, t1, t2 = t[i - 1:i + 2]
+    y0, y1, y2 = a[i - 1:i + 2]
+    # vertex of the parabola through the three points (non-uniform spacing allowed)
+    d = (t0 - t1) * (t0 - t2) * (t1 - t2)
+    A = (t2 * (y1 - y0) + t1 * (y0 - y2) + t0 * (y2 - y1)) / d
+    B = (t2 ** 2 * (y0 - y1) + t1 ** 2 * (y2 - y0) + t0 ** 2 * (y1 - y2)) / d
+    if A == 0:
+        return float(t1), float(y1)
+    tv = -B / (2 * A)
+    if not (t0 <= tv <= t2):
+        return float(t1), float(y1)
+    C = y1 - A * t1 ** 2 - B * t1
+    return float(tv), float(A * tv ** 2 + B * tv + C)
+
+
+# ----------------------------------------------------------------------------- key events
+@dataclass(frozen=True)
+class KeyEvents:
+    """Key instants of one bubble's life [s] and the areas there [mm2].
+
+    ``t_rebound_s`` is NaN and ``area_rebound_mm2`` 0 when ``has_rebound`` is False.
+    """
+
+    t_start_s: float
+    t_max_s: float
+    area_max_mm2: float
+    t_collapse_s: float
+    area_collapse_mm2: float
+    has_rebound: bool
+    t_rebound_s: float
+    area_rebound_mm2: float
+    t_end_s: float
+
+
+def key_events(t_s, area_mm2, *, smooth=1, rebound_prominence=0.05, refine=True):
+    """Find the key events of one bubble's life cycle.
+
+    Parameters
+    ----------
+    t_s : array_like
+        Sample times [s], strictly increasing.
+    area_mm2 : array_like
+        Cavity area at each sample [mm2] (any area unit works; values come back in it).
+    smooth : int
+        Width of a centred moving average applied to the area before the search [samples];
+        1 = none. Reported areas are read on the smoothed curve.
+    rebound_prominence : float
+        A rebound exists when, after the maximum, the area rises above its running minimum by
+        more than ``rebound_prominence * max area`` [-]. The first collapse is then the minimum
+        before that rise; the rebound maximum is the largest area after the first collapse.
+        Without a rebound the first collapse is the minimum after the maximum (usually the last
+        sample, the disappearance).
+    refine : bool
+        Refine the maximum, collapse and rebound instants and values by a parabola through the
+        sample and its two neighbours (sub-frame accuracy).
+
+    Returns
+    -------
+    KeyEvents
+
+    Raises
+    ------
+    InputError
+        Fewer than 3 samples, mismatched lengths, non-increasing times, NaNs, bad options.
+    """
+    t = _as_1d(t_s, "t_s")
+    a = _as_1d(area_mm2, "area_mm2")
+    if t.size != a.size:
+        raise InputError(f"`t_s` ({t.size}) and `area_mm2` ({a.size}) differ in length")
+    if t.size < 3:
+        raise InputError(f"a life cycle needs >= 3 samples, got {t.size}")
+    if np.any(np.diff(t) <= 0):
+        raise InputError("`t_s` must be strictly increasing; sort the samples by time")
+    if isinstance(smooth, bool) or not isinstance(smooth, (int, np.integer)) or smooth < 1:
+        raise InputError(f"`smooth` must be an integer >= 1 [samples], got {smooth!r}")
+    if not (0 < rebound_prominence < 1):
+        raise InputError(f"`rebound_prominence` must be in (0, 1), got {rebound_prominence!r}")
+    s = _smooth(a, int(smooth))
+    ref = _refine if refine else (lambda tt, aa, i: (float(tt[i]), float(aa[i])))
+    i_max = int(np.argmax(s))
+    t_max, a_max = ref(t, s, i_max)
+    post = s[i_max:]
+    run_min = np.minimum.accumulate(post)
+    rise = post - run_min
+    above = np.flatnonzero(rise > rebound_prominence * a_max)
+    if above.size:
+        k = int(above[0])
+        i_col = i_max + int(np.argmin(post[:k]))
+        i_reb = i_col + int(np.argmax(s[i_col:]))
+        t_col, a_col = ref(t, s, i_col)
+        t_reb, a_reb = ref(t, s, i_reb)
+        has = True
+    else:
+        i_col = i_max + int(np.argmin(post))
+        t_col, a_col = ref(t, s, i_col)
+        t_reb, a_reb, has = float("nan"), 0.0, False
+    return KeyEvents(t_start_s=float(t[0]), t_max_s=t_max, area_max_mm2=a_max,
+                     t_collapse_s=t_col, area_collapse_mm2=a_col, has_rebound=has,
+                     t_rebound_s=t_reb, area_rebound_mm2=a_reb, t_end_s=float(t[-1]))
+
+
+# ----------------------------------------------------------------------------- speed
+def _positions_mm(life, pos_columns, chord_mm, argname):
+    if pos_columns is None:
+        if "x_mm" in life.columns:
+            pos_columns = ["x_mm"] + (["y_mm"] if "y_mm" in life.columns else [])
+        elif "x_c" in life.columns:
+            pos_columns = ["x_c"]
+        else:
+            raise InputError(f"`{argname}` needs a position column: 'x_mm' (and optionally "
+                             f"'y_mm') [mm] or 'x_c' [chord fraction], or pass `pos_columns`")
+    pos_columns = list(pos_columns)
+    _check_columns(life, pos_columns, argname)
+    p = np.column_stack([_as_1d(life[c].to_numpy(), c) for c in pos_columns])
+    scale = np.array([chord_mm if c == "x_c" else 1.0 for c in pos_columns])
+    return p * scale
+
+
+def speed_curve(life, *, t_column="t_s", area_column="area_mm2", pos_columns=None,
+                chord_mm=200.0, max_rel_area_rate_1_s=1000.0, rebound_prominence=0.05):
+    """Per-sample convection speed of one bubble, with a reliability flag (Fig. 14).
+
+    The speed is the magnitude of the centroid velocity, by central differences of the
+    position over time (one-sided at the ends). The centroid moves with the flow only while the
+    bubble keeps its shape, so a sample is ``reliable`` when both
+
+    - the relative area rate ``|dA/dt| / A`` is at most ``max_rel_area_rate_1_s``, and
+    - it lies before the first collapse (:func:`key_events`): collapse and rebound come with
+      roto-translation and fragmentation that move the centroid independently of convection.
+
+    Parameters
+    ----------
+    life : DataFrame
+        One bubble's samples: ``t_column`` [s], ``area_column`` [mm2] and positions: ``x_mm``
+        (and ``y_mm`` if present) [mm], or ``x_c`` [chord fraction] scaled by ``chord_mm``.
+    t_column, area_column : str
+        Column names.
+    pos_columns : sequence of str, optional
+        Position columns [mm, or chord fraction for 'x_c']; default chosen as above.
+    chord_mm : float
+        Chord [mm] used to scale an ``x_c`` column.
+    max_rel_area_rate_1_s : float
+        Threshold on ``|dA/dt|/A`` [1/s]. The default, 1000 1/s, is 9 % area change per frame
+        at 11 000 fps.
+    rebound_prominence : float
+        Passed to :func:`key_events` to place the first collapse.
+
+    Returns
+    -------
+    DataFrame
+        Columns ``t_s``, ``speed_m_s`` [m/s], ``rel_area_rate_1_s`` [1/s], ``reliable`` (bool),
+        in time order.
+    """
+    _check_columns(life, [t_column, area_column], "life")
+    if not (np.isfinite(max_rel_area_rate_1_s) and max_rel_area_rate_1_s > 0):
+        raise InputError(f"`max_rel_area_rate_1_s` must be > 0, got {max_rel_area_rate_1_s!r}")
+    life = life.sort_values(t_column, kind="stable")
+    t = _as_1d(life[t_column].to_numpy(), t_column)
+    a = _as_1d(life[area_column].to_numpy(), area_column)
+    if t.size < 3:
+        raise InputError(f"`life` needs >= 3 samples for a speed curve, got {t.size}")
+    if np.any(np.diff(t) <= 0):
+        raise InputError(f"column '{t_column}' of `life` has repeated times; one row per instant")
+    p = _positions_mm(life, pos_columns, chord_mm, "life")
+    v = np.gradient(p, t, axis=0) * 1e-3
+    speed = np.linalg.norm(v, axis=1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rate = np.abs(np.gradient(a, t)) / a
+    rate = np.where(a > 0, rate, np.inf)
+    ev = key_events(t, a, rebound_prominence=rebound_prominence, refine=False)
+    reliable = (rate <= max_rel_area_rate_1_s) & (t <= ev.t_collapse_s)
+    return pd.DataFrame({"t_s": t, "speed_m_s": speed, "rel_area_rate_1_s": rate,
+                         "reliable": reliable})
+
+
+# ----------------------------------------------------------------------------- features
+def bubble_features(tracks, *, id_column="bubble", t_column="t_s", area_column="area_mm2",
+                    pos_columns=None, chord_mm=200.0, min_samples=5, smooth=1,
+                    rebound_prominence=0.05, max_rel_area_rate_1_s=1000.0,
+                    use_interpolated=False):
+    """The Table 4 features, one row per bubble.
+
+    Parameters
+    ----------
+    tracks : DataFrame
+        Samples of one or many bubbles: ``t_column`` [s], ``area_column`` [mm2], positions
+        (see :func:`speed_curve`), and ``id_column`` (optional for a single bubble's life).
+    id_column, t_column, area_column : str
+        Column names.
+    pos_columns : sequence of str, optional
+        Position columns; default ``x_mm`` (+ ``y_mm``) or ``x_c``.
+    chord_mm : float
+        Chord [mm] to scale ``x_c``.
+    min_samples : int
+        Bubbles with fewer samples are dropped (logged) [samples]; must be >= 3.
+    smooth, rebound_prominence : see :func:`key_events`.
+    max_rel_area_rate_1_s : float
+        Speed reliability threshold (see :func:`speed_curve`) [1/s].
+    use_interpolated : bool
+        Keep rows flagged ``interpolated`` by :func:`cavilib.tracking.link` (default: drop).
+
+    Returns
+    -------
+    DataFrame
+        Index ``id_column``; columns :data:`FEATURE_COLUMNS`, plus ``has_rebound``,
+        ``n_samples`` and ``n_speed_samples`` (reliable samples averaged into ``speed_m_s``;
+        ``speed_m_s`` is NaN exactly where this is 0). ``growth_slope_mm2_s`` is NaN where the
+        growth phase has fewer than 2 samples (maximum at the first detection).
+    """
+    _check_columns(tracks, [t_column, area_column], "tracks")
+    if isinstance(min_samples, bool) or not isinstance(min_samples, (int, np.integer)) \
+            or min_samples < 3:
+        raise InputError(f"`min_samples` must be an integer >= 3, got {min_samples!r}")
+    df = tracks
+    if not use_interpolated and "interpolated" in df.columns:
+        df = df[~df["interpolated"].to_numpy(dtype=bool)]
+    if id_column not in df.columns:
+        df = df.assign(**{id_column: 0})
+    rows = []
+    dropped = 0
+    for bid, life in df.groupby(id_column, sort=True):
+        if len(life) < min_samples:
+            dropped += 1
+            continue
+        life = life.sort_values(t_column, kind="stable")
+        t = _as_1d(life[t_column].to_numpy(), t_column)
+        a = _as_1d(life[area_column].to_numpy(), area_column)
+        ev = key_events(t, a, smooth=smooth, rebound_prominence=rebound_prominence)
+        g = t <= ev.t_max_s
+        slope = float(np.polyfit(t[g], a[g], 1)[0]) if g.sum() >= 2 else float("nan")
+        sc = speed_curve(life, t_column=t_column, area_column=area_column,
+                         pos_columns=pos_columns, chord_mm=chord_mm,
+                         max_rel_area_rate_1_s=max_rel_area_rate_1_s,
+                         rebound_prominence=rebound_prominence)
+        rel = sc["reliable"].to_numpy()
+        spd = float(sc["speed_m_s"].to_numpy()[rel].mean()) if rel.any() else float("nan")
+        rows.append({id_column: bid,
+                     "max_area_mm2": ev.area_max_mm2,
+                     "max_rebound_area_mm2": ev.area_rebound_mm2 if ev.has_rebound else 0.0,
+                     "growth_time_s": ev.t_max_s - ev.t_start_s,
+                     "collapse_time_s": ev.t_collapse_s - ev.t_max_s,
+                     "rebound_time_s": (ev.t_rebound_s - ev.t_collapse_s) if ev.has_rebound
+                     else 0.0,
+                     "lifetime_s": ev.t_end_s - ev.t_start_s,
+                     "growth_slope_mm2_s": slope,
+                     "speed_m_s": spd,
+                     "has_rebound": ev.has_rebound,
+                     "n_samples": int(t.size),
+                     "n_speed_samples": int(rel.sum())})
+    if dropped:
+        log.info("bubble_features: dropped %d bubble(s) with < %d samples", dropped, min_samples)
+    cols = [id_column, *FEATURE_COLUMNS, "has_rebound", "n_samples", "n_speed_samples"]
+    return pd.DataFrame(rows, columns=cols).set_index(id_column)
+
+
+# ----------------------------------------------------------------------------- statistics
+def _feature_columns(features, columns):
+    if not isinstance(features, pd.DataFrame):
+        raise InputError(f"`features` must be a DataFrame, got {type(features).__name__}")
+    if columns is None:
+        columns = [c for c in FEATURE_COLUMNS if c in features.columns]
+        if not columns:
+            columns = [c for c in features.columns
+                       if pd.api.types.is_numeric_dtype(features[c])
+                       and not pd.api.types.is_bool_dtype(features[c])]
+    columns = list(columns)
+    _check_columns(features, columns, "features")
+    if len(columns) < 1:
+        raise InputError("`features` has no numeric feature column")
+    return columns
+
+
+def _pearson(x, y):
+    if x.size < 3:
+        return float("nan")
+    xs, ys = x - x.mean(), y - y.mean()
+    den = np.sqrt((xs ** 2).sum() * (ys ** 2).sum())
+    return float((xs * ys).sum() / den) if den > 0 else float("nan")
+
+
+def _robust_scale(v):
+    med = np.median(v)
+    mad = 1.4826 * np.median(np.abs(v - med))
+    if mad <= 0:
+        mad = v.std()
+    return med, mad
+
+
+def _ransac_inliers(x, y, *, n_iter, mad_k, rng):
+    """Inliers of a RANSAC straight-line fit with orthogonal residuals in robust units.
+
+    Both variables are centred by their median and scaled by their MAD (std if the MAD is 0),
+    so the fit is symmetric in x and y. ``n_iter`` lines through random point pairs are scored
+    by the median absolute residual (LMedS); the residual threshold is ``mad_k`` times the
+    robust scale 1.4826 * median |r| of the best line. The inlier set is refitted by total least
+    squares and the threshold re-applied once.
+    """
+    mx, sx = _robust_scale(x)
+    my, sy = _robust_scale(y)
+    if sx <= 0 or sy <= 0:
+        return np.ones(x.size, bool)
+    P = np.column_stack([(x - mx) / sx, (y - my) / sy])
+    n = P.shape[0]
+    i = rng.integers(0, n, n_iter)
+    j = (i + rng.integers(1, n, n_iter)) % n
+    d = P[j] - P[i]
+    nrm = np.column_stack([-d[:, 1], d[:, 0]])
+    ln = np.linalg.norm(nrm, axis=1)
+    ok = ln > 0
+    nrm, p0 = nrm[ok] / ln[ok, None], P[i][ok]
+    if nrm.shape[0] == 0:
+        return np.ones(n, bool)
+    r = np.abs(P @ nrm.T - np.einsum("kd,kd->k", p0, nrm)).T   # (n_lines, n_points)
+    med = np.median(r, axis=1)
+    b = int(np.argmin(med))
+    scale = 1.4826 * med[b]
+    if scale <= 0:
+        return r[b] <= 1e-12
+    inl = r[b] <= mad_k * scale
+    # total-least-squares refit on the inliers
+    Q = P[inl]
+    c = Q.mean(axis=0)
+    _, _, vt = np.linalg.svd(Q - c, full_matrices=False)
+    nvec = vt[-1]
+    r2 = np.abs((P - c) @ nvec)
+    return r2 <= mad_k * scale
+
+
+def correlations(features, *, columns=None, ransac=True, n_iter=300, mad_k=3.0, seed=0):
+    """Pearson correlation of each pair of features, on all data and after RANSAC purification.
+
+    Parameters
+    ----------
+    features : DataFrame
+        One row per bubble (e.g. :func:`bubble_features`).
+    columns : sequence of str, optional
+        Features to correlate; default the :data:`FEATURE_COLUMNS` present.
+    ransac : bool
+        Also compute ``r_ransac`` on the RANSAC inliers (see Notes); else it is NaN.
+    n_iter : int
+        RANSAC candidate lines per pair.
+    mad_k : float
+        Residual threshold in robust standard deviations (1.4826 x median absolute residual).
+    seed : int
+        Seed of the RANSAC sampling.
+
+    Returns
+    -------
+    DataFrame
+        Tidy: ``feature_a``, ``feature_b``, ``r_all``, ``r_ransac``, ``n_all``, ``n_inliers``.
+        Rows with a non-finite value in either feature are left out of that pair. ``r`` is NaN
+        when a feature is constant over the pair's rows or fewer than 3 rows remain.
+
+    Notes
+    -----
+    Each pair is put in robust units (median-centred, MAD-scaled), a line is fitted by RANSAC
+    with orthogonal residuals (symmetric in a and b) scored by least median of residuals, and
+    points farther than ``mad_k`` robust sigmas are outliers.
+    """
+    columns = _feature_columns(features, columns)
+    if len(columns) < 2:
+        raise InputError("`correlations` needs at least two feature columns")
+    rng = np.random.default_rng(seed)
+    out = []
+    for fa, fb in combinations(columns, 2):
+        x = features[fa].to_numpy(dtype=float)
+        y = features[fb].to_numpy(dtype=float)
+        m = np.isfinite(x) & np.isfinite(y)
+        x, y = x[m], y[m]
+        r_all = _pearson(x, y)
+        if ransac and x.size >= 3 and np.isfinite(r_all):
+            inl = _ransac_inliers(x, y, n_iter=n_iter, mad_k=mad_k, rng=rng)
+            r_r, n_in = _pearson(x[inl], y[inl]), int(inl.sum())
+        else:
+            r_r, n_in = float("nan"), 0
+        out.append((fa, fb, r_all, r_r, int(x.size), n_in))
+    return pd.DataFrame(out, columns=["feature_a", "feature_b", "r_all", "r_ransac", "n_all",
+                                      "n_inliers"])
+
+
+def correlation_matrix(features, *, columns=None, ransac=False, **kwargs):
+    """Square matrix of the Pearson r of :func:`correlations` (``r_ransac`` if ``ransac``).
+
+    Returns
+    -------
+    DataFrame
+        Symmetric, features on index and columns, 1 on the diagonal.
+    """
+    columns = _feature_columns(features, columns)
+    tidy = correlations(features, columns=columns, ransac=ransac, **kwargs)
+    key = "r_ransac" if ransac else "r_all"
+    M = pd.DataFrame(np.eye(len(columns)), index=columns, columns=columns)
+    for fa, fb, r in tidy[["feature_a", "feature_b", key]].itertuples(index=False):
+        M.loc[fa, fb] = M.loc[fb, fa] = r
+    return M
+
+
+def distribution_summary(features, *, columns=None):
+    """Mean, standard deviation, median and skewness of each feature (Fig. 15).
+
+    Returns
+    -------
+    DataFrame
+        Index the feature names; columns ``mean``, ``std`` (ddof=1), ``median``, ``skew``
+        (adjusted Fisher–Pearson, as ``pandas.Series.skew``) and ``n`` (finite values).
+    """
+    columns = _feature_columns(features, columns)
+    f = features[columns].astype(float)
+    return pd.DataFrame({"mean": f.mean(), "std": f.std(), "median": f.median(),
+                         "skew": f.skew(), "n": f.notna().sum()})

@@ -1,0 +1,389 @@
+"""Frame sources and result files: atomic writes with provenance.
+
+Results are written to a temporary name in the destination folder and renamed into place
+(``os.replace`` is atomic on POSIX), so an interrupted run never leaves a half-written file that
+the next notebook would trust. Every JSON result carries a ``provenance`` block: the params file
+and its hash, the seed, the git commit, package versions and the checksums of the inputs.
+"""
+from __future__ import annotations
+
+import contextlib
+import datetime as _dt
+import glob as _glob
+import hashlib
+import io as _io
+import json
+import os
+import subprocess
+import tempfile
+from pathlib import Path
+from typing import Iterable, Iterator
+
+import cv2
+import numpy as np
+
+from .errors import InputError
+
+__all__ = ["atomic_path", "write_json", "read_json", "write_npz", "read_npz", "write_table",
+           "read_table", "write_png", "save_figure", "provenance", "file_sha256", "read_image",
+           "list_frames", "FrameSource", "open_frames", "write_frames", "package_versions",
+           "git_commit"]
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
+    """Yield a temporary path beside ``path``; on success rename it onto ``path``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix="." + path.name + ".", suffix=".tmp" + path.suffix,
+                               dir=path.parent)
+    os.close(fd)
+    try:
+        yield Path(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.remove(tmp)
+        raise
+
+
+def _jsonable(obj):
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _jsonable(obj.tolist())
+    if isinstance(obj, (np.floating,)):
+        obj = float(obj)
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, (np.bool_,)):
+        return bool(obj)
+    if isinstance(obj, float) and not np.isfinite(obj):
+        return None  # JSON has no NaN; None says "not available" explicitly
+    if isinstance(obj, Path):
+        return str(obj)
+    return obj
+
+
+def write_json(path, data: dict, *, provenance: dict | None = None) -> Path:
+    """Write ``data`` (plus a ``provenance`` block if given) as JSON, atomically."""
+    payload = dict(data)
+    if provenance is not None:
+        payload["provenance"] = provenance
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps(_jsonable(payload), indent=2, sort_keys=False) + "\n")
+    return Path(path)
+
+
+def read_json(path, *, what: str = "result", produced_by: str | None = None) -> dict:
+    """Read a JSON result; a missing file is an InputError saying which notebook writes it."""
+    path = Path(path)
+    if not path.is_file():
+        hint = f"; run {produced_by} first" if produced_by else ""
+        raise InputError(f"{path}: {what} not found{hint}")
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise InputError(f"{path}: not valid JSON ({exc}); delete it and re-run the notebook that writes it") from None
+
+
+def write_npz(path, *, provenance: dict | None = None, **arrays) -> Path:
+    """Write arrays to a compressed .npz atomically, with provenance as a JSON string."""
+    if provenance is not None:
+        arrays["provenance"] = np.array(json.dumps(_jsonable(provenance)))
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as fh:
+            np.savez_compressed(fh, **arrays)
+    return Path(path)
+
+
+def read_npz(path, *, required: Iterable[str] = (), produced_by: str | None = None) -> dict:
+    """Read an .npz into a dict, checking that ``required`` keys are present."""
+    path = Path(path)
+    if not path.is_file():
+        hint = f"; run {produced_by} first" if produced_by else ""
+        raise InputError(f"{path}: file not found{hint}")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            out = {k: z[k] for k in z.files}
+    except Exception as exc:  # zipfile / value errors for a corrupt file
+        raise InputError(f"{path}: cannot read ({exc}); re-create it") from None
+    missing = [k for k in required if k not in out]
+    if missing:
+        raise InputError(f"{path}: missing key(s) {missing}; it was not written by cavilib or is from an older version")
+    return out
+
+
+def write_table(path, df, *, provenance: dict | None = None) -> Path:
+    """Write a tidy DataFrame as Parquet (or CSV by suffix) atomically; provenance goes into the
+    Parquet metadata, or a ``<name>.provenance.json`` beside a CSV."""
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        if path.suffix == ".csv":
+            df.to_csv(tmp, index=False)
+        else:
+            import pyarrow as pa
+            import pyarrow.parquet as pq
+            table = pa.Table.from_pandas(df, preserve_index=False)
+            if provenance is not None:
+                meta = dict(table.schema.metadata or {})
+                meta[b"cavilib.provenance"] = json.dumps(_jsonable(provenance)).encode()
+                table = table.replace_schema_metadata(meta)
+            pq.write_table(table, tmp)
+    if provenance is not None and path.suffix == ".csv":
+        write_json(path.with_suffix(".provenance.json"), {}, provenance=provenance)
+    return path
+
+
+def read_table(path, *, produced_by: str | None = None):
+    """Read a Parquet or CSV table written by :func:`write_table`."""
+    import pandas as pd
+    path = Path(path)
+    if not path.is_file():
+        hint = f"; run {produced_by} first" if produced_by else ""
+        raise InputError(f"{path}: table not found{hint}")
+    return pd.read_csv(path) if path.suffix == ".csv" else pd.read_parquet(path)
+
+
+def write_png(path, image: np.ndarray) -> Path:
+    """Write an image as PNG atomically."""
+    ok, buf = cv2.imencode(".png", image)
+    if not ok:
+        raise InputError(f"{path}: could not encode the image as PNG")
+    with atomic_path(path) as tmp:
+        tmp.write_bytes(buf.tobytes())
+    return Path(path)
+
+
+def save_figure(fig, path_stem, *, formats=("png",), dpi: int = 110) -> list[Path]:
+    """Save a matplotlib figure as ``<stem>.<fmt>`` for each format, atomically."""
+    out = []
+    for fmt in formats:
+        path = Path(f"{path_stem}.{fmt}")
+        buf = _io.BytesIO()
+        # a fixed date keeps PDF/SVG files byte-identical between runs
+        meta = {"Software": "cavilib"} if fmt == "png" else {"Creator": "cavilib"}
+        if fmt in ("pdf",):
+            meta["CreationDate"] = None
+        if fmt == "svg":
+            meta = {"Creator": "cavilib", "Date": None}
+        fig.savefig(buf, format=fmt, dpi=dpi, bbox_inches="tight", metadata=meta)
+        with atomic_path(path) as tmp:
+            tmp.write_bytes(buf.getvalue())
+        out.append(path)
+    return out
+
+
+def file_sha256(path, *, chunk: int = 1 << 20) -> str:
+    """sha256 of a file's bytes."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(chunk), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def git_commit(cwd=None) -> str | None:
+    """The git commit of the cavilib checkout (with ``-dirty`` for local changes), or None."""
+    cwd = cwd or Path(__file__).resolve().parent.parent
+    try:
+        rev = subprocess.run(["git", "rev-parse", "HEAD"], cwd=cwd, capture_output=True,
+                             text=True, timeout=5)
+        if rev.returncode != 0:
+            return None
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=cwd,
+                               capture_output=True, text=True, timeout=5).stdout.strip()
+        return rev.stdout.strip() + ("-dirty" if dirty else "")
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
+def package_versions() -> dict:
+    """Versions of cavilib and the packages its numbers depend on."""
+    import importlib.metadata as md
+    out = {}
+    for name in ("cavilib", "numpy", "scipy", "pandas", "opencv-contrib-python-headless",
+                 "onnxruntime", "matplotlib"):
+        try:
+            out[name] = md.version(name)
+        except md.PackageNotFoundError:
+            out[name] = None
+    from . import __version__
+    out["cavilib"] = out["cavilib"] or __version__
+    out["cv2"] = cv2.__version__
+    return out
+
+
+def provenance(params=None, *, inputs: Iterable = (), stage: str | None = None,
+               extra: dict | None = None) -> dict:
+    """The provenance block written with every result.
+
+    Parameters
+    ----------
+    params : cavilib.params.Params, optional
+    inputs : iterable of paths
+        Input files whose sha256 is recorded (large files: size and mtime are recorded instead of
+        hashing more than 64 MiB).
+    stage : str
+        The notebook or function that wrote the result.
+    """
+    files = {}
+    for p in inputs:
+        p = Path(p)
+        if not p.is_file():
+            continue
+        if p.stat().st_size > 64 * 2 ** 20:
+            files[str(p)] = {"size": p.stat().st_size, "mtime": p.stat().st_mtime}
+        else:
+            files[str(p)] = file_sha256(p)
+    block = {
+        "stage": stage,
+        "params_file": None if params is None else params.path,
+        "params_sha256": None if params is None else params.sha256,
+        "condition": None if params is None else params.condition.name,
+        "seed": None if params is None else params.seed,
+        "source": None if params is None else params.source,
+        "git_commit": git_commit(),
+        "versions": package_versions(),
+        "inputs": files,
+        "written_utc": _dt.datetime.now(_dt.timezone.utc).replace(microsecond=0).isoformat(),
+    }
+    if extra:
+        block.update(extra)
+    return block
+
+
+# --------------------------------------------------------------------------------------------
+# Frames
+# --------------------------------------------------------------------------------------------
+
+IMAGE_SUFFIXES = (".png", ".tif", ".tiff", ".bmp", ".jpg", ".jpeg", ".pgm")
+VIDEO_SUFFIXES = (".avi", ".mp4", ".mov", ".mkv", ".cine")
+
+
+def read_image(path, *, grey: bool = True) -> np.ndarray:
+    """Read an image file (8 or 16 bit); a missing or corrupt file is an InputError naming it."""
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(f"{path}: image file not found")
+    flag = cv2.IMREAD_GRAYSCALE if grey else cv2.IMREAD_UNCHANGED
+    if path.suffix.lower() in (".tif", ".tiff"):
+        flag = cv2.IMREAD_ANYDEPTH | (0 if grey else cv2.IMREAD_ANYCOLOR)
+    img = cv2.imread(str(path), flag)
+    if img is None:
+        raise InputError(f"{path}: cannot decode the image (corrupt or not an image); replace or remove it")
+    if grey and img.ndim == 3:
+        img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    return img
+
+
+def list_frames(pattern: str, *, what: str = "frames") -> list[Path]:
+    """Sorted files matching a glob; none is an InputError naming the pattern."""
+    hits = sorted(Path(p) for p in _glob.glob(str(pattern)))
+    if not hits:
+        raise InputError(f"{pattern}: no {what} match this path or glob")
+    return hits
+
+
+class FrameSource:
+    """Random-access frames from an image folder/glob, a multi-page TIFF stack or a video file.
+
+    ``len(src)`` frames; ``src[i]`` a grey image; ``src.chunks(n)`` streams (start, stack) blocks
+    so a long video never has to be in memory. Phantom ``.cine`` files are read through the
+    optional ``pims`` package (which has a .cine reader) when it is installed.
+    """
+
+    def __init__(self, spec: str | os.PathLike):
+        spec = str(spec)
+        self.spec = spec
+        self._files = None
+        self._stack = None
+        self._video = None
+        if any(ch in spec for ch in "*?[") or Path(spec).is_dir():
+            pattern = str(Path(spec) / "*") if Path(spec).is_dir() else spec
+            files = [p for p in list_frames(pattern) if p.suffix.lower() in IMAGE_SUFFIXES]
+            if not files:
+                raise InputError(f"{spec}: no image files (png, tif, bmp, jpg) found")
+            self._files = files
+            self._n = len(files)
+        else:
+            path = Path(spec)
+            if not path.is_file():
+                raise InputError(f"{spec}: frame source not found")
+            suf = path.suffix.lower()
+            if suf in (".tif", ".tiff"):
+                ok, pages = cv2.imreadmulti(str(path), flags=cv2.IMREAD_ANYDEPTH)
+                if not ok or not pages:
+                    raise InputError(f"{spec}: cannot read the TIFF stack")
+                self._stack = pages
+                self._n = len(pages)
+            elif suf == ".cine":
+                try:
+                    import pims
+                except ImportError:
+                    raise InputError(f"{spec}: reading Phantom .cine needs the optional package "
+                                     "`pims` (pip install pims), or export the video to TIFF") from None
+                self._video = pims.open(str(path))
+                self._n = len(self._video)
+            elif suf in VIDEO_SUFFIXES:
+                cap = cv2.VideoCapture(str(path))
+                if not cap.isOpened():
+                    raise InputError(f"{spec}: cannot open the video")
+                self._n = int(cap.get(cv2.CAP_PROP_FRAME_COUNT))
+                cap.release()
+                self._video = "cv2"
+            elif suf in IMAGE_SUFFIXES:
+                self._files = [path]
+                self._n = 1
+            else:
+                raise InputError(f"{spec}: unknown frame source; give an image glob, a TIFF stack or a video")
+        if self._n == 0:
+            raise InputError(f"{spec}: the frame source is empty")
+
+    def __len__(self) -> int:
+        return self._n
+
+    def name(self, i: int) -> str:
+        return str(self._files[i]) if self._files else f"{self.spec}[{i}]"
+
+    def __getitem__(self, i: int) -> np.ndarray:
+        if not -self._n <= i < self._n:
+            raise IndexError(i)
+        i %= self._n
+        if self._files is not None:
+            return read_image(self._files[i])
+        if self._stack is not None:
+            return self._stack[i]
+        if self._video == "cv2":
+            cap = cv2.VideoCapture(self.spec)
+            cap.set(cv2.CAP_PROP_POS_FRAMES, i)
+            ok, frame = cap.read()
+            cap.release()
+            if not ok:
+                raise InputError(f"{self.spec}: cannot read frame {i} (corrupt video?)")
+            return cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY) if frame.ndim == 3 else frame
+        frame = np.asarray(self._video[i])
+        return frame if frame.ndim == 2 else cv2.cvtColor(frame, cv2.COLOR_RGB2GRAY)
+
+    def chunks(self, size: int = 64, *, start: int = 0, stop: int | None = None):
+        """Yield (first index, (n, rows, cols) stack) blocks of consecutive frames."""
+        stop = self._n if stop is None else min(stop, self._n)
+        for a in range(start, stop, size):
+            b = min(a + size, stop)
+            yield a, np.stack([self[i] for i in range(a, b)])
+
+
+def open_frames(spec) -> FrameSource:
+    """Open a frame source (see :class:`FrameSource`)."""
+    return spec if isinstance(spec, FrameSource) else FrameSource(spec)
+
+
+def write_frames(folder, frames: Iterable[np.ndarray], *, start: int = 0, prefix: str = "") -> list[Path]:
+    """Write frames as numbered PNG files ``<prefix>00000.png`` atomically."""
+    folder = Path(folder)
+    out = []
+    for k, img in enumerate(frames, start=start):
+        out.append(write_png(folder / f"{prefix}{k:05d}.png", img))
+    return out

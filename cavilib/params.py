@@ -1,0 +1,489 @@
+"""Params files: one YAML per experimental condition, loaded into typed, validated objects.
+
+Every section is a frozen dataclass below; a field's metadata carries its range, its choices and a
+one-line doc, so that ``cavilib keys`` lists every key and a mistake names the key path:
+
+    params/ci.yaml: `calibration.board.square_mm`: -1.0 is out of range; expected > 0.
+
+Unknown keys fail with a "did you mean" suggestion. Paths and globs resolve relative to the params
+file and must match at least one file. Adding a key is one field line in its section.
+"""
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import glob as _glob
+import hashlib
+import os
+import types
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+
+from .errors import ParamsError
+
+__all__ = ["Params", "load", "loads", "keys_table", "Glob", "params_hash"]
+
+
+class Glob(str):
+    """A path or glob pattern, resolved against the params file's folder, matching >= 1 file."""
+
+
+def F(default=dataclasses.MISSING, *, lo=None, hi=None, lo_open=False, choices=None, doc="",
+      factory=None):
+    meta = {"lo": lo, "hi": hi, "lo_open": lo_open, "choices": choices, "doc": doc}
+    if factory is not None:
+        return field(default_factory=factory, metadata=meta)
+    return field(default=default, metadata=meta)
+
+
+# --------------------------------------------------------------------------------------------
+# Sections
+# --------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Condition:
+    name: str = F("A", doc="label of the condition; names the run folder runs/<name>/")
+    sigma_ratio: float = F(0.97, lo=0.0, lo_open=True, hi=2.0, doc="sigma_v / sigma_vi [-] (Table 1)")
+    sigma_vi: float = F(0.66, lo=0.0, lo_open=True, doc="inception cavitation number [-] (§2)")
+    velocity_m_s: float = F(8.0, lo=0.0, lo_open=True, doc="free-stream velocity [m/s]")
+    alpha_deg: float = F(0.0, lo=-20.0, hi=20.0, doc="angle of attack [deg]")
+
+    @property
+    def sigma_v(self) -> float:
+        """The condition's cavitation number sigma_v (Eq. 1) [-]."""
+        return self.sigma_ratio * self.sigma_vi
+
+
+@dataclass(frozen=True)
+class Fluid:
+    rho_kg_m3: float = F(998.2, lo=0.0, lo_open=True, doc="water density [kg/m3]")
+    p_vapour_pa: float = F(2339.0, lo=0.0, doc="vapour pressure [Pa]")
+    surface_tension_n_m: float = F(0.0728, lo=0.0, doc="surface tension [N/m]")
+    nu_m2_s: float = F(1.0e-6, lo=0.0, doc="kinematic viscosity [m2/s]")
+    p_atm_pa: float = F(101325.0, lo=0.0, lo_open=True, doc="atmospheric pressure [Pa]")
+
+
+@dataclass(frozen=True)
+class WindowParams:
+    z_water_mm: float = F(60.0, doc="height of the window's water side above the chord plane [mm]")
+    thickness_mm: float = F(40.0, lo=0.0, lo_open=True, doc="PMMA thickness [mm]")
+    panel_mm: tuple[float, float] = F((600.0, 400.0), doc="free panel size (x, y) [mm] (not in the paper)")
+    center_mm: tuple[float, float] = F((100.0, 0.0), doc="panel centre (x, y) [mm]")
+    n_pmma: float = F(1.491, lo=1.0, doc="refractive index of PMMA [-]")
+    n_water: float = F(1.333, lo=1.0, doc="refractive index of water [-]")
+    youngs_modulus_gpa: float = F(3.2, lo=0.0, lo_open=True, doc="PMMA Young's modulus [GPa]")
+    poisson: float = F(0.37, lo=0.0, hi=0.5, doc="PMMA Poisson ratio [-]")
+
+
+@dataclass(frozen=True)
+class TwinCalibration:
+    n_calibration: int = F(50, lo=4, doc="calibration pattern pairs (§3.2: 50)")
+    n_test: int = F(50, lo=1, doc="held-out pattern pairs (§3.2: 50)")
+    max_tilt_deg: float = F(38.0, lo=0.0, hi=70.0, doc="largest board tilt [deg]")
+
+
+@dataclass(frozen=True)
+class TwinDewarp:
+    n_fit: int = F(3, lo=1, doc="atmospheric/vacuum pattern pairs per camera for the fit")
+    n_test: int = F(3, lo=1, doc="fresh pairs per camera for the residual check")
+    n_stereo_test: int = F(20, lo=1, doc="stereo pattern pairs under vacuum for the 3-D check")
+
+
+@dataclass(frozen=True)
+class TwinLaser:
+    n_frames: int = F(2000, lo=1, doc="laser-dot stereo frames (§3.4: 2000)")
+    dots_per_frame: int = F(4, lo=1, doc="laser dots on the foil per frame")
+    pose_offset_mm: float = F(0.4, lo=0.0, doc="support-strain offset scale of the true foil [mm]")
+    pose_angle_deg: float = F(0.25, lo=0.0, doc="support-strain rotation scale [deg]")
+
+
+@dataclass(frozen=True)
+class TwinBubbles:
+    n_frames: int = F(400, lo=1, doc="stereo frames of the bubble video (1100 fps)")
+    rate_per_s: float = F(0.0, lo=0.0, doc="nuclei released per second over the imaged span; 0 = condition default")
+    R0_mm: float = F(0.3, lo=0.0, lo_open=True, doc="median nucleus radius [mm]")
+    R0_spread: float = F(0.25, lo=0.0, doc="log-normal spread of R0 [-]")
+    n_fast_frames: int = F(0, lo=0, doc="fast-camera frames (11 000 fps); 0 = 10 x n_frames")
+
+
+@dataclass(frozen=True)
+class Twin:
+    image_size: tuple[int, int] = F((1280, 800), doc="stereo sensor (width, height) [px]")
+    fast_image_size: tuple[int, int] = F((640, 400), doc="fast camera sensor (width, height) [px]")
+    refraction: bool = F(True, doc="model the air-PMMA-water window")
+    supersample: int = F(3, lo=1, hi=6, doc="sub-pixel samples per axis when rendering")
+    lens_seed: int = F(7, doc="seed of the twin's lens coefficients")
+    window: WindowParams = F(factory=WindowParams)
+    calibration: TwinCalibration = F(factory=TwinCalibration)
+    dewarp: TwinDewarp = F(factory=TwinDewarp)
+    laser: TwinLaser = F(factory=TwinLaser)
+    bubbles: TwinBubbles = F(factory=TwinBubbles)
+
+
+@dataclass(frozen=True)
+class Board:
+    type: str = F("chessboard", choices=["chessboard", "charuco"], doc="pattern kind")
+    inner_corners: tuple[int, int] = F((9, 6), doc="inner corners (columns, rows)")
+    square_mm: float = F(5.0, lo=0.0, lo_open=True, doc="square size [mm] (§3.2: 5 mm)")
+    marker_mm: float = F(3.5, lo=0.0, lo_open=True, doc="ChArUco marker size [mm]")
+    dictionary: str = F("DICT_4X4_50", doc="ChArUco ArUco dictionary name")
+
+
+@dataclass(frozen=True)
+class Split:
+    calibration_fraction: float = F(0.5, lo=0.0, lo_open=True, hi=1.0, doc="share of pairs used to calibrate")
+    seed: int = F(0, doc="seed of the random split")
+
+
+@dataclass(frozen=True)
+class CalibrationParams:
+    board: Board = F(factory=Board)
+    images: dict[str, Glob] | None = F(None, doc="{cam1: glob, cam2: glob}; omit for the twin")
+    test_images: dict[str, Glob] | None = F(None, doc="held-out pairs; otherwise `split` is used")
+    split: Split = F(factory=Split)
+    models: tuple[int, ...] = F((1, 2, 3, 4, 5, 6, 7, 8), doc="Table 2 models to compare")
+    select: int | None = F(None, lo=1, hi=8, doc="force this model instead of the ranking rule")
+    stereo_intrinsics: str = F("refine", choices=["refine", "fix"], doc="stereoCalibrate refines or fixes intrinsics")
+
+
+@dataclass(frozen=True)
+class DewarpImages:
+    atm: dict[str, Glob] = F(factory=dict, doc="{cam1: glob, cam2: glob} atmospheric pattern images")
+    vacuum: dict[str, Glob] = F(factory=dict, doc="{cam1: glob, cam2: glob} the same poses under vacuum")
+
+
+@dataclass(frozen=True)
+class DewarpParams:
+    images: DewarpImages | None = F(None, doc="fit pairs; omit for the twin")
+    test_images: DewarpImages | None = F(None, doc="fresh pairs for the residual check")
+    stereo_test_images: dict[str, Glob] | None = F(None, doc="{cam1, cam2} vacuum stereo pairs for the 3-D check")
+    method: str = F("ransac", choices=["ransac", "lstsq"], doc="homography estimator used downstream")
+    ransac_threshold_px: float = F(1.0, lo=0.0, lo_open=True, doc="RANSAC inlier threshold [px]")
+
+
+@dataclass(frozen=True)
+class FoilDetection:
+    method: str = F("tophat", choices=["tophat", "background"], doc="contrast enhancement")
+    tophat_px: int = F(15, lo=3, doc="top-hat structuring element [px]")
+    k_mad: float = F(8.0, lo=0.0, lo_open=True, doc="threshold: median + k MAD of the enhanced image")
+    max_dots: int = F(20, lo=1, doc="brightest spots kept per frame")
+
+
+@dataclass(frozen=True)
+class MatchingParams:
+    epipolar_tol_px: float = F(2.0, lo=0.0, lo_open=True, doc="distance to the epipolar line [px]")
+    homography_tol_px: float = F(40.0, lo=0.0, lo_open=True, doc="distance to the homography prediction [px]")
+    refine_homography: bool = F(True, doc="refine the camera-to-camera homography from first-pass matches")
+
+
+@dataclass(frozen=True)
+class SurfaceParams:
+    method: str = F("naca_pose", choices=["naca_pose", "spline"], doc="smoothing: rigid NACA fit or smoothing spline")
+    dx_mm: float = F(0.2, lo=0.0, lo_open=True, doc="grid step along the chord [mm]")
+    dy_mm: float = F(0.2, lo=0.0, lo_open=True, doc="grid step along the span [mm]")
+    x_range_c: tuple[float, float] = F((0.0, 0.85), doc="chordwise extent of the grid [x/c]")
+    y_range_mm: tuple[float, float] = F((-40.0, 40.0), doc="spanwise extent of the grid [mm]")
+
+
+@dataclass(frozen=True)
+class FoilParams:
+    naca: str = F("0015", doc="NACA 4-digit code")
+    chord_mm: float = F(200.0, lo=0.0, lo_open=True, doc="chord [mm]")
+    span_mm: float = F(570.0, lo=0.0, lo_open=True, doc="span [mm]")
+    video: dict[str, Glob] | None = F(None, doc="{cam1: glob, cam2: glob} laser-dot frames; omit for the twin")
+    detection: FoilDetection = F(factory=FoilDetection)
+    matching: MatchingParams = F(factory=MatchingParams)
+    surface: SurfaceParams = F(factory=SurfaceParams)
+
+
+@dataclass(frozen=True)
+class AeroParams:
+    source: str = F("panel", choices=["panel", "table"], doc="Cp from the panel method or a table")
+    table: Glob | None = F(None, doc="CSV with columns x_c, cp (e.g. Abbott & von Doenhoff)")
+    n_panels: int = F(240, lo=20, doc="panels of the panel method")
+
+
+@dataclass(frozen=True)
+class RPParams:
+    sigma_mode: str = F("inception_scaled", choices=["inception_scaled", "nominal"],
+                        doc="sigma in the model: (sigma_v/sigma_vi)(-Cp,min), or sigma_v")
+    speed: str = F("local", choices=["local", "free_stream", "measured"], doc="bubble convection speed model")
+    R0_bounds_mm: tuple[float, float] = F((0.02, 2.0), doc="search interval of the R0 fit [mm]")
+
+
+@dataclass(frozen=True)
+class SamParams:
+    encoder: Glob | None = F(None, doc="SAM image encoder ONNX file")
+    decoder: Glob | None = F(None, doc="SAM mask decoder ONNX file")
+    points_per_side: int = F(32, lo=1, doc="grid of point prompts per image side")
+    pred_iou_thresh: float = F(0.86, lo=0.0, hi=1.0, doc="keep masks with predicted IoU above")
+    stability_score_thresh: float = F(0.92, lo=0.0, hi=1.0, doc="keep masks with stability above")
+    nms_thresh: float = F(0.7, lo=0.0, hi=1.0, doc="box IoU for non-maximum suppression")
+    min_region_px: int = F(10, lo=0, doc="remove small disconnected regions and holes [px]")
+
+
+@dataclass(frozen=True)
+class SegmentParams:
+    method: str = F("classical", choices=["classical", "sam"], doc="segmenter")
+    polarity: str = F("auto", choices=["auto", "bright", "dark", "both"], doc="front-lit (bright) or backlit (dark)")
+    min_area_px: int = F(6, lo=1, doc="smallest region kept [px]")
+    sam: SamParams = F(factory=SamParams)
+
+
+@dataclass(frozen=True)
+class FilterParams:
+    z_max: float = F(3.0, lo=0.0, lo_open=True, doc="z-score limit on log pixel size")
+    ransac: bool = F(True, doc="RANSAC purification of the size population")
+
+
+@dataclass(frozen=True)
+class CavitiesParams:
+    video: dict[str, Glob] | None = F(None, doc="{cam1: glob, cam2: glob} stereo frames; omit for the twin")
+    segment: SegmentParams = F(factory=SegmentParams)
+    filter: FilterParams = F(factory=FilterParams)
+    matching: MatchingParams = F(factory=MatchingParams)
+    n_bins: int = F(50, lo=2, doc="chordwise bins of the distribution")
+    min_area_mm2: float = F(1.0, lo=0.0, doc="smallest cavity counted in the area error [mm2]")
+    max_frames: int | None = F(None, lo=1, doc="analyse at most this many frames")
+
+
+@dataclass(frozen=True)
+class TrackingParams:
+    search_range_px: float = F(25.0, lo=0.0, lo_open=True, doc="gate of the nearest-neighbour link [px]")
+    memory: int = F(3, lo=0, doc="frames a bubble may be missed before its life has ended")
+    min_length: int = F(8, lo=2, doc="shortest single-bubble life kept [frames]")
+    max_area_jump: float = F(0.6, lo=0.0, lo_open=True, doc="relative area jump that flags a merge/split")
+
+
+@dataclass(frozen=True)
+class BubblesParams:
+    video: Glob | None = F(None, doc="fast-camera frames (glob); omit for the twin")
+    stereo_every: int = F(10, lo=1, doc="fast frames per stereo frame (§2: 10)")
+    fps: float = F(11000.0, lo=0.0, lo_open=True, doc="fast camera frame rate [1/s]")
+    tracking: TrackingParams = F(factory=TrackingParams)
+    segment: SegmentParams = F(factory=SegmentParams)
+
+
+@dataclass(frozen=True)
+class ExecutorParams:
+    kind: str = F("serial", choices=["serial", "process", "dask"], doc="who runs per-frame work")
+    workers: int = F(2, lo=1, doc="processes or dask workers")
+    address: str | None = F(None, doc="dask scheduler address, e.g. tcp://host:8786")
+
+
+@dataclass(frozen=True)
+class OutputParams:
+    figure_formats: tuple[str, ...] = F(("png",), doc="figure files written (png, svg, pdf)")
+    dpi: int = F(110, lo=50, doc="figure resolution [dpi]")
+
+
+@dataclass(frozen=True)
+class Params:
+    condition: Condition = F(factory=Condition)
+    fluid: Fluid = F(factory=Fluid)
+    seed: int = F(0, doc="seed of every random draw of the twin and the analysis")
+    source: str = F("twin", choices=["twin", "files"], doc="the digital twin, or the files named in each section")
+    stereo_fps: float = F(1100.0, lo=0.0, lo_open=True, doc="stereo frame rate [1/s] (§2)")
+    compare: tuple[str, ...] = F((), doc="other params files whose runs are compared (notebooks 02, 04)")
+    twin: Twin = F(factory=Twin)
+    calibration: CalibrationParams = F(factory=CalibrationParams)
+    dewarp: DewarpParams = F(factory=DewarpParams)
+    foil: FoilParams = F(factory=FoilParams)
+    aero: AeroParams = F(factory=AeroParams)
+    rp: RPParams = F(factory=RPParams)
+    cavities: CavitiesParams = F(factory=CavitiesParams)
+    bubbles: BubblesParams = F(factory=BubblesParams)
+    executor: ExecutorParams = F(factory=ExecutorParams)
+    output: OutputParams = F(factory=OutputParams)
+    # filled in by load(): where the file is, and its hash (provenance)
+    path: str | None = field(default=None, compare=False)
+    sha256: str | None = field(default=None, compare=False)
+
+    @property
+    def is_twin(self) -> bool:
+        return self.source == "twin"
+
+    def run_dir(self, out: str | os.PathLike | None = None) -> Path:
+        """``<out>/<condition.name>``, by default ``runs/`` next to the params folder's parent."""
+        if out is None:
+            out = os.environ.get("CAVILIB_RUNS")
+        if out is None:
+            base = Path(self.path).resolve().parent.parent if self.path else Path.cwd()
+            out = base / "runs"
+        return Path(out) / self.condition.name
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d.pop("path"), d.pop("sha256")
+        return d
+
+
+# --------------------------------------------------------------------------------------------
+# Loading and validation
+# --------------------------------------------------------------------------------------------
+
+def _fmt_expected(meta) -> str:
+    parts = []
+    if meta.get("lo") is not None:
+        parts.append(("> " if meta.get("lo_open") else ">= ") + str(meta["lo"]))
+    if meta.get("hi") is not None:
+        parts.append("<= " + str(meta["hi"]))
+    return " and ".join(parts)
+
+
+def _err(file, key, msg):
+    raise ParamsError(f"{file}: `{key}`: {msg}")
+
+
+def _coerce(tp, value, key, file, meta, base_dir):
+    origin = typing.get_origin(tp)
+    args = typing.get_args(tp)
+    if origin in (typing.Union, types.UnionType):
+        if value is None:
+            return None
+        non_none = [a for a in args if a is not type(None)]
+        return _coerce(non_none[0], value, key, file, meta, base_dir)
+    if dataclasses.is_dataclass(tp):
+        if not isinstance(value, dict):
+            _err(file, key, f"expected a mapping of {', '.join(f.name for f in dataclasses.fields(tp))}; got {value!r}")
+        return _build(tp, value, key, file, base_dir)
+    if tp is Glob:
+        if not isinstance(value, str):
+            _err(file, key, f"expected a path or glob (a string); got {value!r}")
+        pattern = value if os.path.isabs(value) else os.path.join(base_dir, value)
+        hits = sorted(_glob.glob(pattern))
+        if not hits:
+            _err(file, key, f"no file matches {value!r} (looked in {pattern}); fix the path or glob")
+        return Glob(pattern)
+    if origin is dict:
+        if not isinstance(value, dict):
+            _err(file, key, f"expected a mapping such as {{cam1: ..., cam2: ...}}; got {value!r}")
+        return {str(k): _coerce(args[1], v, f"{key}.{k}", file, meta, base_dir) for k, v in value.items()}
+    if origin is tuple:
+        if not isinstance(value, (list, tuple)):
+            _err(file, key, f"expected a list; got {value!r}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_coerce(args[0], v, f"{key}[{i}]", file, meta, base_dir) for i, v in enumerate(value))
+        if len(value) != len(args):
+            _err(file, key, f"expected a list of {len(args)} values; got {value!r}")
+        return tuple(_coerce(a, v, f"{key}[{i}]", file, meta, base_dir) for i, (a, v) in enumerate(zip(args, value)))
+    if tp is bool:
+        if not isinstance(value, bool):
+            _err(file, key, f"expected true or false; got {value!r}")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not (isinstance(value, int) or (isinstance(value, float) and value.is_integer())):
+            _err(file, key, f"expected an integer; got {value!r}")
+        value = int(value)
+    elif tp is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            _err(file, key, f"expected a number; got {value!r}")
+        value = float(value)
+    elif tp is str:
+        if not isinstance(value, (str, int, float)) or isinstance(value, bool):
+            _err(file, key, f"expected a string; got {value!r}")
+        value = str(value)
+    if meta:
+        lo, hi = meta.get("lo"), meta.get("hi")
+        if lo is not None and (value < lo or (meta.get("lo_open") and value == lo)):
+            _err(file, key, f"{value!r} is out of range; expected {_fmt_expected(meta)}")
+        if hi is not None and value > hi:
+            _err(file, key, f"{value!r} is out of range; expected {_fmt_expected(meta)}")
+        if meta.get("choices") and value not in meta["choices"]:
+            _err(file, key, f"{value!r} is not one of {meta['choices']}")
+    return value
+
+
+def _build(cls, data: dict, prefix: str, file: str, base_dir: str):
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls) if f.name not in ("path", "sha256")}
+    kwargs = {}
+    for k, v in data.items():
+        key = f"{prefix}.{k}" if prefix else str(k)
+        if k not in fields:
+            close = difflib.get_close_matches(str(k), list(fields), n=1)
+            hint = f"; did you mean `{(prefix + '.' if prefix else '') + close[0]}`?" if close else ""
+            _err(file, key, f"unknown key{hint} (`cavilib keys` lists every key)")
+        kwargs[k] = _coerce(hints[k], v, key, file, dict(fields[k].metadata), base_dir)
+    return cls(**kwargs)
+
+
+def loads(text: str, *, file: str = "<string>", base_dir: str | None = None) -> Params:
+    """Parse params from YAML text (see :func:`load`)."""
+    try:
+        data = yaml.safe_load(text) or {}
+    except yaml.YAMLError as exc:
+        raise ParamsError(f"{file}: not valid YAML: {exc}") from None
+    if not isinstance(data, dict):
+        raise ParamsError(f"{file}: expected a mapping of sections at the top level")
+    p = _build(Params, data, "", file, base_dir or os.getcwd())
+    digest = hashlib.sha256(text.encode()).hexdigest()
+    return dataclasses.replace(p, path=None if file == "<string>" else file, sha256=digest)
+
+
+def load(path: str | os.PathLike, **overrides) -> Params:
+    """Load and validate a params YAML file.
+
+    Parameters
+    ----------
+    path : path-like
+        The params file.
+    **overrides
+        Dotted keys with double underscores, e.g. ``twin__laser__n_frames=100``, applied on top
+        (validated like the file's own values).
+
+    Raises
+    ------
+    ParamsError
+        Naming the file and the key path for an unknown key, a wrong type, an out-of-range value
+        or a glob that matches no file.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ParamsError(f"{path}: params file not found; pass an existing YAML file such as params/ci.yaml")
+    text = path.read_text()
+    if overrides:
+        data = yaml.safe_load(text) or {}
+        for dotted, value in overrides.items():
+            node = data
+            parts = dotted.split("__")
+            for part in parts[:-1]:
+                node = node.setdefault(part, {})
+            node[parts[-1]] = value
+        text_eff = yaml.safe_dump(data, sort_keys=False)
+    else:
+        text_eff = text
+    return loads(text_eff, file=str(path), base_dir=str(path.resolve().parent))
+
+
+def params_hash(p: Params) -> str:
+    """sha256 of the effective params (after overrides)."""
+    return p.sha256 or hashlib.sha256(repr(p.to_dict()).encode()).hexdigest()
+
+
+def keys_table(cls=Params, prefix: str = "") -> list[tuple[str, str, str, str]]:
+    """Every key: (dotted key, type, default, doc), for ``cavilib keys`` and the docs."""
+    rows = []
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(cls):
+        if f.name in ("path", "sha256"):
+            continue
+        tp = hints[f.name]
+        key = f"{prefix}{f.name}"
+        if dataclasses.is_dataclass(tp):
+            rows.extend(keys_table(tp, key + "."))
+            continue
+        default = f.default if f.default is not dataclasses.MISSING else (
+            f.default_factory() if f.default_factory is not dataclasses.MISSING else None)
+        expected = _fmt_expected(f.metadata)
+        choices = f.metadata.get("choices")
+        doc = f.metadata.get("doc", "")
+        if choices:
+            doc += f" (one of {choices})"
+        if expected:
+            doc += f" ({expected})"
+        rows.append((key, getattr(tp, "__name__", str(tp)).replace("typing.", ""), repr(default), doc))
+    return rows

@@ -1,0 +1,640 @@
+"""Segmentation of cavitation bubbles and the object filter of paper §3.5.1.
+
+Two segmenters produce the same output, a label image (int32, 0 = background, 1..n = objects):
+
+* ``method="classical"`` (default): background estimate + robust local contrast + hysteresis
+  threshold + closing + hole filling. It is built for strobe front-lit bubbles, which show bright
+  rims / specular highlights *and* cores darker than a mid-grey, unevenly lit foil surface (so no
+  single grey-level threshold works), and for backlit shadowgraphy (dark blobs on a light field).
+* ``method="sam"``: Segment Anything through onnxruntime (:mod:`cavilib.sam`), as in the paper.
+
+SAM (and the classical segmenter, on real frames) also returns the foil surface, window
+reflections and glints. :func:`regionprops_table` measures every object (vectorised) and
+:func:`filter_objects` removes such objects with a robust z-score on log pixel size plus a RANSAC
+fit of the size-shape relation of the bulk population, reporting what it removed and why.
+"""
+from __future__ import annotations
+
+import logging
+from typing import Any
+
+import cv2
+import numpy as np
+import pandas as pd
+from scipy import ndimage
+
+from .errors import InputError, ParamsError
+
+__all__ = ["as_gray", "estimate_background", "contrast_map", "detect_polarity", "segment",
+           "masks_to_labels", "regionprops_table", "filter_objects", "relabel"]
+
+log = logging.getLogger(__name__)
+
+_POLARITIES = ("auto", "bright", "dark", "both")
+_MAD_TO_SIGMA = 1.4826
+
+
+# ----------------------------------------------------------------------------------------------
+# input handling
+# ----------------------------------------------------------------------------------------------
+def as_gray(image: np.ndarray, *, name: str = "image") -> np.ndarray:
+    """Return a float32 grey copy of ``image``.
+
+    Parameters
+    ----------
+    image : ndarray
+        Grey ``(rows, cols)`` or colour ``(rows, cols, 3|4)`` image in OpenCV's BGR(A) channel
+        order; uint8, uint16 or float. Grey levels are kept in the input's own units
+        [counts] (no rescaling), so thresholds stated in noise units are dtype-independent.
+    name : str
+        Argument name used in error messages.
+
+    Returns
+    -------
+    gray : ndarray of float32, shape (rows, cols)
+        Grey image [counts]. A new array; the input is never modified.
+    """
+    if not isinstance(image, np.ndarray):
+        raise InputError(f"`{name}` must be a numpy array (rows, cols) or (rows, cols, 3), "
+                         f"got {type(image).__name__}")
+    if image.dtype == bool or not (np.issubdtype(image.dtype, np.integer)
+                                   or np.issubdtype(image.dtype, np.floating)):
+        raise InputError(f"`{name}` has dtype {image.dtype}; use uint8, uint16 or float")
+    if image.ndim == 3 and image.shape[2] == 1:
+        image = image[..., 0]
+    if image.ndim == 2:
+        gray = image.astype(np.float32, copy=True)
+    elif image.ndim == 3 and image.shape[2] in (3, 4):
+        src = image.astype(np.float32, copy=False)
+        code = cv2.COLOR_BGR2GRAY if image.shape[2] == 3 else cv2.COLOR_BGRA2GRAY
+        gray = cv2.cvtColor(np.ascontiguousarray(src), code)
+    else:
+        raise InputError(f"`{name}` has shape {image.shape}; expected (rows, cols) grey or "
+                         f"(rows, cols, 3) BGR")
+    if gray.shape[0] < 8 or gray.shape[1] < 8:
+        raise InputError(f"`{name}` is {gray.shape[0]}x{gray.shape[1]} px; need at least 8x8")
+    if not np.all(np.isfinite(gray)):
+        raise InputError(f"`{name}` contains NaN or inf; replace them (e.g. np.nan_to_num) first")
+    return gray
+
+
+def _odd(n: float) -> int:
+    n = max(1, int(round(n)))
+    return n if n % 2 else n + 1
+
+
+# ----------------------------------------------------------------------------------------------
+# classical segmenter
+# ----------------------------------------------------------------------------------------------
+def estimate_background(gray: np.ndarray, *, size_px: float = 64.0) -> np.ndarray:
+    """Smooth background (illumination + foil surface) estimate, robust to bubbles.
+
+    A running median over a ``size_px`` window computed on an area-downsampled copy (factor
+    ``~size_px/16``), upsampled bilinearly and lightly smoothed. The median ignores bubbles as long
+    as they cover less than half of any window, i.e. ``size_px`` should be about 2-3 bubble
+    diameters or more.
+
+    Parameters
+    ----------
+    gray : ndarray, shape (rows, cols)
+        Grey image [counts].
+    size_px : float
+        Side of the median window [px].
+
+    Returns
+    -------
+    background : ndarray of float32, shape (rows, cols)
+        Background grey level [counts].
+    """
+    if not np.isfinite(size_px) or size_px < 3:
+        raise ParamsError(f"`background_px` = {size_px}; use a window of >= 3 px (about 2-3 "
+                          f"bubble diameters)")
+    g = np.asarray(gray, dtype=np.float32)
+    rows, cols = g.shape
+    f = max(1, int(size_px // 16))
+    small = cv2.resize(g, (max(1, cols // f), max(1, rows // f)), interpolation=cv2.INTER_AREA)
+    k = _odd(size_px / f)
+    med = ndimage.median_filter(small, size=k, mode="reflect")
+    bg = cv2.resize(med, (cols, rows), interpolation=cv2.INTER_LINEAR)
+    return cv2.GaussianBlur(bg, (0, 0), sigmaX=max(1.0, size_px / 8.0))
+
+
+def contrast_map(gray: np.ndarray, *, background_px: float = 64.0) -> tuple[np.ndarray, float]:
+    """Signed residual ``(I - bg) / sigma`` in units of a robust noise estimate.
+
+    Parameters
+    ----------
+    gray : ndarray, shape (rows, cols)
+        Grey image [counts].
+    background_px : float
+        Median window of :func:`estimate_background` [px].
+
+    Returns
+    -------
+    z : ndarray of float32
+        Signed normalised residual [noise sigma]; > 0 brighter than the background.
+    sigma : float
+        Noise estimate ``1.4826 * MAD(I - bg)`` [counts] (the MAD ignores the few bubble pixels).
+    """
+    res = gray - estimate_background(gray, size_px=background_px)
+    mad = float(np.median(np.abs(res - np.median(res))))
+    sigma = _MAD_TO_SIGMA * mad
+    if sigma <= 0:  # perfectly flat or quantised image: fall back to a tiny positive floor
+        sigma = max(float(np.std(res)), 1e-6 * max(1.0, float(np.abs(gray).max())), 1e-12)
+    return (res / sigma).astype(np.float32), sigma
+
+
+def detect_polarity(z: np.ndarray, *, high: float = 6.0, tail_fraction: float = 0.1) -> str:
+    """Decide front-lit vs backlit from the tails of the normalised residual.
+
+    Counts pixels with ``z > high`` (bright tail ``n+``) and ``z < -high`` (dark tail ``n-``).
+    Backlit shadowgraphy has a dark tail only: ``n+ < tail_fraction * (n+ + n-)`` -> ``"dark"``.
+    A bright-only scene (glints on black) gives ``"bright"``. Strobe front-lit bubbles have both
+    bright rims/highlights and darker cores -> ``"both"`` (contrast ``|z|``). No tail at all
+    (empty frame) gives ``"both"``.
+
+    Parameters
+    ----------
+    z : ndarray
+        Normalised residual from :func:`contrast_map` [noise sigma].
+    high : float
+        Tail threshold [noise sigma].
+    tail_fraction : float
+        Share below which a tail counts as absent [-].
+
+    Returns
+    -------
+    polarity : {"bright", "dark", "both"}
+    """
+    n_pos = int(np.count_nonzero(z > high))
+    n_neg = int(np.count_nonzero(z < -high))
+    total = n_pos + n_neg
+    if total == 0:
+        return "both"
+    if n_pos < tail_fraction * total:
+        return "dark"
+    if n_neg < tail_fraction * total:
+        return "bright"
+    return "both"
+
+
+def _fill_holes(mask: np.ndarray) -> np.ndarray:
+    """Fill enclosed holes of a uint8 0/1 mask by flood-filling the outside from the border."""
+    rows, cols = mask.shape
+    pad = np.zeros((rows + 2, cols + 2), np.uint8)
+    pad[1:-1, 1:-1] = mask
+    ff_mask = np.zeros((rows + 4, cols + 4), np.uint8)
+    cv2.floodFill(pad, ff_mask, (0, 0), 2)
+    return (pad[1:-1, 1:-1] != 2).astype(np.uint8)
+
+
+def _hysteresis(strength: np.ndarray, low: float, high: float) -> np.ndarray:
+    """Pixels above ``low`` connected (8-neighbourhood) to at least one pixel above ``high``."""
+    weak = (strength > low).astype(np.uint8)
+    n, lab = cv2.connectedComponents(weak, connectivity=8, ltype=cv2.CV_32S)
+    has_strong = np.bincount(lab.ravel(), weights=(strength > high).ravel(), minlength=n) > 0
+    has_strong[0] = False
+    return has_strong[lab].astype(np.uint8)
+
+
+def _group_quantile(values: np.ndarray, groups: np.ndarray, n_groups: int,
+                    q: float) -> np.ndarray:
+    """Per-group ``q`` quantile (lower, nearest rank) of ``values``; groups are 0..n_groups-1."""
+    order = np.lexsort((values, groups))
+    counts = np.bincount(groups, minlength=n_groups)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    idx = starts + np.floor(q * np.maximum(counts - 1, 0)).astype(np.int64)
+    out = np.zeros(n_groups, values.dtype)
+    has = counts > 0
+    out[has] = values[order][idx[has]]
+    return out
+
+
+def _refine_edges(strength: np.ndarray, mask: np.ndarray, frac: float, q: float) -> np.ndarray:
+    """Cut each hysteresis region at ``frac`` of its own peak contrast (``q`` quantile).
+
+    The hysteresis ``low`` threshold sits in the far tail of a blurred edge, so regions come out
+    too large by the blur width; the half-contrast level is where the true edge lies, for a dark
+    disk (backlit) as for a bright rim (front-lit; the core is restored by hole filling).
+    """
+    n, lab = cv2.connectedComponents(mask, connectivity=8, ltype=cv2.CV_32S)
+    if n <= 1:
+        return mask
+    fg = lab.ravel() > 0
+    peak = _group_quantile(strength.ravel()[fg], lab.ravel()[fg] - 1, n - 1, q)
+    level = np.concatenate([[np.inf], frac * peak]).astype(np.float32)
+    return ((strength >= level[lab]) & (mask > 0)).astype(np.uint8)
+
+
+def _watershed_split(mask: np.ndarray, min_distance_px: float) -> np.ndarray:
+    """Split touching blobs of a 0/1 mask at the necks of its distance transform."""
+    dist = cv2.distanceTransform(mask, cv2.DIST_L2, 5)
+    k = _odd(2 * min_distance_px + 1)
+    peaks = (dist >= cv2.dilate(dist, np.ones((k, k), np.uint8))) & (dist >= min_distance_px)
+    n_m, markers = cv2.connectedComponents(peaks.astype(np.uint8), connectivity=8,
+                                           ltype=cv2.CV_32S)
+    markers = markers + 1                      # 1 = sure background, 2.. = seeds
+    markers[(mask > 0) & (markers == 1)] = 0   # unknown region, to be flooded
+    relief = cv2.normalize(-dist, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+    cv2.watershed(cv2.cvtColor(relief, cv2.COLOR_GRAY2BGR), markers)
+    out = np.where((markers > 1) & (mask > 0), markers - 1, 0).astype(np.int32)
+    return out
+
+
+def _compact_labels(lab: np.ndarray, min_area_px: int) -> np.ndarray:
+    """Drop labels smaller than ``min_area_px`` and renumber the rest 1..n (int32)."""
+    counts = np.bincount(lab.ravel())
+    keep = counts >= max(1, min_area_px)
+    keep[0] = False
+    lut = np.zeros(counts.size, np.int32)
+    lut[keep] = np.arange(1, int(keep.sum()) + 1, dtype=np.int32)
+    return lut[lab]
+
+
+def _segment_classical(gray: np.ndarray, *, polarity: str, min_area_px: int,
+                       background_px: float = 64.0, low: float = 3.0, high: float = 6.0,
+                       closing_px: int = 3, fill_holes: bool = True, smooth_px: float = 0.7,
+                       split_touching: bool = False, split_min_distance_px: float = 4.0,
+                       edge_fraction: float = 0.5, edge_quantile: float = 0.9) -> np.ndarray:
+    if not (0 < low <= high):
+        raise ParamsError(f"hysteresis thresholds `low`={low}, `high`={high} [noise sigma]; need "
+                          f"0 < low <= high (e.g. low=3, high=6)")
+    g = gray if smooth_px <= 0 else cv2.GaussianBlur(gray, (0, 0), sigmaX=smooth_px)
+    z, sigma = contrast_map(g, background_px=background_px)
+    if polarity == "auto":
+        polarity = detect_polarity(z, high=high)
+        log.info("segment: auto polarity -> %s (noise sigma %.3g counts)", polarity, sigma)
+    strength = {"bright": z, "dark": -z, "both": np.abs(z)}[polarity]
+    mask = _hysteresis(strength, low, high)
+    if edge_fraction > 0:
+        mask = _refine_edges(strength, mask, edge_fraction, edge_quantile)
+    if closing_px > 0:
+        se = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * closing_px + 1,) * 2)
+        mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, se)
+    if fill_holes:
+        mask = _fill_holes(mask)
+    if split_touching:
+        lab = _watershed_split(mask, split_min_distance_px)
+    else:
+        _, lab = cv2.connectedComponents(mask, connectivity=8, ltype=cv2.CV_32S)
+    return _compact_labels(lab, min_area_px)
+
+
+def segment(image: np.ndarray, *, method: str = "classical", polarity: str = "auto",
+            min_area_px: int = 12, **options: Any) -> np.ndarray:
+    """Segment cavitation bubbles into a label image.
+
+    Parameters
+    ----------
+    image : ndarray
+        Grey (rows, cols) or BGR (rows, cols, 3) frame, uint8 / uint16 / float [counts].
+    method : {"classical", "sam"}
+        Segmenter. ``"sam"`` needs ``model=`` (a :class:`cavilib.sam.SamModel`); its other options
+        are passed to :func:`cavilib.sam.generate_masks`, and masks are painted by decreasing area
+        so that smaller masks lie on top (:func:`masks_to_labels`).
+    polarity : {"auto", "bright", "dark", "both"}
+        Classical only. Which residual sign marks a bubble: ``"both"`` = ``|I - bg|`` (front-lit:
+        bright rims + dark cores), ``"dark"`` (backlit shadowgraphy), ``"bright"``; ``"auto"``
+        chooses with :func:`detect_polarity` (tails of the residual beyond ``high``).
+    min_area_px : int
+        Objects smaller than this are removed [px].
+    **options
+        Classical: ``background_px`` (median window, 64 [px]; >= 2-3 bubble diameters),
+        ``low`` / ``high`` (hysteresis thresholds, 3 / 6 [noise sigma]), ``closing_px``
+        (closing radius, 3 [px]), ``fill_holes`` (True), ``smooth_px`` (pre-smoothing Gaussian
+        sigma, 0.7 [px]), ``split_touching`` (watershed split of touching bubbles, False),
+        ``split_min_distance_px`` (minimum seed radius, 4 [px]), ``edge_fraction`` /
+        ``edge_quantile`` (each region is cut at ``edge_fraction`` x its ``edge_quantile``
+        contrast quantile, i.e. the edge at half the object's own contrast; 0.5 / 0.9).
+
+    Returns
+    -------
+    labels : ndarray of int32, shape (rows, cols)
+        0 background, objects numbered 1..n.
+    """
+    gray = as_gray(image)
+    if polarity not in _POLARITIES:
+        raise ParamsError(f"`polarity`={polarity!r}; use one of {_POLARITIES}")
+    if not isinstance(min_area_px, (int, np.integer)) or min_area_px < 0:
+        raise ParamsError(f"`min_area_px`={min_area_px!r}; use a non-negative integer [px]")
+    if method == "classical":
+        allowed = {"background_px", "low", "high", "closing_px", "fill_holes", "smooth_px",
+                   "split_touching", "split_min_distance_px", "edge_fraction", "edge_quantile"}
+        bad = sorted(set(options) - allowed)
+        if bad:
+            raise ParamsError(f"unknown option(s) {bad} for method='classical'; allowed: "
+                              f"{sorted(allowed)}")
+        return _segment_classical(gray, polarity=polarity, min_area_px=int(min_area_px),
+                                  **options)
+    if method == "sam":
+        from . import sam as _sam
+        model = options.pop("model", None)
+        if not isinstance(model, _sam.SamModel):
+            raise ParamsError("method='sam' needs `model=cavilib.sam.load_sam(encoder.onnx, "
+                              "decoder.onnx)`")
+        masks, _ = _sam.generate_masks(image, model, **options)
+        lab = masks_to_labels(masks, shape=gray.shape)
+        return _compact_labels(lab, int(min_area_px))
+    raise ParamsError(f"`method`={method!r}; use 'classical' or 'sam'")
+
+
+def masks_to_labels(masks: np.ndarray, *, shape: tuple[int, int] | None = None) -> np.ndarray:
+    """Paint boolean masks into a label image, larger masks first so smaller ones stay on top.
+
+    Parameters
+    ----------
+    masks : ndarray of bool, shape (k, rows, cols)
+        Object masks (may overlap).
+    shape : tuple of int, optional
+        (rows, cols) of the output when ``k == 0``.
+
+    Returns
+    -------
+    labels : ndarray of int32, shape (rows, cols)
+        Label ``i + 1`` for mask ``i`` where it is visible; 0 elsewhere.
+    """
+    masks = np.asarray(masks, dtype=bool)
+    if masks.ndim != 3:
+        if masks.size == 0 and shape is not None:
+            return np.zeros(shape, np.int32)
+        raise InputError(f"`masks` must have shape (k, rows, cols), got {masks.shape}")
+    k = masks.shape[0]
+    if k == 0:
+        return np.zeros(shape if shape is not None else masks.shape[1:], np.int32)
+    areas = masks.reshape(k, -1).sum(axis=1)
+    order = np.argsort(-areas, kind="stable")          # largest painted first
+    out = np.zeros(masks.shape[1:], np.int32)
+    for i in order:                                    # loop over masks, not pixels
+        out[masks[i]] = i + 1
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# measurement
+# ----------------------------------------------------------------------------------------------
+_PROP_COLUMNS = ["label", "area_px", "x_px", "y_px", "x0_px", "y0_px", "x1_px", "y1_px",
+                 "major_axis_px", "minor_axis_px", "eccentricity", "orientation_rad",
+                 "touches_border", "mean_intensity"]
+
+
+def regionprops_table(labels: np.ndarray, *, image: np.ndarray | None = None) -> pd.DataFrame:
+    """Per-object measurements of a label image, vectorised (bincount moments).
+
+    Parameters
+    ----------
+    labels : ndarray of int, shape (rows, cols)
+        Label image, 0 = background; labels need not be contiguous.
+    image : ndarray, optional
+        Grey or BGR frame of the same size for ``mean_intensity`` [counts] (NaN column if None).
+
+    Returns
+    -------
+    props : DataFrame
+        One row per label, sorted by label: ``label``, ``area_px`` [px], centroid ``x_px`` (col),
+        ``y_px`` (row) [px], bounding box ``x0_px, y0_px`` (first col/row) and ``x1_px, y1_px``
+        (last + 1, exclusive, as OpenCV's x + w) [px], ``major_axis_px`` / ``minor_axis_px``
+        (axes of the ellipse with the same second moments, ``4 sqrt(eigenvalue)``; a disk of
+        radius R gives 2R) [px], ``eccentricity`` [-], ``orientation_rad`` (major axis from +x
+        towards +y) [rad], ``touches_border`` (bool), ``mean_intensity`` [counts].
+    """
+    lab = np.asarray(labels)
+    if lab.ndim != 2 or not np.issubdtype(lab.dtype, np.integer):
+        raise InputError(f"`labels` must be a 2-D integer label image, got shape {lab.shape} "
+                         f"dtype {lab.dtype}")
+    if lab.size and lab.min() < 0:
+        raise InputError("`labels` has negative values; use 0 for background and 1..n")
+    rows, cols = lab.shape
+    gray = None
+    if image is not None:
+        gray = as_gray(image)
+        if gray.shape != lab.shape:
+            raise InputError(f"`image` is {gray.shape}, `labels` is {lab.shape}; they must match")
+    flat = lab.ravel()
+    fg = np.flatnonzero(flat)
+    if fg.size == 0:
+        return pd.DataFrame({c: pd.Series(dtype=float) for c in _PROP_COLUMNS}).astype(
+            {"label": np.int64, "area_px": np.int64, "touches_border": bool})
+    ids, inv = np.unique(flat[fg], return_inverse=True)
+    n = ids.size
+    y, x = np.divmod(fg, cols)
+    xf, yf = x.astype(np.float64), y.astype(np.float64)
+    area = np.bincount(inv, minlength=n).astype(np.float64)
+    xc = np.bincount(inv, xf, n) / area
+    yc = np.bincount(inv, yf, n) / area
+    dx, dy = xf - xc[inv], yf - yc[inv]
+    mxx = np.bincount(inv, dx * dx, n) / area
+    myy = np.bincount(inv, dy * dy, n) / area
+    mxy = np.bincount(inv, dx * dy, n) / area
+    half_tr, det_term = 0.5 * (mxx + myy), np.sqrt(0.25 * (mxx - myy) ** 2 + mxy ** 2)
+    l1, l2 = half_tr + det_term, np.maximum(half_tr - det_term, 0.0)
+    major, minor = 4.0 * np.sqrt(l1), 4.0 * np.sqrt(l2)
+    ecc = np.where(l1 > 0, np.sqrt(1.0 - l2 / np.where(l1 > 0, l1, 1.0)), 0.0)
+    orient = 0.5 * np.arctan2(2.0 * mxy, mxx - myy)
+    # bounding boxes: sort pixels by label, min/max by reduceat
+    order = np.argsort(inv, kind="stable")
+    starts = np.concatenate([[0], np.cumsum(area[:-1].astype(np.int64))])
+    xs, ys = x[order], y[order]
+    x0, x1 = np.minimum.reduceat(xs, starts), np.maximum.reduceat(xs, starts) + 1
+    y0, y1 = np.minimum.reduceat(ys, starts), np.maximum.reduceat(ys, starts) + 1
+    border = (x0 == 0) | (y0 == 0) | (x1 == cols) | (y1 == rows)
+    if gray is not None:
+        mean_i = np.bincount(inv, gray.ravel()[fg].astype(np.float64), n) / area
+    else:
+        mean_i = np.full(n, np.nan)
+    return pd.DataFrame({
+        "label": ids.astype(np.int64), "area_px": area.astype(np.int64), "x_px": xc, "y_px": yc,
+        "x0_px": x0.astype(np.int64), "y0_px": y0.astype(np.int64),
+        "x1_px": x1.astype(np.int64), "y1_px": y1.astype(np.int64),
+        "major_axis_px": major, "minor_axis_px": minor, "eccentricity": ecc,
+        "orientation_rad": orient, "touches_border": border, "mean_intensity": mean_i})
+
+
+# ----------------------------------------------------------------------------------------------
+# object filter (§3.5.1)
+# ----------------------------------------------------------------------------------------------
+def _ransac_line(x: np.ndarray, y: np.ndarray, *, tol: float, n_trials: int,
+                 rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """Robust line ``y = a + b x``: all 2-point hypotheses at once, best consensus, LSQ refit.
+
+    Returns (coef [a, b], inlier mask).
+    """
+    n = x.size
+    i = rng.integers(0, n, n_trials)
+    j = rng.integers(0, n, n_trials)
+    ok = np.abs(x[i] - x[j]) > 1e-9
+    i, j = i[ok], j[ok]
+    if i.size == 0:  # all x equal: a constant model
+        a = np.median(y)
+        return np.array([a, 0.0]), np.abs(y - a) <= tol
+    b = (y[j] - y[i]) / (x[j] - x[i])
+    a = y[i] - b * x[i]
+    resid = np.abs(y[None, :] - a[:, None] - b[:, None] * x[None, :])
+    inl = resid <= tol
+    count = inl.sum(axis=1)
+    # ties broken by the smaller summed inlier residual (MSAC-like)
+    cost = np.where(inl, resid, tol).sum(axis=1)
+    best = np.lexsort((cost, -count))[0]
+    mask = inl[best]
+    for _ in range(2):  # least-squares refit on the consensus set, then re-classify
+        if mask.sum() >= 2 and np.ptp(x[mask]) > 1e-9:
+            coef_b, coef_a = np.polyfit(x[mask], y[mask], 1)
+        else:
+            coef_a, coef_b = a[best], b[best]
+        mask = np.abs(y - coef_a - coef_b * x) <= tol
+    return np.array([coef_a, coef_b]), mask
+
+
+def filter_objects(props: pd.DataFrame, *, z_max: float = 3.0, z_side: str = "upper",
+                   ransac: bool = True, ransac_tol: float = 0.35, ransac_trials: int = 200,
+                   max_elongation: float = 4.0, drop_border: bool = True,
+                   max_area_px: float | None = None, min_objects: int = 5,
+                   seed: int | np.random.Generator = 0
+                   ) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Separate the cavity population from the foil surface, reflections and other outliers.
+
+    The paper (§3.5.1) filters SAM's objects by the standard score and RANSAC on their pixel
+    extent. Here, each object is tested by (all reasons found are reported, joined by ``+``):
+
+    * ``border``: touches the image border (foil surface, truncated objects), if ``drop_border``;
+    * ``elongated``: ``major_axis_px / minor_axis_px > max_elongation`` (reflection streaks);
+    * ``area``: ``area_px > max_area_px`` (optional absolute bound);
+    * ``zscore``: robust standard score of ``log(area_px)``, ``z = (v - median) / (1.4826 MAD)``
+      over the objects not flagged above, beyond ``z_max`` (``z_side="upper"``: only too large,
+      since small cavities are real, e.g. near inception; ``"both"``: either side). A robust score
+      is used because with n objects a plain z-score can never exceed ``(n - 1) / sqrt(n)``
+      (2.85 for n = 10), so one huge foil region would mask itself;
+    * ``ransac``: the bulk follows a size-shape law ``log(area) = a + b log(major_axis)``
+      (``b ~ 2`` for compact bubbles); a RANSAC line fit (2-point hypotheses, consensus within
+      ``ransac_tol`` [log units], least-squares refit) flags objects off that law (ragged,
+      ring-like or streak-like objects of any size).
+
+    The z-score and RANSAC steps need at least ``min_objects`` candidates; below that they are
+    skipped (logged).
+
+    Parameters
+    ----------
+    props : DataFrame
+        Output of :func:`regionprops_table` (needs ``area_px``, ``major_axis_px``,
+        ``minor_axis_px``; ``touches_border`` for the border test).
+    z_max : float
+        Robust z-score limit [-].
+    z_side : {"upper", "both"}
+        Which tail of the size distribution is an outlier.
+    ransac : bool
+        Apply the RANSAC size-shape test.
+    ransac_tol : float
+        Inlier band of the RANSAC fit [natural-log units of area]; 0.35 ~ a factor 1.4.
+    ransac_trials : int
+        Number of 2-point hypotheses.
+    max_elongation : float
+        Largest accepted axis ratio [-].
+    drop_border : bool
+        Remove objects touching the image border.
+    max_area_px : float, optional
+        Absolute upper bound on the area [px].
+    min_objects : int
+        Minimum number of candidates for the statistical tests.
+    seed : int or numpy.random.Generator
+        Randomness of RANSAC.
+
+    Returns
+    -------
+    kept : DataFrame
+        Rows of ``props`` that pass, plus ``z_log_area`` and ``ransac_resid`` columns.
+    removed : DataFrame
+        Rows removed, same columns plus ``reason``.
+    """
+    if not isinstance(props, pd.DataFrame):
+        raise InputError("`props` must be the DataFrame of regionprops_table")
+    need = ["area_px", "major_axis_px", "minor_axis_px"] + (["touches_border"] if drop_border
+                                                            else [])
+    missing = [c for c in need if c not in props.columns]
+    if missing:
+        raise InputError(f"`props` lacks column(s) {missing}; build it with "
+                         f"cavilib.segment.regionprops_table")
+    if z_side not in ("upper", "both"):
+        raise ParamsError(f"`z_side`={z_side!r}; use 'upper' or 'both'")
+    if not z_max > 0 or not ransac_tol > 0 or not max_elongation >= 1:
+        raise ParamsError(f"need z_max > 0, ransac_tol > 0, max_elongation >= 1; got "
+                          f"{z_max}, {ransac_tol}, {max_elongation}")
+    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+    n = len(props)
+    area = props["area_px"].to_numpy(np.float64)
+    major = props["major_axis_px"].to_numpy(np.float64)
+    minor = props["minor_axis_px"].to_numpy(np.float64)
+    flags: dict[str, np.ndarray] = {}
+    flags["border"] = (props["touches_border"].to_numpy(bool) if drop_border
+                       else np.zeros(n, bool))
+    elong = major / np.maximum(minor, 1e-9)
+    flags["elongated"] = elong > max_elongation
+    flags["area"] = area > max_area_px if max_area_px is not None else np.zeros(n, bool)
+    cand = ~(flags["border"] | flags["elongated"] | flags["area"])
+    log_a = np.log(np.maximum(area, 1.0))
+    log_m = np.log(np.maximum(major, 1.0))
+    z = np.full(n, np.nan)
+    resid = np.full(n, np.nan)
+    flags["zscore"] = np.zeros(n, bool)
+    flags["ransac"] = np.zeros(n, bool)
+    if cand.sum() >= min_objects:
+        med = np.median(log_a[cand])
+        s = _MAD_TO_SIGMA * np.median(np.abs(log_a[cand] - med))
+        s = max(s, 0.05)  # floor: a population of near-identical sizes (~5 % spread)
+        z = (log_a - med) / s
+        flags["zscore"] = cand & ((z > z_max) if z_side == "upper" else (np.abs(z) > z_max))
+        cand2 = cand & ~flags["zscore"]
+        if ransac and cand2.sum() >= min_objects:
+            coef, _ = _ransac_line(log_m[cand2], log_a[cand2], tol=ransac_tol,
+                                   n_trials=int(ransac_trials), rng=rng)
+            resid = log_a - coef[0] - coef[1] * log_m
+            flags["ransac"] = cand2 & (np.abs(resid) > ransac_tol)
+    else:
+        log.info("filter_objects: %d candidates < min_objects=%d; z-score/RANSAC skipped",
+                 int(cand.sum()), min_objects)
+    reason = np.full(n, "", dtype=object)
+    for name, f in flags.items():
+        reason = np.where(f, np.where(reason == "", name, reason + "+" + name), reason)
+    removed_mask = reason != ""
+    out = props.copy()
+    out["z_log_area"] = z
+    out["ransac_resid"] = resid
+    kept = out.loc[~removed_mask].reset_index(drop=True)
+    removed = out.loc[removed_mask].assign(reason=reason[removed_mask].astype(str))
+    if len(removed):
+        log.info("filter_objects removed %d of %d objects: %s", len(removed), n,
+                 removed["reason"].value_counts().to_dict())
+    return kept, removed.reset_index(drop=True)
+
+
+def relabel(labels: np.ndarray, keep_labels, *, renumber: bool = True) -> np.ndarray:
+    """Keep only some labels of a label image.
+
+    Parameters
+    ----------
+    labels : ndarray of int, shape (rows, cols)
+        Label image, 0 = background.
+    keep_labels : array_like of int
+        Labels to keep (e.g. ``kept["label"]`` from :func:`filter_objects`).
+    renumber : bool
+        Renumber the kept labels 1..k in increasing order of their old value; otherwise keep
+        the old values.
+
+    Returns
+    -------
+    out : ndarray of int32
+        New label image (input unchanged).
+    """
+    lab = np.asarray(labels)
+    if lab.ndim != 2 or not np.issubdtype(lab.dtype, np.integer) or (lab.size and lab.min() < 0):
+        raise InputError("`labels` must be a 2-D non-negative integer label image")
+    keep = np.unique(np.asarray(keep_labels, dtype=np.int64).ravel())
+    keep = keep[keep > 0]
+    ids, inv = np.unique(lab.ravel(), return_inverse=True)
+    pos = np.searchsorted(keep, ids)
+    present = (pos < keep.size) & (keep[np.minimum(pos, max(keep.size - 1, 0))] == ids) \
+        if keep.size else np.zeros(ids.size, bool)
+    present &= ids > 0
+    if renumber:
+        new_ids = np.where(present, np.cumsum(present), 0)
+    else:
+        new_ids = np.where(present, ids, 0)
+    return new_ids.astype(np.int32)[inv].reshape(lab.shape)

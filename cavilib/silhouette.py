@@ -1,0 +1,320 @@
+"""Modified shape-by-silhouette: cavity areas on the foil surface (paper §3.5.1).
+
+The reconstructed foil surface is a set of points, each carrying a rectangular area element.
+A surface point belongs to a matched cavity when its projection falls inside that cavity's
+segmented region in *both* stereo images; the cavity's area is the sum of the area elements of
+its points (the paper neglects thickness and volume: cavities are thin and close to the wall).
+
+As in the paper, the images are corrected beforehand (lens undistortion and vacuum dewarping,
+see :func:`cavilib.dewarp.undistort_dewarp_map`), so the projection here is the plain pinhole
+model ``K [R | T]`` of the calibrated camera with its distortion set to zero. This avoids
+inverting the dewarping homography and the distortion model for every point.
+
+Each camera's projection is computed ONCE (:func:`surface_projection`) and reused for every
+frame; per frame, :func:`cavity_areas` only gathers labels at precomputed pixel indices and sums
+by ``np.bincount`` — no loops over points, pixels or cavities.
+
+Conventions: pixels (x, y) = (col, row); a point's pixel is the one whose centre is nearest,
+``col = floor(x + 0.5)``; label images have shape (rows, cols), 0 is background.
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from .errors import InputError
+from .optics import N_DIST, Camera, project_points
+
+__all__ = ["SurfaceProjection", "project_surface", "surface_projection", "point_cavity_index",
+           "silhouette_mask", "cavity_areas", "CAVITY_COLUMNS"]
+
+log = logging.getLogger(__name__)
+
+CAVITY_COLUMNS = ["cavity", "label1", "label2", "area_mm2", "x_c", "centroid_x_mm",
+                  "centroid_y_mm", "centroid_z_mm", "n_points"]
+
+
+@dataclass(frozen=True)
+class SurfaceProjection:
+    """Where the foil's surface points fall in one (corrected) camera image.
+
+    Attributes
+    ----------
+    px : (N, 2) ndarray
+        Projected pixel coordinates (x, y) = (col, row) [px].
+    flat_index : (N,) int64 ndarray
+        ``row * cols + col`` of the nearest pixel, or -1 for points outside the image or
+        behind the camera.
+    image_shape : tuple of int
+        (rows, cols) of the label images this projection applies to.
+    name : str
+        Camera label.
+    """
+
+    px: np.ndarray
+    flat_index: np.ndarray
+    image_shape: tuple
+    name: str = "cam"
+
+    @property
+    def in_image(self) -> np.ndarray:
+        """(N,) bool: the point projects inside the image."""
+        return self.flat_index >= 0
+
+    @property
+    def n_points(self) -> int:
+        """Number of surface points."""
+        return int(self.flat_index.shape[0])
+
+    @property
+    def rows(self) -> np.ndarray:
+        """(N,) row index of each point's pixel (-1 outside)."""
+        return np.where(self.in_image, self.flat_index // self.image_shape[1], -1)
+
+    @property
+    def cols(self) -> np.ndarray:
+        """(N,) column index of each point's pixel (-1 outside)."""
+        return np.where(self.in_image, self.flat_index % self.image_shape[1], -1)
+
+
+def _as_surface(points_mm) -> np.ndarray:
+    p = np.asarray(points_mm, dtype=float)
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise InputError(f"`points_mm` must be an (N, 3) array of surface points [mm]; got shape "
+                         f"{p.shape}")
+    if not np.all(np.isfinite(p)):
+        raise InputError("`points_mm` contains NaN or infinite coordinates; drop them from the "
+                         "surface grid")
+    return p
+
+
+def project_surface(points_mm, camera: Camera, *, image_size=None) -> np.ndarray:
+    """Project surface points into the corrected (undistorted, dewarped) image of a camera.
+
+    Uses :func:`cavilib.optics.project_points` with a copy of ``camera`` whose distortion is
+    zero: the images are corrected before the silhouette step, so only K [R | T] applies.
+
+    Parameters
+    ----------
+    points_mm : (N, 3) ndarray
+        Surface points in the world frame [mm].
+    camera : Camera
+        The calibrated camera (its distortion coefficients are ignored).
+    image_size : tuple of int, optional
+        (width, height) [px]; default ``camera.image_size``. Only checked here.
+
+    Returns
+    -------
+    (N, 2) ndarray of pixels (x, y) = (col, row) [px]; points behind the camera are NaN.
+    """
+    if not isinstance(camera, Camera):
+        raise InputError(f"`camera` must be a cavilib.optics.Camera; got {type(camera).__name__}")
+    _size(camera, image_size)
+    p = _as_surface(points_mm)
+    pin = camera.with_(dist=np.zeros(N_DIST))
+    px = project_points(p, pin)
+    z_cam = p @ camera.R[2] + camera.T[2]
+    px[z_cam <= 0] = np.nan
+    return px
+
+
+def _size(camera, image_size):
+    size = camera.image_size if image_size is None else image_size
+    try:
+        w, h = (int(v) for v in size)
+    except (TypeError, ValueError):
+        raise InputError(f"`image_size` must be (width, height) in px; got {size!r}") from None
+    if w <= 0 or h <= 0:
+        raise InputError(f"`image_size` must be positive; got {size!r}")
+    return w, h
+
+
+def surface_projection(points_mm, camera: Camera, *, image_size=None) -> SurfaceProjection:
+    """Project the surface once into a camera and precompute its pixel indices.
+
+    Parameters
+    ----------
+    points_mm : (N, 3) ndarray
+        Surface points [mm].
+    camera : Camera
+        Calibrated camera; projected by the pinhole model only (see :func:`project_surface`).
+    image_size : tuple of int, optional
+        (width, height) of the corrected label images [px]; default ``camera.image_size``.
+
+    Returns
+    -------
+    SurfaceProjection
+    """
+    px = project_surface(points_mm, camera, image_size=image_size)
+    w, h = _size(camera, image_size)
+    with np.errstate(invalid="ignore"):
+        c = np.floor(px[:, 0] + 0.5)
+        r = np.floor(px[:, 1] + 0.5)
+        inside = (c >= 0) & (c < w) & (r >= 0) & (r < h)  # NaN compares False
+    flat = np.full(len(px), -1, dtype=np.int64)
+    flat[inside] = r[inside].astype(np.int64) * w + c[inside].astype(np.int64)
+    n_out = int(np.count_nonzero(~inside))
+    if n_out:
+        log.info("%s: %d of %d surface points project outside the %dx%d image", camera.name,
+                 n_out, len(px), w, h)
+    return SurfaceProjection(px=px, flat_index=flat, image_shape=(h, w), name=camera.name)
+
+
+# --------------------------------------------------------------------------------------------
+# per-frame membership
+# --------------------------------------------------------------------------------------------
+
+def _labels_at(labels, proj: SurfaceProjection, name: str) -> np.ndarray:
+    if not isinstance(proj, SurfaceProjection):
+        raise InputError(f"the projection for `{name}` must be a SurfaceProjection from "
+                         "surface_projection()")
+    lab = np.asarray(labels)
+    if lab.shape != tuple(proj.image_shape):
+        raise InputError(f"`{name}` has shape {lab.shape} but the surface was projected for "
+                         f"images of shape {tuple(proj.image_shape)} (rows, cols) of camera "
+                         f"{proj.name!r}; use corrected images of that size or re-project")
+    if not np.issubdtype(lab.dtype, np.integer):
+        raise InputError(f"`{name}` must be an integer label image (0 = background); got dtype "
+                         f"{lab.dtype}")
+    out = np.zeros(proj.n_points, dtype=np.int64)
+    ok = proj.in_image
+    out[ok] = lab.reshape(-1)[proj.flat_index[ok]]
+    if np.any(out < 0):
+        raise InputError(f"`{name}` has negative labels; labels must be >= 0 (0 = background)")
+    return out
+
+
+def _as_pairs(pairs) -> np.ndarray:
+    p = np.asarray(pairs, dtype=np.int64) if len(pairs) else np.zeros((0, 2), np.int64)
+    if p.ndim != 2 or p.shape[1] != 2:
+        raise InputError(f"`pairs` must be a list of (label1, label2) tuples; got shape {p.shape}")
+    if np.any(p <= 0):
+        raise InputError("`pairs` contains label 0 or a negative label; 0 is background and "
+                         "cannot be matched")
+    if len(np.unique(p, axis=0)) != len(p):
+        raise InputError("`pairs` contains the same (label1, label2) pair twice; pass each "
+                         "match once")
+    return p
+
+
+def point_cavity_index(labels1, labels2, pairs, surf_idx1: SurfaceProjection,
+                       surf_idx2: SurfaceProjection) -> np.ndarray:
+    """Index into ``pairs`` of the matched cavity each surface point belongs to.
+
+    Parameters
+    ----------
+    labels1, labels2 : (rows, cols) integer ndarray
+        Label images of the corrected stereo frame (0 = background).
+    pairs : sequence of (int, int)
+        Matched labels ``[(l1, l2), ...]``; cavity k is the region inside l1 in camera 1 and
+        inside l2 in camera 2.
+    surf_idx1, surf_idx2 : SurfaceProjection
+        The surface projected into camera 1 and 2.
+
+    Returns
+    -------
+    (N,) int64 ndarray: the cavity index k, or -1 for points outside every matched cavity
+    (background in either view, unmatched labels, or outside an image).
+    """
+    if surf_idx1.n_points != surf_idx2.n_points:
+        raise InputError(f"`surf_idx1` has {surf_idx1.n_points} points but `surf_idx2` has "
+                         f"{surf_idx2.n_points}; project the same surface into both cameras")
+    l1 = _labels_at(labels1, surf_idx1, "labels1")
+    l2 = _labels_at(labels2, surf_idx2, "labels2")
+    p = _as_pairs(pairs)
+    k = np.full(len(l1), -1, dtype=np.int64)
+    if len(p) == 0:
+        return k
+    base = int(max(l2.max(initial=0), p[:, 1].max())) + 1
+    pair_code = p[:, 0] * base + p[:, 1]
+    order = np.argsort(pair_code)
+    sorted_code = pair_code[order]
+    both = (l1 > 0) & (l2 > 0)
+    code = l1[both] * base + l2[both]
+    pos = np.minimum(np.searchsorted(sorted_code, code), len(sorted_code) - 1)
+    hit = sorted_code[pos] == code
+    sel = np.nonzero(both)[0]
+    k[sel[hit]] = order[pos[hit]]
+    return k
+
+
+def silhouette_mask(labels1, labels2, pairs, surf_idx1: SurfaceProjection,
+                    surf_idx2: SurfaceProjection) -> np.ndarray:
+    """Per-point membership of any matched cavity in one stereo frame.
+
+    Same arguments as :func:`point_cavity_index`.
+
+    Returns
+    -------
+    (N,) bool ndarray: True where the surface point lies in a matched cavity (for figures and
+    for :func:`cavilib.stats.occupancy_update`).
+    """
+    return point_cavity_index(labels1, labels2, pairs, surf_idx1, surf_idx2) >= 0
+
+
+def cavity_areas(labels1, labels2, pairs, surf_idx1: SurfaceProjection,
+                 surf_idx2: SurfaceProjection, area_mm2, x_c, points_mm, *,
+                 keep_empty: bool = False) -> pd.DataFrame:
+    """Areas and centroids of the matched cavities of one stereo frame on the foil surface.
+
+    Parameters
+    ----------
+    labels1, labels2 : (rows, cols) integer ndarray
+        Label images of the corrected (undistorted, dewarped) stereo frame, 0 = background.
+    pairs : sequence of (int, int)
+        Matched labels ``[(l1, l2), ...]``; labels absent from ``pairs`` are ignored.
+    surf_idx1, surf_idx2 : SurfaceProjection
+        The surface projected once into camera 1 and 2 (:func:`surface_projection`).
+    area_mm2 : (N,) ndarray
+        Area element of each surface point [mm2].
+    x_c : (N,) ndarray
+        Chordwise coordinate of each surface point [chord fraction].
+    points_mm : (N, 3) ndarray
+        Surface points [mm] (for the centroids).
+    keep_empty : bool
+        Keep matched pairs that cover no surface point (area 0, centroid NaN). Default: drop
+        them (they are logged).
+
+    Returns
+    -------
+    DataFrame, one row per matched cavity with columns
+        ``cavity`` (index into ``pairs``), ``label1``, ``label2``, ``area_mm2`` [mm2],
+        ``x_c`` (area-weighted centroid [chord fraction]), ``centroid_x_mm``,
+        ``centroid_y_mm``, ``centroid_z_mm`` (area-weighted [mm]), ``n_points``.
+    """
+    n = surf_idx1.n_points
+    a = np.asarray(area_mm2, dtype=float).reshape(-1)
+    xc = np.asarray(x_c, dtype=float).reshape(-1)
+    pts = _as_surface(points_mm)
+    for name, arr in (("area_mm2", a), ("x_c", xc), ("points_mm", pts)):
+        if len(arr) != n:
+            raise InputError(f"`{name}` has {len(arr)} entries but the surface projection has "
+                             f"{n} points; pass the arrays of the same surface grid")
+    if not (np.all(np.isfinite(a)) and np.all(a >= 0)):
+        raise InputError("`area_mm2` must be finite and >= 0 [mm2]")
+    if not np.all(np.isfinite(xc)):
+        raise InputError("`x_c` contains NaN or infinite values")
+    p = _as_pairs(pairs)
+    k = point_cavity_index(labels1, labels2, p, surf_idx1, surf_idx2)
+    m = len(p)
+    sel = k >= 0
+    ks, ws = k[sel], a[sel]
+    area = np.bincount(ks, weights=ws, minlength=m)
+    count = np.bincount(ks, minlength=m)
+    sums = [np.bincount(ks, weights=ws * v[sel], minlength=m)
+            for v in (xc, pts[:, 0], pts[:, 1], pts[:, 2])]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cents = [s / area for s in sums]
+    df = pd.DataFrame({
+        "cavity": np.arange(m, dtype=np.int64), "label1": p[:, 0], "label2": p[:, 1],
+        "area_mm2": area, "x_c": cents[0], "centroid_x_mm": cents[1], "centroid_y_mm": cents[2],
+        "centroid_z_mm": cents[3], "n_points": count.astype(np.int64)}, columns=CAVITY_COLUMNS)
+    if not keep_empty:
+        empty = (count == 0) | (area <= 0)
+        if empty.any():
+            log.debug("%d matched pairs cover no surface point and are dropped", int(empty.sum()))
+        df = df.loc[~empty].reset_index(drop=True)
+    return df

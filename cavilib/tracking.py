@@ -1,0 +1,514 @@
+"""Linking bubble detections over time, gap filling, track classification and scoring (§3.5.2).
+
+The fast camera sees each bubble convected over the foil, growing, collapsing and rebounding.
+Every frame is segmented on its own; this module links the centroids frame to frame:
+
+1. each live track's position is predicted from its last displacement
+   (``position + velocity * frames_elapsed``, ``velocity`` = last displacement per frame),
+2. candidates are the detections within ``search_range_px`` of the prediction (``cKDTree``),
+3. a one-to-one assignment maximises the number of links and then minimises the sum of squared
+   distances (``linear_sum_assignment`` per connected component of the candidate graph),
+4. unmatched detections start new tracks; a track missing for up to ``memory`` frames is kept,
+   and when re-found its missing frames are filled with linearly interpolated rows,
+5. past ``memory`` missed frames the track has ended.
+
+Merges and splits are flagged by :func:`classify_tracks`; :func:`tracking_scores` rates a linking
+against ground-truth identities.
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import pandas as pd
+from scipy import sparse
+from scipy.optimize import linear_sum_assignment
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
+
+from .errors import InputError
+
+log = logging.getLogger(__name__)
+
+__all__ = ["link", "classify_tracks", "tracking_scores", "TrackingScores", "PREDICTORS"]
+
+PREDICTORS = ("last_displacement", "none")
+
+#: number of established neighbours whose median velocity seeds a newborn track
+_N_SEED_NEIGHBOURS = 5
+
+
+# ----------------------------------------------------------------------------- validation
+def _check_frame(df, argname):
+    if not isinstance(df, pd.DataFrame):
+        raise InputError(f"`{argname}` must be a pandas DataFrame, got {type(df).__name__}")
+
+
+def _check_columns(df, columns, argname):
+    missing = [c for c in columns if c not in df.columns]
+    if missing:
+        raise InputError(f"`{argname}` lacks column(s) {missing}; it has {list(df.columns)}. "
+                         f"Rename your columns or pass the matching `*_column(s)` option.")
+
+
+def _finite_column(df, col, argname):
+    try:
+        v = df[col].to_numpy(dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"column '{col}' of `{argname}` must be numeric ({exc})") from None
+    if not np.all(np.isfinite(v)):
+        n = int((~np.isfinite(v)).sum())
+        raise InputError(f"column '{col}' of `{argname}` holds {n} NaN/inf value(s); drop or fix "
+                         f"those rows first")
+    return v
+
+
+def _frames_column(df, col, argname):
+    v = _finite_column(df, col, argname)
+    iv = np.rint(v)
+    if np.any(np.abs(v - iv) > 1e-9):
+        raise InputError(f"column '{col}' of `{argname}` must hold integer frame numbers")
+    return iv.astype(np.int64)
+
+
+# ----------------------------------------------------------------------------- assignment
+def _assign(ti, dj, d2, n_t, n_d, big):
+    """One-to-one assignment on a sparse candidate set.
+
+    Maximises the number of pairs, then minimises the sum of ``d2``. Edges whose track and
+    detection both have a single candidate are accepted directly; the rest is solved per
+    connected component of the bipartite candidate graph with a dense matrix over that
+    component only (non-edges cost ``big``).
+    """
+    if ti.size == 0:
+        return ti, dj
+    deg_t = np.bincount(ti, minlength=n_t)
+    deg_d = np.bincount(dj, minlength=n_d)
+    simple = (deg_t[ti] == 1) & (deg_d[dj] == 1)
+    out_t = [ti[simple]]
+    out_d = [dj[simple]]
+    rest = ~simple
+    if np.any(rest):
+        rt, rd, rc = ti[rest], dj[rest], d2[rest]
+        g = sparse.coo_matrix((np.ones(rt.size), (rt, rd + n_t)), shape=(n_t + n_d,) * 2)
+        _, comp = connected_components(g, directed=False)
+        ec = comp[rt]
+        order = np.argsort(ec, kind="stable")
+        rt, rd, rc, ec = rt[order], rd[order], rc[order], ec[order]
+        cuts = np.flatnonzero(np.diff(ec)) + 1
+        for a, b in zip(np.r_[0, cuts], np.r_[cuts, ec.size]):
+            ut, it = np.unique(rt[a:b], return_inverse=True)
+            ud, id_ = np.unique(rd[a:b], return_inverse=True)
+            p = min(ut.size, ud.size)
+            big_c = big * (p + 1) + 1.0
+            cost = np.full((ut.size, ud.size), big_c)
+            cost[it, id_] = rc[a:b]
+            r, c = linear_sum_assignment(cost)
+            ok = cost[r, c] < big_c
+            out_t.append(ut[r[ok]])
+            out_d.append(ud[c[ok]])
+    return np.concatenate(out_t), np.concatenate(out_d)
+
+
+def _seed_velocity(new_pos, est_pos, est_vel, v0):
+    """Median velocity of the nearest established tracks, the prior of a newborn track."""
+    if est_pos.shape[0] == 0:
+        return np.broadcast_to(v0, new_pos.shape).copy()
+    k = min(_N_SEED_NEIGHBOURS, est_pos.shape[0])
+    _, idx = cKDTree(est_pos).query(new_pos, k=k)
+    idx = np.asarray(idx).reshape(new_pos.shape[0], k)
+    return np.median(est_vel[idx], axis=1)
+
+
+def _link_sorted(frames, pos, search, memory, predict, v0):
+    """Core linker on rows sorted by frame. Returns labels and gap records."""
+    n_rows, dim = pos.shape
+    labels = np.empty(n_rows, dtype=np.int64)
+    uf, starts = np.unique(frames, return_index=True)
+    ends = np.r_[starts[1:], n_rows]
+    a_id = np.empty(0, np.int64)
+    a_pos = np.empty((0, dim))
+    a_vel = np.empty((0, dim))
+    a_has = np.empty(0, bool)
+    a_last = np.empty(0, np.int64)
+    a_row = np.empty(0, np.int64)
+    gaps = []  # (track id, row_from, row_to, frame_from, frame_to)
+    next_id = 0
+    big = float(search) ** 2
+    for f, s, e in zip(uf, starts, ends):
+        alive = (f - a_last - 1) <= memory
+        a_id, a_pos, a_vel, a_has, a_last, a_row = (v[alive] for v in
+                                                    (a_id, a_pos, a_vel, a_has, a_last, a_row))
+        det = pos[s:e]
+        n_t, n_d = a_id.size, det.shape[0]
+        if n_t:
+            dt = (f - a_last).astype(float)
+            pred = a_pos + a_vel * dt[:, None] if predict else a_pos
+            sdm = cKDTree(pred).sparse_distance_matrix(cKDTree(det), search,
+                                                       output_type="ndarray")
+            ti = sdm["i"].astype(np.int64)
+            dj = sdm["j"].astype(np.int64)
+            d2 = sdm["v"] ** 2
+            mt, md = _assign(ti, dj, d2, n_t, n_d, big)
+        else:
+            mt = md = np.empty(0, np.int64)
+        # update matched tracks
+        if mt.size:
+            gap = f - a_last[mt]
+            long = gap > 1
+            if np.any(long):
+                gaps.append(np.column_stack([a_id[mt][long], a_row[mt][long], s + md[long],
+                                             a_last[mt][long], np.full(long.sum(), f)]))
+            a_vel[mt] = (det[md] - a_pos[mt]) / gap[:, None]
+            a_has[mt] = True
+            a_pos[mt] = det[md]
+            a_last[mt] = f
+            a_row[mt] = s + md
+            labels[s + md] = a_id[mt]
+        # newborn tracks, ids in order of (sorted) appearance
+        new = np.ones(n_d, bool)
+        new[md] = False
+        nj = np.flatnonzero(new)
+        if nj.size:
+            nid = next_id + np.arange(nj.size)
+            next_id += nj.size
+            labels[s + nj] = nid
+            if predict:
+                est = mt[a_has[mt]]
+                vel0 = _seed_velocity(det[nj], a_pos[est], a_vel[est], v0)
+            else:
+                vel0 = np.zeros((nj.size, dim))
+            a_id = np.r_[a_id, nid]
+            a_pos = np.vstack([a_pos, det[nj]])
+            a_vel = np.vstack([a_vel, vel0])
+            a_has = np.r_[a_has, np.zeros(nj.size, bool)]
+            a_last = np.r_[a_last, np.full(nj.size, f)]
+            a_row = np.r_[a_row, s + nj]
+    gaps = np.vstack(gaps) if gaps else np.empty((0, 5), np.int64)
+    return labels, gaps
+
+
+def _gap_rows(sorted_df, gaps, t_column, id_column):
+    """Linearly interpolated rows for the missed frames of re-found tracks."""
+    lf, lt = gaps[:, 3], gaps[:, 4]
+    n_miss = lt - lf - 1
+    rep = np.repeat(np.arange(gaps.shape[0]), n_miss)
+    k = np.arange(rep.size) - np.repeat(np.cumsum(n_miss) - n_miss, n_miss) + 1
+    w = k / (lt - lf)[rep]
+    src_a = sorted_df.iloc[gaps[rep, 1]]
+    src_b = sorted_df.iloc[gaps[rep, 2]]
+    out = {}
+    for col in sorted_df.columns:
+        dtype = sorted_df[col].dtype
+        if col == t_column:
+            out[col] = (lf[rep] + k).astype(dtype) if dtype.kind in "iuf" else lf[rep] + k
+        elif col == id_column:
+            out[col] = gaps[rep, 0]
+        elif dtype.kind == "f":
+            a = src_a[col].to_numpy()
+            b = src_b[col].to_numpy()
+            out[col] = (1.0 - w) * a + w * b
+        elif dtype.kind in "iu":
+            out[col] = pd.array([pd.NA] * rep.size, dtype="Int64")
+        elif dtype.kind == "b":
+            out[col] = pd.array([pd.NA] * rep.size, dtype="boolean")
+        else:
+            out[col] = pd.Series([None] * rep.size, dtype=object)
+    gdf = pd.DataFrame({c: (v.to_numpy() if isinstance(v, pd.Series) else v)
+                        for c, v in out.items()})
+    return gdf
+
+
+def link(detections, *, search_range_px, memory=3, predictor="last_displacement",
+         pos_columns=("x", "y"), t_column="frame", id_column="bubble", fill_gaps=True,
+         initial_velocity_px=None):
+    """Link per-frame detections into tracks, in the manner of ``trackpy.link``.
+
+    Parameters
+    ----------
+    detections : DataFrame
+        One row per detection with integer frame numbers in ``t_column`` and centroid
+        coordinates in ``pos_columns`` [px] (any number of dimensions). Not modified.
+    search_range_px : float
+        Gate [px]: a track links only to a detection within this distance of its predicted
+        position. Must be > 0 and finite.
+    memory : int
+        Number of consecutive frames a track may go undetected and still be continued
+        (>= 0). A track missing for more frames has ended; its bubble gets a new id if seen.
+    predictor : {'last_displacement', 'none'}
+        ``'last_displacement'``: predicted position = last position + last displacement per frame
+        x frames elapsed (§3.5.2). A newborn track's velocity is seeded with the median velocity
+        of the (up to 5) nearest tracks that have a measured velocity, or
+        ``initial_velocity_px`` when none.
+        ``'none'``: the predicted position is the last position (nearest-neighbour linking).
+    pos_columns : sequence of str
+        Coordinate columns [px].
+    t_column : str
+        Frame-number column.
+    id_column : str
+        Name of the track id column added.
+    fill_gaps : bool
+        If True, add one row per missed frame of every track that was re-found within
+        ``memory``: coordinates and every other float column (e.g. area) are linearly
+        interpolated between the two detections bracketing the gap; integer, boolean and
+        other columns are missing (``pd.NA``; integer columns become nullable ``Int64``).
+    initial_velocity_px : sequence of float, optional
+        Prior displacement per frame [px/frame] of a newborn track when no neighbour has a
+        measured velocity (e.g. the free-stream convection); default 0. Only with the
+        ``'last_displacement'`` predictor; without it, the first link of each track needs
+        ``search_range_px`` larger than one frame's displacement.
+
+    Returns
+    -------
+    DataFrame
+        A copy of ``detections`` (original index labels kept) with ``id_column`` (int track id,
+        numbered by order of first appearance) and ``interpolated`` (bool, True for gap rows),
+        sorted by (``t_column``, ``id_column``). Gap rows get new integer index labels after the
+        largest existing one (or after ``len(detections)`` for a non-integer index).
+
+    Notes
+    -----
+    Per frame the work is a k-d tree query of the gate and a linear assignment only over the
+    non-trivial connected components of the candidate graph, so the cost grows like
+    ``n log n`` in detections per frame. Rows are processed sorted by (frame, coordinates), so
+    the result does not depend on the input row order, and only frame differences matter, so
+    a constant offset of the frame numbers does not change it.
+
+    Raises
+    ------
+    InputError
+        Missing columns, non-numeric or non-finite coordinates, non-integer frames, a
+        non-positive ``search_range_px``, a negative ``memory`` or an unknown ``predictor``.
+    """
+    _check_frame(detections, "detections")
+    pos_columns = list(pos_columns)
+    if not pos_columns:
+        raise InputError("`pos_columns` must name at least one coordinate column")
+    _check_columns(detections, pos_columns + [t_column], "detections")
+    try:
+        search = float(search_range_px)
+    except (TypeError, ValueError):
+        raise InputError(f"`search_range_px` must be a number [px], got {search_range_px!r}") \
+            from None
+    if not np.isfinite(search) or search <= 0:
+        raise InputError(f"`search_range_px` must be > 0 and finite [px], got {search_range_px!r}")
+    if isinstance(memory, bool) or not isinstance(memory, (int, np.integer)) or memory < 0:
+        raise InputError(f"`memory` must be an integer >= 0 [frames], got {memory!r}")
+    if predictor not in PREDICTORS:
+        raise InputError(f"`predictor` must be one of {PREDICTORS}, got {predictor!r}")
+    if id_column in detections.columns or "interpolated" in detections.columns:
+        raise InputError(f"`detections` already has a '{id_column}' or 'interpolated' column; "
+                         f"drop it or pass another `id_column`")
+
+    v0 = np.zeros(len(pos_columns)) if initial_velocity_px is None else \
+        np.asarray(initial_velocity_px, dtype=float).reshape(-1)
+    if v0.shape != (len(pos_columns),) or not np.all(np.isfinite(v0)):
+        raise InputError(f"`initial_velocity_px` must hold {len(pos_columns)} finite values "
+                         f"[px/frame], one per pos column, got {initial_velocity_px!r}")
+    frames = _frames_column(detections, t_column, "detections")
+    pos = np.column_stack([_finite_column(detections, c, "detections") for c in pos_columns])
+    order = np.lexsort(tuple(pos[:, k] for k in range(pos.shape[1] - 1, -1, -1)) + (frames,))
+    labels, gaps = _link_sorted(frames[order], pos[order], search, int(memory),
+                                predictor == "last_displacement", v0)
+    sorted_df = detections.iloc[order].copy()
+    sorted_df[id_column] = labels
+    sorted_df["interpolated"] = False
+    if fill_gaps and gaps.shape[0]:
+        gdf = _gap_rows(sorted_df.drop(columns="interpolated"), gaps, t_column, id_column)
+        gdf["interpolated"] = True
+        idx = sorted_df.index
+        start = (int(idx.max()) + 1 if len(idx) and pd.api.types.is_integer_dtype(idx)
+                 else len(idx))
+        gdf.index = pd.RangeIndex(start, start + len(gdf))
+        for col in sorted_df.columns:
+            if sorted_df[col].dtype.kind in "iu" and col not in (t_column, id_column):
+                sorted_df[col] = sorted_df[col].astype("Int64")
+        out = pd.concat([sorted_df, gdf], axis=0)
+        out[id_column] = out[id_column].astype(np.int64)
+        out["interpolated"] = out["interpolated"].astype(bool)
+    else:
+        out = sorted_df
+    key_t = out[t_column].to_numpy()
+    key_id = out[id_column].to_numpy()
+    return out.iloc[np.lexsort((key_id, key_t))]
+
+
+# ----------------------------------------------------------------------------- classification
+def classify_tracks(tracks, *, min_length=8, max_area_jump=0.5, neighbour_px=30.0,
+                    event_frames=2, area_column="area_px", pos_columns=("x", "y"),
+                    t_column="frame", id_column="bubble"):
+    """Classify tracks as single bubbles, merges, splits or short tracks.
+
+    A merge leaves a signature: one track ends and, within ``event_frames`` frames and
+    ``neighbour_px`` of its last position, a neighbour's area jumps up. A split is the mirror
+    image: a track's area drops while a new track starts next to it.
+
+    Parameters
+    ----------
+    tracks : DataFrame
+        Output of :func:`link` (``interpolated`` rows, if any, are ignored), with an area
+        column [px or mm2].
+    min_length : int
+        Tracks with fewer detected (non-interpolated) frames are ``'short'`` [frames].
+    max_area_jump : float
+        Relative area jump ``|A_k - A_{k-1}| / min(A_k, A_{k-1})`` between consecutive
+        detections of a track above which the step is an area jump [-].
+    neighbour_px : float
+        Distance between the jump and the ending / starting track [same unit as positions].
+    event_frames : int
+        Largest frame difference between the area jump and the other track's end / start.
+    area_column, pos_columns, t_column, id_column : str
+        Column names.
+
+    Returns
+    -------
+    DataFrame
+        One row per track: ``id_column``, ``kind`` in {'single', 'merge', 'split', 'short'},
+        ``reason`` (text), ``partner`` (id of the other track of the merge/split, -1 if none),
+        ``n_frames``, ``first_frame``, ``last_frame``, ``max_area``. Merge/split take
+        precedence over short. Both tracks of a merge (the absorbed one and the survivor) are
+        ``'merge'``, both of a split ``'split'``. ``DataFrame.attrs['counts']`` holds the count
+        per kind.
+    """
+    _check_frame(tracks, "tracks")
+    pos_columns = list(pos_columns)
+    _check_columns(tracks, [id_column, t_column, area_column] + pos_columns, "tracks")
+    for name, v in (("min_length", min_length), ("event_frames", event_frames)):
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 0:
+            raise InputError(f"`{name}` must be an integer >= 0, got {v!r}")
+    for name, v in (("max_area_jump", max_area_jump), ("neighbour_px", neighbour_px)):
+        if not np.isfinite(v) or v <= 0:
+            raise InputError(f"`{name}` must be > 0 and finite, got {v!r}")
+    df = tracks
+    if "interpolated" in df.columns:
+        df = df[~df["interpolated"].to_numpy(dtype=bool)]
+    tid = df[id_column].to_numpy(dtype=np.int64)
+    fr = _frames_column(df, t_column, "tracks")
+    area = _finite_column(df, area_column, "tracks")
+    pos = np.column_stack([_finite_column(df, c, "tracks") for c in pos_columns])
+    o = np.lexsort((fr, tid))
+    tid, fr, area, pos = tid[o], fr[o], area[o], pos[o]
+
+    ids, first_i, counts = np.unique(tid, return_index=True, return_counts=True)
+    last_i = first_i + counts - 1
+    n = ids.size
+    kind = np.full(n, "single", dtype=object)
+    reason = np.full(n, "", dtype=object)
+    partner = np.full(n, -1, dtype=np.int64)
+
+    same = np.r_[False, tid[1:] == tid[:-1]]
+    prev_a = np.r_[np.nan, area[:-1]]
+    rel = np.abs(area - prev_a) / np.minimum(area, prev_a)
+    jump = same & (rel > max_area_jump)
+    up = np.flatnonzero(jump & (area > prev_a))
+    down = np.flatnonzero(jump & (area < prev_a))
+    slot = np.searchsorted(ids, tid)
+
+    def _pair(ev, other_rows, label):
+        if ev.size == 0 or other_rows.size == 0:
+            return
+        sdm = cKDTree(pos[ev]).sparse_distance_matrix(cKDTree(pos[other_rows]), neighbour_px,
+                                                      output_type="ndarray")
+        e = ev[sdm["i"]]
+        r = other_rows[sdm["j"]]
+        if label == "merge":   # the other track ended 1..event_frames frames before the jump
+            dfr = fr[e] - fr[r]
+            ok = (dfr >= 1) & (dfr <= event_frames)
+        else:                  # the other track started within event_frames of the drop
+            ok = np.abs(fr[r] - fr[e]) <= event_frames
+        ok &= tid[e] != tid[r]
+        for ee, rr in zip(e[ok], r[ok]):
+            a, b = slot[ee], slot[rr]
+            for s_, p_ in ((a, b), (b, a)):
+                if kind[s_] == "single":
+                    kind[s_] = label
+                    partner[s_] = ids[p_]
+            verb = "up" if label == "merge" else "down"
+            reason[a] = f"area jump {verb} at frame {fr[ee]} next to track {ids[b]}"
+            reason[b] = (f"ended next to track {ids[a]}, whose area then jumped up"
+                         if label == "merge" else
+                         f"started next to track {ids[a]}, whose area dropped")
+
+    _pair(up, last_i, "merge")
+    _pair(down, first_i, "split")
+    short = (counts < min_length) & (kind == "single")
+    kind[short] = "short"
+    reason[short] = [f"{c} frames < min_length={min_length}" for c in counts[short]]
+    reason[kind == "single"] = "no merge/split signature, long enough"
+    max_area = np.maximum.reduceat(area, first_i) if n else np.empty(0)
+    out = pd.DataFrame({id_column: ids, "kind": kind.astype(str), "reason": reason.astype(str),
+                        "partner": partner, "n_frames": counts, "first_frame": fr[first_i],
+                        "last_frame": fr[last_i], "max_area": max_area})
+    out.attrs["counts"] = {k: int((out["kind"] == k).sum())
+                           for k in ("single", "merge", "split", "short")}
+    return out
+
+
+# ----------------------------------------------------------------------------- scoring
+@dataclass(frozen=True)
+class TrackingScores:
+    """Quality of a linking against ground truth (see :func:`tracking_scores`)."""
+
+    completeness: float
+    purity: float
+    id_switches: int
+    n_tracks: int
+    n_true: int
+    n_detections: int
+
+    def as_dict(self):
+        return asdict(self)
+
+
+def tracking_scores(tracks, truth_id_column, *, id_column="bubble", t_column="frame"):
+    """Score a linking against true bubble identities.
+
+    Only real detections are scored (``interpolated`` rows are dropped) and only rows with a
+    valid truth id (not NaN, >= 0; NaN/negative marks clutter).
+
+    Definitions, with ``N`` the number of scored detections:
+
+    - completeness = sum over true bubbles T of ``|T ∩ D(T)|`` / N, where D(T) is T's dominant
+      track (the track holding most of T's detections). 1 means every true bubble is one track.
+    - purity = sum over tracks K of ``|K ∩ G(K)|`` / N, where G(K) is K's dominant true bubble.
+      1 means no track mixes bubbles.
+    - id_switches = number of consecutive detection pairs along each true trajectory (in frame
+      order) whose track ids differ: each fragmentation or swap counts once per change.
+    - n_tracks, n_true: number of distinct tracks / true bubbles among the scored rows.
+
+    Parameters
+    ----------
+    tracks : DataFrame
+        Output of :func:`link` with a truth column.
+    truth_id_column : str
+        Column with the true bubble id.
+    id_column, t_column : str
+        Track id and frame columns.
+
+    Returns
+    -------
+    TrackingScores
+    """
+    _check_frame(tracks, "tracks")
+    _check_columns(tracks, [truth_id_column, id_column, t_column], "tracks")
+    df = tracks
+    if "interpolated" in df.columns:
+        df = df[~df["interpolated"].to_numpy(dtype=bool)]
+    truth = pd.to_numeric(df[truth_id_column], errors="coerce").to_numpy(dtype=float)
+    keep = np.isfinite(truth) & (truth >= 0)
+    truth = truth[keep].astype(np.int64)
+    trk = df[id_column].to_numpy(dtype=np.int64)[keep]
+    fr = _frames_column(df, t_column, "tracks")[keep]
+    n = truth.size
+    if n == 0:
+        raise InputError(f"`tracks` has no row with a valid '{truth_id_column}' to score")
+    pairs = pd.DataFrame({"T": truth, "K": trk}).value_counts()
+    comp = pairs.groupby(level="T").max().sum() / n
+    pur = pairs.groupby(level="K").max().sum() / n
+    o = np.lexsort((fr, truth))
+    t_o, k_o = truth[o], trk[o]
+    sw = int(np.sum((t_o[1:] == t_o[:-1]) & (k_o[1:] != k_o[:-1])))
+    return TrackingScores(completeness=float(comp), purity=float(pur), id_switches=sw,
+                          n_tracks=int(np.unique(trk).size), n_true=int(np.unique(truth).size),
+                          n_detections=int(n))

@@ -1,0 +1,193 @@
+"""Tests of cavilib.tracking: linking with prediction and memory, classification, scores."""
+import numpy as np
+import pandas as pd
+import pytest
+from hypothesis import given, settings, strategies as st
+
+from cavilib.errors import InputError
+from cavilib.tracking import classify_tracks, link, tracking_scores
+
+
+def _grid_bubbles(n, frames, vel, spacing=200.0, x0=0.0):
+    """n bubbles on a grid, bubble i moving with vel[i] [px/frame]."""
+    rows = []
+    side = int(np.ceil(np.sqrt(n)))
+    for i in range(n):
+        p0 = np.array([x0 + (i % side) * spacing, (i // side) * spacing])
+        for f in range(frames):
+            p = p0 + vel[i] * f
+            rows.append((f, p[0], p[1], 100.0 + i, i))
+    return pd.DataFrame(rows, columns=["frame", "x", "y", "area_px", "truth"])
+
+
+def _canon(tr):
+    """Result as a set of sets of truth-row keys per track (label-independent)."""
+    real = tr[~tr["interpolated"]]
+    return sorted(tuple(sorted(zip(g["frame"], g["truth"]))) for _, g in real.groupby("bubble"))
+
+
+vel_st = st.tuples(st.floats(-4, 4), st.floats(-4, 4))
+
+
+@settings(max_examples=25, deadline=None)
+@given(n=st.integers(1, 12), frames=st.integers(3, 8), vels=st.lists(vel_st, min_size=12,
+                                                                       max_size=12),
+       offset=st.integers(-1000, 1000), seed=st.integers(0, 2**16))
+def test_constant_velocity_linked_perfectly_and_invariant(n, frames, vels, offset, seed):
+    df = _grid_bubbles(n, frames, np.array(vels[:n]))
+    tr = link(df, search_range_px=10.0, memory=2)
+    s = tracking_scores(tr, "truth")
+    assert s.completeness == 1.0 and s.purity == 1.0 and s.id_switches == 0
+    assert s.n_tracks == n
+    # constant frame offset: same partition, same ids
+    shifted = df.assign(frame=df["frame"] + offset)
+    tr2 = link(shifted, search_range_px=10.0, memory=2)
+    assert np.array_equal(tr2["bubble"].to_numpy(), tr["bubble"].to_numpy())
+    # row order does not matter: same ids on the same rows
+    shuf = df.sample(frac=1.0, random_state=seed)
+    tr3 = link(shuf, search_range_px=10.0, memory=2)
+    assert tr3.sort_index()["bubble"].tolist() == tr.sort_index()["bubble"].tolist()
+    assert _canon(tr3) == _canon(tr)
+
+
+def test_input_not_modified_and_copy_returned():
+    df = _grid_bubbles(4, 5, np.full((4, 2), 3.0))
+    before = df.copy()
+    tr = link(df, search_range_px=8.0)
+    pd.testing.assert_frame_equal(df, before)
+    assert set(tr.index) == set(df.index) and "bubble" in tr and "bubble" not in df
+
+
+def _one_bubble_with_gap(missing):
+    f = np.arange(20)
+    keep = (f < 5) | (f >= 5 + missing)
+    f = f[keep]
+    return pd.DataFrame({"frame": f, "x": 10.0 + 6.0 * f, "y": 50.0 + 0.5 * f,
+                         "area_px": 100.0 + 2.0 * f, "truth": 0})
+
+
+def test_memory_keeps_id_and_interpolates():
+    df = _one_bubble_with_gap(2)          # frames 5, 6 missing
+    tr = link(df, search_range_px=5.0, memory=3, initial_velocity_px=(5.0, 0.0))
+    assert tr["bubble"].nunique() == 1
+    gap = tr[tr["interpolated"]]
+    assert gap["frame"].tolist() == [5, 6]
+    np.testing.assert_allclose(gap["x"], 10.0 + 6.0 * np.array([5, 6]))
+    np.testing.assert_allclose(gap["y"], 50.0 + 0.5 * np.array([5, 6]))
+    np.testing.assert_allclose(gap["area_px"], 100.0 + 2.0 * np.array([5, 6]))   # interpolated
+    assert gap["truth"].isna().all()          # integer columns: missing on gap rows
+    assert (~tr["interpolated"]).sum() == len(df)
+    assert tracking_scores(tr, "truth").id_switches == 0
+
+
+def test_memory_exceeded_gives_new_id():
+    df = _one_bubble_with_gap(5)
+    tr = link(df, search_range_px=5.0, memory=3, initial_velocity_px=(5.0, 0.0))
+    assert tr["bubble"].nunique() == 2
+    assert not tr["interpolated"].any()
+    first = tr[tr["frame"] < 5]["bubble"].unique()
+    later = tr[tr["frame"] >= 10]["bubble"].unique()
+    assert len(first) == len(later) == 1 and first[0] != later[0]
+
+
+def test_predictor_keeps_identities_where_nearest_neighbour_swaps():
+    # fast bubble A (12 px/frame) overtakes slow bubble B (2 px/frame) 2 px apart spanwise
+    f = np.arange(8)
+    a = pd.DataFrame({"frame": f, "x": -6.0 + 12.0 * f, "y": 0.0, "truth": 0})
+    b = pd.DataFrame({"frame": f, "x": 30.0 + 2.0 * f, "y": 2.0, "truth": 1})
+    df = pd.concat([a, b], ignore_index=True)
+    pred = tracking_scores(link(df, search_range_px=15.0, predictor="last_displacement"),
+                           "truth")
+    nn = tracking_scores(link(df, search_range_px=15.0, predictor="none"), "truth")
+    assert pred.id_switches == 0 and pred.purity == 1.0 and pred.n_tracks == 2
+    assert nn.id_switches >= 2 and nn.purity < 1.0
+
+
+def test_initial_velocity_prior_links_fast_bubbles_with_small_gate():
+    df = _grid_bubbles(6, 10, np.full((6, 2), [20.0, 0.0]))
+    without = tracking_scores(link(df, search_range_px=5.0), "truth")
+    with_ = tracking_scores(link(df, search_range_px=5.0, initial_velocity_px=(19.0, 0.0)),
+                            "truth")
+    assert without.n_tracks == 60
+    assert with_.completeness == 1.0 and with_.n_tracks == 6
+
+
+def test_many_candidates_component_assignment_is_optimal():
+    # a dense cluster: 30 bubbles 3 px apart moving together; gate 10 px -> one big component
+    rng = np.random.default_rng(3)
+    p0 = np.column_stack([np.arange(30) * 3.0, np.zeros(30)])
+    rows = [(f, *(p0[i] + [4.0 * f, 0.0] + rng.normal(0, 0.05, 2)), i)
+            for f in range(6) for i in range(30)]
+    df = pd.DataFrame(rows, columns=["frame", "x", "y", "truth"])
+    s = tracking_scores(link(df, search_range_px=10.0, initial_velocity_px=(4.0, 0.0)), "truth")
+    assert s.completeness == 1.0 and s.id_switches == 0
+
+
+def test_classify_merge_split_short_single():
+    f = np.arange(20)
+    rows = []
+    # track 0 and 1 merge at frame 10: 1 ends at 9 next to 0, whose area doubles
+    for k in f:
+        rows.append((k, 10.0 * k, 0.0, 100.0 if k < 10 else 200.0, 0))
+        if k < 10:
+            rows.append((k, 10.0 * k, 8.0, 100.0, 1))
+    # track 2 splits at frame 10: area halves, a new track starts next to it
+    for k in f:
+        rows.append((k, 10.0 * k, 300.0, 200.0 if k < 10 else 100.0, 2))
+        if k >= 10:
+            rows.append((k, 10.0 * k, 308.0, 100.0, 3))
+    # a lone single and a short one
+    for k in f:
+        rows.append((k, 10.0 * k, 600.0, 80.0 + k, 4))
+    for k in range(3):
+        rows.append((k, 10.0 * k, 900.0, 50.0, 5))
+    df = pd.DataFrame(rows, columns=["frame", "x", "y", "area_px", "truth"])
+    tr = link(df, search_range_px=5.0, initial_velocity_px=(10.0, 0.0))
+    assert tracking_scores(tr, "truth").purity == 1.0
+    cls = classify_tracks(tr, min_length=8, neighbour_px=20.0)
+    truth_of = tr.groupby("bubble")["truth"].first().astype(int)
+    kinds = dict(zip(truth_of[cls["bubble"]].to_numpy(), cls["kind"]))
+    assert kinds == {0: "merge", 1: "merge", 2: "split", 3: "split", 4: "single", 5: "short"}
+    assert cls.attrs["counts"] == {"single": 1, "merge": 2, "split": 2, "short": 1}
+
+
+def test_scores_definitions_on_hand_example():
+    # truth 0: 4 detections, track 7 holds 3 of them, track 8 one (a switch and back)
+    df = pd.DataFrame({"frame": [0, 1, 2, 3, 0, 1],
+                       "truth": [0, 0, 0, 0, 1, 1],
+                       "bubble": [7, 7, 8, 7, 9, 9],
+                       "interpolated": False})
+    s = tracking_scores(df, "truth")
+    assert s.completeness == pytest.approx(5 / 6)
+    assert s.purity == pytest.approx(1.0)
+    assert s.id_switches == 2 and s.n_tracks == 3 and s.n_true == 2
+
+
+@pytest.mark.parametrize("kwargs, word", [
+    (dict(search_range_px=-1.0), "search_range_px"),
+    (dict(search_range_px=0.0), "search_range_px"),
+    (dict(search_range_px=5.0, memory=-1), "memory"),
+    (dict(search_range_px=5.0, predictor="kalman"), "predictor"),
+    (dict(search_range_px=5.0, pos_columns=("x", "z")), "'z'"),
+    (dict(search_range_px=5.0, t_column="t"), "'t'"),
+    (dict(search_range_px=5.0, initial_velocity_px=(1.0,)), "initial_velocity_px"),
+])
+def test_bad_inputs(kwargs, word):
+    df = _grid_bubbles(2, 3, np.zeros((2, 2)))
+    with pytest.raises(InputError, match=word):
+        link(df, **kwargs)
+
+
+def test_bad_values():
+    df = _grid_bubbles(2, 3, np.zeros((2, 2)))
+    with pytest.raises(InputError, match="'x'"):
+        link(df.assign(x=np.nan), search_range_px=5.0)
+    with pytest.raises(InputError, match="integer frame"):
+        link(df.assign(frame=df["frame"] + 0.5), search_range_px=5.0)
+    with pytest.raises(InputError, match="DataFrame"):
+        link(df.to_numpy(), search_range_px=5.0)
+    tr = link(df, search_range_px=5.0)
+    with pytest.raises(InputError, match="area_px"):
+        classify_tracks(tr.drop(columns="area_px"))
+    with pytest.raises(InputError, match="truth_x"):
+        tracking_scores(tr, "truth_x")
