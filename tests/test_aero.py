@@ -61,7 +61,7 @@ def test_joukowski_with_circulation_exact():
     away = np.abs(xm - xm.max()) > 0.05 * chord       # the cusp itself is singular for panels
     err = np.abs(np.abs(sol["vt"]) - exact)[away]
     assert err.max() < 0.01
-    assert sol["cl"] == pytest.approx(cl, rel=0.01)
+    assert sol["cl"] == pytest.approx(cl, rel=1e-3)
 
 
 def test_naca0015_cpmin_and_convergence():

@@ -37,7 +37,9 @@ def test_chordwise_median_recovers_law(cavities):
     smooth = ((mid > 0.065) & (mid < 0.335)) | ((mid > 0.385) & (mid < 0.415))
     assert smooth.sum() >= 15
     np.testing.assert_allclose(d.loc[smooth, "median"], law(mid[smooth]), rtol=0.04)
-    # quartiles of a lognormal(0, 0.25) factor: exp(+-0.6745 * 0.25)
+    # quartiles of a lognormal(0, 0.25) factor, exp(+-0.6745 * 0.25), where the law is nearly
+    # constant within a bin (the slow growth and the rebound plateau)
+    smooth = smooth & ~((mid > 0.29) & (mid < 0.37))
     np.testing.assert_allclose(d.loc[smooth, "q75"] / d.loc[smooth, "median"],
                                np.exp(0.6745 * 0.25), rtol=0.04)
     np.testing.assert_allclose(d.loc[smooth, "q25"] / d.loc[smooth, "median"],

@@ -1,0 +1,179 @@
+"""Run independent per-frame work serially, in a process pool, or on a Dask cluster.
+
+Every stage keeps its per-frame (or per-chunk) work a picklable top-level function of one item,
+so the same code runs unchanged in a notebook, in a local pool or on a cluster::
+
+    results = run_frames(measure_chunk, chunks, executor={"kind": "process", "workers": 2})
+
+Results always come back in the order of ``items``, and are identical whichever backend ran them.
+
+Executor specification (a dict, e.g. the ``executor`` block of a params file):
+
+``kind``
+    ``"serial"`` (default), ``"process"`` (``concurrent.futures.ProcessPoolExecutor`` with the
+    ``spawn`` start method, safe with OpenCV/BLAS threads and on every OS) or ``"dask"``
+    (``dask.distributed``).
+``workers``
+    Number of worker processes (default 2).
+``address``
+    Dask scheduler address (``"tcp://host:8786"``); None starts a ``LocalCluster`` with
+    ``workers`` single-threaded worker processes and closes it afterwards.
+``chunksize``
+    Items sent to a worker at a time (default 1); larger values cut overhead for cheap items.
+"""
+from __future__ import annotations
+
+import logging
+import multiprocessing
+import pickle
+from concurrent.futures import ProcessPoolExecutor
+from typing import Any, Callable, Iterable
+
+from .errors import ParamsError
+
+__all__ = ["run_frames", "executor_spec", "EXECUTOR_KINDS"]
+
+log = logging.getLogger(__name__)
+
+EXECUTOR_KINDS = ("serial", "process", "dask")
+_KEYS = {"kind", "workers", "address", "chunksize"}
+
+
+def executor_spec(executor: dict | None) -> dict:
+    """Validate an executor specification and fill in the defaults.
+
+    Parameters
+    ----------
+    executor : dict or None
+        ``{"kind": ..., "workers": ..., "address": ..., "chunksize": ...}``; None is serial.
+
+    Returns
+    -------
+    dict with all four keys.
+
+    Raises
+    ------
+    ParamsError
+        Unknown key, unknown kind, or a non-positive worker count / chunk size.
+    """
+    if executor is None:
+        executor = {}
+    if not isinstance(executor, dict):
+        raise ParamsError(f"`executor` must be a dict like {{'kind': 'process', 'workers': 2}} or "
+                          f"None; got {type(executor).__name__}")
+    unknown = sorted(set(executor) - _KEYS)
+    if unknown:
+        raise ParamsError(f"unknown key(s) executor.{unknown[0]}" + (
+            f" (and {unknown[1:]})" if len(unknown) > 1 else "") +
+            f"; allowed keys are {sorted(_KEYS)}")
+    spec = {"kind": "serial", "workers": 2, "address": None, "chunksize": 1, **executor}
+    if spec["kind"] not in EXECUTOR_KINDS:
+        raise ParamsError(f"executor.kind must be one of {list(EXECUTOR_KINDS)}; got "
+                          f"{spec['kind']!r}")
+    for key in ("workers", "chunksize"):
+        v = spec[key]
+        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            raise ParamsError(f"executor.{key} must be a positive integer; got {v!r}")
+    if spec["address"] is not None and not isinstance(spec["address"], str):
+        raise ParamsError(f"executor.address must be a scheduler address string or null; got "
+                          f"{spec['address']!r}")
+    if spec["address"] is not None and spec["kind"] != "dask":
+        raise ParamsError("executor.address is only used with executor.kind 'dask'")
+    return spec
+
+
+def _apply_chunk(func: Callable, chunk: list) -> list:
+    """Apply ``func`` to each item of a chunk (runs on the worker)."""
+    return [func(item) for item in chunk]
+
+
+def _progress(iterable, total, enabled, desc):
+    if not enabled:
+        return iterable
+    from tqdm.auto import tqdm
+    return tqdm(iterable, total=total, desc=desc)
+
+
+def _check_picklable(func):
+    try:
+        pickle.dumps(func)
+    except Exception as exc:  # noqa: BLE001 - any pickling failure means the same thing
+        raise ParamsError(f"`func` {func!r} cannot be sent to worker processes ({exc}); pass a "
+                          "top-level function (not a lambda or a local function), or use "
+                          "executor.kind 'serial'") from None
+
+
+def run_frames(func: Callable[[Any], Any], items: Iterable, *, executor: dict | None = None,
+               progress: bool = False) -> list:
+    """Map ``func`` over ``items`` (frame indices or chunks), preserving order.
+
+    Parameters
+    ----------
+    func : callable
+        A picklable top-level function of one item; it must not rely on global state changed at
+        run time (workers are fresh processes).
+    items : iterable
+        Frame indices, (start, stop) chunks, ... — materialised into a list.
+    executor : dict or None
+        Backend specification (see the module docstring); None runs serially in this process.
+    progress : bool
+        Show a tqdm progress bar (per item, or per chunk for the pools).
+
+    Returns
+    -------
+    list
+        ``[func(item) for item in items]``, in order.
+
+    Raises
+    ------
+    ParamsError
+        A bad executor specification (naming ``executor.<key>``) or an unpicklable ``func``
+        for a parallel backend.
+    """
+    spec = executor_spec(executor)
+    if not callable(func):
+        raise ParamsError(f"`func` must be callable; got {type(func).__name__}")
+    items = list(items)
+    kind = spec["kind"]
+    if kind == "serial" or not items:
+        return [func(it) for it in _progress(items, len(items), progress, "frames")]
+    _check_picklable(func)
+    cs = spec["chunksize"]
+    chunks = [items[i:i + cs] for i in range(0, len(items), cs)]
+    log.info("run_frames: %d items in %d chunks on %s x%d", len(items), len(chunks), kind,
+             spec["workers"])
+    if kind == "process":
+        ctx = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=min(spec["workers"], len(chunks)),
+                                 mp_context=ctx) as pool:
+            futures = [pool.submit(_apply_chunk, func, ch) for ch in chunks]
+            parts = [f.result() for f in _progress(futures, len(futures), progress, "chunks")]
+    else:
+        parts = _run_dask(func, chunks, spec, progress)
+    return [r for part in parts for r in part]
+
+
+def _run_dask(func, chunks, spec, progress):
+    try:
+        from dask.distributed import Client, LocalCluster
+    except ImportError:  # pragma: no cover - dask is a declared dependency
+        raise ParamsError("executor.kind 'dask' needs dask[distributed]; install it or use "
+                          "'process'") from None
+    cluster = None
+    if spec["address"] is None:
+        cluster = LocalCluster(n_workers=spec["workers"], threads_per_worker=1, processes=True,
+                               dashboard_address=None)
+        client = Client(cluster)
+    else:
+        client = Client(spec["address"])
+    try:
+        futures = client.map(_apply_chunk, [func] * len(chunks), chunks, pure=False)
+        if progress:
+            parts = [f.result() for f in _progress(futures, len(futures), True, "chunks")]
+        else:
+            parts = client.gather(futures)
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+    return parts

@@ -1,0 +1,303 @@
+"""Tests of cavilib.segment: classical segmenter on synthetic frames with known masks,
+regionprops closed forms, the §3.5.1 object filter, relabelling and error paths."""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pandas as pd
+import pytest
+
+from cavilib.errors import InputError, ParamsError
+from cavilib.segment import (as_gray, contrast_map, detect_polarity, filter_objects,
+                             masks_to_labels, regionprops_table, relabel, segment)
+
+
+# ---------------------------------------------------------------- synthetic frames with truth
+def _background(shape, level):
+    """Unevenly lit foil: a tilt, a cosine across rows and a vignetting bowl (+-40 counts)."""
+    rows, cols = shape
+    yy, xx = np.mgrid[0:rows, 0:cols].astype(np.float64)
+    return (level + 35.0 * (xx / cols - 0.5) + 20.0 * np.cos(np.pi * yy / rows)
+            - 25.0 * (((xx - 0.6 * cols) / cols) ** 2 + ((yy - 0.4 * rows) / rows) ** 2))
+
+
+def _place(shape, n, rng, rmin, rmax, margin=6):
+    rows, cols = shape
+    centres, radii = [], []
+    while len(centres) < n:
+        r = rng.uniform(rmin, rmax)
+        c = np.array([rng.uniform(r + margin, cols - r - margin),
+                      rng.uniform(r + margin, rows - r - margin)])
+        if all(np.hypot(*(c - c2)) > r + r2 + 8 for c2, r2 in zip(centres, radii)):
+            centres.append(c)
+            radii.append(r)
+    return np.array(centres), np.array(radii)
+
+
+def frontlit(shape=(256, 400), n=10, seed=0, noise=3.0, core=(10, 30)):
+    """Strobe front-lit bubbles: elliptic, bright rim ring, core darker than the background and
+    a specular dot, on an unevenly lit noisy mid-grey background. Returns uint8 frame, truth."""
+    rng = np.random.default_rng(seed)
+    rows, cols = shape
+    img = _background(shape, 120.0)
+    yy, xx = np.mgrid[0:rows, 0:cols].astype(np.float64)
+    centres, radii = _place(shape, n, rng, 6, 14)
+    truth = np.zeros((n,) + shape, bool)
+    for k, ((cx, cy), r) in enumerate(zip(centres, radii)):
+        ax, ay = r * rng.uniform(0.85, 1.0), r * rng.uniform(0.85, 1.0)
+        d = np.sqrt(((xx - cx) / ax) ** 2 + ((yy - cy) / ay) ** 2)
+        truth[k] = d <= 1.0
+        img = np.where(d <= 0.72, img - rng.uniform(*core), img)
+        img = np.where((d > 0.72) & (d <= 1.0), img + rng.uniform(40, 70), img)
+        img = np.where(np.hypot(xx - cx + 0.35 * ax, yy - cy + 0.35 * ay) <= 1.6, img + 80, img)
+    img = cv2.GaussianBlur(img.astype(np.float32), (0, 0), 0.8) + rng.normal(0, noise, shape)
+    return np.clip(img, 0, 255).astype(np.uint8), truth
+
+
+def backlit(shape=(256, 400), n=10, seed=1, noise=3.0):
+    """Shadowgraphy: dark disks on a light, unevenly lit background."""
+    rng = np.random.default_rng(seed)
+    rows, cols = shape
+    img = _background(shape, 190.0)
+    yy, xx = np.mgrid[0:rows, 0:cols].astype(np.float64)
+    centres, radii = _place(shape, n, rng, 5, 13)
+    truth = np.stack([np.hypot(xx - cx, yy - cy) <= r for (cx, cy), r in zip(centres, radii)])
+    img = np.where(truth.any(axis=0), img * 0.35, img)
+    img = cv2.GaussianBlur(img.astype(np.float32), (0, 0), 0.8) + rng.normal(0, noise, shape)
+    return np.clip(img, 0, 255).astype(np.uint8), truth
+
+
+def per_bubble_iou(labels, truth):
+    """IoU of each truth bubble with the label that covers most of it (0 if missed)."""
+    out = []
+    for t in truth:
+        ids = labels[t]
+        ids = ids[ids > 0]
+        if ids.size == 0:
+            out.append(0.0)
+            continue
+        m = labels == np.bincount(ids).argmax()
+        out.append((m & t).sum() / (m | t).sum())
+    return np.array(out)
+
+
+# ---------------------------------------------------------------- classical segmenter
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_frontlit_bubbles_recovered(seed):
+    img, truth = frontlit(seed=seed)
+    z, _ = contrast_map(as_gray(img))
+    assert detect_polarity(z) == "both"
+    lab = segment(img)
+    assert lab.dtype == np.int32 and lab.shape == img.shape
+    iou = per_bubble_iou(lab, truth)
+    assert iou.min() >= 0.8, iou           # observed: median 0.94-0.97, min 0.86-0.91
+    assert np.median(iou) >= 0.9
+    assert lab.max() == len(truth)          # no spurious objects, no bubble split in two
+    np.testing.assert_array_equal(np.unique(lab), np.arange(lab.max() + 1))
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_backlit_dark_disks_recovered(seed):
+    img, truth = backlit(seed=seed)
+    z, _ = contrast_map(as_gray(img))
+    assert detect_polarity(z) == "dark"
+    lab = segment(img, polarity="auto")
+    iou = per_bubble_iou(lab, truth)
+    assert iou.min() >= 0.8 and np.median(iou) >= 0.95, iou
+    assert lab.max() == len(truth)
+    # forcing the wrong polarity finds nothing
+    assert segment(img, polarity="bright").max() == 0
+
+
+def test_weak_core_is_filled_from_the_rim():
+    img, truth = frontlit(seed=4, core=(0, 3))     # core at the background level
+    lab = segment(img)
+    iou = per_bubble_iou(lab, truth)
+    assert iou.min() >= 0.8, iou
+    assert not segment(img, fill_holes=False, closing_px=0).astype(bool)[truth].all()
+
+
+def test_dtypes_and_colour_give_the_same_labels():
+    img, _ = frontlit(seed=5)
+    ref = segment(img)
+    for other in (img.astype(np.uint16) * 257, img.astype(np.float32) / 255.0,
+                  np.repeat(img[..., None], 3, axis=2)):
+        np.testing.assert_array_equal(segment(other) > 0, ref > 0)
+
+
+def test_input_not_modified():
+    img, _ = frontlit(seed=6)
+    before = img.copy()
+    segment(img, split_touching=True)
+    np.testing.assert_array_equal(img, before)
+
+
+def test_watershed_splits_touching_disks_only_when_asked():
+    yy, xx = np.mgrid[0:120, 0:160]
+    pair = (np.hypot(xx - 60, yy - 60) <= 15) | (np.hypot(xx - 88, yy - 60) <= 15)
+    img = np.where(pair, 60.0, 180.0) + np.random.default_rng(0).normal(0, 2, pair.shape)
+    assert segment(img).max() == 1
+    lab = segment(img, split_touching=True, split_min_distance_px=6)
+    assert lab.max() == 2
+    assert lab[60, 50] != lab[60, 98] and lab[60, 50] > 0 and lab[60, 98] > 0
+
+
+def test_min_area_removes_small_objects():
+    img = np.full((80, 80), 100.0) + np.random.default_rng(1).normal(0, 2, (80, 80))
+    img[10:13, 10:13] = 200.0    # 9 px
+    img[40:50, 40:50] = 200.0    # 100 px
+    assert segment(img, min_area_px=20).max() == 1
+    assert segment(img, min_area_px=0, closing_px=0).max() == 2
+
+
+def test_segment_errors():
+    img = np.zeros((32, 32), np.uint8)
+    with pytest.raises(ParamsError, match="polarity"):
+        segment(img, polarity="light")
+    with pytest.raises(ParamsError, match="method"):
+        segment(img, method="otsu")
+    with pytest.raises(ParamsError, match="unknown option"):
+        segment(img, backgroud_px=30)
+    with pytest.raises(ParamsError, match="model"):
+        segment(img, method="sam")
+    with pytest.raises(ParamsError, match="low"):
+        segment(img, low=5, high=3)
+    with pytest.raises(InputError, match="numpy array"):
+        segment([[1, 2], [3, 4]])
+    with pytest.raises(InputError, match="shape"):
+        segment(np.zeros((32, 32, 2)))
+    with pytest.raises(InputError, match="NaN"):
+        segment(np.full((32, 32), np.nan))
+    with pytest.raises(InputError, match="8x8"):
+        segment(np.zeros((4, 40)))
+
+
+# ---------------------------------------------------------------- measurement
+def test_regionprops_closed_forms():
+    lab = np.zeros((200, 300), np.int32)
+    yy, xx = np.mgrid[0:200, 0:300]
+    disk = np.hypot(xx - 80.0, yy - 70.0) <= 20
+    lab[disk] = 7
+    a, b, th = 40.0, 15.0, np.deg2rad(30.0)
+    u = (xx - 200) * np.cos(th) + (yy - 120) * np.sin(th)
+    v = -(xx - 200) * np.sin(th) + (yy - 120) * np.cos(th)
+    ell = (u / a) ** 2 + (v / b) ** 2 <= 1
+    lab[ell] = 3
+    lab[0:5, 290:300] = 12
+    img = np.where(lab == 7, 50.0, 10.0)
+    p = regionprops_table(lab, image=img)
+    assert list(p["label"]) == [3, 7, 12]
+    d, e, r = p.set_index("label").loc[7], p.set_index("label").loc[3], p.set_index("label").loc[12]
+    assert d.area_px == disk.sum() and abs(d.area_px - np.pi * 400) / (np.pi * 400) < 0.01
+    assert abs(d.x_px - 80) < 1e-9 and abs(d.y_px - 70) < 1e-9
+    assert abs(d.major_axis_px - 40) < 0.5 and abs(d.minor_axis_px - 40) < 0.5
+    assert d.eccentricity < 0.05 and d.mean_intensity == 50.0 and not d.touches_border
+    assert (d.x0_px, d.y0_px, d.x1_px, d.y1_px) == (60, 50, 101, 91)
+    assert abs(e.major_axis_px - 2 * a) < 1.0 and abs(e.minor_axis_px - 2 * b) < 1.0
+    assert abs(e.eccentricity - np.sqrt(1 - (b / a) ** 2)) < 0.01
+    assert abs(e.orientation_rad - th) < 0.01 and e.mean_intensity == 10.0
+    assert r.touches_border and (r.x1_px, r.y0_px, r.area_px) == (300, 0, 50)
+    empty = regionprops_table(np.zeros((10, 10), np.int32))
+    assert len(empty) == 0 and "area_px" in empty.columns
+    with pytest.raises(InputError):
+        regionprops_table(np.zeros((10, 10)))
+    with pytest.raises(InputError, match="match"):
+        regionprops_table(lab, image=np.zeros((5, 5)))
+
+
+def test_masks_to_labels_puts_smaller_on_top():
+    m = np.zeros((3, 20, 20), bool)
+    m[0, 5:8, 5:8] = True          # small, inside the big one
+    m[1, 0:15, 0:15] = True        # big
+    m[2, 16:19, 16:19] = True
+    lab = masks_to_labels(m)
+    assert lab[6, 6] == 1 and lab[2, 2] == 2 and lab[17, 17] == 3 and lab[19, 0] == 0
+    assert masks_to_labels(np.zeros((0, 4, 5), bool)).shape == (4, 5)
+
+
+# ---------------------------------------------------------------- object filter
+def _scene():
+    """Label image of 14 disk bubbles (r 5-12 px) + a huge interior blob + a long streak + a thin
+    ring (reflection-like) + a foil band on the bottom border. Returns labels and the ids."""
+    rng = np.random.default_rng(3)
+    shape = (400, 640)
+    yy, xx = np.mgrid[0:shape[0], 0:shape[1]]
+    lab = np.zeros(shape, np.int32)
+    k = 0
+    for i in range(14):
+        k += 1
+        cx, cy = 40 + 40 * i, 40 + 30 * (i % 3)
+        lab[np.hypot(xx - cx, yy - cy) <= rng.uniform(5, 12)] = k
+    huge, streak, ring, foil = k + 1, k + 2, k + 3, k + 4
+    lab[np.hypot(xx - 200, yy - 250) <= 60] = huge
+    lab[200:203, 400:520] = streak
+    rr = np.hypot(xx - 560, yy - 250)
+    lab[(rr <= 22) & (rr > 19.5)] = ring
+    lab[360:400, :] = foil
+    return lab, list(range(1, k + 1)), {"huge": huge, "streak": streak, "ring": ring,
+                                        "foil": foil}
+
+
+def test_filter_objects_removes_foil_reflections_and_keeps_bubbles():
+    lab, bubbles, other = _scene()
+    props = regionprops_table(lab)
+    kept, removed = filter_objects(props)
+    assert sorted(kept["label"]) == bubbles
+    why = removed.set_index("label")["reason"]
+    assert why[other["huge"]] == "zscore"
+    assert why[other["streak"]] == "elongated"
+    assert why[other["ring"]] == "ransac"
+    assert why[other["foil"]].startswith("border")
+    assert set(kept.columns) >= {"z_log_area", "ransac_resid"}
+    # without RANSAC the ring (a bubble-sized, non-compact object) survives
+    kept2, _ = filter_objects(props, ransac=False)
+    assert other["ring"] in set(kept2["label"])
+    # relabel keeps exactly the bubbles, renumbered 1..n, input untouched
+    before = lab.copy()
+    out = relabel(lab, kept["label"])
+    np.testing.assert_array_equal(lab, before)
+    assert out.max() == len(bubbles) and out.dtype == np.int32
+    np.testing.assert_array_equal(out > 0, np.isin(lab, bubbles))
+    np.testing.assert_array_equal(relabel(lab, [3, 5], renumber=False)[lab == 5], 5)
+
+
+def test_plain_zscore_argument_small_population():
+    """With 9 bubbles + 1 huge object a plain z-score peaks at (n-1)/sqrt(n) = 2.85 < 3; the
+    robust score used here still flags it."""
+    area = np.r_[np.full(9, 200.0) * np.linspace(0.8, 1.2, 9), 5e4]
+    props = pd.DataFrame({"label": np.arange(1, 11), "area_px": area,
+                          "major_axis_px": 2 * np.sqrt(area / np.pi),
+                          "minor_axis_px": 2 * np.sqrt(area / np.pi), "touches_border": False})
+    la = np.log(area)
+    assert ((la - la.mean()) / la.std()).max() < 3.0
+    kept, removed = filter_objects(props)
+    assert list(removed["label"]) == [10] and len(kept) == 9
+
+
+def test_filter_end_to_end_on_a_frame():
+    img, truth = frontlit(seed=7, shape=(300, 480), n=12)
+    img = img.astype(np.float32)
+    img[260:, :] += 90.0                     # bright foil band on the bottom edge
+    img[100:103, 300:420] += 90.0            # window reflection streak (3 x 120 px)
+    img = np.clip(img, 0, 255).astype(np.uint8)
+    lab = segment(img)
+    kept, removed = filter_objects(regionprops_table(lab, image=img))
+    clean = relabel(lab, kept["label"])
+    iou = per_bubble_iou(clean, truth)
+    assert clean.max() == len(truth) and iou.min() >= 0.8, (iou, removed)
+    assert {"border", "elongated"} <= set("+".join(removed["reason"]).split("+"))
+
+
+def test_filter_errors_and_small_populations():
+    with pytest.raises(InputError, match="lacks column"):
+        filter_objects(pd.DataFrame({"area_px": [1.0]}))
+    with pytest.raises(InputError):
+        filter_objects(np.zeros(3))
+    props = regionprops_table(_scene()[0])
+    with pytest.raises(ParamsError):
+        filter_objects(props, z_side="lower")
+    few = props.iloc[:3]
+    kept, removed = filter_objects(few)        # statistics skipped below min_objects
+    assert len(kept) == 3 and len(removed) == 0
+    with pytest.raises(InputError):
+        relabel(np.zeros((4, 4)), [1])
