@@ -27,7 +27,7 @@ import cv2
 import numpy as np
 import pandas as pd
 from scipy.integrate import quad
-from scipy.interpolate import SmoothBivariateSpline
+from scipy.interpolate import LSQBivariateSpline
 from scipy.optimize import least_squares
 from scipy.spatial import cKDTree
 
@@ -219,6 +219,13 @@ class FoilPose:
     def to_dict(self) -> dict:
         return {"offset_mm": self.offset_mm.tolist(), "angles_deg": self.angles_deg.tolist()}
 
+    def __eq__(self, other):
+        return (isinstance(other, FoilPose) and np.array_equal(self.offset_mm, other.offset_mm)
+                and np.array_equal(self.angles_deg, other.angles_deg))
+
+    def __hash__(self):
+        return hash((tuple(self.offset_mm), tuple(self.angles_deg)))
+
 
 def _as_points3(points, name) -> np.ndarray:
     p = np.asarray(points, dtype=float)
@@ -320,7 +327,7 @@ def _as_image(image, name="image") -> np.ndarray:
 def detect_dots(image, *, background=None, method: str = "tophat", tophat_px: int = 15,
                 threshold: float | None = None, k_mad: float = 8.0, max_dots: int = 20,
                 min_area_px: int = 2, max_area_px: int = 400,
-                max_eccentricity: float = 0.9) -> pd.DataFrame:
+                max_eccentricity: float = 0.9, centroid_level: float = 0.2) -> pd.DataFrame:
     """Detect bright laser dots and their sub-pixel centroids.
 
     1. Contrast enhancement: white top-hat (image minus its morphological opening by a disc of
@@ -331,8 +338,10 @@ def detect_dots(image, *, background=None, method: str = "tophat", tophat_px: in
     3. 8-connected components; keep compact spots: ``min_area_px <= area <= max_area_px`` and
        eccentricity ``sqrt(1 - l2 / l1) <= max_eccentricity`` from the weighted second moments
        (a glare streak has eccentricity near 1); then the ``max_dots`` brightest by peak.
-    4. Centroid weighted by ``enhanced - threshold`` over the component (the pedestal removal
-       makes it insensitive to which boundary pixels pass the threshold).
+    4. Centroid weighted by ``enhanced - level`` over the component, with the pedestal
+       ``level = max(threshold, centroid_level * peak)``: weights vanish at the edge, so the
+       centroid is insensitive to which boundary pixels pass the threshold and to the residual
+       background texture (speckle) under the dot's tails.
 
     Parameters
     ----------
@@ -353,6 +362,8 @@ def detect_dots(image, *, background=None, method: str = "tophat", tophat_px: in
         Accepted component areas [px].
     max_eccentricity : float
         Reject components more elongated than this [-].
+    centroid_level : float
+        Pedestal of the centroid weights as a fraction of the dot's peak [-].
 
     Returns
     -------
@@ -394,7 +405,10 @@ def detect_dots(image, *, background=None, method: str = "tophat", tophat_px: in
     rr, cc = np.nonzero(mask)
     lab = labels[rr, cc]
     val = enh[rr, cc].astype(float)
-    w = val - thr
+    peak = np.zeros(n)
+    np.maximum.at(peak, lab, val)
+    level = np.maximum(thr, float(centroid_level) * peak)
+    w = np.maximum(val - level[lab], 0.0)
     W = np.bincount(lab, w, minlength=n)
     W[0] = 1.0
     cx = np.bincount(lab, w * cc, minlength=n) / W
@@ -407,8 +421,6 @@ def detect_dots(image, *, background=None, method: str = "tophat", tophat_px: in
     root = np.sqrt(np.maximum(0.25 * (mxx - myy) ** 2 + mxy ** 2, 0.0))
     l1, l2 = half_tr + root, np.maximum(half_tr - root, 0.0)
     ecc = np.sqrt(np.clip(1.0 - np.divide(l2, l1, out=np.ones_like(l1), where=l1 > 0), 0, 1))
-    peak = np.zeros(n)
-    np.maximum.at(peak, lab, val)
     area = stats[:, cv2.CC_STAT_AREA]
 
     keep = np.arange(n) > 0
@@ -564,7 +576,7 @@ class SmoothSurface:
 
     Attributes
     ----------
-    spline : scipy.interpolate.SmoothBivariateSpline
+    spline : scipy.interpolate.LSQBivariateSpline
     x_range_mm, y_range_mm : tuple of float
         Extent of the data [mm]; evaluation outside it is extrapolation.
     inliers : (N,) ndarray of bool
@@ -589,25 +601,29 @@ class SmoothSurface:
         return gx, gy
 
 
-def fit_smoothing_surface(points_mm, *, noise_mm: float = 0.05, kx: int = 3, ky: int = 3,
-                          robust: bool = True, outlier_k: float = 3.5):
-    """Fit a smoothing spline z(x, y) to a point cloud, for a surface of unknown shape.
+def fit_smoothing_surface(points_mm, *, knot_spacing_mm=(20.0, 20.0), kx: int = 3, ky: int = 3,
+                          robust: bool = True, outlier_k: float = 3.5,
+                          sigma_floor_mm: float = 0.005, max_rounds: int = 3):
+    """Fit a smoothing (regression) spline z(x, y) to a point cloud, for a surface of unknown shape.
 
-    The alternative to :func:`fit_naca_pose` when the section is not known. The smoothing factor
-    is ``s = N * noise_mm^2`` (the expected sum of squared residuals). It models the surface as a
-    height field, so it cannot follow the vertical tangent at a leading edge; points there carry
-    larger residuals than with the rigid fit.
+    The alternative to :func:`fit_naca_pose` when the section is not known. A least-squares
+    bicubic spline with interior knots every ``knot_spacing_mm`` (``LSQBivariateSpline``): the knot
+    spacing sets the smoothing (fewer knots, smoother), deterministically and without the knot
+    search of ``SmoothBivariateSpline``, which fails on dense noisy clouds. Being a height field,
+    it cannot follow the vertical tangent at a leading edge; points there carry larger residuals
+    than with the rigid fit, so fit the region away from the leading edge.
 
     Parameters
     ----------
     points_mm : (N, 3) array_like
         World points [mm].
-    noise_mm : float
-        Expected point noise (standard deviation) [mm].
+    knot_spacing_mm : (float, float)
+        Interior knot spacing along x and y [mm].
     kx, ky : int
         Spline degrees.
     robust : bool
-        Reject points beyond ``outlier_k`` robust sigmas (MAD) of a first fit, then refit.
+        Reject points beyond ``outlier_k`` robust sigmas (``max(1.4826 MAD, sigma_floor_mm)``)
+        of the previous fit and refit, until the inlier set is stable (``max_rounds``).
 
     Returns
     -------
@@ -620,25 +636,38 @@ def fit_smoothing_surface(points_mm, *, noise_mm: float = 0.05, kx: int = 3, ky:
     if len(p) < n_min:
         raise InputError(f"fit_smoothing_surface: {len(p)} points; a degree ({kx}, {ky}) spline "
                          f"needs at least {n_min}")
-    if noise_mm <= 0:
-        raise InputError(f"fit_smoothing_surface: noise_mm must be > 0 [mm], got {noise_mm}")
-    inl = np.ones(len(p), bool)
+    sx, sy = (float(v) for v in knot_spacing_mm)
+    if sx <= 0 or sy <= 0:
+        raise InputError(f"fit_smoothing_surface: knot_spacing_mm must be > 0, got {knot_spacing_mm}")
+    lo, hi = p[:, :2].min(axis=0), p[:, :2].max(axis=0)
+    tx = np.linspace(lo[0], hi[0], max(int(round((hi[0] - lo[0]) / sx)), 1) + 1)[1:-1]
+    ty = np.linspace(lo[1], hi[1], max(int(round((hi[1] - lo[1]) / sy)), 1) + 1)[1:-1]
+    bbox = [lo[0], hi[0], lo[1], hi[1]]
 
     def fit(mask):
         q = p[mask]
-        return SmoothBivariateSpline(q[:, 0], q[:, 1], q[:, 2], kx=kx, ky=ky,
-                                     s=len(q) * noise_mm ** 2)
+        try:
+            return LSQBivariateSpline(q[:, 0], q[:, 1], q[:, 2], tx, ty, kx=kx, ky=ky, bbox=bbox)
+        except ValueError as exc:
+            raise InputError(f"fit_smoothing_surface: spline fit failed ({exc}); use a larger "
+                             "knot_spacing_mm or more points") from exc
 
+    inl = np.ones(len(p), bool)
     spl = fit(inl)
     if robust:
-        r = p[:, 2] - spl.ev(p[:, 0], p[:, 1])
-        med, sig = _robust_sigma(r, 0.2 * noise_mm)
-        inl = np.abs(r - med) <= outlier_k * sig
-        if inl.sum() < n_min:
-            raise InputError("fit_smoothing_surface: too few points survive outlier rejection")
-        spl = fit(inl)
-    surf = SmoothSurface(spl, (float(p[:, 0].min()), float(p[:, 0].max())),
-                         (float(p[:, 1].min()), float(p[:, 1].max())), inl)
+        for _ in range(max_rounds):
+            r = p[:, 2] - spl.ev(p[:, 0], p[:, 1])
+            med, sig = _robust_sigma(r[inl], sigma_floor_mm)
+            new = np.abs(r - med) <= outlier_k * sig
+            if new.sum() < n_min:
+                raise InputError("fit_smoothing_surface: too few points survive outlier "
+                                 "rejection")
+            changed = not np.array_equal(new, inl)
+            inl = new
+            spl = fit(inl)
+            if not changed:
+                break
+    surf = SmoothSurface(spl, (float(lo[0]), float(hi[0])), (float(lo[1]), float(hi[1])), inl)
     return surf, p[:, 2] - spl.ev(p[:, 0], p[:, 1])
 
 

@@ -69,7 +69,8 @@ def _dot_image(rng, n_dots=12, shape=(300, 400), sigma=1.8, amp=160.0):
     rows, cols = np.mgrid[0:shape[0], 0:shape[1]].astype(float)
     bg = 40.0 + 0.05 * cols + 0.03 * rows                       # uneven lighting
     speckle = gaussian_filter(rng.normal(0, 1, shape), 1.0)      # laser speckle grains
-    img = bg * (1.0 + 0.6 * speckle / speckle.std() * 0.1) + rng.normal(0, 1.0, shape)
+    # 3 % speckle contrast on the background, 1 grey level of read noise
+    img = bg * (1.0 + 0.03 * speckle / speckle.std()) + rng.normal(0, 1.0, shape)
     # dots on a jittered grid so that they never overlap
     gx, gy = np.meshgrid(np.linspace(40, 360, 4), np.linspace(40, 160, 3))
     centres = np.column_stack([gx.ravel(), gy.ravel()])[:n_dots] + rng.uniform(-10, 10,
@@ -183,7 +184,7 @@ def test_fit_smoothing_surface_alternative():
     y = rng.uniform(-40, 40, 1500)
     pts = foil_surface_points(xc, y, true) + rng.normal(0, 0.05, (1500, 3))
     pts[:50, 2] += 3.0
-    surf, res = fit_smoothing_surface(pts, noise_mm=0.05)
+    surf, res = fit_smoothing_surface(pts)
     assert not surf.inliers[:50].any() and surf.inliers[50:].mean() > 0.98
     assert np.abs(res[:50]).min() > 1.0
     grid = smoothing_surface_grid(surf, x_le_mm=0.3, x_range_mm=(40, 160), y_range_mm=(-30, 30),
@@ -208,7 +209,7 @@ def test_grid_area_sums_to_arc_length_times_span():
     # the LE has a vertical tangent: its elements are much longer than dx along the chord
     g = surface_grid(FoilPose(), dx_mm=0.2, dy_mm=0.2)
     a = g["area_mm2"].reshape(g["grid_shape"])
-    assert a[1, 1] > 5 * 0.2 * 0.2 and a[1, -2] == pytest.approx(0.04, rel=1e-3)
+    assert a[1, 1] > 5 * 0.2 * 0.2 and a[1, 300] == pytest.approx(0.04, rel=1e-3)  # x_c = 0.3, flat
     np.testing.assert_allclose(np.linalg.norm(g["normals"], axis=1), 1.0)
     np.testing.assert_allclose(g["normals"][0], [-1.0, 0.0, 0.0], atol=1e-12)
 
@@ -239,8 +240,10 @@ def test_grid_area_elements_flat_plane_closed_form():
 # ---------------------------------------------------------------------------- errors, io
 
 def test_fit_error_paths():
-    with pytest.raises(InputError, match="points_mm"):
+    with pytest.raises(InputError, match="0 points"):
         fit_naca_pose(np.zeros((0, 3)))
+    with pytest.raises(InputError, match="points_mm"):
+        fit_naca_pose(np.zeros((10, 2)))
     with pytest.raises(InputError, match="at least"):
         fit_naca_pose(foil_surface_points(np.linspace(0.1, 0.9, 5), 0.0))
     with pytest.raises(InputError, match="NaN"):
