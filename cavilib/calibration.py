@@ -201,9 +201,10 @@ def detect_corners(image, *, inner_corners=(9, 6), method: str = "classic",
     inner_corners : (int, int)
         Inner corners per row and per column (OpenCV's ``patternSize``).
     method : {"classic", "sb"}
-        ``"classic"``: ``findChessboardCorners`` then ``cornerSubPix``, with
-        ``findChessboardCornersSB`` as a fallback when ``fallback``. ``"sb"``: the
-        sector-based detector ``findChessboardCornersSB`` (with ``CALIB_CB_ACCURACY``) only.
+        ``"classic"``: ``findChessboardCorners`` (or, if it fails and ``fallback``,
+        ``findChessboardCornersSB``), then ``cornerSubPix``. ``"sb"``: the sector-based
+        detector ``findChessboardCornersSB`` (``CALIB_CB_ACCURACY``) and its own sub-pixel
+        estimate only (see ``benchmarks/bench_calibration.py`` for the accuracy of both).
     subpix_window : int or None
         Half-size of the ``cornerSubPix`` window [px]; None picks 0.35 of the smallest
         corner spacing, clipped to [2, 11] px.
@@ -228,27 +229,28 @@ def detect_corners(image, *, inner_corners=(9, 6), method: str = "classic",
         raise ParamsError(f"method={method!r}: choose 'classic' or 'sb'")
     gray = _to_gray8(image)
     size = (nc, nr)
+    sb_flags = cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY  # no NORMALIZE: it amplifies noise
     corners = None
-    if method == "classic":
-        ok, c = cv2.findChessboardCorners(
-            gray, size, flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE)
-        if ok:
-            c = c.reshape(-1, 2).astype(np.float32)
-            if subpix_window is None:
-                grid = c.reshape(nr, nc, 2)
-                dx = np.linalg.norm(np.diff(grid, axis=1), axis=2).min()
-                dy = np.linalg.norm(np.diff(grid, axis=0), axis=2).min()
-                win = int(np.clip(np.floor(0.35 * min(dx, dy)), 2, 11))
-            else:
-                win = int(subpix_window)
-            crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 100, 1e-4)
-            c = cv2.cornerSubPix(gray, c.reshape(-1, 1, 2), (win, win), (-1, -1), crit)
-            corners = c.reshape(-1, 2).astype(float)
-    if corners is None and (method == "sb" or fallback):
-        flags = cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY
-        ok, c = cv2.findChessboardCornersSB(gray, size, flags=flags)
-        if ok:
-            corners = c.reshape(-1, 2).astype(float)
+    if method == "sb":
+        ok, c = cv2.findChessboardCornersSB(gray, size, flags=sb_flags)
+        return _normalise_order(c.reshape(-1, 2).astype(float), reference_direction) if ok \
+            else None
+    ok, c = cv2.findChessboardCorners(
+        gray, size, flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE)
+    if not ok and fallback:
+        ok, c = cv2.findChessboardCornersSB(gray, size, flags=sb_flags)
+    if ok:
+        c = c.reshape(-1, 2).astype(np.float32)
+        if subpix_window is None:
+            grid = c.reshape(nr, nc, 2)
+            dx = np.linalg.norm(np.diff(grid, axis=1), axis=2).min()
+            dy = np.linalg.norm(np.diff(grid, axis=0), axis=2).min()
+            win = int(np.clip(np.floor(0.35 * min(dx, dy)), 2, 11))
+        else:
+            win = int(subpix_window)
+        crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 100, 1e-4)
+        c = cv2.cornerSubPix(gray, c.reshape(-1, 1, 2), (win, win), (-1, -1), crit)
+        corners = c.reshape(-1, 2).astype(float)
     if corners is None:
         return None
     return _normalise_order(corners, reference_direction)
@@ -684,7 +686,7 @@ def heldout_statistics(errors, *, square_mm: float | None = None) -> dict:
 # Model ranking
 # --------------------------------------------------------------------------------------------
 
-def rank_models(stats_by_model: dict, *, max_outlier_share: float = 0.01,
+def rank_models(stats_by_model: dict, *, max_outlier_share: float = 0.05,
                 bimodality_threshold: float = BIMODALITY_THRESHOLD,
                 rel_tol: float = 0.05) -> pd.DataFrame:
     """Rank distortion models by their held-out error distributions (§3.2).
@@ -693,7 +695,10 @@ def rank_models(stats_by_model: dict, *, max_outlier_share: float = 0.01,
 
     1. A model is *disqualified* when its distribution is bimodal (Sarle's coefficient
        > ``bimodality_threshold``, 5/9 by default) or outlier-heavy (``outlier_share`` >
-       ``max_outlier_share``, 1 % by default).
+       ``max_outlier_share``, 5 % by default). Triangulation errors are heteroscedastic (pairs
+       aligned with the viewing depth, far and tilted boards err more), so even a sound
+       calibration has a heavy-tailed distribution: on the digital twin 1-3 % of the errors lie
+       beyond 5 robust sigmas for every model; a share above 5 % marks a defective tail.
     2. Qualified models are ranked by the RMS error ``score_mm = sqrt(mean^2 + std^2)``, which
        charges a bias and a spread alike.
     3. Among the qualified models whose score is within ``rel_tol`` (5 %) of the best, the one with

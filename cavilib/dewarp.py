@@ -136,7 +136,8 @@ def _as_size(image_size, name: str = "image_size") -> tuple:
     try:
         w, h = (int(v) for v in image_size)
     except (TypeError, ValueError):
-        raise InputError(f"`{name}` must be (width, height) in pixels; got {image_size!r}") from None
+        raise InputError(f"`{name}` must be (width, height) in pixels; "
+                         f"got {image_size!r}") from None
     if w <= 0 or h <= 0:
         raise InputError(f"`{name}` must be positive (width, height); got {image_size!r}")
     return (w, h)
@@ -327,9 +328,9 @@ def undistort_dewarp_map(camera: Camera, H, image_size=None, *, src_size=None) -
     """Lookup maps that undistort and dewarp a vacuum image in one ``remap``.
 
     The output is the ideal pinhole image in atmospheric geometry: output pixel p (ideal, with
-    the camera's K and no distortion) -> normalised ``K⁻¹ p`` -> the camera's distortion gives the
-    atmospheric raw pixel m' -> the vacuum raw pixel H · m' is sampled. Images corrected this way
-    can be used directly with the pinhole model (``Camera`` with zero distortion), as the paper
+    the camera's K and no distortion) -> normalised ``K⁻¹ p`` -> the camera's distortion gives
+    the atmospheric raw pixel m' -> the vacuum raw pixel H · m' is sampled. Images corrected this
+    way can be used directly with the pinhole model (``Camera`` with zero distortion), as the paper
     does before the shape-by-silhouette step (§3.5.1).
 
     Parameters

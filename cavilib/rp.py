@@ -225,6 +225,10 @@ def _events_from_q(t, R, q, rebound_ratio, tx=None, Rx=None, kind=None):
         kind = np.where(kmax[k], 1, -1)
     ev = {"t_max": None, "R_max": None, "t_collapse": None, "R_collapse": None,
           "t_rebounds": np.empty(0), "R_rebounds": np.empty(0), "t_final_collapse": None}
+    if Rx.size:   # round-off wiggles of a bubble at rest are not events
+        prev = np.r_[Rx[0] if R is None else R[0], Rx[:-1]]
+        real = np.abs(Rx - prev) > 1e-7 * np.max(np.abs(Rx))
+        tx, Rx, kind = tx[real], Rx[real], kind[real]
     imax = np.flatnonzero(kind == 1)
     if imax.size == 0:
         return ev
@@ -481,8 +485,8 @@ def solve(R0, p_inf, t_end, *, fluid=Fluid(), gas=True, rtol=1e-8, atol=1e-10, m
     else:
         tau, Ys, Fs = _trim_end(b, tau, Ys, Fs, 2, np.array([th_end]))
     _, vals, kind = _crossings(b, tau, Ys, Fs, 1)
-    ev = _events_from_q(None, None, None, rebound_ratio, tx=vals[2] * T, Rx=R0 * np.exp(vals[0]),
-                        kind=kind)
+    ev = _events_from_q(None, np.array([R0]), None, rebound_ratio, tx=vals[2] * T,
+                        Rx=R0 * np.exp(vals[0]), kind=kind)
     s, q, th = Ys
     t = th * T
     if not gas and s[-1] <= s_stop + 1e-12 and ev["t_collapse"] is None:
@@ -513,7 +517,8 @@ def effective_sigma(sigma_ratio, sigma_vi, cp_min, *, mode="inception_scaled"):
     The paper's conditions are given as sigma_v / sigma_vi with the measured inception index
     sigma_vi = 0.66. The inviscid -Cp,min of NACA 0015 at alpha = 0 is only about 0.52, so with
     the nominal sigma_v = ratio * 0.66 (about 0.64 for condition A) the pressure on the foil
-    never falls below the vapour pressure and the model bubble never grows (the paper notes the
+    never falls below the vapour pressure and the model bubble never grows explosively (only
+    its gas expands, about 2x in radius for R0 = 0.3 mm at condition A; the paper notes the
     same discrepancy with Abbott's data, attributing it to nuclei / water quality). The
     ``inception_scaled`` choice keeps the distance from inception instead:
     ``sigma_eff = (sigma_v / sigma_vi) * (-Cp,min)``, i.e. the model incepts at ratio 1 exactly
@@ -698,7 +703,7 @@ def travelling_population(R0, *, sigma, velocity=8.0, cp=None, chord=0.2, x0_c=0
     for i in range(n):          # per bubble bookkeeping of a handful of events (not per point)
         sl = slice(starts[i], ends[i])
         tx, xx, Rx = vals[2, sl] * T[i], vals[3, sl], R0[i] * np.exp(vals[0, sl])
-        ev = _events_from_q(None, None, None, rebound_ratio, tx=tx, Rx=Rx, kind=kind[sl])
+        ev = _events_from_q(None, R0[i:i + 1], None, rebound_ratio, tx=tx, Rx=Rx, kind=kind[sl])
         xof = dict(zip(tx, xx))
         reb_t = ev["t_rebounds"]
         rows.append({

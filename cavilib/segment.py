@@ -90,9 +90,9 @@ def estimate_background(gray: np.ndarray, *, size_px: float = 64.0) -> np.ndarra
     """Smooth background (illumination + foil surface) estimate, robust to bubbles.
 
     A running median over a ``size_px`` window computed on an area-downsampled copy (factor
-    ``~size_px/16``), upsampled bilinearly and lightly smoothed. The median ignores bubbles as long
-    as they cover less than half of any window, i.e. ``size_px`` should be about 2-3 bubble
-    diameters or more.
+    ``~size_px/8``, so the window is ~9 px there), upsampled bilinearly and lightly smoothed. The
+    median ignores bubbles as long as they cover less than half of any window, i.e. ``size_px``
+    should be about 2-3 bubble diameters or more.
 
     Parameters
     ----------
@@ -111,16 +111,44 @@ def estimate_background(gray: np.ndarray, *, size_px: float = 64.0) -> np.ndarra
                           f"bubble diameters)")
     g = np.asarray(gray, dtype=np.float32)
     rows, cols = g.shape
-    f = max(1, int(size_px // 16))
-    small = cv2.resize(g, (max(1, cols // f), max(1, rows // f)), interpolation=cv2.INTER_AREA)
+    f = max(1, int(size_px // 8))
+    rs, cs = max(1, rows // f), max(1, cols // f)
+    small = cv2.resize(g, (cs, rs), interpolation=cv2.INTER_AREA)
     k = _odd(size_px / f)
-    med = ndimage.median_filter(small, size=k, mode="reflect")
-    bg = cv2.resize(med, (cols, rows), interpolation=cv2.INTER_LINEAR)
-    return cv2.GaussianBlur(bg, (0, 0), sigmaX=max(1.0, size_px / 8.0))
+    # Point-symmetric ("odd") padding continues a linear illumination ramp exactly, so the
+    # median and the smoothing are unbiased up to the frame border (an even reflection would
+    # bias the background at the border by ~ gradient x window / 4).
+    pad = k // 2 + 4
+    sp = np.pad(small, pad, mode="reflect", reflect_type="odd")
+    med = ndimage.median_filter(sp, size=k, mode="nearest")
+    med = cv2.GaussianBlur(med, (0, 0), sigmaX=max(0.5, size_px / (8.0 * f)))
+    core = med[pad - 1:pad + rs + 1, pad - 1:pad + cs + 1].astype(np.float32)
+    # separable bilinear upsampling, pixel centres aligned, linear beyond the outer centres
+    def axis_map(n_full, n_small):
+        u = (np.arange(n_full) + 0.5) * n_small / n_full - 0.5 + 1.0
+        i0 = np.clip(np.floor(u).astype(np.int64), 0, n_small)
+        return i0, (u - i0).astype(np.float32)
+    ix, wx = axis_map(cols, cs)
+    iy, wy = axis_map(rows, rs)
+    tmp = core[:, ix] * (1 - wx) + core[:, ix + 1] * wx
+    return (tmp[iy] * (1 - wy)[:, None] + tmp[iy + 1] * wy[:, None]).astype(np.float32)
 
 
-def contrast_map(gray: np.ndarray, *, background_px: float = 64.0) -> tuple[np.ndarray, float]:
+def _robust_sigma(res: np.ndarray, scale_ref: np.ndarray) -> float:
+    mad = float(np.median(np.abs(res - np.median(res))))
+    sigma = _MAD_TO_SIGMA * mad
+    if sigma <= 0:  # perfectly flat or quantised image: fall back to a tiny positive floor
+        sigma = max(float(np.std(res)), 1e-6 * max(1.0, float(np.abs(scale_ref).max())), 1e-12)
+    return sigma
+
+
+def contrast_map(gray: np.ndarray, *, background_px: float = 64.0, clip: float = 3.0,
+                 passes: int = 2) -> tuple[np.ndarray, float]:
     """Signed residual ``(I - bg) / sigma`` in units of a robust noise estimate.
+
+    The background is estimated ``passes`` times: after each pass, pixels whose residual exceeds
+    ``clip`` sigma (bubbles, glints; dilated by 2 px) are replaced by the current background
+    before the next median, so dense or border-clipped bubbles do not bias the background.
 
     Parameters
     ----------
@@ -128,6 +156,10 @@ def contrast_map(gray: np.ndarray, *, background_px: float = 64.0) -> tuple[np.n
         Grey image [counts].
     background_px : float
         Median window of :func:`estimate_background` [px].
+    clip : float
+        Outlier level between passes [noise sigma].
+    passes : int
+        Number of background passes (>= 1).
 
     Returns
     -------
@@ -136,11 +168,15 @@ def contrast_map(gray: np.ndarray, *, background_px: float = 64.0) -> tuple[np.n
     sigma : float
         Noise estimate ``1.4826 * MAD(I - bg)`` [counts] (the MAD ignores the few bubble pixels).
     """
-    res = gray - estimate_background(gray, size_px=background_px)
-    mad = float(np.median(np.abs(res - np.median(res))))
-    sigma = _MAD_TO_SIGMA * mad
-    if sigma <= 0:  # perfectly flat or quantised image: fall back to a tiny positive floor
-        sigma = max(float(np.std(res)), 1e-6 * max(1.0, float(np.abs(gray).max())), 1e-12)
+    g = np.asarray(gray, dtype=np.float32)
+    bg = estimate_background(g, size_px=background_px)
+    for _ in range(max(1, int(passes)) - 1):
+        res = g - bg
+        out = (np.abs(res) > clip * _robust_sigma(res, g)).astype(np.uint8)
+        out = cv2.dilate(out, np.ones((5, 5), np.uint8)).astype(bool)
+        bg = estimate_background(np.where(out, bg, g), size_px=background_px)
+    res = g - bg
+    sigma = _robust_sigma(res, g)
     return (res / sigma).astype(np.float32), sigma
 
 
@@ -227,18 +263,32 @@ def _refine_edges(strength: np.ndarray, mask: np.ndarray, frac: float, q: float)
 
 
 def _watershed_split(mask: np.ndarray, min_distance_px: float) -> np.ndarray:
-    """Split touching blobs of a 0/1 mask at the necks of its distance transform."""
+    """Split touching blobs of a 0/1 mask between the maxima of its distance transform.
+
+    Seeds are local maxima of the distance transform (window ``2 min_distance_px + 1``) at least
+    ``min_distance_px`` deep; every pixel goes to the nearest seed of its own connected
+    component (a Voronoi split, from ``cv2.distanceTransformWithLabels``), which cuts two
+    touching round bubbles at their neck. Components without a seed stay whole.
+    """
+    n_c, comp = cv2.connectedComponents(mask, connectivity=8, ltype=cv2.CV_32S)
     dist = cv2.distanceTransform(mask, cv2.DIST_L2, 5)
     k = _odd(2 * min_distance_px + 1)
-    peaks = (dist >= cv2.dilate(dist, np.ones((k, k), np.uint8))) & (dist >= min_distance_px)
-    n_m, markers = cv2.connectedComponents(peaks.astype(np.uint8), connectivity=8,
-                                           ltype=cv2.CV_32S)
-    markers = markers + 1                      # 1 = sure background, 2.. = seeds
-    markers[(mask > 0) & (markers == 1)] = 0   # unknown region, to be flooded
-    relief = cv2.normalize(-dist, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
-    cv2.watershed(cv2.cvtColor(relief, cv2.COLOR_GRAY2BGR), markers)
-    out = np.where((markers > 1) & (mask > 0), markers - 1, 0).astype(np.int32)
-    return out
+    peaks = (dist >= cv2.dilate(dist, np.ones((k, k), np.uint8))) & (dist >= min_distance_px) \
+        & (mask > 0)
+    n_s, seeds = cv2.connectedComponents(peaks.astype(np.uint8), connectivity=8,
+                                         ltype=cv2.CV_32S)
+    if n_s <= 2:
+        return comp
+    _, vlab = cv2.distanceTransformWithLabels(np.where(peaks, 0, 255).astype(np.uint8),
+                                              cv2.DIST_L2, 5, labelType=cv2.DIST_LABEL_CCOMP)
+    lut = np.zeros(int(vlab.max()) + 1, np.int32)
+    lut[vlab[peaks]] = seeds[peaks]                  # Voronoi cell id -> seed id (1..n_s-1)
+    seed_comp = np.zeros(n_s, np.int32)
+    seed_comp[seeds[peaks]] = comp[peaks]            # seed id -> its connected component
+    nearest = lut[vlab]
+    same = seed_comp[nearest] == comp
+    out = np.where(same, nearest, n_s + comp)       # seedless components keep one label
+    return np.where(mask > 0, out, 0).astype(np.int32)
 
 
 def _compact_labels(lab: np.ndarray, min_area_px: int) -> np.ndarray:

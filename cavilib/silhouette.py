@@ -20,7 +20,7 @@ Conventions: pixels (x, y) = (col, row); a point's pixel is the one whose centre
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import pandas as pd
@@ -58,11 +58,30 @@ class SurfaceProjection:
     flat_index: np.ndarray
     image_shape: tuple
     name: str = "cam"
+    _in_image: np.ndarray = field(init=False, repr=False, compare=False)
+    _safe_index: np.ndarray = field(init=False, repr=False, compare=False)
+    _all_in: bool = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self):
+        flat = np.asarray(self.flat_index, dtype=np.int64).reshape(-1)
+        rows, cols = (int(v) for v in self.image_shape)
+        if np.any(flat >= rows * cols):
+            raise InputError("`flat_index` points beyond the image; build it with "
+                             "surface_projection()")
+        inside = flat >= 0
+        safe = np.where(inside, flat, 0)  # a valid address for every point, masked afterwards
+        for arr in (flat, inside, safe):
+            arr.setflags(write=False)
+        object.__setattr__(self, "flat_index", flat)
+        object.__setattr__(self, "image_shape", (rows, cols))
+        object.__setattr__(self, "_in_image", inside)
+        object.__setattr__(self, "_safe_index", safe)
+        object.__setattr__(self, "_all_in", bool(inside.all()))
 
     @property
     def in_image(self) -> np.ndarray:
         """(N,) bool: the point projects inside the image."""
-        return self.flat_index >= 0
+        return self._in_image
 
     @property
     def n_points(self) -> int:
@@ -167,7 +186,7 @@ def surface_projection(points_mm, camera: Camera, *, image_size=None) -> Surface
 # per-frame membership
 # --------------------------------------------------------------------------------------------
 
-def _labels_at(labels, proj: SurfaceProjection, name: str) -> np.ndarray:
+def _check_labels(labels, proj: SurfaceProjection, name: str) -> np.ndarray:
     if not isinstance(proj, SurfaceProjection):
         raise InputError(f"the projection for `{name}` must be a SurfaceProjection from "
                          "surface_projection()")
@@ -179,12 +198,22 @@ def _labels_at(labels, proj: SurfaceProjection, name: str) -> np.ndarray:
     if not np.issubdtype(lab.dtype, np.integer):
         raise InputError(f"`{name}` must be an integer label image (0 = background); got dtype "
                          f"{lab.dtype}")
-    out = np.zeros(proj.n_points, dtype=np.int64)
-    ok = proj.in_image
-    out[ok] = lab.reshape(-1)[proj.flat_index[ok]]
-    if np.any(out < 0):
+    return lab.reshape(-1)
+
+
+def _labels_at(lab_flat, proj: SurfaceProjection, name: str, subset=None) -> np.ndarray:
+    """Labels under the points (all, or the point indices ``subset``), 0 outside the image."""
+    if subset is None:
+        v = lab_flat.take(proj._safe_index)
+        if not proj._all_in:
+            v[~proj._in_image] = 0
+    else:
+        v = lab_flat.take(proj._safe_index[subset])
+        if not proj._all_in:
+            v[~proj._in_image[subset]] = 0
+    if v.size and np.issubdtype(v.dtype, np.signedinteger) and v.min() < 0:
         raise InputError(f"`{name}` has negative labels; labels must be >= 0 (0 = background)")
-    return out
+    return v
 
 
 def _as_pairs(pairs) -> np.ndarray:
@@ -198,6 +227,36 @@ def _as_pairs(pairs) -> np.ndarray:
         raise InputError("`pairs` contains the same (label1, label2) pair twice; pass each "
                          "match once")
     return p
+
+
+def _matched_points(labels1, labels2, pairs, surf_idx1, surf_idx2):
+    """(point indices, cavity index of each) for the points inside a matched pair."""
+    if not isinstance(surf_idx1, SurfaceProjection) or not isinstance(surf_idx2,
+                                                                       SurfaceProjection):
+        raise InputError("`surf_idx1` and `surf_idx2` must be SurfaceProjection objects from "
+                         "surface_projection()")
+    if surf_idx1.n_points != surf_idx2.n_points:
+        raise InputError(f"`surf_idx1` has {surf_idx1.n_points} points but `surf_idx2` has "
+                         f"{surf_idx2.n_points}; project the same surface into both cameras")
+    f1 = _check_labels(labels1, surf_idx1, "labels1")
+    f2 = _check_labels(labels2, surf_idx2, "labels2")
+    p = _as_pairs(pairs)
+    l1 = _labels_at(f1, surf_idx1, "labels1")
+    if len(p) == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), p
+    cand = np.flatnonzero(l1)                 # inside some region in camera 1
+    l2 = _labels_at(f2, surf_idx2, "labels2", cand).astype(np.int64)
+    keep = l2 > 0                             # ... and in camera 2
+    cand, l2 = cand[keep], l2[keep]
+    a1 = l1[cand].astype(np.int64)
+    base = int(max(l2.max(initial=0), p[:, 1].max())) + 1
+    pair_code = p[:, 0] * base + p[:, 1]
+    order = np.argsort(pair_code)
+    sorted_code = pair_code[order]
+    code = a1 * base + l2
+    pos = np.minimum(np.searchsorted(sorted_code, code), len(sorted_code) - 1)
+    hit = sorted_code[pos] == code
+    return cand[hit], order[pos[hit]], p
 
 
 def point_cavity_index(labels1, labels2, pairs, surf_idx1: SurfaceProjection,
@@ -219,25 +278,23 @@ def point_cavity_index(labels1, labels2, pairs, surf_idx1: SurfaceProjection,
     (N,) int64 ndarray: the cavity index k, or -1 for points outside every matched cavity
     (background in either view, unmatched labels, or outside an image).
     """
-    if surf_idx1.n_points != surf_idx2.n_points:
-        raise InputError(f"`surf_idx1` has {surf_idx1.n_points} points but `surf_idx2` has "
-                         f"{surf_idx2.n_points}; project the same surface into both cameras")
-    l1 = _labels_at(labels1, surf_idx1, "labels1")
-    l2 = _labels_at(labels2, surf_idx2, "labels2")
-    p = _as_pairs(pairs)
-    k = np.full(len(l1), -1, dtype=np.int64)
-    if len(p) == 0:
-        return k
+    idx, cav, _ = _matched_points(labels1, labels2, pairs, surf_idx1, surf_idx2)
+    k = np.full(surf_idx1.n_points, -1, dtype=np.int64)
+    k[idx] = cav
+    return k
+    cand = np.flatnonzero(l1)                 # inside some region in camera 1
+    l2 = _labels_at(f2, surf_idx2, "labels2", cand).astype(np.int64)
+    keep = l2 > 0                             # ... and in camera 2
+    cand, l2 = cand[keep], l2[keep]
+    a1 = l1[cand].astype(np.int64)
     base = int(max(l2.max(initial=0), p[:, 1].max())) + 1
     pair_code = p[:, 0] * base + p[:, 1]
     order = np.argsort(pair_code)
     sorted_code = pair_code[order]
-    both = (l1 > 0) & (l2 > 0)
-    code = l1[both] * base + l2[both]
+    code = a1 * base + l2
     pos = np.minimum(np.searchsorted(sorted_code, code), len(sorted_code) - 1)
     hit = sorted_code[pos] == code
-    sel = np.nonzero(both)[0]
-    k[sel[hit]] = order[pos[hit]]
+    k[cand[hit]] = order[pos[hit]]
     return k
 
 
@@ -285,29 +342,31 @@ def cavity_areas(labels1, labels2, pairs, surf_idx1: SurfaceProjection,
         ``x_c`` (area-weighted centroid [chord fraction]), ``centroid_x_mm``,
         ``centroid_y_mm``, ``centroid_z_mm`` (area-weighted [mm]), ``n_points``.
     """
+    idx, ks, p = _matched_points(labels1, labels2, pairs, surf_idx1, surf_idx2)
     n = surf_idx1.n_points
     a = np.asarray(area_mm2, dtype=float).reshape(-1)
     xc = np.asarray(x_c, dtype=float).reshape(-1)
-    pts = _as_surface(points_mm)
+    pts = np.asarray(points_mm, dtype=float)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise InputError(f"`points_mm` must be an (N, 3) array of surface points [mm]; got shape "
+                         f"{pts.shape}")
     for name, arr in (("area_mm2", a), ("x_c", xc), ("points_mm", pts)):
         if len(arr) != n:
             raise InputError(f"`{name}` has {len(arr)} entries but the surface projection has "
                              f"{n} points; pass the arrays of the same surface grid")
-    if not (np.all(np.isfinite(a)) and np.all(a >= 0)):
+    # only the covered points enter the sums, so only they are checked (cheap per frame)
+    ws, xs, ps = a[idx], xc[idx], pts[idx]
+    if not (np.all(np.isfinite(ws)) and np.all(ws >= 0)):
         raise InputError("`area_mm2` must be finite and >= 0 [mm2]")
-    if not np.all(np.isfinite(xc)):
-        raise InputError("`x_c` contains NaN or infinite values")
-    p = _as_pairs(pairs)
-    k = point_cavity_index(labels1, labels2, p, surf_idx1, surf_idx2)
+    if not (np.all(np.isfinite(xs)) and np.all(np.isfinite(ps))):
+        raise InputError("`x_c` or `points_mm` contains NaN or infinite values")
     m = len(p)
-    sel = k >= 0
-    ks, ws = k[sel], a[sel]
     area = np.bincount(ks, weights=ws, minlength=m)
     count = np.bincount(ks, minlength=m)
-    sums = [np.bincount(ks, weights=ws * v[sel], minlength=m)
-            for v in (xc, pts[:, 0], pts[:, 1], pts[:, 2])]
+    sums = [np.bincount(ks, weights=ws * v, minlength=m)
+            for v in (xs, ps[:, 0], ps[:, 1], ps[:, 2])]
     with np.errstate(invalid="ignore", divide="ignore"):
-        cents = [s / area for s in sums]
+        cents = [s_ / area for s_ in sums]
     df = pd.DataFrame({
         "cavity": np.arange(m, dtype=np.int64), "label1": p[:, 0], "label2": p[:, 1],
         "area_mm2": area, "x_c": cents[0], "centroid_x_mm": cents[1], "centroid_y_mm": cents[2],

@@ -372,8 +372,8 @@ def collapse_region(cavities: pd.DataFrame, *, bins=np.linspace(0.0, 1.0, 51),
     3. Refinement by the steepest descent: at the midpoint x_s of the pair of neighbouring bin
        centres with the most negative slope s of m between x_peak and x_low, the tangent
        m(x_s) + s (x - x_s) meets m_peak at x_start and zero at x_end. The region is
-       [x_start, x_end] clipped to [x_peak, next bin centre after x_low]. For a linear drop from m_peak to 0 that
-       spans at least two bins this returns the drop itself.
+       [x_start, x_end] clipped to [x_peak, next bin centre after x_low]. For a linear drop
+       from m_peak to 0 that spans at least two bins this returns the drop itself.
 
     Parameters
     ----------

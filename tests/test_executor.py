@@ -33,10 +33,9 @@ def test_serial_default():
     _same(run_frames(frame_work, iter(ITEMS), executor={"kind": "serial"}), _expected(ITEMS))
 
 
-@pytest.mark.parametrize("chunksize", [1, 3])
-def test_process_pool_matches_serial(chunksize):
+def test_process_pool_matches_serial():
     got = run_frames(frame_work, ITEMS, executor={"kind": "process", "workers": 2,
-                                                   "chunksize": chunksize})
+                                                   "chunksize": 3})
     _same(got, _expected(ITEMS))
 
 

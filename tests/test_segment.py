@@ -114,7 +114,7 @@ def test_weak_core_is_filled_from_the_rim():
     lab = segment(img)
     iou = per_bubble_iou(lab, truth)
     assert iou.min() >= 0.8, iou
-    assert not segment(img, fill_holes=False, closing_px=0).astype(bool)[truth].all()
+    assert not segment(img, fill_holes=False, closing_px=0).astype(bool)[truth.any(axis=0)].all()
 
 
 def test_dtypes_and_colour_give_the_same_labels():
@@ -202,7 +202,7 @@ def test_regionprops_closed_forms():
     with pytest.raises(InputError):
         regionprops_table(np.zeros((10, 10)))
     with pytest.raises(InputError, match="match"):
-        regionprops_table(lab, image=np.zeros((5, 5)))
+        regionprops_table(lab, image=np.zeros((20, 20)))
 
 
 def test_masks_to_labels_puts_smaller_on_top():
@@ -275,10 +275,16 @@ def test_plain_zscore_argument_small_population():
 
 
 def test_filter_end_to_end_on_a_frame():
-    img, truth = frontlit(seed=7, shape=(300, 480), n=12)
+    img, truth = frontlit(seed=7, shape=(260, 480), n=12)
+    # extend the frame with a bright foil band along the bottom edge (40 rows)
+    band = np.clip(img[-40:][::-1].astype(np.float32) + 90.0, 0, 255).astype(np.uint8)
+    img = np.vstack([img, band])
+    truth = np.concatenate([truth, np.zeros((len(truth), 40, 480), bool)], axis=1)
     img = img.astype(np.float32)
-    img[260:, :] += 90.0                     # bright foil band on the bottom edge
-    img[100:103, 300:420] += 90.0            # window reflection streak (3 x 120 px)
+    streak = np.zeros(img.shape, bool)
+    streak[100:103, 300:420] = True          # window reflection streak (3 x 120 px)
+    streak &= ~truth.any(axis=0)
+    img[streak] += 90.0
     img = np.clip(img, 0, 255).astype(np.uint8)
     lab = segment(img)
     kept, removed = filter_objects(regionprops_table(lab, image=img))

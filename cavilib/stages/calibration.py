@@ -203,3 +203,37 @@ def load_selected(ctx: Context):
         raise ChainError(f"{path}: not found; run notebook 01 (calibration) for condition "
                          f"{ctx.params.condition.name} first")
     return _cal.load_calibration(path)
+
+
+def example_pair(result: CalibrationRun, *, which: str = "test"):
+    """The first usable pair of a set: (image1, image2, corners1, corners2) for Fig. 4."""
+    from ..io import read_image
+    det = result.detections[which]
+    row = det["table"][det["table"]["used"]].iloc[0]
+    k = int(np.nonzero(det["pairs"] == row["pair"])[0][0])
+    return read_image(row["file1"]), read_image(row["file2"]), det["px1"][k], det["px2"][k]
+
+
+def check_facts(result: CalibrationRun) -> dict:
+    """Facts for nbval: counts and tolerance checks that do not depend on last digits."""
+    s = result.summary
+    sel = s["models"][str(result.selected)]["heldout"]
+    facts = {"n_models": len(s["models"]), "n_pairs_used": s["n_pairs_used"],
+             "n_test_pairs_used": s["n_test_pairs_used"],
+             "selected_model_in_1_8": 1 <= result.selected <= 8,
+             "mean_abs_error_below_1pct_of_square": sel["mean_abs_mm"] < 0.01 * s["square_mm"],
+             "bimodal": sel["bimodality"] > 5 / 9}
+    if "twin_truth" in s:
+        facts["corner_3d_rms_below_0.5mm"] = s["twin_truth"]["corner_3d_rms_mm"] < 0.5
+    return facts
+
+
+def table3_rows(result: CalibrationRun) -> pd.DataFrame:
+    """The calibration rows of Table 3 for the selected model, next to the paper's values."""
+    s = result.statistics[result.selected]
+    sq = result.summary["square_mm"]
+    return pd.DataFrame({
+        "this run [mm]": [s["mean_abs_mm"], s["max_mm"]],
+        "this run [%]": [100 * s["mean_abs_mm"] / sq, s["max_pct"]],
+        "paper [mm]": [0.016, 0.095], "paper [%]": [0.32, 1.89]},
+        index=["mean calibration error", "max calibration error"]).round(4)

@@ -1,0 +1,89 @@
+"""Figures of notebook 01: corners (Fig. 4), error distribution (Fig. 5), models, per-image RMS."""
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+from scipy import stats as sps
+
+from ._style import CAMERA_COLOURS, new_axes
+
+__all__ = ["corners_pair", "error_distribution", "model_comparison", "per_image_rms",
+           "table_figure"]
+
+
+def corners_pair(image1, image2, corners1, corners2, *, ax=None, title=("Camera 1", "Camera 2")):
+    """Fig. 4: the detected pattern corners on a stereo pair (first corner ringed)."""
+    fig, axes = new_axes(ax, ncols=2, figsize=(11, 3.8))
+    for a, img, c, t in zip(axes, (image1, image2), (corners1, corners2), title):
+        a.imshow(img, cmap="gray", vmin=0, vmax=255)
+        a.plot(c[:, 0], c[:, 1], "-", color="yellow", lw=0.6)
+        a.scatter(c[:, 0], c[:, 1], s=10, c=np.arange(len(c)), cmap="viridis", zorder=3)
+        a.scatter(c[:1, 0], c[:1, 1], s=80, facecolors="none", edgecolors="red", zorder=4)
+        a.set_title(f"{t}: {len(c)} corners")
+        a.set_axis_off()
+    return axes
+
+
+def error_distribution(errors_pct, *, ax=None, model_name="", bins=60):
+    """Fig. 5: distribution of the held-out adjacent-corner errors [%] with a normal fit."""
+    fig, ax = new_axes(ax, figsize=(6.4, 4.0))
+    e = np.asarray(errors_pct, float)
+    ax.hist(e, bins=bins, density=True, color="tab:blue", alpha=0.75, label="held-out errors")
+    x = np.linspace(e.min(), e.max(), 300)
+    ax.plot(x, sps.norm.pdf(x, e.mean(), e.std(ddof=1)), "k--", lw=1,
+            label=f"normal fit: mean {e.mean():.3f} %, std {e.std(ddof=1):.3f} %")
+    ax.axvline(0, color="0.5", lw=0.8)
+    ax.set_xlabel("triangulation error of adjacent-corner distance [%]")
+    ax.set_ylabel("probability density [1/%]")
+    ax.set_title(f"Held-out triangulation error, {model_name}")
+    ax.legend(fontsize=8)
+    return ax
+
+
+def model_comparison(errors_by_model: dict, *, ax=None, selected=None, names=None):
+    """The eight Table 2 models side by side: violins of the held-out errors [%]."""
+    fig, ax = new_axes(ax, figsize=(8.5, 4.0))
+    models = sorted(errors_by_model)
+    data = [np.asarray(errors_by_model[m], float) for m in models]
+    parts = ax.violinplot(data, positions=range(1, len(models) + 1), showmedians=True,
+                          showextrema=True)
+    for m, body in zip(models, parts["bodies"]):
+        body.set_facecolor("tab:red" if m == selected else "tab:blue")
+        body.set_alpha(0.6)
+    ax.set_xticks(range(1, len(models) + 1))
+    ax.set_xticklabels([f"{m}" + ("\n(selected)" if m == selected else "") for m in models])
+    ax.set_xlabel("distortion model (Table 2)")
+    ax.set_ylabel("held-out error [%]")
+    ax.axhline(0, color="0.5", lw=0.8)
+    ax.set_title("Held-out error distributions of the eight distortion models")
+    return ax
+
+
+def per_image_rms(per_image_rms_px, *, ax=None):
+    """Per-image RMS reprojection error per camera (as MATLAB's calibrator shows) [px]."""
+    fig, ax = new_axes(ax, figsize=(8.5, 3.4))
+    r = np.asarray(per_image_rms_px, float).reshape(-1, 2)
+    idx = np.arange(len(r))
+    for k, cam in enumerate(("cam1", "cam2")):
+        ax.bar(idx + (k - 0.5) * 0.4, r[:, k], width=0.4, color=CAMERA_COLOURS[cam], label=cam)
+        ax.axhline(r[:, k].mean(), color=CAMERA_COLOURS[cam], ls="--", lw=0.8)
+    ax.set_xlabel("calibration pair")
+    ax.set_ylabel("RMS reprojection error [px]")
+    ax.legend()
+    ax.set_title("Per-image reprojection error (dashed: mean)")
+    return ax
+
+
+def table_figure(df: pd.DataFrame, *, ax=None, title="", fontsize=8):
+    """A DataFrame drawn as a table (for the Table 3 rows)."""
+    fig, ax = new_axes(ax, figsize=(min(2 + 1.1 * (len(df.columns) + 1), 14), 0.6 + 0.3 * (len(df) + 1)))
+    ax.set_axis_off()
+    cells = [[f"{v:.4g}" if isinstance(v, (float, np.floating)) else str(v) for v in row]
+             for row in df.itertuples(index=False)]
+    t = ax.table(cellText=cells, colLabels=list(df.columns),
+                 rowLabels=[str(i) for i in df.index], loc="center")
+    t.auto_set_font_size(False)
+    t.set_fontsize(fontsize)
+    t.scale(1, 1.3)
+    ax.set_title(title)
+    return ax
