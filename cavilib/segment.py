@@ -305,12 +305,13 @@ def _segment_classical(gray: np.ndarray, *, polarity: str, min_area_px: int,
                        background_px: float = 64.0, low: float = 3.0, high: float = 6.0,
                        closing_px: int = 3, fill_holes: bool = True, smooth_px: float = 0.7,
                        split_touching: bool = False, split_min_distance_px: float = 4.0,
-                       edge_fraction: float = 0.5, edge_quantile: float = 0.9) -> np.ndarray:
+                       edge_fraction: float = 0.5, edge_quantile: float = 0.9,
+                       background_passes: int = 2) -> np.ndarray:
     if not (0 < low <= high):
         raise ParamsError(f"hysteresis thresholds `low`={low}, `high`={high} [noise sigma]; need "
                           f"0 < low <= high (e.g. low=3, high=6)")
     g = gray if smooth_px <= 0 else cv2.GaussianBlur(gray, (0, 0), sigmaX=smooth_px)
-    z, sigma = contrast_map(g, background_px=background_px)
+    z, sigma = contrast_map(g, background_px=background_px, passes=background_passes)
     if polarity == "auto":
         polarity = detect_polarity(z, high=high)
         log.info("segment: auto polarity -> %s (noise sigma %.3g counts)", polarity, sigma)
@@ -355,7 +356,8 @@ def segment(image: np.ndarray, *, method: str = "classical", polarity: str = "au
         sigma, 0.7 [px]), ``split_touching`` (watershed split of touching bubbles, False),
         ``split_min_distance_px`` (minimum seed radius, 4 [px]), ``edge_fraction`` /
         ``edge_quantile`` (each region is cut at ``edge_fraction`` x its ``edge_quantile``
-        contrast quantile, i.e. the edge at half the object's own contrast; 0.5 / 0.9).
+        contrast quantile, i.e. the edge at half the object's own contrast; 0.5 / 0.9),
+        ``background_passes`` (background re-estimated with bubbles masked out, 2).
 
     Returns
     -------
@@ -369,7 +371,7 @@ def segment(image: np.ndarray, *, method: str = "classical", polarity: str = "au
         raise ParamsError(f"`min_area_px`={min_area_px!r}; use a non-negative integer [px]")
     if method == "classical":
         allowed = {"background_px", "low", "high", "closing_px", "fill_holes", "smooth_px",
-                   "split_touching", "split_min_distance_px", "edge_fraction", "edge_quantile"}
+                   "split_touching", "split_min_distance_px", "edge_fraction", "edge_quantile", "background_passes"}
         bad = sorted(set(options) - allowed)
         if bad:
             raise ParamsError(f"unknown option(s) {bad} for method='classical'; allowed: "

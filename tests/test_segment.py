@@ -109,6 +109,20 @@ def test_backlit_dark_disks_recovered(seed):
     assert segment(img, polarity="bright").max() == 0
 
 
+def test_background_is_unbiased_on_a_ramp_and_ignores_bubbles():
+    from cavilib.segment import estimate_background
+    yy, xx = np.mgrid[0:200, 0:300].astype(np.float32)
+    ramp = 50 + 0.3 * xx - 0.2 * yy
+    assert np.abs(estimate_background(ramp) - ramp).max() < 0.01     # up to the border
+    spots = ramp.copy()
+    spots[(np.hypot(xx - 100, yy - 100) <= 10) | (np.hypot(xx - 5, yy - 190) <= 10)] -= 80
+    z, sigma = contrast_map(spots + np.random.default_rng(0).normal(0, 2, spots.shape))
+    assert abs(sigma - 2.0) < 0.15
+    away = (np.hypot(xx - 100, yy - 100) > 16) & (np.hypot(xx - 5, yy - 190) > 16)
+    assert np.abs(z[away]).max() < 6.0                     # no halo beyond the spots
+    assert np.all(z[np.hypot(xx - 5, yy - 190) <= 8] < -20)  # border spot fully detected
+
+
 def test_weak_core_is_filled_from_the_rim():
     img, truth = frontlit(seed=4, core=(0, 3))     # core at the background level
     lab = segment(img)
