@@ -1,4 +1,4 @@
-"""Stereo calibration: chessboard detection, the 8 distortion models of Table 2, held-out statistics.
+"""Stereo calibration: chessboard detection, the 8 distortion models (Table 2), held-out statistics.
 
 The paper (§3.2) calibrates the stereo pair on one set of chessboard images and tests it on a
 second, held-out set: the corners of each held-out pair are triangulated and every distance between
@@ -90,8 +90,8 @@ class DistortionModel:
 
 
 def _make_models() -> dict:
-    parts = {"rational": (cv2.CALIB_RATIONAL_MODEL, 3), "thin_prism": (cv2.CALIB_THIN_PRISM_MODEL, 4),
-             "tilted": (cv2.CALIB_TILTED_MODEL, 2)}
+    parts = {"rational": (cv2.CALIB_RATIONAL_MODEL, 3),
+             "thin_prism": (cv2.CALIB_THIN_PRISM_MODEL, 4), "tilted": (cv2.CALIB_TILTED_MODEL, 2)}
     combos = {1: (), 2: ("rational",), 3: ("thin_prism",), 4: ("tilted",),
               5: ("rational", "thin_prism"), 6: ("thin_prism", "tilted"),
               7: ("rational", "tilted"), 8: ("rational", "thin_prism", "tilted")}

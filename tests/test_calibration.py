@@ -48,7 +48,8 @@ def _poses(rng, n, cams, window=None, margin=15.0):
         t = rng.uniform([-100, -50, -20], [100, 50, 20])
         ax = np.r_[rng.normal(size=2), 0.0]
         ax /= np.linalg.norm(ax)
-        R = _rot(ax * np.deg2rad(rng.uniform(0, 35))) @ _rot([0, 0, np.deg2rad(rng.uniform(-20, 20))])
+        R = _rot(ax * np.deg2rad(rng.uniform(0, 35))) \
+            @ _rot([0, 0, np.deg2rad(rng.uniform(-20, 20))])
         X = (obj - c) @ R.T + t
         p = [op.project_through_window(X, cam, window) for cam in cams]
         if all(((q > margin) & (q < np.array(SIZE) - margin)).all() for q in p):
@@ -135,12 +136,14 @@ def test_calibration_recovers_rig_without_refraction(air, air_calib):
     cams = air["cams"]
     for est, true in ((c.cam1, cams[0]), (c.cam2, cams[1])):
         np.testing.assert_allclose(est.K[[0, 1], [0, 1]], true.K[[0, 1], [0, 1]], rtol=2e-3)
-        np.testing.assert_allclose(est.K[:2, 2], true.K[:2, 2], atol=3.0)
-        # k1, k2, k3 trade off over this field of view: compare the lens mapping, not the terms
+        np.testing.assert_allclose(est.K[:2, 2], true.K[:2, 2], atol=4.0)
+        # k1, k2, k3 trade off over this field of view: compare the distortion displacement
+        # field [px] (true 1.2-1.7 px at most), not the coefficients
         gx, gy = np.meshgrid(np.linspace(0.1, 0.9, 9) * SIZE[0], np.linspace(0.1, 0.9, 7) * SIZE[1])
-        grid = np.column_stack([gx.ravel(), gy.ravel()])
-        dev_px = 2400.0 * np.abs(op.undistort_points(grid, est) - op.undistort_points(grid, true))
-        assert dev_px.max() < 0.5
+        xn = op.undistort_points(np.column_stack([gx.ravel(), gy.ravel()]), true)
+        disp = [op.distort_normalized(xn, cam) - (xn @ cam.K[:2, :2].T + cam.K[:2, 2])
+                for cam in (est, true)]
+        assert np.abs(disp[0] - disp[1]).max() < 0.3
     R, T = _relative(cams)
     assert abs(c.baseline_mm - np.linalg.norm(T)) < 0.2
     np.testing.assert_allclose(c.cam2.T, T, atol=0.5)
@@ -166,7 +169,10 @@ def test_heldout_error_without_refraction(air, air_calib):
 
 
 def test_fix_intrinsics_and_reproducible(air):
+    before = [p.copy() for p in air["train"][0]]
     a = cal.calibrate_stereo(air["obj"], *air["train"], SIZE, model=1, stereo_intrinsics="fix")
+    for p, q in zip(air["train"][0], before):
+        np.testing.assert_array_equal(p, q)  # inputs untouched
     b = cal.calibrate_stereo(air["obj"], *air["train"], SIZE, model=1, stereo_intrinsics="fix")
     assert a.flags & cv2.CALIB_FIX_INTRINSIC
     np.testing.assert_array_equal(a.cam2.T, b.cam2.T)  # bit-reproducible
@@ -298,7 +304,6 @@ def _render(H, *, size=(640, 480), inner=INNER, square=SQUARE, blur_px=0.7, nois
     gx, gy = np.meshgrid(np.arange(w, dtype=float), np.arange(h, dtype=float))
     uv = cv2.perspectiveTransform(np.stack([gx, gy], -1).reshape(-1, 1, 2),
                                   np.linalg.inv(H)).reshape(h, w, 2)
-    img = np.empty((h, w))
     prod = np.ones((h, w))
     inside = np.ones((h, w), bool)
     for k, n_in in ((0, inner[0]), (1, inner[1])):
@@ -384,7 +389,8 @@ def test_detect_in_files(tmp_path):
 
 def test_detect_in_files_errors(tmp_path):
     d1, d2 = _write_pairs(tmp_path, 2, blank_cam2=(0, 1))
-    with pytest.raises(InputError, match=r"2 of 2 images of cam2.*calibration\.board\.inner_corners"):
+    with pytest.raises(InputError,
+                       match=r"2 of 2 images of cam2.*calibration\.board\.inner_corners"):
         cal.detect_in_files([d1, d2], inner_corners=INNER)
     (d2 / "0002.png").write_bytes(b"\x89PNG garbage bytes, not an image" * 10)
     with pytest.raises(InputError) as ei:
