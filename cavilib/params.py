@@ -90,6 +90,9 @@ class TwinDewarp:
     n_fit: int = F(3, lo=1, doc="atmospheric/vacuum pattern pairs per camera for the fit")
     n_test: int = F(3, lo=1, doc="fresh pairs per camera for the residual check")
     n_stereo_test: int = F(20, lo=1, doc="stereo pattern pairs under vacuum for the 3-D check")
+    inner_corners: tuple[int, int] = F((13, 9), doc="inner corners of the twin's dewarp board (larger than the calibration board: more corners over the field)")
+    square_mm: float = F(5.0, lo=0.0, lo_open=True, doc="square of the twin's dewarp board [mm]")
+    max_tilt_deg: float = F(15.0, lo=0.0, hi=60.0, doc="largest tilt of the dewarp board [deg] (near fronto-parallel)")
 
 
 @dataclass(frozen=True)
@@ -107,6 +110,8 @@ class TwinBubbles:
     R0_mm: float = F(0.3, lo=0.0, lo_open=True, doc="median nucleus radius [mm]")
     R0_spread: float = F(0.25, lo=0.0, doc="log-normal spread of R0 [-]")
     n_fast_frames: int = F(0, lo=0, doc="fast-camera frames (11 000 fps); 0 = 10 x n_frames")
+    free_fraction: float = F(0.08, lo=0.0, hi=1.0, doc="share of nuclei travelling off the wall (free bubbles) [-]")
+    sheet_below_ratio: float = F(0.9, lo=0.0, doc="below this sigma_v/sigma_vi one agglomerate covers ~22-70 % of chord (§4.1.3)")
 
 
 @dataclass(frozen=True)
@@ -162,6 +167,7 @@ class DewarpParams:
     stereo_test_images: dict[str, Glob] | None = F(None, doc="{cam1, cam2} vacuum stereo pairs for the 3-D check")
     method: str = F("ransac", choices=["ransac", "lstsq"], doc="homography estimator used downstream")
     ransac_threshold_px: float = F(1.0, lo=0.0, lo_open=True, doc="RANSAC inlier threshold [px]")
+    stereo_ransac_px: float = F(10.0, lo=0.0, lo_open=True, doc="RANSAC threshold of the camera-to-camera homography [px] (a rough predictor: the pattern is not one plane)")
 
 
 @dataclass(frozen=True)
@@ -212,6 +218,15 @@ class RPParams:
                         doc="sigma in the model: (sigma_v/sigma_vi)(-Cp,min), or sigma_v")
     speed: str = F("local", choices=["local", "free_stream", "measured"], doc="bubble convection speed model")
     R0_bounds_mm: tuple[float, float] = F((0.02, 2.0), doc="search interval of the R0 fit [mm]")
+    tracks: Glob | None = F(None, doc="your own single-bubble tracks (CSV/Parquet: bubble, x_c, area_mm2[, t_s]) instead of notebook 05's")
+    fit_range: str = F("to_collapse", choices=["to_collapse", "all"],
+                       doc="measured points the R0 fit uses: up to each bubble's first collapse, or all (rebounds too)")
+    per_bubble: bool = F(True, doc="also fit one R0 per bubble (the R0 distribution)")
+    sensitivity: bool = F(True, doc="refit R0 for every sigma mode x speed model")
+    x0_c: float = F(0.0, lo=0.0, hi=0.5, doc="the model nucleus starts in equilibrium here (p_G0 from Cp(x0_c)) [-]")
+    x_end_c: float = F(0.6, lo=0.0, lo_open=True, hi=1.0, doc="the model bubble is followed to this x/c [-]")
+    rebound_ratio: float = F(0.1, lo=0.0, hi=1.0, doc="a peak after the first collapse is a rebound if its area exceeds this share of the maximum [-]")
+    rtol: float = F(1e-6, lo=0.0, lo_open=True, hi=1e-2, doc="relative tolerance of the R-P integration in the fits [-]")
 
 
 @dataclass(frozen=True)
@@ -237,6 +252,9 @@ class SegmentParams:
 class FilterParams:
     z_max: float = F(3.0, lo=0.0, lo_open=True, doc="z-score limit on log pixel size")
     ransac: bool = F(True, doc="RANSAC purification of the size population")
+    drop_border: bool = F(True, doc="remove objects touching the image border (foil edge, truncated objects)")
+    max_elongation: float = F(4.0, lo=1.0, doc="largest accepted axis ratio of an object [-]")
+    ransac_tol: float = F(0.6, lo=0.0, lo_open=True, doc="RANSAC inlier band of log(area) vs log(major axis); 0.6 passes bubbles stretched 2:1 near collapse")
 
 
 @dataclass(frozen=True)
@@ -248,6 +266,9 @@ class CavitiesParams:
     n_bins: int = F(50, lo=2, doc="chordwise bins of the distribution")
     min_area_mm2: float = F(1.0, lo=0.0, doc="smallest cavity counted in the area error [mm2]")
     max_frames: int | None = F(None, lo=1, doc="analyse at most this many frames")
+    background_px: float = F(64.0, lo=3.0, doc="classical segmenter: background median window [px] (2-3 bubble diameters)")
+    chunk_frames: int = F(8, lo=1, doc="frames per task sent to the executor")
+    extent_min_fraction: float = F(0.005, lo=0.0, hi=0.99, doc="T_ce: points covered in at most this share of frames are ignored [-]")
 
 
 @dataclass(frozen=True)
@@ -256,6 +277,10 @@ class TrackingParams:
     memory: int = F(3, lo=0, doc="frames a bubble may be missed before its life has ended")
     min_length: int = F(8, lo=2, doc="shortest single-bubble life kept [frames]")
     max_area_jump: float = F(0.6, lo=0.0, lo_open=True, doc="relative area jump that flags a merge/split")
+    predictor: str = F("last_displacement", choices=["last_displacement", "none"],
+                       doc="position prediction of the link (§3.5.2: last displacement)")
+    neighbour_px: float = F(30.0, lo=0.0, lo_open=True, doc="distance between an area jump and the track that ends/starts there [px]")
+    event_frames: int = F(2, lo=0, doc="frames between an area jump and the other track's end/start")
 
 
 @dataclass(frozen=True)
@@ -265,6 +290,21 @@ class BubblesParams:
     fps: float = F(11000.0, lo=0.0, lo_open=True, doc="fast camera frame rate [1/s]")
     tracking: TrackingParams = F(factory=TrackingParams)
     segment: SegmentParams = F(factory=SegmentParams)
+    closing_px: int = F(1, lo=0, doc="closing radius of the classical segmenter [px] (small: bubbles are dense)")
+    split_touching: bool = F(False, doc="watershed split of touching bubbles in the fast frames (over-splits elongated collapsing bubbles)")
+    split_min_distance_px: float = F(3.0, lo=0.0, lo_open=True, doc="smallest seed radius of the split [px]")
+    min_max_area_mm2: float = F(3.0, lo=0.0, doc="tracks whose largest area stays below this are free bubbles / clutter, not a life cycle [mm2]")
+    stereo_offset: int = F(0, lo=0, doc="fast frame index of stereo frame 0 (§2: the cameras are synchronised)")
+    max_frames: int | None = F(None, lo=1, doc="analyse at most this many fast frames")
+    pair_ransac_mm: float = F(1.5, lo=0.0, lo_open=True, doc="RANSAC threshold of the fast-image -> foil homography [mm]")
+    pair_gate_mm: float = F(3.0, lo=0.0, lo_open=True, doc="gate of the fast-stereo bubble pairing [mm]")
+    min_pairs: int = F(12, lo=4, doc="fewest fast-stereo pairs for the scale fit")
+    scale_degree: int = F(1, lo=0, hi=3, doc="degree in (x_px, y_px) of the log mm2/px scale fit")
+    position_degree: int = F(2, lo=1, hi=3, doc="degree in (x_px, y_px) of the x_c, x_mm, y_mm fits")
+    smooth: int = F(3, lo=1, doc="moving average of the area before the key-event search [frames]")
+    rebound_prominence: float = F(0.08, lo=0.0, lo_open=True, hi=1.0, doc="rebound rise above the running minimum [x max area]")
+    max_rel_area_rate_1_s: float = F(1500.0, lo=0.0, lo_open=True, doc="speed reliability: largest |dA/dt|/A [1/s] (Fig. 14)")
+    min_samples: int = F(8, lo=3, doc="fewest samples of a bubble for its features")
 
 
 @dataclass(frozen=True)

@@ -130,6 +130,15 @@ def ensure_calibration(params, twin_dir) -> dict:
 
 PARTS = {"calibration": ensure_calibration}
 
+from .vacuum import ensure_dewarp  # noqa: E402  (vacuum.py uses the helpers above)
+PARTS["dewarp"] = ensure_dewarp
+from .laser import ensure_laser  # noqa: E402
+PARTS["laser"] = ensure_laser
+from .bubbles import ensure_bubbles  # noqa: E402
+PARTS["bubbles"] = ensure_bubbles
+from .fastcam import ensure_fast  # noqa: E402
+PARTS["fast"] = ensure_fast
+
 
 def generate_all(params, out=None) -> dict:
     """Generate every twin part of a condition; returns {part: folder}."""

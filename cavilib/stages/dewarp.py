@@ -1,0 +1,601 @@
+"""Stage 02: dewarping homographies under vacuum and their residuals (paper §3.3, Eq. 4, Table 3).
+
+Maps the params onto library calls:
+
+1. pattern images of each camera at atmospheric pressure (m') and under vacuum (m), same board
+   pose: the twin's (``cavilib.synth.vacuum``) or the user's (``dewarp.images``, paired by sorted
+   file name); corners by :func:`cavilib.calibration.detect_corners`;
+2. per camera the homography m = H m' (Eq. 4, :func:`cavilib.dewarp.fit_homography`) by RANSAC
+   and by least squares, with residuals |m - m'| (before) and |m - H m'| (after) on the fit
+   pairs and on fresh pairs (``dewarp.test_images``);
+3. the 3-D check of Table 3: the held-out adjacent-corner triangulation error of notebook 01 on
+   stereo pattern pairs taken under vacuum, with the stage-01 calibration, once on the raw
+   corners and once on the corners dewarped with H (m' = H⁻¹ m);
+4. the rough camera-to-camera homography used by notebooks 03/04 to match points (§3.4), fitted
+   to the same vacuum stereo corners, dewarped and undistorted to ideal pinhole pixels.
+
+Files: ``data/dewarp.json`` (homographies, read back by :func:`load_dewarp`),
+``data/02_summary.json`` and ``data/02_residuals.csv`` (one row per corner and estimator).
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from .. import calibration as cal
+from ..dewarp import dewarp_points, fit_homography, homography_residuals
+from ..errors import ChainError, InputError, ParamsError
+from ..io import list_frames, read_image, read_json, write_json, write_table
+from ..matching import estimate_homography_between_cameras, undistorted_pixels
+from ._common import Context
+
+__all__ = ["DewarpRun", "run", "image_sources", "detect_pairs", "fit_dewarp",
+           "reprojection_check", "camera_to_camera_homography", "load_dewarp",
+           "compare_conditions", "table3_rows", "residual_table", "check_facts", "twin_truth",
+           "PAPER_TABLE3"]
+
+log = logging.getLogger(__name__)
+
+CAMS = ("cam1", "cam2")
+ESTIMATORS = ("ransac", "lstsq")
+
+#: Table 3 of the paper, total reprojection rows: (mean, max) [mm] and [%]
+PAPER_TABLE3 = {"with_dewarp": {"mean_mm": 0.016, "max_mm": 0.098, "mean_pct": 0.32,
+                                "max_pct": 1.97},
+                "without_dewarp": {"mean_mm": 0.021, "max_mm": 0.106, "mean_pct": 0.41,
+                                   "max_pct": 2.12}}
+
+
+@dataclass(frozen=True)
+class DewarpRun:
+    """Everything notebook 02 shows.
+
+    Attributes
+    ----------
+    H : dict
+        {cam: (3, 3) ndarray} the ``dewarp.method`` estimator, m = H m' (atmospheric -> vacuum).
+    H_by_method : dict
+        {"ransac"|"lstsq": {cam: (3, 3) ndarray}}.
+    H_cam1_to_cam2 : (3, 3) ndarray
+        Ideal (undistorted, dewarped) camera-1 pixels -> ideal camera-2 pixels.
+    residuals : DataFrame
+        One row per corner: ``camera``, ``set`` (fit / test), ``estimator``, ``pair``,
+        ``x_px``, ``y_px`` (atmospheric corner m'), ``dx_before_px``, ``dy_before_px``
+        (m - m'), ``dx_after_px``, ``dy_after_px`` (m - H m'), ``before_px``, ``after_px``,
+        ``inlier``.
+    heldout : dict
+        {"with_dewarp"|"without_dewarp": DataFrame of :func:`cavilib.calibration.heldout_errors`}
+        (empty dict without stereo pairs).
+    summary : dict
+        The content of ``02_summary.json``.
+    files : dict
+        {name: Path} of the written files.
+    """
+
+    H: dict
+    H_by_method: dict
+    H_cam1_to_cam2: np.ndarray
+    residuals: pd.DataFrame
+    heldout: dict
+    summary: dict
+    files: dict
+
+
+# --------------------------------------------------------------------------------------------
+# inputs
+# --------------------------------------------------------------------------------------------
+
+def _glob_pair(images, key: str, path: str, *, cams=CAMS) -> dict:
+    if images is None or not all(c in images.atm for c in cams) \
+            or not all(c in images.vacuum for c in cams):
+        raise ParamsError(f"{path}: `{key}` needs `atm` and `vacuum` globs for {' and '.join(cams)}"
+                          " when `source: files`")
+    out = {"atm": {}, "vacuum": {}}
+    for c in cams:
+        a = list_frames(images.atm[c], what=f"atmospheric pattern images of {c} ({key}.atm.{c})")
+        v = list_frames(images.vacuum[c], what=f"vacuum pattern images of {c} ({key}.vacuum.{c})")
+        if len(a) != len(v):
+            raise ParamsError(f"{path}: `{key}`: {len(a)} atmospheric images of {c} "
+                              f"({images.atm[c]}) but {len(v)} vacuum images "
+                              f"({images.vacuum[c]}); pairs are matched by sorted file name, "
+                              "so give one vacuum image per atmospheric image")
+        out["atm"][c], out["vacuum"][c] = a, v
+    return out
+
+
+def image_sources(ctx: Context) -> dict:
+    """The run's pattern images.
+
+    Returns
+    -------
+    dict
+        ``fit`` and ``test`` ({"atm"|"vacuum": {cam: [Path]}}; ``test`` None when the user gives
+        no fresh pairs), ``stereo`` ({cam: [Path]} vacuum stereo pairs), ``board``
+        ((cols, rows) inner corners, square [mm]), ``test_source`` ("test" or "fit"),
+        ``stereo_source`` (where the stereo pairs come from), ``twin`` (the twin part's dict or
+        None).
+    """
+    p = ctx.params
+    if p.is_twin:
+        from ..synth.vacuum import ensure_dewarp
+        part = ensure_dewarp(p, ctx.twin)
+        imgs = part["images"]
+        b = part["board"]
+        return {"fit": imgs["fit"], "test": imgs["test"], "stereo": imgs["stereo"]["vacuum"],
+                "board": (tuple(b["inner_corners"]), float(b["square_mm"])),
+                "test_source": "test", "stereo_source": "twin stereo set", "twin": part}
+    d = p.dewarp
+    board = p.calibration.board
+    fit = _glob_pair(d.images, "dewarp.images", p.path)
+    test = _glob_pair(d.test_images, "dewarp.test_images", p.path) if d.test_images else None
+    if d.stereo_test_images:
+        if not all(c in d.stereo_test_images for c in CAMS):
+            raise ParamsError(f"{p.path}: `dewarp.stereo_test_images` needs globs for cam1 and "
+                              "cam2")
+        stereo = {c: list_frames(d.stereo_test_images[c],
+                                 what=f"vacuum stereo pattern images of {c}") for c in CAMS}
+        source = "dewarp.stereo_test_images"
+    else:
+        # the vacuum pattern images of both cameras, paired by sorted name, are taken as
+        # simultaneous stereo pairs (§3.4 uses them for the camera-to-camera homography)
+        stereo = {c: list(fit["vacuum"][c]) + (list(test["vacuum"][c]) if test else [])
+                  for c in CAMS}
+        source = "vacuum images of dewarp.images/test_images paired by sorted name"
+    if len(stereo["cam1"]) != len(stereo["cam2"]):
+        raise ParamsError(f"{p.path}: {len(stereo['cam1'])} vacuum stereo images of cam1 but "
+                          f"{len(stereo['cam2'])} of cam2 ({source}); stereo pairs are matched "
+                          "by sorted file name (or give `dewarp.stereo_test_images`)")
+    return {"fit": fit, "test": test, "stereo": stereo,
+            "board": (tuple(board.inner_corners), float(board.square_mm)),
+            "test_source": "test" if test else "fit", "stereo_source": source, "twin": None}
+
+
+def _read_sized(path, size: list) -> np.ndarray:
+    img = read_image(path)
+    s = (int(img.shape[1]), int(img.shape[0]))
+    if not size:
+        size.append(s)
+    elif s != size[0]:
+        raise InputError(f"{path}: image is {s[0]}x{s[1]} px but the other dewarp images are "
+                         f"{size[0][0]}x{size[0][1]} px (width x height); every pattern image of "
+                         "both cameras must come from the same sensor size")
+    return img
+
+
+def _detect(path, inner_corners, size: list, *, required: bool):
+    c = cal.detect_corners(_read_sized(path, size), inner_corners=inner_corners)
+    if c is None and required:
+        nc, nr = inner_corners
+        raise InputError(f"{path}: no chessboard of {nc}x{nr} inner corners found; every dewarp "
+                         "pattern image must show the whole board (check the file, or "
+                         "`calibration.board.inner_corners`)")
+    return c
+
+
+def detect_pairs(atm_files, vac_files, *, inner_corners, size: list | None = None,
+                 camera: str = "cam1") -> tuple[list, list]:
+    """Corners of atmospheric/vacuum pairs of one camera, matched corner by corner.
+
+    Parameters
+    ----------
+    atm_files, vac_files : list of path
+        The k-th atmospheric image and the k-th vacuum image show the same board pose.
+    inner_corners : (int, int)
+    size : list, optional
+        Shared [(width, height)] of the images seen so far (filled on the first image); every
+        image must have this size.
+    camera : str
+        Label used in messages.
+
+    Returns
+    -------
+    m_atm, m_vac : lists of (N, 2) ndarray [px]
+
+    Raises
+    ------
+    InputError
+        Unequal counts, the board not found in an image, images of different size, or corners of
+        a pair that do not correspond (different board poses).
+    """
+    size = [] if size is None else size
+    if len(atm_files) != len(vac_files):
+        raise InputError(f"{camera}: {len(atm_files)} atmospheric but {len(vac_files)} vacuum "
+                         "images; pairs are matched by sorted file name")
+    m_atm, m_vac = [], []
+    for fa, fv in zip(atm_files, vac_files):
+        a = _detect(fa, inner_corners, size, required=True)
+        v = _detect(fv, inner_corners, size, required=True)
+        spacing = float(np.median(np.linalg.norm(np.diff(a, axis=0), axis=1)))
+        if np.median(np.linalg.norm(v - a, axis=1)) > 0.25 * spacing:
+            if np.median(np.linalg.norm(v[::-1] - a, axis=1)) <= 0.25 * spacing:
+                v = v[::-1].copy()
+            else:
+                raise InputError(f"{camera}: the corners of {fa} and {fv} are more than a quarter "
+                                 "square apart; an atmospheric/vacuum pair must show the same "
+                                 "board pose (check the sorted file names)")
+        m_atm.append(a)
+        m_vac.append(v)
+    return m_atm, m_vac
+
+
+# --------------------------------------------------------------------------------------------
+# the homographies and their checks
+# --------------------------------------------------------------------------------------------
+
+def fit_dewarp(m_atm, m_vac, *, camera: str = "cam1", ransac_threshold_px: float = 1.0) -> dict:
+    """Fit Eq. 4, m = H m', to all corners of a camera's fit pairs, by RANSAC and least squares.
+
+    Parameters
+    ----------
+    m_atm, m_vac : list of (N, 2) ndarray, or (N, 2) ndarray
+        Atmospheric corners m' and vacuum corners m [px], same order.
+    camera : str
+        Label used in messages.
+    ransac_threshold_px : float
+        RANSAC inlier threshold [px].
+
+    Returns
+    -------
+    dict
+        {"ransac"|"lstsq": (H, HomographyResiduals)}.
+    """
+    a = np.vstack(m_atm) if isinstance(m_atm, (list, tuple)) else np.asarray(m_atm, float)
+    v = np.vstack(m_vac) if isinstance(m_vac, (list, tuple)) else np.asarray(m_vac, float)
+    if len(a) < 4 or len(v) < 4:
+        raise InputError(f"{camera}: only {min(len(a), len(v))} matched corners in the dewarp fit "
+                         "pairs; the homography of Eq. 4 needs at least 4 (give pattern images "
+                         "where the board is found, `dewarp.images`)")
+    if a.shape != v.shape:
+        raise InputError(f"{camera}: {len(a)} atmospheric corners but {len(v)} vacuum corners")
+    return {m: fit_homography(a, v, method=m, ransac_threshold_px=ransac_threshold_px)
+            for m in ESTIMATORS}
+
+
+def _stats(res) -> dict:
+    return {"before": {"mean": res.mean_before_px, "max": res.max_before_px},
+            "after": {"mean": res.mean_after_px, "max": res.max_after_px},
+            "n_points": int(len(res.before_px)), "n_inliers": res.n_inliers}
+
+
+def _table3_stats(errors: pd.DataFrame, square_mm: float) -> dict:
+    s = cal.heldout_statistics(errors)
+    return {"mean_mm": s["mean_abs_mm"], "max_mm": s["max_mm"],
+            "mean_pct": 100.0 * s["mean_abs_mm"] / square_mm, "max_pct": s["max_pct"],
+            "mean_signed_mm": s["mean_mm"], "std_mm": s["std_mm"], "n": s["n"]}
+
+
+def reprojection_check(calib, H: dict, px1_list, px2_list, *, inner_corners,
+                       square_mm: float) -> tuple[dict, dict]:
+    """The total reprojection rows of Table 3: held-out errors with and without dewarping.
+
+    Parameters
+    ----------
+    calib : StereoCalibration
+        Calibration valid at atmospheric pressure (stage 01).
+    H : dict
+        {"cam1": H1, "cam2": H2} with m = H m'.
+    px1_list, px2_list : list of (N, 2) ndarray
+        Corners of stereo pattern pairs taken under vacuum [px], board order.
+    inner_corners : (int, int)
+    square_mm : float
+        Square of the board [mm].
+
+    Returns
+    -------
+    stats : dict
+        {"with_dewarp"|"without_dewarp": {mean_mm (mean |e|), max_mm (max |e|), mean_pct,
+        max_pct, mean_signed_mm, std_mm, n}}.
+    errors : dict
+        {"with_dewarp"|"without_dewarp": DataFrame of adjacent-corner errors}.
+    """
+    obj = cal.board_object_points(inner_corners, square_mm)
+    d1 = [dewarp_points(p, H["cam1"]) for p in px1_list]
+    d2 = [dewarp_points(p, H["cam2"]) for p in px2_list]
+    errors = {"with_dewarp": cal.heldout_errors(calib, obj, d1, d2, square_mm=square_mm),
+              "without_dewarp": cal.heldout_errors(calib, obj, px1_list, px2_list,
+                                                   square_mm=square_mm)}
+    return {k: _table3_stats(e, square_mm) for k, e in errors.items()}, errors
+
+
+def camera_to_camera_homography(calib, H: dict, px1_list, px2_list, *,
+                                ransac_px: float = 10.0) -> tuple[np.ndarray, dict]:
+    """The rough homography ideal cam1 px -> ideal cam2 px used to match points (§3.4).
+
+    Corners of the vacuum stereo pairs are dewarped (m' = H⁻¹ m) and undistorted to ideal pinhole
+    pixels of the calibrated cameras (K [undistort(m'), 1]), then ``cv2.findHomography`` (RANSAC,
+    ``ransac_px``) maps camera 1 onto camera 2. The pattern moves through a volume, so no single
+    homography is exact: the transfer residuals are reported with it.
+
+    Returns
+    -------
+    H12 : (3, 3) ndarray
+    report : dict
+        ``n_points``, ``n_inliers``, ``median_transfer_px``, ``p95_transfer_px``,
+        ``max_transfer_px`` (over all points).
+    """
+    q1 = np.vstack([undistorted_pixels(dewarp_points(p, H["cam1"]), calib.cam1) for p in px1_list])
+    q2 = np.vstack([undistorted_pixels(dewarp_points(p, H["cam2"]), calib.cam2) for p in px2_list])
+    if len(q1) < 4:
+        raise InputError(f"only {len(q1)} stereo corners under vacuum; the camera-to-camera "
+                         "homography needs at least 4")
+    H12, inl = estimate_homography_between_cameras(q1, q2, ransac_px=ransac_px,
+                                                   return_inliers=True)
+    t = np.hstack([q1, np.ones((len(q1), 1))]) @ H12.T
+    d = np.linalg.norm(t[:, :2] / t[:, 2:3] - q2, axis=1)
+    return H12, {"n_points": int(len(q1)), "n_inliers": int(inl.sum()),
+                 "median_transfer_px": float(np.median(d)),
+                 "p95_transfer_px": float(np.percentile(d, 95)), "max_transfer_px": float(d.max()),
+                 "ransac_px": float(ransac_px)}
+
+
+def _residual_rows(camera, set_name, estimator, m_atm_list, m_vac_list, H, inliers=None):
+    a, v = np.vstack(m_atm_list), np.vstack(m_vac_list)
+    pair = np.concatenate([np.full(len(x), k) for k, x in enumerate(m_atm_list)])
+    Ha = np.hstack([a, np.ones((len(a), 1))]) @ H.T
+    Ha = Ha[:, :2] / Ha[:, 2:3]
+    before, after = v - a, v - Ha
+    return pd.DataFrame({
+        "camera": camera, "set": set_name, "estimator": estimator, "pair": pair,
+        "x_px": a[:, 0], "y_px": a[:, 1], "dx_before_px": before[:, 0],
+        "dy_before_px": before[:, 1], "dx_after_px": after[:, 0], "dy_after_px": after[:, 1],
+        "before_px": np.linalg.norm(before, axis=1), "after_px": np.linalg.norm(after, axis=1),
+        "inlier": np.ones(len(a), bool) if inliers is None else inliers})
+
+
+def _nearest(det, true):
+    idx = np.argmin(((det[:, None, :] - true[None]) ** 2).sum(-1), axis=1)
+    return true[idx]
+
+
+def twin_truth(ctx: Context, src: dict, corners: dict, H: dict, calib) -> dict:
+    """The run against the twin's truth: what the homography can represent, detection error,
+    and the Table 3 rows on noise-free corners (the vacuum's own effect on the 3-D error)."""
+    part = src["twin"]
+    z = np.load(part["truth"])
+    ic, sq = src["board"]
+    out = {"per_camera": {}}
+    for c in CAMS:
+        ta, tv = z[f"test_atm_{c}_corners_px"], z[f"test_vacuum_{c}_corners_px"]
+        model = homography_residuals(ta.reshape(-1, 2), tv.reshape(-1, 2), H[c])
+        det = np.concatenate([np.linalg.norm(d - _nearest(d, t), axis=1)
+                              for d, t in zip(corners["test"]["vacuum"][c], tv)])
+        out["per_camera"][c] = {
+            "true_displacement_px": {"mean": model.mean_before_px, "max": model.max_before_px},
+            "homography_model_error_px": {"mean": model.mean_after_px,
+                                          "max": model.max_after_px},
+            "detection_error_px": {"mean": float(det.mean()), "max": float(det.max())}}
+    if calib is not None:
+        s, _ = reprojection_check(calib, H, list(z["stereo_vacuum_cam1_corners_px"]),
+                                  list(z["stereo_vacuum_cam2_corners_px"]), inner_corners=ic,
+                                  square_mm=sq)
+        out["reprojection_true_corners"] = s
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# the stage
+# --------------------------------------------------------------------------------------------
+
+def run(ctx: Context) -> DewarpRun:
+    """Run stage 02 and write its files (see module docstring)."""
+    from ..synth.vacuum import vacuum_state
+    from .calibration import load_selected
+    p = ctx.params
+    if p.calibration.board.type != "chessboard" and not p.is_twin:
+        raise ParamsError(f"{p.path}: `calibration.board.type`: the dewarp stage detects "
+                          "chessboards")
+    calib = load_selected(ctx)
+    src = image_sources(ctx)
+    ic, sq = src["board"]
+    size: list = []
+    corners = {"fit": {"atm": {}, "vacuum": {}}, "test": {"atm": {}, "vacuum": {}}}
+    for s in ("fit", "test"):
+        files = src[s] if src[s] is not None else src["fit"]
+        for c in CAMS:
+            a, v = detect_pairs(files["atm"][c], files["vacuum"][c], inner_corners=ic, size=size,
+                                camera=c)
+            corners[s]["atm"][c], corners[s]["vacuum"][c] = a, v
+    image_size = size[0]
+    if tuple(calib.cam1.image_size) != tuple(image_size):
+        raise InputError(f"the dewarp images are {image_size[0]}x{image_size[1]} px but the "
+                         f"stage-01 calibration is for {calib.cam1.image_size[0]}x"
+                         f"{calib.cam1.image_size[1]} px; use images of the calibrated cameras")
+    # fits and residuals
+    H_by = {m: {} for m in ESTIMATORS}
+    residual_px, rows = {}, []
+    for c in CAMS:
+        fits = fit_dewarp(corners["fit"]["atm"][c], corners["fit"]["vacuum"][c], camera=c,
+                          ransac_threshold_px=p.dewarp.ransac_threshold_px)
+        per = {}
+        for m, (H, res_fit) in fits.items():
+            H_by[m][c] = H
+            res_test = homography_residuals(np.vstack(corners["test"]["atm"][c]),
+                                            np.vstack(corners["test"]["vacuum"][c]), H)
+            per[m] = {"test": _stats(res_test), "fit": _stats(res_fit)}
+            rows.append(_residual_rows(c, "fit", m, corners["fit"]["atm"][c],
+                                       corners["fit"]["vacuum"][c], H, res_fit.inliers))
+            rows.append(_residual_rows(c, "test", m, corners["test"]["atm"][c],
+                                       corners["test"]["vacuum"][c], H))
+        sel = per[p.dewarp.method]
+        residual_px[c] = {"before": sel["test"]["before"], "after": sel["test"]["after"],
+                          "set": src["test_source"], "n_points": sel["test"]["n_points"],
+                          "fit": sel["fit"], "ransac": per["ransac"], "lstsq": per["lstsq"]}
+    H = H_by[p.dewarp.method]
+    residuals = pd.concat(rows, ignore_index=True)
+    # the 3-D check on the vacuum stereo pairs
+    px1, px2, n_missing = [], [], 0
+    for f1, f2 in zip(src["stereo"]["cam1"], src["stereo"]["cam2"]):
+        a = _detect(f1, ic, size, required=False)
+        b = _detect(f2, ic, size, required=False)
+        if a is None or b is None:
+            n_missing += 1
+            log.warning("board not found in the stereo pair %s / %s; pair skipped", f1, f2)
+            continue
+        px1.append(a)
+        px2.append(b)
+    if not px1:
+        raise InputError(f"no vacuum stereo pair with the board found in both cameras "
+                         f"({src['stereo_source']}: first {src['stereo']['cam1'][0]}); check the "
+                         "images or `calibration.board.inner_corners`")
+    reproj, heldout = reprojection_check(calib, H, px1, px2, inner_corners=ic, square_mm=sq)
+    H12, h12_report = camera_to_camera_homography(calib, H, px1, px2,
+                                                  ransac_px=p.dewarp.stereo_ransac_px)
+    # files
+    inputs = [Path(f) for s in ("fit", "test") if src[s] is not None
+              for st in ("atm", "vacuum") for c in CAMS for f in src[s][st][c]]
+    inputs += [Path(f) for c in CAMS for f in src["stereo"][c]]
+    inputs.append(ctx.data / "calibration.json")
+    prov = ctx.provenance("02_dewarp_residuals", inputs=inputs, method=p.dewarp.method)
+    files = {"dewarp": write_json(ctx.data / "dewarp.json", {
+        "H": H, "H_lstsq": H_by["lstsq"], "H_ransac": H_by["ransac"],
+        "H_cam1_to_cam2": H12, "image_size": list(image_size), "method": p.dewarp.method,
+        "convention": "m = H m' (atmospheric -> vacuum pixels); dewarp with m' = H^-1 m; "
+                      "H_cam1_to_cam2: ideal (undistorted, dewarped) pixels cam1 -> cam2"},
+        provenance=prov)}
+    if p.is_twin:
+        vac = vacuum_state(p)
+    else:
+        from ..optics import tunnel_pressure_pa
+        c, f = p.condition, p.fluid
+        p_inf = tunnel_pressure_pa(c.sigma_v, velocity_m_s=c.velocity_m_s,
+                                   rho_kg_m3=f.rho_kg_m3, p_vapour_pa=f.p_vapour_pa)
+        vac = {"p_inf_pa": p_inf, "delta_p_pa": f.p_atm_pa - p_inf, "bulge_mm": None}
+    n_pairs = {s: {c: len(corners[s]["atm"][c]) for c in CAMS} for s in ("fit", "test")}
+    summary = {
+        "condition": p.condition.name, "sigma_ratio": p.condition.sigma_ratio,
+        "sigma_v": p.condition.sigma_v, "p_inf_pa": vac["p_inf_pa"],
+        "delta_p_pa": vac["delta_p_pa"], "bulge_mm": vac["bulge_mm"],
+        "method": p.dewarp.method, "residual_px": residual_px, "reprojection": reproj,
+        "paper_table3": PAPER_TABLE3, "H_cam1_to_cam2": h12_report,
+        "n_pairs": {"fit": n_pairs["fit"]["cam1"], "test": n_pairs["test"]["cam1"],
+                    "stereo": len(px1), "stereo_board_not_found": n_missing},
+        "test_set": src["test_source"], "stereo_set": src["stereo_source"],
+        "board": {"inner_corners": list(ic), "square_mm": sq}, "image_size": list(image_size)}
+    if p.is_twin:
+        summary["twin_truth"] = twin_truth(ctx, src, corners, H, calib)
+    files["residuals"] = write_table(ctx.data / "02_residuals.csv", residuals, provenance=prov)
+    files["summary"] = write_json(ctx.data / "02_summary.json", summary, provenance=prov)
+    return DewarpRun(H, H_by, H12, residuals, heldout, summary, files)
+
+
+def load_dewarp(ctx: Context) -> dict:
+    """The homographies of stage 02 as numpy arrays (for later stages).
+
+    Returns
+    -------
+    dict
+        ``H``, ``H_lstsq``, ``H_ransac``: {"cam1", "cam2": (3, 3) ndarray} (m = H m');
+        ``H_cam1_to_cam2``: (3, 3) ndarray; ``image_size``: (width, height); ``method``.
+    """
+    path = ctx.data / "dewarp.json"
+    if not path.is_file():
+        raise ChainError(f"{path}: not found; run notebook 02 (dewarp residuals) for condition "
+                         f"{ctx.params.condition.name} first")
+    d = read_json(path)
+    try:
+        out = {k: {c: np.asarray(d[k][c], float) for c in CAMS}
+               for k in ("H", "H_lstsq", "H_ransac")}
+        out["H_cam1_to_cam2"] = np.asarray(d["H_cam1_to_cam2"], float)
+        out["image_size"] = tuple(int(v) for v in d["image_size"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ChainError(f"{path}: malformed ({exc!r}); re-run notebook 02") from None
+    out["method"] = d.get("method", "ransac")
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# notebook helpers
+# --------------------------------------------------------------------------------------------
+
+def table3_rows(summary: dict) -> pd.DataFrame:
+    """The four total-reprojection rows of Table 3, this run next to the paper."""
+    r, pp = summary["reprojection"], PAPER_TABLE3
+    idx, rows = [], []
+    for k, label in (("with_dewarp", "with dewarping"), ("without_dewarp", "without dewarping")):
+        for stat in ("mean", "max"):
+            idx.append(f"{stat} total reprojection error ({label})")
+            rows.append({"this run [mm]": r[k][f"{stat}_mm"], "this run [%]": r[k][f"{stat}_pct"],
+                         "paper [mm]": pp[k][f"{stat}_mm"], "paper [%]": pp[k][f"{stat}_pct"]})
+    return pd.DataFrame(rows, index=idx).round(4)
+
+
+def residual_table(summary: dict, *, digits: int = 3) -> pd.DataFrame:
+    """Residuals before/after per camera, estimator and set [px] (mean and max)."""
+    rows = []
+    for c, r in summary["residual_px"].items():
+        for m in ESTIMATORS:
+            for s in ("fit", "test"):
+                x = r[m][s]
+                rows.append({"camera": c, "estimator": m, "set": s,
+                             "before_mean_px": x["before"]["mean"],
+                             "before_max_px": x["before"]["max"],
+                             "after_mean_px": x["after"]["mean"],
+                             "after_max_px": x["after"]["max"], "n_points": x["n_points"],
+                             "n_inliers": x["n_inliers"]})
+    return pd.DataFrame(rows).round(digits).set_index(["camera", "estimator", "set"])
+
+
+def _summary_row(summary: dict | None, params) -> dict:
+    from ..synth.vacuum import vacuum_state
+    row = {"condition": params.condition.name, "sigma_ratio": params.condition.sigma_ratio,
+           "available": summary is not None}
+    if summary is None:
+        v = vacuum_state(params) if params.is_twin else None
+        row.update({"delta_p_pa": None if v is None else v["delta_p_pa"],
+                    "bulge_mm": None if v is None else v["bulge_mm"]})
+        return row
+    rp, rr = summary["residual_px"], summary["reprojection"]
+    row.update({"delta_p_pa": summary["delta_p_pa"], "bulge_mm": summary["bulge_mm"],
+                "before_mean_px": float(np.mean([rp[c]["before"]["mean"] for c in CAMS])),
+                "after_mean_px": float(np.mean([rp[c]["after"]["mean"] for c in CAMS])),
+                "without_mean_mm": rr["without_dewarp"]["mean_mm"],
+                "with_mean_mm": rr["with_dewarp"]["mean_mm"],
+                "without_max_mm": rr["without_dewarp"]["max_mm"],
+                "with_max_mm": rr["with_dewarp"]["max_mm"]})
+    tt = summary.get("twin_truth", {}).get("reprojection_true_corners")
+    if tt:
+        row.update({"true_corners_without_mean_mm": tt["without_dewarp"]["mean_mm"],
+                    "true_corners_with_mean_mm": tt["with_dewarp"]["mean_mm"]})
+    return row
+
+
+def compare_conditions(ctx: Context, result: DewarpRun | None = None) -> pd.DataFrame:
+    """This condition and those of ``compare`` side by side, from their ``02_summary.json``.
+
+    Other conditions are read, never computed: a condition whose run has no summary gets a row
+    with ``available`` False (its pressure and bulge from its params). Rows sorted by sigma ratio
+    (descending: the vacuum grows down the table).
+    """
+    own = result.summary if result is not None else read_json(
+        ctx.data / "02_summary.json", what="02_summary.json", produced_by="notebook 02")
+    rows = [_summary_row(own, ctx.params)]
+    runs = ctx.run.parent
+    for other in ctx.compare_params():
+        path = other.run_dir(runs) / "data" / "02_summary.json"
+        rows.append(_summary_row(read_json(path) if path.is_file() else None, other))
+    return (pd.DataFrame(rows).sort_values("sigma_ratio", ascending=False)
+            .reset_index(drop=True))
+
+
+def check_facts(result: DewarpRun) -> dict:
+    """Facts for nbval: counts and comparisons that do not depend on last digits."""
+    s = result.summary
+    rp, rr = s["residual_px"], s["reprojection"]
+    facts = {"n_fit_pairs": s["n_pairs"]["fit"], "n_test_pairs": s["n_pairs"]["test"],
+             "n_stereo_pairs": s["n_pairs"]["stereo"],
+             "H_is_3x3": all(np.shape(h) == (3, 3) for h in result.H.values()),
+             "after_below_before": {c: rp[c]["after"]["mean"] < rp[c]["before"]["mean"]
+                                    for c in CAMS},
+             "with_dewarp_bias_below_without": abs(rr["with_dewarp"]["mean_signed_mm"])
+             < abs(rr["without_dewarp"]["mean_signed_mm"]),
+             "H12_inlier_share_above_half": s["H_cam1_to_cam2"]["n_inliers"]
+             > 0.5 * s["H_cam1_to_cam2"]["n_points"]}
+    tt = s.get("twin_truth", {}).get("reprojection_true_corners")
+    if tt:
+        facts["true_corners_with_below_without"] = (tt["with_dewarp"]["mean_mm"]
+                                                    < tt["without_dewarp"]["mean_mm"])
+    return facts
