@@ -1,0 +1,696 @@
+"""Stage 03: the hydrofoil surface from laser dots (paper §3.4, Fig. 6; area elements of §3.5.1).
+
+Maps the params onto library calls:
+
+1. frames: the twin's lazy laser videos or the user's ``foil.video.cam1/cam2`` (equal lengths);
+2. detection of the dots in every frame (:func:`cavilib.foil.detect_dots`, ``foil.detection``);
+   frames without a dot in a camera are skipped and counted;
+3. dewarping of the centroids into the atmospheric geometry (:func:`cavilib.dewarp.dewarp_points`
+   with the stage-02 homographies), undistortion with the stage-01 cameras;
+4. matching per frame by the epipolar constraint and the camera-to-camera homography
+   (:func:`cavilib.matching.match_points`, ``foil.matching``); with ``refine_homography`` a second
+   pass uses the homography re-fitted to the first pass's matches; both passes are reported;
+5. triangulation (:func:`cavilib.optics.triangulate`) in the calibrated frame (camera 1's);
+   rejection of points whose reprojection error exceeds ``epipolar_tol_px``;
+6. smoothing: the rigid pose of the machined NACA section (``foil.surface.method: naca_pose``, the
+   default: the shape is known, only the pose is uncertain, so five parameters smooth hundreds of
+   noisy points without following the noise) or a smoothing spline (``spline``, for a body of
+   unknown shape); both with MAD outlier rejection;
+7. the regular surface grid with area elements and x/c from the measured leading edge, in the
+   calibrated frame (later stages project it with the calibrated cameras).
+
+Files: ``data/foil_surface.npz`` (:func:`cavilib.foil.save_surface`), ``data/03_cloud.parquet``
+(the triangulated dots with residuals) and ``data/03_summary.json``.
+
+The calibrated frame is not the tunnel frame. On the twin, validation registers it to the tunnel
+frame by one rigid fit of the triangulated dots to their true positions, then compares the fitted
+surface with the true one (``surface_rms_mm``) and the fitted pose with the true pose
+(``pose_error``).
+"""
+from __future__ import annotations
+
+import logging
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+
+from .. import foil as fl
+from ..dewarp import apply_homography, dewarp_points
+from ..errors import ChainError, CavilibError, InputError, ParamsError
+from ..io import open_frames, write_json, write_table
+from ..matching import (estimate_homography_between_cameras, match_points, mismatch_rate,
+                        undistorted_pixels)
+from ..optics import distort_normalized, fundamental_matrix, project_points, triangulate
+from ._common import Context
+
+__all__ = ["FoilRun", "run", "frame_sources", "check_pair", "detect_all", "match_all",
+           "align_and_fit", "register_rigid", "summary_table", "check_facts", "pose_table",
+           "matching_example", "CAMS"]
+
+log = logging.getLogger(__name__)
+
+CAMS = ("cam1", "cam2")
+_TRUTH_MATCH_PX = 3.0   # a detection is the truth spot nearest to it within this distance
+
+
+@dataclass(frozen=True)
+class FoilRun:
+    """Everything notebook 03 shows."""
+
+    summary: dict
+    detections: dict        # {cam: DataFrame frame, x_px, y_px (raw), xd_px, yd_px (dewarped), ...}
+    matches: pd.DataFrame   # final pass: frame, i1, i2 (row in detections), pass
+    cloud: pd.DataFrame     # triangulated matches, calibrated frame, residual_mm, inlier
+    pose: fl.FoilPose       # body -> calibrated (camera-1) frame
+    grid: dict              # surface_grid output (calibrated frame)
+    reports: dict           # {"pass1": ..., "pass2": ...}
+    homographies: dict      # {"pass1": H12, "pass2": refined H12}
+    calibration: object
+    dewarp: dict
+    sources: dict
+    truth: dict | None = None
+    files: dict = field(default_factory=dict)
+
+
+# --------------------------------------------------------------------------------------------
+# Inputs
+# --------------------------------------------------------------------------------------------
+
+def check_pair(src1, src2, *, names=("cam1", "cam2")) -> None:
+    """A stereo video's two cameras must have the same number of frames."""
+    n1, n2 = len(src1), len(src2)
+    if n1 != n2:
+        s1 = getattr(src1, "spec", names[0])
+        s2 = getattr(src2, "spec", names[1])
+        raise InputError(f"laser-dot video: {n1} frames for cam1 ({s1}) but {n2} for cam2 "
+                         f"({s2}); the two cameras must be synchronised frame by frame: give "
+                         "`foil.video.cam1` and `foil.video.cam2` the same number of frames")
+    if n1 == 0:
+        raise InputError(f"laser-dot video: no frames in {getattr(src1, 'spec', names[0])}")
+
+
+def frame_sources(ctx: Context) -> dict:
+    """{"cam1": source, "cam2": source[, "twin": ensure_laser dict]} for the run."""
+    p = ctx.params
+    if p.is_twin:
+        from ..synth.laser import ensure_laser
+        tw = ensure_laser(p, ctx.twin)
+        out = dict(tw["videos"])
+        out["twin"] = tw
+    else:
+        v = p.foil.video
+        if not v or not set(CAMS) <= set(v):
+            raise ParamsError(f"{p.path}: `foil.video` needs globs for cam1 and cam2 when "
+                              "`source: files` (e.g. {cam1: laser/cam1/*.png, cam2: ...})")
+        out = {c: open_frames(v[c]) for c in CAMS}
+    check_pair(out["cam1"], out["cam2"])
+    return out
+
+
+def _upstream(ctx: Context):
+    from .calibration import load_selected
+    from .dewarp import load_dewarp
+    return load_selected(ctx), load_dewarp(ctx)
+
+
+def _check_dewarp(dw: dict):
+    try:
+        H = {c: np.asarray(dw["H"][c], float).reshape(3, 3) for c in CAMS}
+        H12 = np.asarray(dw["H_cam1_to_cam2"], float).reshape(3, 3)
+    except (KeyError, TypeError, ValueError) as exc:
+        raise InputError(f"dewarp result lacks {exc}; it needs H {{cam1, cam2}} and "
+                         "H_cam1_to_cam2 (3x3 each): run notebook 02 (dewarp) first") from None
+    return H, H12
+
+
+# --------------------------------------------------------------------------------------------
+# Detection
+# --------------------------------------------------------------------------------------------
+
+def _background(src, n_sample: int = 41):
+    idx = np.unique(np.linspace(0, len(src) - 1, min(n_sample, len(src))).astype(int))
+    return np.median(np.stack([np.asarray(src[i], np.float32) for i in idx]), axis=0)
+
+
+def detect_all(sources: dict, detection, *, truth: pd.DataFrame | None = None,
+               progress: bool = False) -> dict:
+    """Detect the dots of every frame of both cameras.
+
+    Parameters
+    ----------
+    sources : {"cam1": frame source, "cam2": frame source}
+    detection : FoilDetection params (method, tophat_px, k_mad, max_dots).
+    truth : twin truth table, optional: adds ``truth_id`` (nearest visible true spot within 3 px,
+        -1 for none, a glint's negative id) and ``truth_kind`` to each detection.
+
+    Returns
+    -------
+    dict {cam: DataFrame} with columns ``frame``, ``x_px``, ``y_px``, ``peak``, ``area_px``,
+    ``eccentricity`` (and the truth columns); ``df.attrs["n_frames_without_dots"]``.
+    """
+    kw = dict(method=detection.method, tophat_px=detection.tophat_px, k_mad=detection.k_mad,
+              max_dots=detection.max_dots)
+    n = len(sources["cam1"])
+    out = {}
+    for k, cam in enumerate(CAMS):
+        src = sources[cam]
+        extra = {"background": _background(src)} if detection.method == "background" else {}
+        it = range(n)
+        if progress:
+            from tqdm.auto import tqdm
+            it = tqdm(it, desc=f"dots {cam}", leave=False)
+        parts, empty = [], 0
+        for i in it:  # per-frame work is independent (pool-friendly)
+            d = fl.detect_dots(src[i], **kw, **extra)
+            if len(d) == 0:
+                empty += 1
+                continue
+            parts.append(d.assign(frame=i))
+        cols = ["frame", "x_px", "y_px", "peak", "area_px", "eccentricity"]
+        df = (pd.concat(parts, ignore_index=True)[cols] if parts
+              else pd.DataFrame({c: np.zeros(0) for c in cols}))
+        df["frame"] = df["frame"].astype(int)
+        if truth is not None:
+            df = _attach_truth(df, truth, k)
+        df.attrs["n_frames_without_dots"] = empty
+        out[cam] = df
+    return out
+
+
+def _attach_truth(df: pd.DataFrame, truth: pd.DataFrame, k: int) -> pd.DataFrame:
+    vis = truth[truth[f"visible_cam{k + 1}"].to_numpy()]
+    tx, ty = vis[f"x{k + 1}_px"].to_numpy(), vis[f"y{k + 1}_px"].to_numpy()
+    tf = vis["frame"].to_numpy()
+    ids = np.full(len(df), -1, int)
+    kinds = np.full(len(df), "none", object)
+    if len(df) and len(vis):
+        from scipy.spatial import cKDTree
+        # frame as a far-apart third coordinate: one KD query for all frames
+        tree = cKDTree(np.column_stack([tx, ty, tf * 1e4]))
+        d, j = tree.query(np.column_stack([df.x_px, df.y_px, df.frame.to_numpy() * 1e4]),
+                          distance_upper_bound=_TRUTH_MATCH_PX)
+        ok = np.isfinite(d)
+        ids[ok] = vis["dot_id"].to_numpy()[j[ok]]
+        kinds[ok] = vis["kind"].to_numpy()[j[ok]]
+    return df.assign(truth_id=ids, truth_kind=kinds)
+
+
+# --------------------------------------------------------------------------------------------
+# Matching
+# --------------------------------------------------------------------------------------------
+
+_REPORT_KEYS = ("n_candidates", "removed_epipolar", "removed_homography", "removed_one_to_one",
+                "n_matches")
+
+
+def match_all(det: dict, F, H12, matching, *, truth: bool = False) -> tuple[pd.DataFrame, dict]:
+    """Match the undistorted dots frame by frame with one camera-to-camera homography.
+
+    Returns
+    -------
+    matches : DataFrame ``frame``, ``i1``, ``i2`` (row numbers in ``det[cam]``)
+    report : dict of the summed per-frame reports (``n_candidates``, ``removed_epipolar``,
+        ``removed_homography``, ``removed_one_to_one``, ``n_matches``), ``n_frames_matched``,
+        ``n_frames_fallback`` (frames whose homography was judged poor), ``median_transfer_px``
+        and, with ``truth``, ``mismatch_rate``.
+    """
+    d1, d2 = det["cam1"], det["cam2"]
+    u1 = d1[["xu_px", "yu_px"]].to_numpy()
+    u2 = d2[["xu_px", "yu_px"]].to_numpy()
+    g1 = {f: np.asarray(ix) for f, ix in d1.groupby("frame").indices.items()}
+    g2 = {f: np.asarray(ix) for f, ix in d2.groupby("frame").indices.items()}
+    tot = dict.fromkeys(_REPORT_KEYS, 0)
+    fallback, transfer, rows = 0, [], []
+    frames = sorted(set(g1) & set(g2))
+    for f in frames:  # a few dots per frame: one small problem each
+        a, b = g1[f], g2[f]
+        with warnings.catch_warnings(record=True) as wlist:
+            warnings.simplefilter("always")
+            pairs, rep = match_points(u1[a], u2[b], F=F, H=H12,
+                                      epipolar_tol_px=matching.epipolar_tol_px,
+                                      homography_tol_px=matching.homography_tol_px)
+        fallback += int(rep["fallback_epipolar"])
+        for key in _REPORT_KEYS:
+            tot[key] += int(rep[key])
+        if len(pairs):
+            rows.append(np.column_stack([np.full(len(pairs), f), a[pairs[:, 0]], b[pairs[:, 1]]]))
+            if rep["median_transfer_px"] is not None:
+                transfer.append(rep["median_transfer_px"])
+    m = (pd.DataFrame(np.vstack(rows), columns=["frame", "i1", "i2"]) if rows
+         else pd.DataFrame({"frame": [], "i1": [], "i2": []}, dtype=int))
+    # candidate pairs only exist within a frame: count those, not N1 * N2 over the video
+    report = {**tot, "n_frames_matched": len(frames), "n_frames_fallback": fallback,
+              "median_transfer_px": float(np.median(transfer)) if transfer else None}
+    if truth and "truth_id" in d1:
+        pr = m[["i1", "i2"]].to_numpy(int)
+        report["mismatch_rate"] = mismatch_rate(pr, d1["truth_id"].to_numpy(),
+                                                d2["truth_id"].to_numpy())
+    return m, report
+
+
+# --------------------------------------------------------------------------------------------
+# Fit in the calibrated frame
+# --------------------------------------------------------------------------------------------
+
+def _coarse_le(q, chord_mm, t):
+    """Score chordwise-axis hypotheses and leading-edge positions of an aligned cloud.
+
+    For candidate LE positions u0 the residual ``w - naca(u - u0)`` is fitted by a line (height and
+    pitch); returns (median |residual|, u0, z0, slope) of the best.
+    """
+    u, w = q[:, 0], q[:, 2]
+    u0s = np.arange(u.min() - 25.0, u.min() + 25.0, 0.5)
+    best = (np.inf, 0.0, 0.0, 0.0)
+    for u0 in u0s:  # 100 candidates, each vectorised over the points
+        x = (u - u0) / chord_mm
+        ok = (x >= 0) & (x <= 1)
+        if ok.sum() < 0.8 * len(u):
+            continue
+        r = w[ok] - fl.naca_section(x[ok], t=t, chord_mm=chord_mm)
+        A = np.column_stack([np.ones(ok.sum()), u[ok] - u0])
+        coef, *_ = np.linalg.lstsq(A, r, rcond=None)
+        score = float(np.median(np.abs(r - A @ coef)))
+        if score < best[0]:
+            best = (score, float(u0), float(coef[0]), float(coef[1]))
+    return best
+
+
+def _rot_to(M):
+    """Nearest proper rotation."""
+    U, _, Vt = np.linalg.svd(M)
+    return U @ np.diag([1, 1, np.sign(np.linalg.det(U @ Vt))]) @ Vt
+
+
+def align_and_fit(points, *, chord_mm: float = 200.0, t: float = 0.15, viewpoint=(0.0, 0.0, 0.0),
+                  method: str = "naca_pose", outlier_k: float = 3.5):
+    """Fit the foil to a cloud expressed in an arbitrary frame (the calibrated camera-1 frame).
+
+    :func:`cavilib.foil.fit_naca_pose` expects the body frame to be roughly the world frame (it
+    fixes the spanwise offset, which is unobservable, to zero). So the cloud is first brought to a
+    rough foil frame: principal axes (the normal is the axis of least spread, oriented towards
+    ``viewpoint``, the camera); the chordwise axis is whichever of the four in-plane directions
+    best matches the NACA section (coarse search of the leading edge, the height and the pitch);
+    the span origin is the middle of the cloud. The pose is then fitted there (5 dof, robust) and
+    composed back into the input frame.
+
+    Returns
+    -------
+    pose : FoilPose
+        Body -> input frame.
+    residuals_mm : (N,) ndarray
+        Signed normal distance of every point to the fitted surface [mm].
+    inlier : (N,) ndarray of bool
+        Points kept by the MAD rejection (``outlier_k`` robust sigmas).
+    extra : dict
+        ``spline`` (SmoothSurface in the body frame, for ``method="spline"``).
+    """
+    p = np.asarray(points, float)
+    if len(p) < 15:
+        raise InputError(f"foil fit: only {len(p)} triangulated laser dots; at least 15 are needed "
+                         "(more frames, or check the matching tolerances `foil.matching`)")
+    c = np.median(p, axis=0)
+    X = p - c
+    _, _, Vt = np.linalg.svd(X - X.mean(0), full_matrices=False)
+    e3 = Vt[2] * (1.0 if (np.asarray(viewpoint) - c) @ Vt[2] > 0 else -1.0)
+    best = None
+    for e1 in (Vt[0], -Vt[0], Vt[1], -Vt[1]):
+        e2 = np.cross(e3, e1)
+        B = np.vstack([e1, e2, e3])  # rows: aligned axes in the input frame
+        q = X @ B.T
+        score, u0, z0, slope = _coarse_le(q, chord_mm, t)
+        if best is None or score < best[0]:
+            best = (score, B, u0, z0, slope, q)
+    score, B, u0, z0, slope, q = best
+    if not np.isfinite(score):
+        raise InputError("foil fit: the triangulated dots do not look like a NACA upper surface "
+                         "(no leading-edge position fits); check the calibration and matching")
+    lo, hi = np.percentile(q[:, 1], [1, 99])
+    shift = np.array([u0, 0.5 * (lo + hi), z0])
+    qa = q - shift
+    init = fl.FoilPose((0.0, 0.0, 0.0), (0.0, -np.degrees(np.arctan(slope)), 0.0))
+    pose_a, res = fl.fit_naca_pose(qa, t=t, chord_mm=chord_mm, dof=5, initial=init,
+                                   outlier_k=outlier_k)
+    med = np.median(res)
+    sig = max(1.4826 * np.median(np.abs(res - med)), 0.005)
+    inl = np.abs(res - med) <= outlier_k * sig
+    # compose: x_in = B^T (x_a + shift) + c,  x_a = R_a x_body + o_a
+    R = B.T @ pose_a.matrix
+    o = B.T @ (pose_a.offset_mm + shift) + c
+    pose = fl.FoilPose.from_matrix(_rot_to(R), o)
+    extra = {}
+    if method == "spline":
+        body = pose.to_body(p)
+        # knots no closer than 20 mm and with ~20 points per knot cell: a sparse cloud gets a
+        # stiffer spline rather than wild coefficients where it has no data
+        ext = np.ptp(body[inl, :2], axis=0)
+        spacing = max(20.0, float(np.sqrt(ext[0] * ext[1] * 20.0 / max(inl.sum(), 1))))
+        surf, res_s = fl.fit_smoothing_surface(body[inl], knot_spacing_mm=(spacing, spacing),
+                                               outlier_k=outlier_k)
+        lo, hi = np.percentile(body[inl, :2], [2, 98], axis=0)
+        extra["data_range_mm"] = (lo, hi)
+        extra["spline"] = surf
+        res = np.full(len(p), np.nan)
+        res_all = body[:, 2] - surf.z(body[:, 0], body[:, 1])
+        res[:] = res_all
+        inl2 = inl.copy()
+        inl2[np.nonzero(inl)[0][~surf.inliers]] = False
+        inl = inl2
+    return pose, res, inl, extra
+
+
+def _spline_grid(surf, pose, sp, chord_mm, data_range):
+    """The spline's grid, restricted to where the dots are (2-98 % of their extent): a spline
+    is not extrapolated."""
+    lo, hi = data_range
+    lo_x = max(sp.x_range_c[0] * chord_mm, lo[0])
+    hi_x = min(sp.x_range_c[1] * chord_mm, hi[0])
+    lo_y = max(sp.y_range_mm[0], lo[1])
+    hi_y = min(sp.y_range_mm[1], hi[1])
+    g = fl.smoothing_surface_grid(surf, x_le_mm=0.0, chord_mm=chord_mm, x_range_mm=(lo_x, hi_x),
+                                  y_range_mm=(lo_y, hi_y), dx_mm=sp.dx_mm, dy_mm=sp.dy_mm)
+    g["points_mm"] = pose.apply(g["points_mm"])
+    g["normals"] = g["normals"] @ pose.matrix.T
+    return g
+
+
+def register_rigid(a, b):
+    """Rigid motion (R, t) minimising |R a + t - b| (Kabsch); returns R, t, rms [mm]."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    ca, cb = a.mean(0), b.mean(0)
+    U, _, Vt = np.linalg.svd((a - ca).T @ (b - cb))
+    D = np.diag([1, 1, np.sign(np.linalg.det(Vt.T @ U.T))])
+    R = Vt.T @ D @ U.T
+    t = cb - R @ ca
+    rms = float(np.sqrt(np.mean(np.sum((a @ R.T + t - b) ** 2, axis=1))))
+    return R, t, rms
+
+
+# --------------------------------------------------------------------------------------------
+# The stage
+# --------------------------------------------------------------------------------------------
+
+def _dewarp_and_undistort(det: dict, H: dict, calib) -> dict:
+    out = {}
+    for cam, camera in zip(CAMS, (calib.cam1, calib.cam2)):
+        d = det[cam].copy()
+        raw = d[["x_px", "y_px"]].to_numpy(float)
+        dw = dewarp_points(raw, H[cam]) if len(raw) else np.zeros((0, 2))
+        u = undistorted_pixels(dw, camera) if len(dw) else np.zeros((0, 2))
+        d["xd_px"], d["yd_px"] = dw[:, 0], dw[:, 1]
+        d["xu_px"], d["yu_px"] = u[:, 0], u[:, 1]
+        d.attrs = dict(det[cam].attrs)
+        out[cam] = d
+    return out
+
+
+def run(ctx: Context, *, calibration=None, dewarp: dict | None = None, sources: dict | None = None,
+        progress: bool = False) -> FoilRun:
+    """Run stage 03 and write its files (see module docstring).
+
+    Parameters
+    ----------
+    ctx : Context
+    calibration : StereoCalibration, optional
+        Default: stage 01's (``data/calibration.json``).
+    dewarp : dict, optional
+        ``{"H": {cam1, cam2}, "H_cam1_to_cam2": (3, 3)}``; default: stage 02's (``dewarp.json``).
+    sources : dict, optional
+        {"cam1", "cam2"} frame sources instead of those named by the params.
+    """
+    p = ctx.params
+    fp = p.foil
+    t = int(fp.naca[2:]) / 100.0
+    if fp.naca[:2] != "00":
+        raise ParamsError(f"{p.path}: `foil.naca`: {fp.naca!r} is cambered; the surface fit "
+                          "handles symmetric 4-digit sections (00tt)")
+    if calibration is None or dewarp is None:
+        c0, d0 = _upstream(ctx)
+        calibration = calibration or c0
+        dewarp = dewarp or d0
+    H, H12 = _check_dewarp(dewarp)
+    if sources is None:
+        sources = frame_sources(ctx)
+    else:
+        check_pair(sources["cam1"], sources["cam2"])
+    tw = sources.get("twin")
+    truth = None
+    if tw is not None:
+        truth = pd.read_parquet(tw["truth"])
+    n_frames = len(sources["cam1"])
+
+    # 1-2. detection, dewarping, undistortion
+    det = detect_all(sources, fp.detection, truth=truth, progress=progress)
+    for cam in CAMS:
+        if len(det[cam]) == 0:
+            spec = getattr(sources[cam], "spec", cam)
+            raise InputError(f"laser-dot video {spec}: no laser dot detected in any of its "
+                             f"{n_frames} frames; check the video, or lower "
+                             f"`foil.detection.k_mad` ({fp.detection.k_mad}) / adjust "
+                             f"`foil.detection.tophat_px` ({fp.detection.tophat_px})")
+    det = _dewarp_and_undistort(det, H, calibration)
+    f1 = set(det["cam1"].frame)
+    f2 = set(det["cam2"].frame)
+    n_without = n_frames - len(f1 & f2)
+
+    # 3. matching, one or two passes
+    F = fundamental_matrix(calibration.cam1, calibration.cam2)
+    m1, rep1 = match_all(det, F, H12, fp.matching, truth=truth is not None)
+    reports, homs = {"pass1": rep1}, {"pass1": H12}
+    matches = m1.assign(**{"pass": 1})
+    if fp.matching.refine_homography and len(m1) >= 8:
+        u1 = det["cam1"][["xu_px", "yu_px"]].to_numpy()[m1.i1.to_numpy(int)]
+        u2 = det["cam2"][["xu_px", "yu_px"]].to_numpy()[m1.i2.to_numpy(int)]
+        H12r = estimate_homography_between_cameras(
+            u1, u2, ransac_px=max(1.0, 0.25 * fp.matching.homography_tol_px))
+        m2, rep2 = match_all(det, F, H12r, fp.matching, truth=truth is not None)
+        reports["pass2"], homs["pass2"] = rep2, H12r
+        matches = m2.assign(**{"pass": 2})
+    if len(matches) == 0:
+        raise InputError("laser-dot video: dots were found but none could be matched between "
+                         "the cameras; check the calibration/dewarp upstream, or widen "
+                         "`foil.matching.epipolar_tol_px`")
+
+    # 4. triangulation and reprojection gate
+    i1, i2 = matches.i1.to_numpy(int), matches.i2.to_numpy(int)
+    px1 = det["cam1"][["xd_px", "yd_px"]].to_numpy()[i1]
+    px2 = det["cam2"][["xd_px", "yd_px"]].to_numpy()[i2]
+    X = triangulate(px1, px2, calibration.cam1, calibration.cam2)
+    e1 = np.linalg.norm(project_points(X, calibration.cam1) - px1, axis=1)
+    e2 = np.linalg.norm(project_points(X, calibration.cam2) - px2, axis=1)
+    reproj = np.maximum(e1, e2)
+    ok_reproj = reproj <= fp.matching.epipolar_tol_px
+    cloud = pd.DataFrame({"frame": matches.frame.to_numpy(int), "i1": i1, "i2": i2,
+                          "x_mm": X[:, 0], "y_mm": X[:, 1], "z_mm": X[:, 2],
+                          "reprojection_px": reproj, "ok_reprojection": ok_reproj})
+    if truth is not None:
+        t1 = det["cam1"]["truth_id"].to_numpy()[i1]
+        t2 = det["cam2"]["truth_id"].to_numpy()[i2]
+        cloud["truth_id"] = np.where(t1 == t2, t1, -1)
+        cloud["truth_kind"] = np.where(t1 == t2, det["cam1"]["truth_kind"].to_numpy()[i1], "mismatch")
+
+    # 5. fit in the calibrated frame
+    sp = fp.surface
+    sel = np.nonzero(ok_reproj)[0]
+    viewpoint = calibration.cam1.center
+    pose, res, inl, extra = align_and_fit(X[sel], chord_mm=fp.chord_mm, t=t, viewpoint=viewpoint,
+                                          method=sp.method)
+    cloud["residual_mm"] = np.nan
+    cloud.loc[sel, "residual_mm"] = res
+    cloud["inlier"] = False
+    cloud.loc[sel[inl], "inlier"] = True
+    if sp.method == "spline":
+        grid = _spline_grid(extra["spline"], pose, sp, fp.chord_mm, extra["data_range_mm"])
+        grid["pose"] = pose
+    else:
+        grid = fl.surface_grid(pose, x_range_c=sp.x_range_c, y_range_mm=sp.y_range_mm,
+                               dx_mm=sp.dx_mm, dy_mm=sp.dy_mm, t=t, chord_mm=fp.chord_mm)
+    body = pose.to_body(X)
+    cloud["x_c"] = body[:, 0] / fp.chord_mm
+    cloud["span_mm"] = body[:, 1]
+    cloud["height_mm"] = body[:, 2]
+
+    # 6. validation on the twin
+    truth_out = None
+    inl_res = cloud.loc[cloud.inlier, "residual_mm"].to_numpy()
+    if truth is not None:
+        truth_out = _twin_validation(cloud, truth, tw["pose"], pose, grid, t, fp.chord_mm)
+        surface_rms = truth_out["surface_rms_mm"]
+    else:
+        surface_rms = float(np.sqrt(np.mean(inl_res ** 2)))
+
+    # 7. files
+    inputs = []
+    prov = ctx.provenance("03_foil_cloud", inputs=inputs, method=sp.method)
+    files = {"surface": fl.save_surface(ctx.data / "foil_surface.npz", grid, provenance=prov),
+             "cloud": write_table(ctx.data / "03_cloud.parquet", cloud, provenance=prov)}
+    area = np.asarray(grid["area_mm2"]).reshape(grid["grid_shape"])
+    interior = area[1:-1, 1:-1] if min(area.shape) > 2 else area
+    summary = {
+        "condition": p.condition.name, "source": p.source, "n_frames": n_frames,
+        "n_frames_without_dots": int(n_without),
+        "n_frames_without_dots_per_camera": {c: int(det[c].attrs["n_frames_without_dots"])
+                                             for c in CAMS},
+        "n_dots": {c: int(len(det[c])) for c in CAMS},
+        "n_matches": int(len(matches)),
+        "matching": reports,
+        "matching_tolerances_px": {"epipolar": fp.matching.epipolar_tol_px,
+                                   "homography": fp.matching.homography_tol_px,
+                                   "refine_homography": fp.matching.refine_homography},
+        "mismatch_rate": reports[list(reports)[-1]].get("mismatch_rate"),
+        "n_rejected_reprojection": int((~ok_reproj).sum()),
+        "n_rejected_outliers": int(len(sel) - inl.sum()),
+        "n_points_fitted": int(inl.sum()),
+        "residual_rms_mm": float(np.sqrt(np.mean(inl_res ** 2))),
+        "residual_mad_sigma_mm": float(1.4826 * np.median(np.abs(inl_res - np.median(inl_res)))),
+        "surface_rms_mm": surface_rms,
+        "surface_rms_reference": "truth" if truth is not None else "fitted surface (residuals)",
+        "pose_calibrated_frame": pose.to_dict(),
+        "min_area_element_mm2": float(interior.min()),
+        "min_area_element_edge_mm2": float(area.min()),
+        "total_area_mm2": float(area.sum()),
+        "grid_shape": list(grid["grid_shape"]), "method": sp.method,
+        "x_c_range": [float(np.min(grid["x_c"])), float(np.max(grid["x_c"]))],
+        "paper_min_area_element_mm2": 0.036,
+    }
+    if truth_out is not None:
+        summary["pose_error"] = truth_out["pose_error"]
+        summary["twin_truth"] = {k: v for k, v in truth_out.items()
+                                 if k not in ("pose_error", "R", "t", "pose_tunnel", "pose_true")}
+        summary["twin_truth"]["pose_true"] = truth_out["pose_true"].to_dict()
+        summary["twin_truth"]["pose_fitted_tunnel"] = truth_out["pose_tunnel"].to_dict()
+    files["summary"] = write_json(ctx.data / "03_summary.json", summary, provenance=prov)
+    return FoilRun(summary, det, matches, cloud, pose, grid, reports, homs, calibration,
+                   dewarp, sources, truth_out, files)
+
+
+def _twin_validation(cloud, truth, true_pose, pose, grid, t, chord_mm) -> dict:
+    """Register the calibrated frame to the tunnel frame with the dots' truth; compare."""
+    dots = truth[truth["kind"] == "dot"]
+    key = dict(zip(zip(dots.frame, dots.dot_id), zip(dots.x_mm, dots.y_mm, dots.z_mm)))
+    good = cloud[cloud.inlier & (cloud.truth_kind == "dot")]
+    true_xyz = np.array([key[(f, i)] for f, i in zip(good.frame, good.truth_id)])
+    meas = good[["x_mm", "y_mm", "z_mm"]].to_numpy()
+    R, tr, rms = register_rigid(meas, true_xyz)
+    pts_t = grid["points_mm"] @ R.T + tr
+    pose_t = fl.FoilPose.from_matrix(_rot_to(R @ pose.matrix), R @ pose.offset_mm + tr)
+    kinds = cloud.truth_kind.value_counts().to_dict()
+    kept = cloud[cloud.inlier].truth_kind.value_counts().to_dict()
+    return {"surface_rms_mm": fl.surface_rms_to_truth(pts_t, true_pose, t=t, chord_mm=chord_mm),
+            "pose_error": fl.pose_error(pose_t, true_pose),
+            "dot_3d_rms_mm": rms, "n_registration_points": int(len(good)),
+            "matched_kinds": {str(k): int(v) for k, v in kinds.items()},
+            "inlier_kinds": {str(k): int(v) for k, v in kept.items()},
+            "R": R, "t": tr, "pose_tunnel": pose_t, "pose_true": true_pose}
+
+
+# --------------------------------------------------------------------------------------------
+# Notebook helpers
+# --------------------------------------------------------------------------------------------
+
+def summary_table(result: FoilRun, *, digits: int = 3) -> pd.DataFrame:
+    """One row per matching pass: what each constraint removed."""
+    rows = []
+    for name, r in result.reports.items():
+        rows.append({"pass": name, "candidates": r["n_candidates"],
+                     "removed_epipolar": r["removed_epipolar"],
+                     "removed_homography": r["removed_homography"],
+                     "removed_one_to_one": r["removed_one_to_one"], "matches": r["n_matches"],
+                     "fallback_frames": r["n_frames_fallback"],
+                     "mismatch_rate_pct": (100 * r["mismatch_rate"]
+                                           if r.get("mismatch_rate") is not None else np.nan)})
+    return pd.DataFrame(rows).set_index("pass").round(digits)
+
+
+def pose_table(result: FoilRun, *, digits: int = 3) -> pd.DataFrame:
+    """Recovered pose (registered to the tunnel frame) against the twin's true pose."""
+    if result.truth is None:
+        p = result.pose
+        return pd.DataFrame({"calibrated frame": np.r_[p.offset_mm, p.angles_deg]},
+                            index=["x_mm", "y_mm", "z_mm", "rx_deg", "ry_deg", "rz_deg"]).round(digits)
+    tp, fp_ = result.truth["pose_true"], result.truth["pose_tunnel"]
+    a = np.r_[tp.offset_mm, tp.angles_deg]
+    b = np.r_[fp_.offset_mm, fp_.angles_deg]
+    return pd.DataFrame({"true": a, "recovered": b, "error": b - a},
+                        index=["x_mm", "y_mm (unobservable)", "z_mm", "rx_deg", "ry_deg",
+                               "rz_deg"]).round(digits)
+
+
+def check_facts(result: FoilRun) -> dict:
+    """Facts for nbval: counts and tolerance booleans that do not depend on last digits."""
+    s = result.summary
+    facts = {"n_frames": s["n_frames"], "method": s["method"], "grid_shape": s["grid_shape"],
+             "passes": list(result.reports),
+             "has_frames_without_dots": s["n_frames_without_dots"] > 0,
+             "residual_rms_below_0.3mm": s["residual_rms_mm"] < 0.3,
+             "area_elements_positive": s["min_area_element_edge_mm2"] > 0}
+    if "pose_error" in s:
+        facts["mismatch_rate_below_5pct"] = s["mismatch_rate"] < 0.05
+        facts["surface_rms_below_0.2mm"] = s["surface_rms_mm"] < 0.2
+        facts["pose_offset_error_below_0.3mm"] = s["pose_error"]["offset_mm"] < 0.3
+        facts["pose_angle_error_below_0.25deg"] = s["pose_error"]["angle_deg"] < 0.25
+    return facts
+
+
+def _ideal_to_vacuum(u, camera, H):
+    """Ideal (undistorted) pixels -> raw pixels of the vacuum image (for drawing on frames)."""
+    n = (np.column_stack([u, np.ones(len(u))]) @ np.linalg.inv(camera.K).T)[:, :2]
+    return apply_homography(distort_normalized(n, camera), H)
+
+
+def matching_example(result: FoilRun, *, frame: int | None = None, dot: int = 0) -> dict:
+    """One frame's matching, in raw vacuum-image pixels, for the §3.4 figure.
+
+    Chooses (unless given) the frame with the most dots in camera 2 among those with at least
+    three dots in both cameras. For dot ``dot`` of camera 1: its epipolar line in camera 2
+    (sampled, distorted and warped into the vacuum image), its homography prediction, the
+    camera-2 candidates within the epipolar tolerance and the chosen match.
+    """
+    d1, d2 = result.detections["cam1"], result.detections["cam2"]
+    if frame is None:
+        c1 = d1.frame.value_counts()
+        c2 = d2.frame.value_counts()
+        both = pd.concat([c1, c2], axis=1, keys=["a", "b"]).dropna()
+        both = both[(both.a >= 3) & (both.b >= 3)]
+        frame = int(both.sort_values(["b", "a"], ascending=False).index[0]) if len(both) \
+            else int(result.matches.frame.iloc[0])
+    a = np.nonzero(d1.frame.to_numpy() == frame)[0]
+    b = np.nonzero(d2.frame.to_numpy() == frame)[0]
+    i = a[min(dot, len(a) - 1)]
+    cal = result.calibration
+    H, H12 = _check_dewarp(result.dewarp)
+    Hm = result.homographies[list(result.homographies)[-1]]
+    F = fundamental_matrix(cal.cam1, cal.cam2)
+    u1 = d1.loc[i, ["xu_px", "yu_px"]].to_numpy(float)
+    line = F @ np.r_[u1, 1.0]
+    w, h = cal.cam2.image_size
+    # sample the ideal line across the image (parametrically: it may be near vertical), then
+    # distort and warp it; keep the part inside the frame
+    nrm = np.hypot(line[0], line[1])
+    centre = np.array([w / 2, h / 2])
+    foot = centre - (line[:2] @ centre + line[2]) / nrm ** 2 * line[:2]
+    direc = np.array([-line[1], line[0]]) / nrm
+    sgrid = np.linspace(-0.6, 0.6, 400) * np.hypot(w, h)
+    curve = _ideal_to_vacuum(foot + sgrid[:, None] * direc, cal.cam2, H["cam2"])
+    inside = ((curve[:, 0] >= 0) & (curve[:, 0] <= w - 1) & (curve[:, 1] >= 0)
+              & (curve[:, 1] <= h - 1))
+    curve = curve[inside]
+    pred = _ideal_to_vacuum(apply_homography(u1[None], Hm), cal.cam2, H["cam2"])[0]
+    u2 = d2.loc[b, ["xu_px", "yu_px"]].to_numpy(float)
+    h2 = np.column_stack([u2, np.ones(len(u2))])
+    epi = np.abs(h2 @ line) / np.hypot(line[0], line[1])
+    m = result.matches
+    chosen = m[(m.frame == frame) & (m.i1 == i)].i2.to_numpy(int)
+    return {"frame": frame, "image1": result.sources["cam1"][frame],
+            "image2": result.sources["cam2"][frame],
+            "dot1_px": d1.loc[i, ["x_px", "y_px"]].to_numpy(float),
+            "dots1_px": d1.loc[a, ["x_px", "y_px"]].to_numpy(float),
+            "dots2_px": d2.loc[b, ["x_px", "y_px"]].to_numpy(float),
+            "epipolar_px": curve, "epipolar_distance_px": epi,
+            "homography_px": pred,
+            "transfer_px": np.linalg.norm(u2 - apply_homography(u1[None], Hm), axis=1),
+            "epipolar_tol_px": result.summary["matching_tolerances_px"]["epipolar"],
+            "homography_tol_px": result.summary["matching_tolerances_px"]["homography"],
+            "chosen": (d2.loc[chosen[0], ["x_px", "y_px"]].to_numpy(float) if len(chosen)
+                       else None)}
