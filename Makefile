@@ -18,8 +18,9 @@ $(STAMP): pyproject.toml constraints.txt
 
 install: $(STAMP)
 
+# B and C run first so that the comparison figures of A (notebooks 02 and 04) include them.
 reproduce: $(STAMP)
-	$(BIN)/cavilib run params/condition_A.yaml params/condition_B.yaml params/condition_C.yaml --index
+	$(BIN)/cavilib run params/condition_B.yaml params/condition_C.yaml params/condition_A.yaml --index
 	@echo "executed notebooks and figures: runs/<condition>/ ; index: runs/index.md"
 
 test: $(STAMP)

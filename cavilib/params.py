@@ -223,6 +223,8 @@ class RPParams:
                        doc="measured points the R0 fit uses: up to each bubble's first collapse, or all (rebounds too)")
     per_bubble: bool = F(True, doc="also fit one R0 per bubble (the R0 distribution)")
     sensitivity: bool = F(True, doc="refit R0 for every sigma mode x speed model")
+    complete_lives: bool = F(True, doc="compare only bubbles whose growth, maximum and first collapse were all seen")
+    max_first_area_ratio: float = F(0.5, lo=0.0, lo_open=True, hi=1.0, doc="complete life: first detected area at most this share of the maximum [-]")
     x0_c: float = F(0.0, lo=0.0, hi=0.5, doc="the model nucleus starts in equilibrium here (p_G0 from Cp(x0_c)) [-]")
     x_end_c: float = F(0.6, lo=0.0, lo_open=True, hi=1.0, doc="the model bubble is followed to this x/c [-]")
     rebound_ratio: float = F(0.1, lo=0.0, hi=1.0, doc="a peak after the first collapse is a rebound if its area exceeds this share of the maximum [-]")
