@@ -1,0 +1,330 @@
+"""Figures of notebook 05: single-bubble life cycles, key events, distributions, correlations."""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import matplotlib.pyplot as plt
+import numpy as np
+
+from ._style import new_axes
+
+__all__ = ["scale_fit_figure", "lifecycle_strip", "key_events_figure", "feature_distributions",
+           "correlation_figure", "track_overview", "track_browser", "live_kernel",
+           "FEATURE_LABELS"]
+
+FEATURE_LABELS = {
+    "max_area_mm2": ("max cavity extension", "mm²", 1.0),
+    "max_rebound_area_mm2": ("max rebound extension", "mm²", 1.0),
+    "growth_time_s": ("growth time", "ms", 1e3),
+    "collapse_time_s": ("collapse time", "ms", 1e3),
+    "rebound_time_s": ("rebound time", "ms", 1e3),
+    "lifetime_s": ("total lifetime", "ms", 1e3),
+    "growth_slope_mm2_s": ("growth slope", "mm²/ms", 1e-3),
+    "speed_m_s": ("cavity speed", "m/s", 1.0),
+}
+
+
+def _label(col):
+    name, unit, _ = FEATURE_LABELS.get(col, (col, "", 1.0))
+    return f"{name} [{unit}]" if unit else name
+
+
+def _values(df, col):
+    _, _, f = FEATURE_LABELS.get(col, (col, "", 1.0))
+    return df[col].to_numpy(float) * f
+
+
+def scale_fit_figure(pairs, scale, ax=None):
+    """The fast-stereo pairs: measured mm2 against fast-camera px (left) and the ratio's
+    residual about the fitted scale across the image (right)."""
+    fig, axes = new_axes(ax, ncols=2, figsize=(9.5, 3.6))
+    a, b = axes
+    x, y = pairs["x_px"].to_numpy(float), pairs["y_px"].to_numpy(float)
+    k = scale.mm2_per_px(x, y)
+    a.plot(pairs["area_px"], pairs["area_mm2"], ".", ms=3, alpha=0.6, label="pairs")
+    xs = np.linspace(0, float(pairs["area_px"].max()), 2)
+    a.plot(xs, scale.coefficient_mm2_px * xs, "r-", lw=1,
+           label=f"{scale.coefficient_mm2_px:.4f} mm²/px at the centre")
+    a.set_xlabel("fast camera area [px]")
+    a.set_ylabel("stereo area [mm²]")
+    a.legend(fontsize=7)
+    r = 100 * (pairs["area_mm2"].to_numpy(float) / (pairs["area_px"].to_numpy(float) * k) - 1)
+    sc = b.scatter(x, r, c=y, s=6, cmap="viridis")
+    b.axhline(0, color="k", lw=0.6)
+    b.set_ylim(-60, 60)
+    b.set_xlabel("fast image x [px]")
+    b.set_ylabel("ratio residual [%]")
+    b.set_title(f"scatter {scale.scatter_pct:.1f} % (robust)", fontsize=8)
+    fig.colorbar(sc, ax=b, label="y [px]")
+    return axes
+
+
+def lifecycle_strip(crops, ax=None):
+    """Fig. 8: a row of crops of one bubble at its key instants.
+
+    Parameters
+    ----------
+    crops : list of dict
+        ``label``, ``t_ms``, ``area_mm2``, ``image`` (e.g.
+        :func:`cavilib.stages.bubbles.lifecycle_frames`).
+    """
+    n = len(crops)
+    fig, axes = new_axes(ax, ncols=n, figsize=(1.9 * n, 2.3))
+    axes = np.atleast_1d(axes)
+    lo = min(float(np.percentile(c["image"], 1)) for c in crops)
+    hi = max(float(np.percentile(c["image"], 99.5)) for c in crops)
+    for a, c in zip(axes, crops):
+        a.imshow(c["image"], cmap="gray", vmin=lo, vmax=hi, interpolation="nearest")
+        a.set_title(f"{c['label']}\n{c['t_ms']:.2f} ms, {c['area_mm2']:.1f} mm²", fontsize=8)
+        a.set_xticks([]), a.set_yticks([])
+    return axes
+
+
+def key_events_figure(life, speed, events, *, truth_life=None, ax=None):
+    """Fig. 14: one bubble's area with its key events (top) and its speed (bottom), the
+    unreliable part of the speed shaded.
+
+    Parameters
+    ----------
+    life : DataFrame
+        ``t_s``, ``area_mm2`` of the bubble.
+    speed : DataFrame
+        :func:`cavilib.features.speed_curve` output (``t_s``, ``speed_m_s``, ``reliable``).
+    events : KeyEvents
+    truth_life : DataFrame, optional
+        The true bubble's ``t_s``, ``area_mm2`` (twin), drawn thin.
+    """
+    fig, axes = new_axes(ax, nrows=2, figsize=(6.4, 5.2), sharex=True)
+    a, s = axes
+    t0 = float(life["t_s"].min())
+    tm = lambda t: 1e3 * (np.asarray(t, float) - t0)
+    a.plot(tm(life["t_s"]), life["area_mm2"], ".-", color="tab:blue", lw=1, ms=3,
+           label="measured (fast camera, scaled by the stereo pair)")
+    if truth_life is not None and len(truth_life):
+        a.plot(tm(truth_life["t_s"]), truth_life["area_mm2"], color="0.4", lw=0.8,
+               label="twin truth")
+    ev = [("max", events.t_max_s, events.area_max_mm2, "tab:red"),
+          ("collapse", events.t_collapse_s, events.area_collapse_mm2, "tab:purple")]
+    if events.has_rebound:
+        ev.append(("rebound max", events.t_rebound_s, events.area_rebound_mm2, "tab:orange"))
+    for name, t, v, c in ev:
+        a.plot(tm(t), v, "o", color=c, ms=7, label=name)
+        a.axvline(tm(t), color=c, lw=0.6, ls=":")
+    a.annotate("", xy=(tm(events.t_max_s), events.area_max_mm2 * 1.06),
+               xytext=(tm(events.t_start_s), events.area_max_mm2 * 1.06),
+               arrowprops=dict(arrowstyle="<->", color="tab:red", lw=0.8))
+    a.text(tm(0.5 * (events.t_start_s + events.t_max_s)), events.area_max_mm2 * 1.09,
+           "growth time", ha="center", fontsize=8, color="tab:red")
+    a.annotate("", xy=(tm(events.t_collapse_s), events.area_max_mm2 * 0.5),
+               xytext=(tm(events.t_max_s), events.area_max_mm2 * 0.5),
+               arrowprops=dict(arrowstyle="<->", color="tab:purple", lw=0.8))
+    a.text(tm(0.5 * (events.t_max_s + events.t_collapse_s)), events.area_max_mm2 * 0.53,
+           "collapse time", ha="center", fontsize=8, color="tab:purple")
+    a.set_ylabel("area [mm²]")
+    a.set_ylim(0, events.area_max_mm2 * 1.2)
+    a.legend(fontsize=7, loc="upper right")
+    st = tm(speed["t_s"])
+    s.plot(st, speed["speed_m_s"], ".-", color="tab:green", lw=1, ms=3)
+    bad = ~speed["reliable"].to_numpy(bool)
+    if bad.any():
+        dt = np.median(np.diff(st)) if st.size > 1 else 0.1
+        starts = np.flatnonzero(bad & ~np.r_[False, bad[:-1]])
+        ends = np.flatnonzero(bad & ~np.r_[bad[1:], False])
+        for i0, i1 in zip(starts, ends):
+            s.axvspan(st[i0] - dt / 2, st[i1] + dt / 2, color="0.85", zorder=0)
+        s.plot([], [], "s", color="0.85", label="unreliable (shape change)")
+        s.legend(fontsize=7, loc="upper right")
+    rel = speed["speed_m_s"].to_numpy(float)[~bad]
+    if rel.size:
+        s.axhline(rel.mean(), color="tab:green", ls="--", lw=0.8)
+        s.set_ylim(0, max(2.0 * rel.mean(), 1.0))
+    s.set_ylabel("speed [m/s]")
+    s.set_xlabel("time since first detection [ms]")
+    return axes
+
+
+def feature_distributions(features, *, columns=None, truth=None, ax=None, bins=20):
+    """Fig. 15: the distribution of each Table 4 feature over the single bubbles.
+
+    ``truth`` (optional, twin): the true features of the same bubbles, drawn as a step line.
+    """
+    cols = list(columns or [c for c in FEATURE_LABELS if c in features.columns])
+    ncols = 4
+    nrows = int(np.ceil(len(cols) / ncols))
+    fig, axes = new_axes(ax, nrows=nrows, ncols=ncols, figsize=(11, 2.6 * nrows))
+    axes = np.atleast_1d(axes).ravel()
+    for a, c in zip(axes, cols):
+        v = _values(features, c)
+        v = v[np.isfinite(v)]
+        if v.size == 0:
+            a.set_visible(False)
+            continue
+        edges = np.histogram_bin_edges(v, bins=bins)
+        a.hist(v, bins=edges, color="tab:blue", alpha=0.75, label="measured")
+        if truth is not None and c in truth:
+            tv = _values(truth, c)
+            tv = tv[np.isfinite(tv)]
+            a.hist(tv, bins=edges, histtype="step", color="k", lw=1, label="truth")
+        a.axvline(np.mean(v), color="tab:red", lw=1)
+        a.set_xlabel(_label(c), fontsize=8)
+        a.tick_params(labelsize=7)
+    for a in axes[len(cols):]:
+        a.set_visible(False)
+    axes[0].set_ylabel("bubbles")
+    if truth is not None:
+        axes[0].legend(fontsize=7)
+    return axes
+
+
+def correlation_figure(features, tidy, matrix, *, pairs=None, inliers=None, ax=None):
+    """Fig. 16: three scatter plots of feature pairs (r on all data and after RANSAC) and the
+    correlation matrix.
+
+    Parameters
+    ----------
+    features : DataFrame
+        One row per bubble.
+    tidy : DataFrame
+        :func:`cavilib.features.correlations` output.
+    matrix : DataFrame
+        :func:`cavilib.features.correlation_matrix` output.
+    pairs : list of (x feature, y feature)
+        Default: collapse time, lifetime and rebound area against max area.
+    """
+    pairs = pairs or [("max_area_mm2", "collapse_time_s"), ("max_area_mm2", "lifetime_s"),
+                      ("max_area_mm2", "max_rebound_area_mm2")]
+    fig = plt.figure(figsize=(12, 3.6), constrained_layout=True) if ax is None else ax.figure
+    gs = fig.add_gridspec(1, 4, width_ratios=[1, 1, 1, 1.25])
+    axes = [fig.add_subplot(gs[0, i]) for i in range(4)]
+    for a, (fx, fy) in zip(axes, pairs):
+        x, y = _values(features, fx), _values(features, fy)
+        a.plot(x, y, ".", color="tab:blue", ms=4, alpha=0.7)
+        row = tidy[((tidy.feature_a == fx) & (tidy.feature_b == fy)) |
+                   ((tidy.feature_a == fy) & (tidy.feature_b == fx))]
+        if len(row):
+            r = row.iloc[0]
+            a.set_title(f"r = {r.r_all:.2f} (all), {r.r_ransac:.2f} (RANSAC)", fontsize=8)
+        m = np.isfinite(x) & np.isfinite(y)
+        if m.sum() >= 3 and np.ptp(x[m]) > 0:
+            k, c = np.polyfit(x[m], y[m], 1)
+            xs = np.linspace(x[m].min(), x[m].max(), 2)
+            a.plot(xs, k * xs + c, "-", color="tab:red", lw=0.8)
+        a.set_xlabel(_label(fx), fontsize=8)
+        a.set_ylabel(_label(fy), fontsize=8)
+        a.tick_params(labelsize=7)
+    am = axes[3]
+    M = matrix.to_numpy(float)
+    im = am.imshow(M, vmin=-1, vmax=1, cmap="RdBu_r")
+    names = [FEATURE_LABELS.get(c, (c,))[0] for c in matrix.columns]
+    am.set_xticks(range(len(names)), names, rotation=60, ha="right", fontsize=7)
+    am.set_yticks(range(len(names)), names, fontsize=7)
+    for i in range(M.shape[0]):
+        for j in range(M.shape[1]):
+            if np.isfinite(M[i, j]):
+                am.text(j, i, f"{M[i, j]:.1f}", ha="center", va="center", fontsize=6)
+    fig.colorbar(im, ax=am, shrink=0.8, label="Pearson r")
+    return axes
+
+
+def track_overview(tracks, *, ax=None, max_tracks=400):
+    """Every track's area against chordwise position, single bubbles coloured by kind."""
+    fig, ax = new_axes(ax, figsize=(7.0, 3.6))
+    colours = {"single": "tab:blue", "merge": "tab:red", "split": "tab:orange",
+               "short": "0.7", "border": "0.5"}
+    real = tracks[~tracks["interpolated"].to_numpy(bool)]
+    for k, (bid, g) in enumerate(real.groupby("bubble")):
+        if k >= max_tracks:
+            break
+        kind = g["kind"].iloc[0]
+        ax.plot(g["x_c"], g["area_mm2"], "-", color=colours.get(kind, "k"), lw=0.6,
+                alpha=0.8 if kind == "single" else 0.4)
+    for kind, c in colours.items():
+        ax.plot([], [], color=c, label=kind)
+    ax.legend(fontsize=7, ncol=5)
+    ax.set_xlabel("x/c [-]")
+    ax.set_ylabel("area [mm²]")
+    return ax
+
+
+def live_kernel() -> bool:
+    """True in an interactive Jupyter session (widgets are shown), False under papermill,
+    nbval/pytest or nbclient (static figures instead).
+
+    ``CAVILIB_WIDGETS=1`` / ``0`` in the environment forces the answer. Otherwise the kernel
+    must be an IPython ZMQ kernel whose parent process is not a batch executor.
+    """
+    env = os.environ.get("CAVILIB_WIDGETS")
+    if env is not None:
+        return env.strip() not in ("0", "false", "no", "")
+    if "PYTEST_CURRENT_TEST" in os.environ or "PAPERMILL_INPUT_PATH" in os.environ:
+        return False
+    try:
+        from IPython import get_ipython
+        ip = get_ipython()
+        if ip is None or type(ip).__name__ != "ZMQInteractiveShell":
+            return False
+        import ipywidgets  # noqa: F401
+    except ImportError:
+        return False
+    try:
+        cmd = Path(f"/proc/{os.getppid()}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+    except OSError:
+        return True
+    batch = ("papermill", "pytest", "nbval", "nbclient", "nbconvert", "build_notebooks")
+    return not any(b in cmd for b in batch)
+
+
+def track_browser(result, *, bubbles=None):
+    """An ipywidgets browser: pick a single bubble, scrub its frames, see the area curve.
+
+    Only for a live kernel (see :func:`live_kernel`); returns the widget.
+    """
+    import ipywidgets as w
+    from IPython.display import display
+
+    tracks = result.tracks
+    ids = list(bubbles if bubbles is not None else result.features.index)
+    if not ids:
+        return w.HTML("no single bubble to browse")
+    out = w.Output()
+    pick = w.Dropdown(options=ids, description="bubble")
+    frame = w.IntSlider(description="frame", continuous_update=False)
+
+    def _life():
+        g = tracks[(tracks["bubble"] == pick.value) & ~tracks["interpolated"]]
+        return g.sort_values("frame")
+
+    def _draw(*_):
+        g = _life()
+        row = g[g["frame"] == frame.value]
+        if row.empty:
+            row = g.iloc[[int(np.argmin(np.abs(g["frame"].to_numpy() - frame.value)))]]
+        row = row.iloc[0]
+        with out:
+            out.clear_output(wait=True)
+            fig, (a, b) = plt.subplots(1, 2, figsize=(9, 3.2), constrained_layout=True)
+            img = result.source[int(row["frame"])]
+            h = 40
+            pad = np.pad(img, h, mode="edge")
+            cx, cy = int(round(row["x_px"])) + h, int(round(row["y_px"])) + h
+            a.imshow(pad[cy - h:cy + h, cx - h:cx + h], cmap="gray")
+            a.set_title(f"frame {int(row['frame'])}")
+            a.set_xticks([]), a.set_yticks([])
+            b.plot(1e3 * g["t_s"], g["area_mm2"], ".-")
+            b.axvline(1e3 * row["t_s"], color="tab:red")
+            b.set_xlabel("t [ms]"), b.set_ylabel("area [mm²]")
+            plt.show()
+
+    def _track_changed(*_):
+        g = _life()
+        frame.min, frame.max = int(g["frame"].min()), int(g["frame"].max())
+        frame.value = int(g["frame"].min())
+        _draw()
+
+    pick.observe(_track_changed, "value")
+    frame.observe(_draw, "value")
+    box = w.VBox([w.HBox([pick, frame]), out])
+    _track_changed()
+    display(box)
+    return box

@@ -1,0 +1,955 @@
+"""Stage 05: time-resolved single-bubble dynamics from the fast camera (paper §3.5.2, §4.2).
+
+Maps the params onto library calls:
+
+1. **Detections.** Every fast frame is segmented (``bubbles.segment``) and measured
+   (:func:`cavilib.segment.regionprops_table`) -> ``data/detections.parquet``.
+2. **Tracking** (§3.5.2). :func:`cavilib.tracking.link` with the last-displacement predictor,
+   ``memory`` and gap rows; :func:`cavilib.tracking.classify_tracks` flags merges, splits and short
+   lives; tracks that touch the image border (a bubble entering or leaving the field) are excluded
+   too, since their areas are cut. What is left are the *single bubbles*.
+3. **Scale and position from the stereo pair** (§3.5.2). The fast camera is not calibrated; every
+   ``stereo_every``-th fast frame has a stereo frame, whose cavities stage 04 measured in mm² on the
+   foil surface (``data/cavities.parquet``). The fast bubbles of those frames are paired with the
+   stereo cavities through a homography fast image -> foil plane (x_mm, y_mm), estimated robustly
+   from the synchronous frames themselves (see :func:`pair_with_stereo`), then refined by a
+   low-order polynomial map that absorbs foil curvature and refraction. On the pairs, the scale
+   ``mm2 per px`` is fitted as ``log(area_mm2 / area_px) = poly(x_px, y_px)`` (foil curvature and
+   perspective change it across the image) and the positions ``x_c, x_mm, y_mm`` as polynomials
+   of ``(x_px, y_px)``; both are then applied to every fast frame.
+4. **Features** (Table 4, :func:`cavilib.features.bubble_features`), their distributions (Fig. 15)
+   and correlations on all data and after RANSAC (Fig. 16).
+
+Writes ``data/detections.parquet``, ``data/tracks.parquet``, ``data/bubble_pairs.parquet``,
+``data/bubble_features.csv`` and ``data/05_summary.json``. On the twin the summary also holds
+the tracking scores against the true identities and the feature errors against the features of
+the true bubble paths (same features function).
+"""
+from __future__ import annotations
+
+import dataclasses
+import functools
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pandas as pd
+from scipy.optimize import linear_sum_assignment
+from scipy.spatial import cKDTree
+
+from .. import features as feat
+from ..errors import ChainError, InputError, ParamsError
+from ..executor import run_frames
+from ..io import open_frames, read_table, write_json, write_table
+from ..segment import regionprops_table, segment
+from ..tracking import classify_tracks, link, tracking_scores
+from ._common import Context
+
+__all__ = ["BubblesRun", "ScaleFit", "PositionFit", "run", "fast_source", "detect_frames",
+           "track", "pair_with_stereo", "fit_scale", "fit_position", "apply_calibration",
+           "twin_scores", "summary_table", "check_facts", "lifecycle_frames", "pick_bubble",
+           "read_cavities"]
+
+log = logging.getLogger(__name__)
+
+DETECTION_COLUMNS = ["frame", "t_s", "label", "area_px", "x_px", "y_px", "major_axis_px",
+                     "minor_axis_px", "eccentricity", "touches_border", "mean_intensity"]
+
+
+# ----------------------------------------------------------------------------- results
+@dataclass(frozen=True)
+class ScaleFit:
+    """``log(area_mm2 / area_px) = sum_k coef_k * m_k(u, v)``, ``(u, v)`` the normalised
+    fast-image position ``((x_px - cx) / s, (y_px - cy) / s)``.
+
+    ``coefficient_mm2_px`` is the scale at the image centre [mm2/px]; ``scatter_pct`` the robust
+    spread (1.4826 MAD) of the pairs' relative residuals [%].
+    """
+
+    degree: int
+    coef: tuple
+    centre_px: tuple
+    norm_px: float
+    coefficient_mm2_px: float
+    scatter_pct: float
+    n_pairs: int
+    n_inliers: int
+
+    def mm2_per_px(self, x_px, y_px) -> np.ndarray:
+        """The fitted scale at fast-image positions [mm2/px]."""
+        M = _monomials(np.asarray(x_px, float), np.asarray(y_px, float), self.degree,
+                       self.centre_px, self.norm_px)
+        return np.exp(M @ np.asarray(self.coef))
+
+    def as_dict(self) -> dict:
+        return {"coefficient": self.coefficient_mm2_px, "scatter_pct": self.scatter_pct,
+                "degree": self.degree, "coef": list(self.coef), "centre_px": list(self.centre_px),
+                "norm_px": self.norm_px, "n_pairs": self.n_pairs, "n_inliers": self.n_inliers}
+
+
+@dataclass(frozen=True)
+class PositionFit:
+    """Polynomial maps of the fast-image position to ``x_c`` [-], ``x_mm``, ``y_mm`` [mm]."""
+
+    degree: int
+    coef: dict
+    centre_px: tuple
+    norm_px: float
+    rms: dict
+
+    def __call__(self, x_px, y_px) -> dict:
+        M = _monomials(np.asarray(x_px, float), np.asarray(y_px, float), self.degree,
+                       self.centre_px, self.norm_px)
+        return {k: M @ np.asarray(c) for k, c in self.coef.items()}
+
+    def as_dict(self) -> dict:
+        return {"degree": self.degree, "coef": {k: list(v) for k, v in self.coef.items()},
+                "centre_px": list(self.centre_px), "norm_px": self.norm_px, "rms": self.rms}
+
+
+@dataclass(frozen=True)
+class BubblesRun:
+    """Everything notebook 05 shows."""
+
+    detections: pd.DataFrame
+    tracks: pd.DataFrame          # every track row, calibrated, with `kind`
+    classes: pd.DataFrame         # one row per track (classify_tracks + border)
+    features: pd.DataFrame        # one row per single bubble (index `bubble`)
+    pairs: pd.DataFrame           # fast-stereo pairs of the synchronous frames
+    scale: ScaleFit
+    position: PositionFit
+    correlations: pd.DataFrame
+    distribution: pd.DataFrame
+    summary: dict
+    files: dict
+    source: object                # the fast frame source
+    truth: pd.DataFrame | None    # twin only
+    true_features: pd.DataFrame | None
+    comparison: pd.DataFrame | None = None   # twin: per single bubble, estimated and true
+
+
+# ----------------------------------------------------------------------------- helpers
+def _monomials(x, y, degree, centre, norm):
+    u = (x - centre[0]) / norm
+    v = (y - centre[1]) / norm
+    cols = [u ** (d - j) * v ** j for d in range(degree + 1) for j in range(d + 1)]
+    return np.column_stack(cols) if cols else np.ones((u.size, 1))
+
+
+def _robust_lstsq(M, y, *, k=3.0, iterations=4):
+    """Least squares with iterative rejection of residuals beyond ``k`` robust sigmas."""
+    keep = np.ones(y.size, bool)
+    coef = np.linalg.lstsq(M, y, rcond=None)[0]
+    for _ in range(iterations):
+        r = y - M @ coef
+        s = 1.4826 * np.median(np.abs(r[keep] - np.median(r[keep])))
+        if not np.isfinite(s) or s <= 0:
+            break
+        new = np.abs(r) <= k * s
+        if new.sum() < M.shape[1] + 1 or np.array_equal(new, keep):
+            keep = new if new.sum() >= M.shape[1] + 1 else keep
+            break
+        keep = new
+        coef = np.linalg.lstsq(M[keep], y[keep], rcond=None)[0]
+    return coef, keep
+
+
+def _l1_lstsq(M, y, *, iterations=30, eps=1e-4):
+    """Least absolute deviations by iteratively reweighted least squares (a median fit: the
+    stereo areas carry a skewed tail from agglomerates and over-segmentation)."""
+    coef = np.linalg.lstsq(M, y, rcond=None)[0]
+    for _ in range(iterations):
+        w = 1.0 / np.maximum(np.abs(y - M @ coef), eps)
+        sw = np.sqrt(w)
+        new = np.linalg.lstsq(M * sw[:, None], y * sw, rcond=None)[0]
+        if np.allclose(new, coef, atol=1e-9):
+            break
+        coef = new
+    r = y - M @ coef
+    s = 1.4826 * np.median(np.abs(r))
+    return coef, np.abs(r) <= 3.0 * s if s > 0 else np.ones(y.size, bool)
+
+
+def fast_source(ctx: Context):
+    """The fast-camera frames and, on the twin, the truth table (None for user files).
+
+    Returns
+    -------
+    (source, truth, twin) : a frame source (``len``, ``[i]``, ``name(i)``, ``chunks``), the
+    truth DataFrame or None, and the :class:`cavilib.synth.fastcam.FastTwin` or None.
+    """
+    p = ctx.params
+    if p.is_twin:
+        from ..synth.fastcam import ensure_fast
+        twin = ensure_fast(p, ctx.twin)
+        return twin.video, twin.truth, twin
+    if p.bubbles.video is None:
+        raise ParamsError(f"{p.path}: `bubbles.video` needs a glob of the fast-camera frames "
+                          "(or a TIFF stack / video) when `source: files`")
+    return open_frames(p.bubbles.video), None, None
+
+
+def _segment_options(params) -> dict:
+    s = params.bubbles.segment
+    b = params.bubbles
+    opts = {"method": s.method, "polarity": s.polarity, "min_area_px": int(s.min_area_px)}
+    if s.method == "classical":
+        opts.update(closing_px=int(b.closing_px), split_touching=bool(b.split_touching),
+                    split_min_distance_px=float(b.split_min_distance_px))
+    if s.method == "sam":
+        from .. import sam as _sam
+        if s.sam.encoder is None or s.sam.decoder is None:
+            raise ParamsError(f"{params.path}: `bubbles.segment.sam.encoder` and `.decoder` are "
+                              "needed for `bubbles.segment.method: sam`")
+        opts["model"] = _sam.load_sam(s.sam.encoder, s.sam.decoder)
+    return opts
+
+
+def _detect_chunk(source, seg_opts, fps, chunk):
+    """Detections of fast frames ``chunk = (start, stop)`` (a top-level, picklable function)."""
+    a, b = chunk
+    out = []
+    for i in range(a, b):
+        img = source[i]
+        lab = segment(img, **seg_opts)
+        props = regionprops_table(lab, image=img)
+        props.insert(0, "frame", i)
+        out.append(props)
+    df = pd.concat(out, ignore_index=True) if out else pd.DataFrame()
+    if len(df):
+        df["t_s"] = df["frame"].to_numpy(float) / fps
+    return df
+
+
+def detect_frames(source, params, *, n_frames: int | None = None, chunk: int = 50,
+                  executor: dict | None = None, progress: bool = False) -> pd.DataFrame:
+    """Segment and measure every fast frame (one row per detected object).
+
+    Parameters
+    ----------
+    source : frame source
+        ``len(source)`` frames, ``source[i]`` a grey image.
+    params : Params
+        Uses ``bubbles.segment`` and ``bubbles.fps``.
+    n_frames : int, optional
+        Analyse the first ``n_frames`` only.
+
+    Returns
+    -------
+    DataFrame with :data:`DETECTION_COLUMNS`: ``frame``, ``t_s`` [s], ``label``, ``area_px``,
+    centroid ``x_px, y_px`` [px], axes [px], ``eccentricity``, ``touches_border``,
+    ``mean_intensity``.
+    """
+    n = len(source) if n_frames is None else min(int(n_frames), len(source))
+    if n < 3:
+        raise InputError(f"the fast video has {n} frame(s); tracking needs at least 3")
+    opts = _segment_options(params)
+    chunks = [(a, min(a + chunk, n)) for a in range(0, n, chunk)]
+    func = functools.partial(_detect_chunk, source, opts, float(params.bubbles.fps))
+    parts = run_frames(func, chunks, executor=executor, progress=progress)
+    parts = [p for p in parts if len(p)]
+    if not parts:
+        raise InputError("no bubble was detected in any fast frame; check `bubbles.segment` "
+                         "(polarity, min_area_px) or the video")
+    det = pd.concat(parts, ignore_index=True)
+    return det[DETECTION_COLUMNS].reset_index(drop=True)
+
+
+def _flow_prior(det: pd.DataFrame, gate_px: float) -> np.ndarray:
+    """Median nearest-neighbour displacement between consecutive frames [px/frame]."""
+    f = det["frame"].to_numpy()
+    P = det[["x_px", "y_px"]].to_numpy(float)
+    big = 10.0 * (np.ptp(P) + 10.0 * gate_px)
+    A = np.column_stack([P, f * big])
+    B = np.column_stack([P, (f - 1) * big])    # frame f+1 placed on top of frame f
+    d, j = cKDTree(B).query(A, distance_upper_bound=gate_px)
+    ok = np.isfinite(d)
+    if ok.sum() < 5:
+        return np.zeros(2)
+    return np.median(P[j[ok]] - P[ok], axis=0)
+
+
+def track(det: pd.DataFrame, params) -> tuple[pd.DataFrame, pd.DataFrame, np.ndarray]:
+    """Link detections (§3.5.2) and classify the tracks.
+
+    Returns
+    -------
+    tracks : DataFrame
+        Detections plus gap rows with ``bubble`` (track id), ``interpolated`` and ``kind``.
+    classes : DataFrame
+        One row per track: :func:`cavilib.tracking.classify_tracks` plus ``'border'`` for
+        tracks with a detection touching the image border (cut areas); merge/split first,
+        then border, then short.
+    v0 : (2,) ndarray
+        The flow prior used for newborn tracks [px/frame].
+    """
+    tp = params.bubbles.tracking
+    v0 = _flow_prior(det, tp.search_range_px)
+    tr = link(det, search_range_px=tp.search_range_px, memory=int(tp.memory),
+              predictor=tp.predictor, pos_columns=("x_px", "y_px"), t_column="frame",
+              id_column="bubble", fill_gaps=True, initial_velocity_px=v0)
+    tr["t_s"] = tr["frame"].to_numpy(float) / float(params.bubbles.fps)
+    cls = classify_tracks(tr, min_length=int(tp.min_length), max_area_jump=tp.max_area_jump,
+                          neighbour_px=tp.neighbour_px, event_frames=int(tp.event_frames),
+                          area_column="area_px", pos_columns=("x_px", "y_px"),
+                          t_column="frame", id_column="bubble")
+    real = tr[~tr["interpolated"].to_numpy(bool)]
+    border_ids = np.unique(real.loc[real["touches_border"].astype(bool).to_numpy(), "bubble"])
+    is_border = cls["bubble"].isin(border_ids).to_numpy() & cls["kind"].isin(
+        ["single", "short"]).to_numpy()
+    cls.loc[is_border, "kind"] = "border"
+    cls.loc[is_border, "reason"] = "touches the image border (area cut)"
+    cls.attrs["counts"] = {k: int((cls["kind"] == k).sum())
+                           for k in ("single", "merge", "split", "short", "border")}
+    kind = dict(zip(cls["bubble"], cls["kind"]))
+    tr["kind"] = tr["bubble"].map(kind).astype(str)
+    return tr, cls, v0
+
+
+def _mark_free(classes, tracks, min_max_area_mm2):
+    """Single tracks whose largest area stays below ``min_max_area_mm2`` become ``'free'``:
+    free bubbles off the wall and clutter have no growth-collapse life cycle (§4.2)."""
+    real = tracks[~tracks["interpolated"].to_numpy(bool)]
+    amax = real.groupby("bubble")["area_mm2"].max()
+    small = set(amax.index[amax < min_max_area_mm2])
+    cls = classes.copy()
+    m = (cls["kind"] == "single") & cls["bubble"].isin(small)
+    cls.loc[m, "kind"] = "free"
+    cls.loc[m, "reason"] = f"largest area < bubbles.min_max_area_mm2 = {min_max_area_mm2} mm2"
+    cls.attrs["counts"] = {k: int((cls["kind"] == k).sum())
+                           for k in ("single", "merge", "split", "short", "border", "free")}
+    tr = tracks.copy()
+    tr["kind"] = tr["bubble"].map(dict(zip(cls["bubble"], cls["kind"]))).astype(str)
+    return cls, tr
+
+
+def read_cavities(ctx: Context) -> pd.DataFrame:
+    """The stereo cavities of stage 04 (``data/cavities.parquet``), matched rows with areas."""
+    path = ctx.data / "cavities.parquet"
+    if not path.is_file():
+        raise ChainError(f"{path}: not found; run notebook 04 (chordwise distributions) for "
+                         f"condition {ctx.params.condition.name} first: stage 05 takes its mm2 "
+                         "scale from the stereo cavities")
+    cav = read_table(path)
+    need = ["frame", "area_mm2", "centroid_x_mm", "centroid_y_mm", "x_c"]
+    missing = [c for c in need if c not in cav.columns]
+    if missing:
+        raise InputError(f"{path}: lacks column(s) {missing}; re-run notebook 04")
+    if "matched" in cav.columns:
+        cav = cav[cav["matched"].astype(bool)]
+    ok = np.isfinite(cav[need[1:]].to_numpy(float)).all(axis=1) & (cav["area_mm2"] > 0)
+    return cav[ok].reset_index(drop=True)
+
+
+# ----------------------------------------------------------------------------- pairing
+def _assign_within(pred, target, gate):
+    """One-to-one nearest pairs within ``gate`` (minimum total distance)."""
+    if len(pred) == 0 or len(target) == 0:
+        return np.zeros(0, int), np.zeros(0, int), np.zeros(0)
+    D = np.linalg.norm(pred[:, None, :] - target[None, :, :], axis=2)
+    C = np.where(D <= gate, D, 1e6)
+    r, c = linear_sum_assignment(C)
+    ok = C[r, c] < 1e6
+    return r[ok], c[ok], D[r[ok], c[ok]]
+
+
+def _match_instants(pred, inst_d, target, inst_c, gate):
+    """One-to-one matching within ``gate`` inside each instant (loop over instants)."""
+    order_d, order_c = np.argsort(inst_d, kind="stable"), np.argsort(inst_c, kind="stable")
+    ud, sd = np.unique(inst_d[order_d], return_index=True)
+    uc, sc = np.unique(inst_c[order_c], return_index=True)
+    ed, ec = np.r_[sd[1:], len(order_d)], np.r_[sc[1:], len(order_c)]
+    where_c = dict(zip(uc, zip(sc, ec)))
+    di, ci, res = [np.zeros(0, int)], [np.zeros(0, int)], [np.zeros(0)]
+    for k, a0, a1 in zip(ud, sd, ed):
+        if k not in where_c:
+            continue
+        c0, c1 = where_c[k]
+        ia, ib = order_d[a0:a1], order_c[c0:c1]
+        r, c, dist = _assign_within(pred[ia], target[ib], gate)
+        di.append(ia[r]), ci.append(ib[c]), res.append(dist)
+    return np.concatenate(di), np.concatenate(ci), np.concatenate(res)
+
+
+def _apply_similarity(xy, a, b, refl):
+    z = xy[:, 0] + 1j * xy[:, 1]
+    w = a * (np.conj(z) if refl else z) + b
+    return np.column_stack([w.real, w.imag])
+
+
+def _best_similarity(d, cav, *, gate_mm, n_top=8, n_hyp_instants=40, n_eval_instants=12):
+    """The similarity (with or without reflection) fast px -> foil mm that explains most
+    bubbles of the synchronous instants.
+
+    Hypotheses come from two fast bubbles and two stereo cavities of one instant (among the
+    ``n_top`` largest of each), kept only when the two area ratios ``mm2 / px`` agree with
+    each other and with the squared scale of the similarity (a strong filter: wrong pairings
+    rarely pass). Each hypothesis is scored by the number of fast bubbles of
+    ``n_eval_instants`` instants that land within ``gate_mm`` of a stereo cavity of the same
+    instant.
+
+    Returns (a, b, reflected) of ``w = a z + b`` (``a conj(z) + b`` if reflected), or None.
+    """
+    inst = np.intersect1d(np.unique(d["stereo_frame"]), np.unique(cav["frame"]))
+    if inst.size == 0:
+        return None
+    pick = lambda n: inst[np.unique(np.linspace(0, inst.size - 1, min(n, inst.size)).round()
+                                    .astype(int))]
+    A, B, R = [], [], []
+    for k in pick(n_hyp_instants):       # loop over a few dozen instants
+        f = d[d["stereo_frame"] == k].nlargest(n_top, "area_px")
+        c = cav[cav["frame"] == k].nlargest(n_top, "area_mm2")
+        if len(f) < 2 or len(c) < 2:
+            continue
+        zf = (f["x_px"] + 1j * f["y_px"]).to_numpy()
+        zc = (c["centroid_x_mm"] + 1j * c["centroid_y_mm"]).to_numpy()
+        af, ac = f["area_px"].to_numpy(float), c["area_mm2"].to_numpy(float)
+        i1, i2 = np.triu_indices(len(f), 1)
+        j1, j2 = np.nonzero(~np.eye(len(c), dtype=bool))
+        I1, J1 = np.meshgrid(i1, j1, indexing="ij")
+        I2, J2 = np.meshgrid(i2, j2, indexing="ij")
+        I1, I2, J1, J2 = I1.ravel(), I2.ravel(), J1.ravel(), J2.ravel()
+        r1, r2 = np.log(ac[J1] / af[I1]), np.log(ac[J2] / af[I2])
+        dz = zf[I2] - zf[I1]
+        dw = zc[J2] - zc[J1]
+        ok = np.abs(dz) > 3.0
+        ls2 = 2 * np.log(np.abs(dw[ok]) / np.abs(dz[ok]))
+        I1, I2, J1, J2, r1, r2, dz, dw = (v[ok] for v in (I1, I2, J1, J2, r1, r2, dz, dw))
+        good = (np.abs(r1 - r2) < 0.35) & (np.abs(0.5 * (r1 + r2) - ls2) < 0.45)
+        for refl in (False, True):
+            den = np.conj(dz[good]) if refl else dz[good]
+            a = dw[good] / den
+            z1 = np.conj(zf[I1[good]]) if refl else zf[I1[good]]
+            A.append(a), B.append(zc[J1[good]] - a * z1), R.append(np.full(a.size, refl))
+    if not A or sum(len(a) for a in A) == 0:
+        return None
+    A, B, R = np.concatenate(A), np.concatenate(B), np.concatenate(R)
+    ev = pick(n_eval_instants)
+    fe = d[d["stereo_frame"].isin(ev)]
+    ce = cav[cav["frame"].isin(ev)]
+    big = 1e6
+    tree = cKDTree(np.column_stack([ce["centroid_x_mm"], ce["centroid_y_mm"],
+                                    ce["frame"].to_numpy(float) * big]))
+    zf = (fe["x_px"] + 1j * fe["y_px"]).to_numpy()
+    kf = fe["stereo_frame"].to_numpy(float) * big
+    score = np.zeros(A.size)
+    for s0 in range(0, A.size, 500):      # blocks of hypotheses, vectorised inside
+        sl = slice(s0, min(s0 + 500, A.size))
+        Z = np.where(R[sl, None], np.conj(zf)[None, :], zf[None, :])
+        W = A[sl, None] * Z + B[sl, None]
+        q = np.column_stack([W.real.ravel(), W.imag.ravel(), np.tile(kf, W.shape[0])])
+        dist, _ = tree.query(q, distance_upper_bound=gate_mm)
+        score[sl] = np.isfinite(dist).reshape(W.shape).sum(axis=1)
+    best = int(np.argmax(score))
+    log.info("pairing: %d similarity hypotheses, best explains %d of %d bubbles", A.size,
+             int(score[best]), len(fe))
+    return A[best], B[best], bool(R[best])
+
+
+def pair_with_stereo(det: pd.DataFrame, cavities: pd.DataFrame, params) -> tuple[pd.DataFrame, dict]:
+    """Pair the fast bubbles of the synchronous frames with the stereo cavities (§3.5.2).
+
+    The fast camera is uncalibrated, so the pairing needs no camera model:
+
+    1. putative pairs are all (fast bubble, stereo cavity) pairs of the same instant (fast frame
+       ``stereo_offset + stereo_every * k`` with stereo frame ``k``), bubbles touching the
+       border left out;
+    2. they are pre-filtered on the scale: the true pairs share (up to the smooth variation
+       across the image and the measurement noise) one ratio ``area_mm2 / area_px``, so pairs
+       whose log ratio is farther than ``log(2)`` from the mode of all putative log ratios are
+       dropped;
+    3. a homography fast pixel -> foil plane ``(centroid_x_mm, centroid_y_mm)`` is fitted by
+       RANSAC (``bubbles.pair_ransac_mm``) to the putative pairs: wrong pairs are inconsistent
+       between instants, the true ones share one mapping. RANSAC runs first on the sparse
+       instants (<= 4 bubbles each), where true pairs are at least a quarter of the candidates;
+    4. each instant is then matched one-to-one within ``bubbles.pair_gate_mm`` of the
+       prediction, the map is refitted as a polynomial of degree ``bubbles.position_degree``
+       (the foil is curved and the window refracts, so a plane homography is only the first
+       step) and the instant matched again.
+
+    Returns
+    -------
+    pairs : DataFrame
+        One row per pair: ``frame`` (fast), ``stereo_frame``, ``x_px, y_px, area_px`` (fast),
+        ``area_mm2, x_c, x_mm, y_mm`` (stereo), ``residual_mm``, ``det_index`` (row of
+        ``det``), ``cavity_index`` (row of ``cavities``).
+    report : dict
+        ``n_sync_frames``, ``n_putative``, ``n_ransac_inliers``, ``n_pairs``,
+        ``median_residual_mm``, ``homography`` (3x3 list).
+    """
+    b = params.bubbles
+    every, off = int(b.stereo_every), int(b.stereo_offset)
+    d = det[~det["touches_border"].astype(bool)]
+    d = d[(d["frame"] - off) % every == 0]
+    d = d.assign(stereo_frame=(d["frame"] - off) // every)
+    cav = cavities[cavities["frame"].isin(np.unique(d["stereo_frame"]))]
+    if len(d) == 0 or len(cav) == 0:
+        raise InputError(f"no fast bubble at the instants of the stereo frames "
+                         f"({len(d)} fast detections on synchronous frames, {len(cav)} stereo "
+                         "cavities there): check `bubbles.stereo_every`, `bubbles.stereo_offset` "
+                         "and that the fast video and data/cavities.parquet cover the same time")
+    # 1. putative pairs: every fast bubble with every stereo cavity of the same instant
+    nd = d["stereo_frame"].value_counts()
+    nc = cav["frame"].value_counts()
+    n_put = int((nd * nc.reindex(nd.index).fillna(0)).sum())
+    # 2.-3. two-point similarity hypotheses with a consistent scale, scored over many
+    # instants; then RANSAC homography on the pairs the best one explains
+    S0 = _best_similarity(d, cav, gate_mm=3.0 * float(b.pair_gate_mm))
+    if S0 is None:
+        raise InputError("no consistent fast-image -> foil mapping found among the bubbles of "
+                         "the synchronous frames; check `bubbles.stereo_every` / "
+                         "`stereo_offset` or analyse more frames")
+    a_sim, b_sim, refl = S0
+    pd_xy = _apply_similarity(d[["x_px", "y_px"]].to_numpy(float), a_sim, b_sim, refl)
+    di0, ci0 = _match_instants(pd_xy, d["stereo_frame"].to_numpy(),
+                               cav[["centroid_x_mm", "centroid_y_mm"]].to_numpy(float),
+                               cav["frame"].to_numpy(), 3.0 * float(b.pair_gate_mm))[:2]
+    if len(di0) < max(8, b.min_pairs // 2):
+        raise InputError(f"only {len(di0)} fast-stereo pairs agree with the best mapping; "
+                         "analyse more frames or raise `bubbles.pair_gate_mm`")
+    src = d[["x_px", "y_px"]].to_numpy(np.float64)[di0]
+    dst = cav[["centroid_x_mm", "centroid_y_mm"]].to_numpy(np.float64)[ci0]
+    Hs, mask = cv2.findHomography(src, dst, cv2.RANSAC, float(b.pair_ransac_mm),
+                                  maxIters=5000, confidence=0.999)
+    if Hs is None:
+        raise InputError("the fast-image -> foil homography failed on the candidate pairs; "
+                         "raise `bubbles.pair_ransac_mm`")
+    H = Hs / Hs[2, 2]
+    n_ransac = int(np.count_nonzero(
+        np.linalg.norm(cv2.perspectiveTransform(src[None], H)[0] - dst, axis=1)
+        <= b.pair_ransac_mm))
+    n_sim = int(len(di0))
+    # 4. per-instant one-to-one matching, polynomial refinement
+    det_xy = d[["x_px", "y_px"]].to_numpy(float)
+    cav_xy = cav[["centroid_x_mm", "centroid_y_mm"]].to_numpy(float)
+    predict = lambda xy: cv2.perspectiveTransform(xy[None].astype(np.float64), H)[0]
+    sf_d, sf_c = d["stereo_frame"].to_numpy(), cav["frame"].to_numpy()
+    centre = (float(det["x_px"].mean()), float(det["y_px"].mean()))
+    norm = float(max(np.ptp(det["x_px"]), np.ptp(det["y_px"]), 1.0)) / 2
+    poly = None
+    for _ in range(3):
+        pred = predict(det_xy)
+        di, ci, res = _match_instants(pred, sf_d, cav_xy, sf_c, float(b.pair_gate_mm))
+        deg = int(b.position_degree)
+        if len(di) < max(b.min_pairs, 3 * (deg + 1) * (deg + 2) // 2):
+            break
+        M = _monomials(det_xy[di, 0], det_xy[di, 1], deg, centre, norm)
+        cx, kx = _robust_lstsq(M, cav_xy[ci, 0])
+        cy, ky = _robust_lstsq(M, cav_xy[ci, 1])
+        poly = (cx, cy)
+        predict = lambda xy, cx=cx, cy=cy: np.column_stack([
+            _monomials(xy[:, 0], xy[:, 1], deg, centre, norm) @ cx,
+            _monomials(xy[:, 0], xy[:, 1], deg, centre, norm) @ cy])
+    if len(di) < b.min_pairs:
+        raise InputError(f"only {len(di)} fast-stereo pairs within `bubbles.pair_gate_mm` = "
+                         f"{b.pair_gate_mm} mm; need `bubbles.min_pairs` = {b.min_pairs}")
+    drow, crow = d.iloc[di], cav.iloc[ci]
+    pairs = pd.DataFrame({
+        "frame": drow["frame"].to_numpy(), "stereo_frame": drow["stereo_frame"].to_numpy(),
+        "x_px": drow["x_px"].to_numpy(float), "y_px": drow["y_px"].to_numpy(float),
+        "area_px": drow["area_px"].to_numpy(float),
+        "area_mm2": crow["area_mm2"].to_numpy(float), "x_c": crow["x_c"].to_numpy(float),
+        "x_mm": crow["centroid_x_mm"].to_numpy(float),
+        "y_mm": crow["centroid_y_mm"].to_numpy(float), "residual_mm": res,
+        "det_index": drow.index.to_numpy(), "cavity_index": crow.index.to_numpy()})
+    report = {"n_sync_frames": int(np.unique(sf_d).size), "n_putative": int(n_put),
+              "n_similarity_pairs": n_sim, "n_ransac_inliers": n_ransac, "n_pairs": int(len(pairs)),
+              "median_residual_mm": float(np.median(res)), "homography": H.tolist(),
+              "refined_polynomial": poly is not None}
+    return pairs.sort_values(["frame", "x_px"]).reset_index(drop=True), report
+
+
+def fit_scale(pairs: pd.DataFrame, *, degree: int = 1, centre_px=None, norm_px=None) -> ScaleFit:
+    """Fit the pixel-area -> mm2 scale on the fast-stereo pairs (robust, log-ratio polynomial).
+
+    The polynomial of ``log(area_mm2 / area_px)`` is fitted by least absolute deviations (a
+    median fit), so stereo cavities that hold several bubbles, or a skewed stereo area error,
+    do not pull the scale; ``scatter_pct`` is the robust spread of the residuals.
+
+    Parameters
+    ----------
+    pairs : DataFrame
+        ``x_px, y_px, area_px`` (fast) and ``area_mm2`` (stereo), e.g. :func:`pair_with_stereo`.
+    degree : int
+        Degree of the polynomial in the normalised fast-image position (0 = one constant ratio).
+
+    Returns
+    -------
+    ScaleFit
+    """
+    need = ["x_px", "y_px", "area_px", "area_mm2"]
+    if not isinstance(pairs, pd.DataFrame) or any(c not in pairs for c in need):
+        raise InputError(f"`pairs` must be a DataFrame with columns {need}")
+    x, y = pairs["x_px"].to_numpy(float), pairs["y_px"].to_numpy(float)
+    lr = np.log(pairs["area_mm2"].to_numpy(float) / pairs["area_px"].to_numpy(float))
+    if not np.all(np.isfinite(lr)):
+        raise InputError("`pairs` holds non-positive areas; drop those rows first")
+    n_coef = (degree + 1) * (degree + 2) // 2
+    if len(pairs) < max(4, 2 * n_coef):
+        raise InputError(f"{len(pairs)} pairs are too few for a degree-{degree} scale fit "
+                         f"(need >= {max(4, 2 * n_coef)}); lower `bubbles.scale_degree`")
+    centre = centre_px or (float(x.mean()), float(y.mean()))
+    norm = norm_px or float(max(np.ptp(x), np.ptp(y), 1.0)) / 2
+    M = _monomials(x, y, degree, centre, norm)
+    coef, keep = _l1_lstsq(M, lr)
+    r = lr - M @ coef
+    scatter = 100 * 1.4826 * float(np.median(np.abs(r[keep] - np.median(r[keep]))))
+    return ScaleFit(degree=int(degree), coef=tuple(float(c) for c in coef),
+                    centre_px=tuple(centre), norm_px=float(norm),
+                    coefficient_mm2_px=float(np.exp(coef[0])), scatter_pct=scatter,
+                    n_pairs=int(len(pairs)), n_inliers=int(keep.sum()))
+
+
+def fit_position(pairs: pd.DataFrame, *, degree: int = 2, centre_px=None,
+                 norm_px=None) -> PositionFit:
+    """Fit ``x_c``, ``x_mm``, ``y_mm`` of the stereo cavities as polynomials of the fast-image
+    position of their partners (robust least squares)."""
+    need = ["x_px", "y_px", "x_c", "x_mm", "y_mm"]
+    if not isinstance(pairs, pd.DataFrame) or any(c not in pairs for c in need):
+        raise InputError(f"`pairs` must be a DataFrame with columns {need}")
+    x, y = pairs["x_px"].to_numpy(float), pairs["y_px"].to_numpy(float)
+    n_coef = (degree + 1) * (degree + 2) // 2
+    if len(pairs) < 2 * n_coef:
+        raise InputError(f"{len(pairs)} pairs are too few for a degree-{degree} position fit; "
+                         "lower `bubbles.position_degree`")
+    centre = centre_px or (float(x.mean()), float(y.mean()))
+    norm = norm_px or float(max(np.ptp(x), np.ptp(y), 1.0)) / 2
+    M = _monomials(x, y, degree, centre, norm)
+    coef, rms = {}, {}
+    for k in ("x_c", "x_mm", "y_mm"):
+        v = pairs[k].to_numpy(float)
+        c, keep = _robust_lstsq(M, v)
+        coef[k] = tuple(float(t) for t in c)
+        rms[k] = float(np.sqrt(np.mean((v - M @ c)[keep] ** 2)))
+    return PositionFit(int(degree), coef, tuple(centre), float(norm), rms)
+
+
+def apply_calibration(tracks: pd.DataFrame, scale: ScaleFit, position: PositionFit) -> pd.DataFrame:
+    """Add ``area_mm2``, ``x_c``, ``x_mm``, ``y_mm`` to fast-camera rows (a copy)."""
+    x = tracks["x_px"].to_numpy(float)
+    y = tracks["y_px"].to_numpy(float)
+    out = tracks.copy()
+    out["area_mm2"] = tracks["area_px"].to_numpy(float) * scale.mm2_per_px(x, y)
+    for k, v in position(x, y).items():
+        out[k] = v
+    return out
+
+
+# ----------------------------------------------------------------------------- twin scoring
+def _truth_ids(rows: pd.DataFrame, truth: pd.DataFrame, *, gate_px: float = 4.0) -> np.ndarray:
+    """True bubble id of each detection: the nearest visible true centroid of the same frame
+    within ``max(gate_px, 0.6 x equivalent radius)``; a true bubble claimed twice keeps the
+    nearer detection; -1 for clutter."""
+    t = truth[truth["visible"].astype(bool)]
+    P = t[["x_px", "y_px"]].to_numpy(float)
+    span = 10.0 * (np.ptp(P) + np.ptp(rows[["x_px", "y_px"]].to_numpy(float)) + 100.0)
+    A = np.column_stack([P, t["frame"].to_numpy(float) * span])
+    Q = np.column_stack([rows[["x_px", "y_px"]].to_numpy(float),
+                         rows["frame"].to_numpy(float) * span])
+    req = np.maximum(gate_px, 0.6 * np.sqrt(rows["area_px"].to_numpy(float) / np.pi))
+    d, j = cKDTree(A).query(Q, distance_upper_bound=float(req.max()))
+    ok = np.isfinite(d) & (d <= req)
+    ids = np.full(len(rows), -1, np.int64)
+    jj = np.where(ok, j, -1)
+    # duplicates: keep the nearest detection per true row
+    o = np.lexsort((d, jj))
+    first = np.r_[True, jj[o][1:] != jj[o][:-1]]
+    keep = np.zeros(len(rows), bool)
+    keep[o[first]] = True
+    keep &= ok
+    ids[keep] = t["bubble_id"].to_numpy()[jj[keep]]
+    return ids
+
+
+def _isolated_bubbles(truth: pd.DataFrame, *, margin_px: float = 2.0) -> np.ndarray:
+    """Ids of the true bubbles whose image footprint never comes within ``margin_px`` of
+    another visible footprint (equivalent circles) over their visible life: the bubbles a
+    tracker can follow as one object; the rest merge in the image, which the paper excludes."""
+    t = truth[truth["visible"].astype(bool)]
+    P = t[["x_px", "y_px"]].to_numpy(float)
+    r = np.sqrt(np.maximum(t["area_px"].to_numpy(float), 1.0) / np.pi)
+    big = 1e6
+    A = np.column_stack([P, t["frame"].to_numpy(float) * big])
+    tree = cKDTree(A)
+    reach = 2 * float(r.max()) + margin_px
+    pairs = tree.query_pairs(reach, output_type="ndarray")
+    d = np.linalg.norm(P[pairs[:, 0]] - P[pairs[:, 1]], axis=1)
+    touch = d < r[pairs[:, 0]] + r[pairs[:, 1]] + margin_px
+    bad = np.unique(t["bubble_id"].to_numpy()[pairs[touch].ravel()])
+    ids = np.unique(t["bubble_id"])
+    return ids[~np.isin(ids, bad)]
+
+
+def twin_scores(tracks, classes, features, truth, params) -> tuple[dict, pd.DataFrame, pd.DataFrame]:
+    """Tracking scores against the true identities and feature errors against the true paths.
+
+    The true features are those of the truth table's rows where the bubble is observable
+    (true footprint >= ``bubbles.segment.min_area_px`` and inside the image), computed with the
+    same :func:`cavilib.features.bubble_features` options, so that a bubble's life starts
+    where a camera can first see it (the paper notes that the first detection depends on the
+    bubble's size and lighting, §4.2).
+
+    Returns
+    -------
+    scores : dict
+        ``tracking`` {completeness, purity, id_switches, id_switch_pct, n_tracks, n_true,
+        n_detections}, ``tracking_single`` (the same on single bubbles only),
+        ``feature_error`` {feature: median |error| [%]}, ``feature_error_n``.
+    true_features : DataFrame (index true bubble id)
+    comparison : DataFrame: one row per single bubble with estimated and true features.
+    """
+    tr = tracks.copy()
+    real = ~tr["interpolated"].to_numpy(bool)
+    tr["truth_id"] = -1
+    tr.loc[real, "truth_id"] = _truth_ids(tr[real], truth)
+    s_all = tracking_scores(tr, "truth_id")
+    iso = _isolated_bubbles(truth)
+    tr_iso = tr[tr["truth_id"].isin(iso)]
+    s_iso = tracking_scores(tr_iso, "truth_id") if len(tr_iso) else s_all
+    single = tr[tr["kind"] == "single"]
+    s_single = tracking_scores(single, "truth_id") if (single["truth_id"] >= 0).any() else None
+    b = params.bubbles
+    fopts = dict(id_column="bubble_id", t_column="t_s", area_column="area_mm2",
+                 pos_columns=["x_mm", "y_mm"], chord_mm=params.foil.chord_mm,
+                 min_samples=int(b.min_samples), smooth=int(b.smooth),
+                 rebound_prominence=b.rebound_prominence,
+                 max_rel_area_rate_1_s=b.max_rel_area_rate_1_s)
+    obs = truth[(truth["area_px"] >= b.segment.min_area_px) & truth["in_image"].astype(bool)]
+    true_f = feat.bubble_features(obs, **fopts)
+    # dominant true bubble of each single track
+    rs = single[single["truth_id"] >= 0]
+    dom = rs.groupby("bubble")["truth_id"].agg(lambda s: s.value_counts().index[0])
+    share = rs.groupby("bubble")["truth_id"].agg(lambda s: s.value_counts().iloc[0] / len(s))
+    comp = features.join(dom.rename("truth_id"), how="inner")
+    comp = comp.join(share.rename("truth_share"))
+    comp = comp[comp["truth_id"].isin(true_f.index)]
+    tf = true_f.loc[comp["truth_id"].to_numpy()]
+    err, n_err = {}, {}
+    for c in feat.FEATURE_COLUMNS:
+        est = comp[c].to_numpy(float)
+        tru = tf[c].to_numpy(float)
+        comp[f"true_{c}"] = tru
+        ok = np.isfinite(est) & np.isfinite(tru) & (np.abs(tru) > 0)
+        e = 100 * np.abs(est[ok] - tru[ok]) / np.abs(tru[ok])
+        err[c] = float(np.median(e)) if e.size else float("nan")
+        n_err[c] = int(e.size)
+    rb = comp["has_rebound"].to_numpy(bool) == tf["has_rebound"].to_numpy(bool)
+    n_tr = max(s_all.n_tracks, 1)
+    n_iso = max(s_iso.n_true, 1)
+    scores = {"tracking": {**s_iso.as_dict(), "id_switch_pct": 100 * s_iso.id_switches / n_iso,
+                           "population": "true bubbles never touching another in the image"},
+              "tracking_all": {**s_all.as_dict(), "id_switch_pct": 100 * s_all.id_switches / n_tr,
+                               "population": "every detection (image merges included)"},
+              "tracking_single": None if s_single is None else {
+                  **s_single.as_dict(),
+                  "id_switch_pct": 100 * s_single.id_switches / max(s_single.n_tracks, 1)},
+              "feature_error": err, "feature_error_n": n_err,
+              "rebound_agreement": float(rb.mean()) if rb.size else float("nan"),
+              "n_true_bubbles_observable": int(len(true_f)),
+              "n_true_single": int(truth.loc[truth["kind"] == "single", "bubble_id"].nunique())
+              if "kind" in truth else None}
+    return scores, true_f, comp
+
+
+# ----------------------------------------------------------------------------- the stage
+def run(ctx: Context, *, progress: bool = False) -> BubblesRun:
+    """Run stage 05 and write its files (see the module docstring)."""
+    p = ctx.params
+    b = p.bubbles
+    source, truth, twin = fast_source(ctx)
+    cav = read_cavities(ctx)
+    ex = dataclasses.asdict(p.executor)
+    if ex.get("address") is None:
+        ex.pop("address", None)
+    det = detect_frames(source, p, n_frames=b.max_frames, executor=ex, progress=progress)
+    tracks, classes, v0 = track(det, p)
+    pairs, pair_report = pair_with_stereo(det, cav, p)
+    centre = (0.5 * float(det["x_px"].max() + det["x_px"].min()),
+              0.5 * float(det["y_px"].max() + det["y_px"].min()))
+    scale = fit_scale(pairs, degree=int(b.scale_degree), centre_px=centre)
+    position = fit_position(pairs, degree=int(b.position_degree))
+    tracks = apply_calibration(tracks, scale, position)
+    det = apply_calibration(det, scale, position)
+    classes, tracks = _mark_free(classes, tracks, float(b.min_max_area_mm2))
+    single = tracks[tracks["kind"] == "single"]
+    fopts = dict(id_column="bubble", t_column="t_s", area_column="area_mm2",
+                 pos_columns=["x_mm", "y_mm"], chord_mm=p.foil.chord_mm,
+                 min_samples=int(b.min_samples), smooth=int(b.smooth),
+                 rebound_prominence=b.rebound_prominence,
+                 max_rel_area_rate_1_s=b.max_rel_area_rate_1_s)
+    features = feat.bubble_features(single, **fopts)
+    if len(features) >= 3:
+        corr = feat.correlations(features, seed=p.seed)
+        dist = feat.distribution_summary(features)
+    else:
+        corr = pd.DataFrame(columns=["feature_a", "feature_b", "r_all", "r_ransac", "n_all",
+                                     "n_inliers"])
+        dist = pd.DataFrame(columns=["mean", "std", "median", "skew", "n"])
+    counts = classes.attrs["counts"]
+    summary = {
+        "condition": p.condition.name, "n_fast_frames": int(det["frame"].max() + 1),
+        "fps": b.fps, "n_detections": int(len(det)), "n_tracks": int(len(classes)),
+        "n_single_bubbles": int(len(features)),
+        "n_excluded": {k: counts[k] for k in ("merge", "split", "short", "border", "free")},
+        "flow_prior_px_per_frame": [float(v) for v in v0],
+        "pairing": pair_report,
+        "options": {k: fopts[k] for k in ("min_samples", "smooth", "rebound_prominence",
+                                          "max_rel_area_rate_1_s")},
+        "scale_fit": scale.as_dict(), "position_fit": position.as_dict(),
+        "features": {c: {k: float(v) for k, v in dist.loc[c].items()} for c in dist.index},
+    }
+    true_features = comp = None
+    if truth is not None:
+        scores, true_features, comp = twin_scores(tracks, classes, features, truth, p)
+        summary.update(scores)
+        # scale against the truth: the effective true ratio of this segmenter is the true
+        # area [mm2] over the detected area [px] of isolated detections of single bubbles
+        real = tracks[~tracks["interpolated"].to_numpy(bool)]
+        tid = _truth_ids(real, truth)
+        tt = truth.set_index(["frame", "bubble_id"])
+        key = pd.MultiIndex.from_arrays([real["frame"].to_numpy(), tid])
+        ok = (tid >= 0) & key.isin(tt.index)
+        m = tt.loc[key[ok]]
+        iso = np.isin(tid[ok], _isolated_bubbles(truth)) & (m["kind"].to_numpy() == "single") \
+            & (m["area_px"].to_numpy(float) >= 4 * b.segment.min_area_px)
+        r_ok = real[ok][iso]
+        true_ratio = m["area_mm2"].to_numpy(float)[iso] / r_ok["area_px"].to_numpy(float)
+        fit_ratio = scale.mm2_per_px(r_ok["x_px"].to_numpy(float), r_ok["y_px"].to_numpy(float))
+        summary["scale_fit"]["truth_median_error_pct"] = float(
+            np.median(100 * (fit_ratio - true_ratio) / true_ratio))
+        summary["scale_fit"]["truth_ratio_mm2_px"] = float(np.median(true_ratio))
+        summary["scale_fit"]["segmentation_area_bias_pct"] = float(np.median(
+            100 * (r_ok["area_px"].to_numpy(float) / m["area_px"].to_numpy(float)[iso] - 1)))
+        summary["scale_fit"]["area_mm2_median_error_pct"] = float(np.median(100 * np.abs(
+            r_ok["area_mm2"].to_numpy(float) / m["area_mm2"].to_numpy(float)[iso] - 1)))
+        t = truth[truth["visible"].astype(bool) & (truth["kind"] == "single")]
+        pt = position(t["x_px"].to_numpy(float), t["y_px"].to_numpy(float))
+        summary["position_fit"]["truth_rms_x_c"] = float(np.sqrt(np.mean(
+            (pt["x_c"] - t["x_c"].to_numpy(float)) ** 2)))
+    inputs = [ctx.data / "cavities.parquet"]
+    if not p.is_twin:
+        inputs += [Path(source.name(i)) for i in range(min(len(source), 3))]
+    prov = ctx.provenance("05_time_resolved_bubbles", inputs=inputs)
+    files = {
+        "detections": write_table(ctx.data / "detections.parquet", det, provenance=prov),
+        "tracks": write_table(ctx.data / "tracks.parquet",
+                              tracks.assign(**{c: tracks[c].astype("float64")
+                                               for c in tracks.columns
+                                               if str(tracks[c].dtype) in ("Int64",)}),
+                              provenance=prov),
+        "pairs": write_table(ctx.data / "bubble_pairs.parquet", pairs, provenance=prov),
+        "features": write_table(ctx.data / "bubble_features.csv", features.reset_index(),
+                                provenance=prov),
+    }
+    files["summary"] = write_json(ctx.data / "05_summary.json", summary, provenance=prov)
+    return BubblesRun(det, tracks, classes, features, pairs, scale, position, corr, dist,
+                      summary, files, source, truth, true_features, comp)
+
+
+# ----------------------------------------------------------------------------- notebook helpers
+def pick_bubble(result: BubblesRun) -> int:
+    """A typical single bubble for Figs. 8 and 14: with a rebound if any, the longest such life
+    among those whose maximum area is within the middle half of the population."""
+    f = result.features
+    if len(f) == 0:
+        raise InputError("no single bubble was tracked; nothing to show")
+    lo, hi = f["max_area_mm2"].quantile([0.25, 0.9])
+    cand = f[(f["max_area_mm2"] >= lo) & (f["max_area_mm2"] <= hi)]
+    if cand["has_rebound"].any():
+        cand = cand[cand["has_rebound"]]
+    cand = cand if len(cand) else f
+    return int(cand["n_samples"].idxmax())
+
+
+def lifecycle_frames(result: BubblesRun, bubble: int, *, size_px: int | None = None) -> list:
+    """Crops of the six instants of Fig. 8 for one track: inception, growth, maximum,
+    collapse, rebound (or mid-collapse without one), final collapse.
+
+    Returns
+    -------
+    list of dict with ``label``, ``frame``, ``t_ms`` (since the first detection), ``area_mm2``
+    and ``image`` (a square crop centred on the bubble, uint8).
+    """
+    life = result.tracks[(result.tracks["bubble"] == bubble) & ~result.tracks["interpolated"]]
+    if len(life) < 3:
+        raise InputError(f"track {bubble} has {len(life)} detections; pick a single bubble")
+    life = life.sort_values("frame")
+    b = result.summary
+    ev = feat.key_events(life["t_s"].to_numpy(), life["area_mm2"].to_numpy(),
+                         smooth=3, refine=False,
+                         rebound_prominence=0.08)
+    t = life["t_s"].to_numpy()
+    near = lambda tt: int(np.argmin(np.abs(t - tt)))
+    t_reb = ev.t_rebound_s if ev.has_rebound else 0.5 * (ev.t_collapse_s + ev.t_end_s)
+    marks = [("(a) inception", t[0]), ("(b) growth", 0.5 * (t[0] + ev.t_max_s)),
+             ("(c) maximum", ev.t_max_s),
+             ("(d) collapse", ev.t_collapse_s),
+             ("(e) rebound" if ev.has_rebound else "(e) late collapse", t_reb),
+             ("(f) final collapse", t[-1])]
+    if size_px is None:
+        size_px = int(np.clip(3.0 * np.sqrt(life["area_px"].max()), 24, 160))
+    h = size_px // 2
+    out = []
+    for label, tt in marks:
+        row = life.iloc[near(tt)]
+        img = result.source[int(row["frame"])]
+        pad = np.pad(img, h, mode="edge")
+        cx, cy = int(round(row["x_px"])) + h, int(round(row["y_px"])) + h
+        out.append({"label": label, "frame": int(row["frame"]),
+                    "t_ms": 1e3 * (float(row["t_s"]) - t[0]),
+                    "area_mm2": float(row["area_mm2"]),
+                    "image": pad[cy - h:cy + h, cx - h:cx + h].copy()})
+    return out
+
+
+def bubble_life(result: BubblesRun, bubble: int):
+    """One track's detected samples, speed curve and key events (Fig. 14), with the stage's
+    feature options."""
+    p = result.summary["options"]
+    life = result.tracks[(result.tracks["bubble"] == bubble) & ~result.tracks["interpolated"]]
+    life = life.sort_values("t_s")
+    sp = feat.speed_curve(life, pos_columns=["x_mm", "y_mm"],
+                          max_rel_area_rate_1_s=p["max_rel_area_rate_1_s"],
+                          rebound_prominence=p["rebound_prominence"])
+    ev = feat.key_events(life["t_s"].to_numpy(), life["area_mm2"].to_numpy(), smooth=p["smooth"],
+                         rebound_prominence=p["rebound_prominence"])
+    return life, sp, ev
+
+
+def true_life(result: BubblesRun, bubble: int):
+    """The true area history of the bubble a track follows (twin), or None."""
+    if result.comparison is None or bubble not in result.comparison.index:
+        return None
+    tid = int(result.comparison.loc[bubble, "truth_id"])
+    t = result.truth
+    return t[(t["bubble_id"] == tid) & t["in_image"]].sort_values("t_s")
+
+
+def matched_true_features(result: BubblesRun):
+    """True features of the bubbles the single tracks follow (twin), or None."""
+    if result.comparison is None:
+        return None
+    c = result.comparison
+    return pd.DataFrame({k: c[f"true_{k}"] for k in feat.FEATURE_COLUMNS})
+
+
+def summary_table(result: BubblesRun, *, digits: int = 3) -> pd.DataFrame:
+    """Fig. 15 in numbers: mean, std, median and skewness of each Table 4 feature."""
+    return result.distribution.astype(float).round(digits)
+
+
+def check_facts(result: BubblesRun) -> dict:
+    """Facts for nbval: counts and tolerance booleans that do not depend on last digits."""
+    s = result.summary
+    facts = {"n_single_bubbles_at_least_5": s["n_single_bubbles"] >= 5,
+             "scale_fit_scatter_below_25pct": s["scale_fit"]["scatter_pct"] < 25.0,
+             "features_columns": len(feat.FEATURE_COLUMNS)}
+    if "tracking" in s:
+        facts["completeness_at_least_0.9"] = s["tracking"]["completeness"] >= 0.9
+        facts["id_switches_at_most_5pct_of_tracks"] = s["tracking"]["id_switch_pct"] <= 5.0
+        facts["scale_within_10pct_of_truth"] = abs(s["scale_fit"]["truth_median_error_pct"]) < 10
+        fe = [v for v in s["feature_error"].values() if np.isfinite(v)]
+        facts["median_feature_error_below_15pct"] = bool(fe) and float(np.median(fe)) < 15.0
+    return facts

@@ -1,0 +1,164 @@
+# ---
+# jupyter:
+#   jupytext:
+#     formats: ipynb,py:percent
+#   kernelspec:
+#     display_name: Python 3 (cavilib)
+#     language: python
+#     name: python3
+# ---
+
+# %% [markdown]
+# # 05 · Time-resolved single-bubble dynamics
+#
+# *Paper §3.5.2, §4.2, Table 4, Figs. 8 and 14–16.*
+#
+# The stereo pair (1100 fps) is too slow to follow a bubble's life, which lasts a few
+# milliseconds. A third camera at 11 000 fps, synchronised so that it takes ten frames per stereo
+# frame (§2), resolves it; but one camera alone gives no physical measurement (the foil is curved
+# and seen in perspective). The paper therefore:
+#
+# 1. segments every fast frame and **tracks** each bubble: a bubble's centroid is predicted from
+#    its last displacement and linked to the nearest detection within a gate; a bubble missed for
+#    a few frames is bridged (gap filling), and past that its life has ended (§3.5.2);
+# 2. excludes **merges, splits and short lives**, keeping single bubbles;
+# 3. couples the fast camera with the stereo data: at every tenth fast frame a stereo frame
+#    exists, whose cavities notebook 04 measured in mm² on the foil surface; pairing the fast
+#    bubbles with those cavities gives the coefficients that turn **pixel areas into mm²** and
+#    image positions into the **chordwise position** x/c, applied then to every fast frame;
+# 4. measures per bubble the quantities of **Table 4** and studies their distributions and
+#    correlations (§4.2).
+#
+# Here the fast camera is not calibrated at all: the pairing uses the synchronous frames
+# themselves (a two-point similarity hypothesis checked by the bubbles' area ratios, then a
+# RANSAC homography fast image → foil plane, refined by a low-order polynomial that absorbs foil
+# curvature and refraction). By default the frames come from the digital twin (the rig's fast
+# camera looking at the same bubbles as the stereo pair, through the bulged window, with strobe
+# flicker that drops detections for 1–3 frames); set `source: files` and `bubbles.video` to
+# analyse your own fast video.
+
+# %% tags=["parameters"]
+params_path: str = "../params/ci.yaml"  # the condition's params file
+runs_dir: str = ""  # parent folder of the run folders; "" = runs/ beside params/
+
+# %%
+import matplotlib.pyplot as plt
+import pandas as pd
+
+from cavilib import features as feat
+from cavilib import plots
+from cavilib.stages import bubbles as stage
+from cavilib.stages._common import context
+
+ctx = context(params_path, runs_dir or None)
+b = ctx.params.bubbles
+print(f"condition {ctx.params.condition.name}: sigma_v/sigma_vi = {ctx.params.condition.sigma_ratio}, "
+      f"source = {ctx.params.source}; fast camera {b.fps:.0f} fps, one stereo frame every "
+      f"{b.stereo_every} fast frames; results in {ctx.run}")
+
+# %% [markdown]
+# ## Detect, track, pair with the stereo cavities, measure
+# `stage.run` segments each fast frame (`bubbles.segment`), links the detections
+# (`bubbles.tracking`: gate, memory, last-displacement predictor), classifies the tracks, pairs
+# the synchronous frames with `data/cavities.parquet` and computes the Table 4 features.
+
+# %%
+result = stage.run(ctx)
+s = result.summary
+print(f"{s['n_fast_frames']} fast frames, {s['n_detections']} detections, {s['n_tracks']} tracks, "
+      f"{s['n_single_bubbles']} single bubbles; excluded: {s['n_excluded']}")
+
+# %% [markdown]
+# ## From pixels to mm²: the fast-stereo coupling
+# Each pair is one bubble seen at the same instant by the fast camera (pixels) and by the stereo
+# rig (mm² on the surface). The ratio is fitted as `log(mm²/px) = poly(x_px, y_px)`
+# (`bubbles.scale_degree`): the scale changes across the image with the foil's curvature and the
+# perspective. The scatter of the pairs about the fit is the uncertainty of a single scaled area.
+
+# %%
+pd.DataFrame({k: s["pairing"][k] for k in ("n_sync_frames", "n_putative", "n_similarity_pairs",
+                                           "n_ransac_inliers", "n_pairs", "median_residual_mm")},
+             index=["pairing"]).T
+
+# %%
+ax = plots.scale_fit_figure(result.pairs, result.scale)
+ctx.save(ax[0].figure, "05_scale_fit")
+
+# %% [markdown]
+# ## Fig. 8: the life cycle of one single bubble
+# Crops of the fast frames at six instants: (a) just after inception, (b) growth, (c) maximum,
+# (d) first collapse, (e) rebound, (f) final collapse.
+
+# %%
+bubble = stage.pick_bubble(result)
+axes = plots.lifecycle_strip(stage.lifecycle_frames(result, bubble))
+ctx.save(axes[0].figure, "05_lifecycle")
+
+# %% [markdown]
+# ## Fig. 14: key events and speed of the same bubble
+# The key instants (maximum, first collapse, rebound maximum, disappearance) define the Table 4
+# features. The speed is the derivative of the centroid's position; it is the convection speed
+# only while the bubble keeps its shape, i.e. before the collapse (shaded: unreliable).
+
+# %%
+life, speed, events = stage.bubble_life(result, bubble)
+axes = plots.key_events_figure(life, speed, events, truth_life=stage.true_life(result, bubble))
+ctx.save(axes[0].figure, "05_key_events")
+
+# %% [markdown]
+# ## Fig. 15: distributions of the Table 4 features
+# On the twin, the step lines are the true features of the same bubbles (computed from the true
+# paths with the same features function, from the instant each bubble becomes observable).
+
+# %%
+axes = plots.feature_distributions(result.features, truth=stage.matched_true_features(result))
+ctx.save(axes[0].figure, "05_distributions")
+
+# %%
+stage.summary_table(result)
+
+# %% [markdown]
+# ## Fig. 16: correlations, on all data and after RANSAC purification
+# The paper finds only a slight link between size and lifetime and a poor one between size and
+# collapse time: the external pressure and random factors (nuclei, turbulence, distance from the
+# wall) matter more than the bubble's own free oscillation.
+
+# %%
+matrix = feat.correlation_matrix(result.features, ransac=True, seed=ctx.params.seed)
+axes = plots.correlation_figure(result.features, result.correlations, matrix)
+ctx.save(axes[0].figure, "05_correlations")
+
+# %%
+result.correlations.round(2)
+
+# %% [markdown]
+# ## Browse the tracks
+# With a live kernel, a widget picks a single bubble and scrubs its frames; under papermill or
+# nbval a static overview of every track (area against x/c) is drawn instead.
+
+# %%
+live = plots.live_kernel()
+browser = plots.track_browser(result) if live else None
+ax = plots.track_overview(result.tracks)
+
+# %% [markdown]
+# ## Against the twin's truth
+# `tracking` scores the linking on the true bubbles that never touch another in the image
+# (those a tracker can follow as one object); `tracking_all` on every detection, where image
+# merges of neighbouring bubbles also break identities (the paper excludes them).
+
+# %%
+pd.DataFrame({k: s.get(k) for k in ("tracking", "tracking_all", "tracking_single")}).T \
+    if "tracking" in s else "no ground truth: user data"
+
+# %%
+pd.Series(s.get("feature_error", {}), name="median |error| [%]").round(1)
+
+# %%
+# NBVAL_CHECK_OUTPUT
+for_check = stage.check_facts(result)
+print(for_check)
+
+# %%
+plt.close("all")
+print(f"wrote {result.files['summary']}")

@@ -1,0 +1,202 @@
+# ---
+# jupyter:
+#   jupytext:
+#     formats: ipynb,py:percent
+#   kernelspec:
+#     display_name: Python 3 (cavilib)
+#     language: python
+#     name: python3
+# ---
+
+# %% [markdown]
+# # 06 · Single bubbles against the Rayleigh–Plesset model
+#
+# *Paper §4.2, Eqs. 6–7, Fig. 13.*
+#
+# Notebook 05 tracked single bubbles with the fast camera and gave each of them an area in mm² and a
+# chordwise position x/c for every frame. Here those measured lives are compared with the theoretical
+# behaviour of a spherical bubble: the Rayleigh–Plesset equation (Eq. 6) with an isothermal gas
+# content (Eq. 7), driven by the pressure the bubble meets while it is convected over the foil,
+# $p_\infty(t) = p_v + \tfrac12\rho V^2\,(\sigma + C_p(x_b(t)))$.
+#
+# The paper took $C_p(x)$ of NACA 0015 from Abbott & von Doenhoff and fitted the nucleus radius:
+# **R0 = 0.3 mm** (a bit large compared with typical nuclei, and "likely affected by the differences
+# between the measurements and the theoretical model"). It then found a good agreement in the
+# maximum size, the collapse position and the extent of the rebound, with three differences: the
+# model bubble starts growing earlier (around 10 % of chord it is already larger than the measured
+# ones), its growth is first faster than linear with a change of concavity near **17 %** of chord
+# while the measured growth is almost linear, and the model predicts **more rebounds** than the one
+# mostly observed.
+#
+# This notebook repeats that comparison and puts numbers on each statement; it also asks what the
+# paper leaves implicit: how much the fitted R0 depends on the choice of cavitation number and of
+# convection speed, and how the nuclei are spread when each bubble gets its own R0.
+
+# %% tags=["parameters"]
+params_path: str = "../params/ci.yaml"  # the condition's params file
+runs_dir: str = ""  # parent folder of the run folders; empty: runs/ beside params/
+
+# %%
+import functools
+
+import matplotlib.pyplot as plt
+import pandas as pd
+from IPython.display import display
+
+from cavilib import plots
+from cavilib.stages import rp_compare as stage
+from cavilib.stages._common import context
+
+ctx = context(params_path, runs_dir or None)
+rpp = ctx.params.rp
+print(f"condition {ctx.params.condition.name}: sigma_v/sigma_vi = {ctx.params.condition.sigma_ratio}, "
+      f"source = {ctx.params.source}; sigma mode = {rpp.sigma_mode}, speed = {rpp.speed}, "
+      f"fit range = {rpp.fit_range}; results in {ctx.run}")
+
+# %% [markdown]
+# ## The model's pressure and cavitation number
+# $C_p(x)$ comes from the panel method of `cavilib.aero` at the condition's angle of attack (or from
+# your own table: `aero.source: table`, `aero.table: cp.csv`). Its inviscid $-C_{p,min}$ is about
+# 0.52, **below** the measured inception index $\sigma_{vi} = 0.66$ (the paper notes the same
+# discrepancy). With the nominal $\sigma_v = 0.97 \times 0.66 = 0.64$ the pressure would never fall
+# below the vapour pressure: the model bubble would only let its gas expand. The default
+# (`rp.sigma_mode: inception_scaled`) keeps the distance from inception instead,
+# $\sigma_{eff} = (\sigma_v/\sigma_{vi})\,(-C_{p,min})$, so that the model incepts at
+# $\sigma_v/\sigma_{vi} = 1$ as the tunnel did; the nominal choice is tried in the sensitivity study.
+#
+# Only bubbles whose whole first life was seen enter the comparison (`rp.complete_lives`): first
+# detected at no more than `rp.max_first_area_ratio` of their maximum (a track that starts at its
+# maximum is a rebound or a fragment followed on its own), with a first collapse, and not a size
+# outlier (an agglomerate labelled single).
+#
+# The bubble moves with the local inviscid surface speed $V\sqrt{1 - C_p}$ by default
+# (`rp.speed`: `local`, `free_stream` or `measured`, the median of the bubbles' measured speeds).
+
+# %%
+result = stage.run(ctx)
+s = result.summary
+print(f"Cp: {s['cp_source']}; Cp,min = {s['cp_min']:.3f} at x/c = {s['x_cp_min']:.3f}; "
+      f"model sigma = {s['sigma']:.3f} ({s['sigma_mode']})")
+print(f"{s['n_single_tracked']} single bubbles tracked; {s['n_bubbles']} with a complete first life "
+      f"are compared (excluded: {s['n_excluded']}); "
+      f"fitted R0 = {s['R0_fit_mm']:.3f} mm (paper: 0.3 mm), fit RMSE = {s['fit_rmse']:.3f} "
+      f"of each bubble's maximum area, on {s['fit_n_points']} points")
+
+# %% [markdown]
+# ## Fig. 13(a): measured areas along the chord and the R–P solution
+# Every measured single bubble is a thin line, their median the bold line (each bubble counts only
+# where it was observed), and the model for the fitted R0 is red. Dashed: the maxima; dotted: the
+# first collapses (black: median of the measured bubbles, from `cavilib.rp.area_events` on each
+# curve; red: the model). The open circle marks where the model's growth changes concavity.
+
+# %%
+ax = plots.rp_area(result.tracks, result.median, result.model, events=result.events)
+ctx.save(ax.figure, "06_rp_area")
+
+# %% [markdown]
+# ## The comparison in numbers
+# The paper's statements, one row each: where the maximum and the first collapse fall, the maximum
+# size, the size at 10 % of chord (is the model "anticipated"?), the linearity of the growth (R² of
+# a straight line from the first detection to the maximum), the model's change of concavity, and
+# the rebounds (count up to `rp.x_end_c` and size of the first one relative to the maximum).
+
+# %%
+pd.set_option("display.width", 160)
+stage.summary_table(result)
+
+# %% [markdown]
+# ## Fig. 13(b): shifted and normalised
+# As in the paper, the area is divided by each bubble's maximum and the position is shifted and
+# scaled by the first collapse (rebounds excluded):
+# $x' = (x - x_{start})/(x_{collapse} - x_{start})$, with $x_{start}$ the position of the bubble's
+# **first detection** and $x_{collapse}$ its first collapse. The model is "detected" where its area
+# first reaches the median measured share of the maximum at first detection (printed below), so both
+# curves start from a comparable size: $x' = 0$ at detection, $x' = 1$ at the first collapse,
+# $A/A_{max} = 1$ at the maximum.
+
+# %%
+ax = plots.rp_normalised(result.normalised, result.median_normalised, result.model_normalised)
+ctx.save(ax.figure, "06_rp_normalised")
+g = s["growth"]
+print(f"model detected at A >= {g['model_start_ratio']:.3f} A_max (x/c = {g['x_start_model']:.3f}); "
+      f"measured first detection: median x/c = {g['x_start_measured_median']:.3f}; "
+      f"{s['n_normalised']} bubbles normalised")
+
+# %% [markdown]
+# ## Rebounds
+# The paper: "only one rebound is observed in most of the experiments while more rebounds are
+# predicted by the model". A rebound here is a peak after the first collapse above
+# `rp.rebound_ratio` of the maximum area; for the measurements, frames in which the bubble was not
+# detected between two detections count as area 0 (below the detection limit).
+
+# %%
+reb = s["rebounds"]
+pd.DataFrame({
+    "model": [reb["model"]["count"], reb["model"]["count_within_measured_range"],
+              (reb["model"]["size_share_of_max"] or [None])[0]],
+    "measured": [reb["measured"]["mean_count"], reb["measured"]["share_with_rebound"],
+                 reb["measured"]["first_size_share_of_max"]["median"]]},
+    index=["rebounds (model count / measured mean count)",
+           "model: within the measured range / measured: share with a rebound",
+           "first rebound / maximum area (measured: median)"]).round(3)
+
+# %% [markdown]
+# ## One R0 per bubble
+# The population fit gives one R0 for all bubbles, as in the paper. Fitting each bubble on its own
+# (same objective, its own points; with `rp.speed: measured` at its own speed) gives the spread of
+# nuclei that the single value hides, a first step towards the "nuclei spectrum" the paper says
+# would be needed. On the twin, the true R0 of its single bubbles is drawn too.
+#
+# Two cautions. An area curve does not separate the nucleus size from the local cavitation number
+# the bubble meets (turbulent pressure fluctuations) nor from where its gas content was set
+# (`rp.x0_c`, the model nucleus is in equilibrium there): the per-bubble R0 is an *effective*
+# nucleus. And the fit objective weighs each bubble by its own maximum area, so over-predicting a
+# small bubble costs more than under-predicting a large one: with a wide spread of sizes the
+# population R0 falls below the median of the per-bubble values.
+
+# %%
+truth = result.truth["R0_mm"] if result.truth else None
+ax = plots.r0_histogram(1e3 * result.per_bubble["R0_m"], truth_mm=truth, fit_mm=s["R0_fit_mm"])
+ctx.save(ax.figure, "06_sensitivity_r0_per_bubble")
+{"per_bubble_R0_mm": s["per_bubble_R0_mm"], "twin_truth": s.get("twin_truth", "no ground truth: user data")}
+
+# %% [markdown]
+# ## Beyond the paper: how much does the fitted R0 depend on the model's choices?
+# The same population fit for both cavitation numbers and every convection-speed model. With the
+# nominal σ the model does not cavitate (σ ≥ −Cp,min, hatched bars): the fit can only make the gas
+# nucleus larger to reach the measured size, and the RMSE shows how poorly a non-cavitating bubble
+# follows the measured growth and collapse.
+
+# %%
+axes = plots.rp_sensitivity(result.sensitivity)
+ctx.save(axes[0].figure, "06_sensitivity")
+result.sensitivity.round(3)
+
+# %% [markdown]
+# ## Try it yourself
+# In JupyterLab a panel appears here: an R0 slider and the σ choice redraw the model over the
+# measurements. Under papermill and nbval (headless runs) a static figure shows the model for half
+# and twice the fitted R0 instead. The rule (`cavilib.plots.widgets_wanted`): `CAVILIB_WIDGETS=1`/`0`
+# forces it; otherwise widgets are built only in a live IPython kernel whose cell was sent by a
+# front-end that allows stdin — JupyterLab does, papermill and nbval never do.
+
+# %%
+if plots.widgets_wanted():
+    display(plots.rp_widget(result.tracks, result.median, functools.partial(stage.model_for, result),
+                            R0_mm=round(s["R0_fit_mm"], 3), events=result.events))
+else:
+    ax = plots.rp_area(result.tracks, result.median, result.model, events=result.events,
+                       title="Model for 0.5x and 2x the fitted R0 (static: no live front-end)",
+                       extra_models=[(f"R0 = {f * s['R0_fit_mm']:.3f} mm",
+                                      stage.model_for(result, f * s["R0_fit_mm"]))
+                                     for f in (0.5, 2.0)])
+    plt.show()
+
+# %%
+# NBVAL_CHECK_OUTPUT
+facts = stage.check_facts(result)
+print(facts)
+
+# %%
+plt.close("all")
+print(f"wrote {result.files['summary']} and {result.files['fit']}")

@@ -1,0 +1,105 @@
+"""The fast-camera twin: synchronised with the stereo twin, flicker drops, truth identities."""
+import numpy as np
+import pandas as pd
+import pytest
+
+from cavilib.errors import InputError
+from cavilib.params import load
+from cavilib.segment import regionprops_table
+from cavilib.synth.bubbles import bubble_world, states_at, stereo_video
+from cavilib.synth.fastcam import (FastVideo, ensure_fast, fast_truth, flicker_schedule,
+                                   n_fast_frames)
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    p = load("params/ci.yaml", twin__bubbles__n_frames=4, twin__bubbles__n_fast_frames=40,
+             twin__image_size=[320, 200], twin__fast_image_size=[160, 100])
+    twin_dir = tmp_path_factory.mktemp("twin")
+    return p, ensure_fast(p, twin_dir), twin_dir
+
+
+def test_fast_frame_10k_is_stereo_frame_k(tiny):
+    p, tw, twin_dir = tiny
+    cam1, cam2 = stereo_video(p, tw.world)
+    assert p.bubbles.stereo_every == 10 and n_fast_frames(p) == 40
+    for k in range(4):
+        j = 10 * k
+        assert tw.video.time_s(j) == pytest.approx(cam1.time_s(k), abs=1e-12)
+        a = states_at(tw.world, tw.video.time_s(j))
+        b = states_at(cam1.world, cam1.time_s(k))
+        pd.testing.assert_frame_equal(a.reset_index(drop=True), b.reset_index(drop=True),
+                                      rtol=1e-9)
+        # the truth table holds exactly the bubbles alive then (single and free)
+        t = tw.truth[tw.truth["frame"] == j]
+        alive = set(a.loc[a["kind"].isin(["single", "free"]), "bubble_id"])
+        assert set(t["bubble_id"]) == alive and len(alive) > 5
+
+
+def test_frames_deterministic_and_lazy(tiny):
+    p, tw, twin_dir = tiny
+    a, b = tw.video[7], tw.video[7]
+    assert a.dtype == np.uint8 and a.shape == (100, 160) and np.array_equal(a, b)
+    assert not np.array_equal(tw.video[7], tw.video[8])
+    assert not list((twin_dir / "fast").glob("*.png"))     # no frames on disk
+    assert len(list(tw.video.chunks(16))) == 3
+
+
+def test_flicker_drops_detections_and_truth_keeps_identity(tiny):
+    p, tw, _ = tiny
+    fl = flicker_schedule(tw.world, n_frames=40, fps=p.bubbles.fps, seed=p.seed, rate=0.05)
+    assert len(fl) > 10
+    runs = fl.groupby("bubble_id")["frame"].apply(lambda f: np.diff(np.sort(f.to_numpy())))
+    video = FastVideo(p, tw.world, n_frames=40, flicker=fl)
+    truth = fast_truth(tw.world, video)
+    hid = truth[truth["hidden"] & truth["in_image"] & (truth["area_px"] > 30)
+                & (truth["kind"] == "single")]
+    assert len(hid) >= 3
+    checked = 0
+    for row in hid.head(6).itertuples():
+        lab = video.truth_labels(row.frame)
+        assert not np.any(lab == row.bubble_id + 1)          # dropped in this frame
+        nxt = truth[(truth["bubble_id"] == row.bubble_id) & ~truth["hidden"]
+                    & truth["in_image"]]
+        assert len(nxt)                                       # ... but the identity lives on
+        other = int(nxt.iloc[np.argmin(np.abs(nxt["frame"] - row.frame))]["frame"])
+        if np.any(video.truth_labels(other) == row.bubble_id + 1):
+            checked += 1
+    assert checked >= 2
+    # flickers last 1-3 frames
+    lengths = fl.assign(g=fl.groupby("bubble_id")["frame"].diff().ne(1).cumsum()) \
+        .groupby("g").size()
+    assert lengths.max() <= 6 and lengths.min() >= 1
+
+
+def test_truth_centroids_and_areas_match_rendered_footprints(tiny):
+    p, tw, _ = tiny
+    for j in (3, 25):
+        _, lab = tw.video.render(j)
+        rp = regionprops_table(np.where(lab > 0, lab, 0)).assign(bubble_id=lambda d: d.label - 1)
+        t = tw.truth[(tw.truth["frame"] == j) & tw.truth["visible"]
+                     & (tw.truth["kind"] == "single") & (tw.truth["area_px"] > 20)]
+        m = rp.merge(t, on="bubble_id", suffixes=("", "_t"))
+        m = m[~m["touches_border"]]
+        assert len(m) >= 3
+        d = np.hypot(m["x_px"] - m["x_px_t"], m["y_px"] - m["y_px_t"])
+        assert np.median(d) < 0.5
+        assert np.median(np.abs(m["area_px"] / m["area_px_t"] - 1)) < 0.1
+    # identities: one row per (frame, bubble), ids from the world
+    assert not tw.truth.duplicated(["frame", "bubble_id"]).any()
+    assert set(tw.truth["bubble_id"]) <= set(tw.world.bubbles["bubble_id"])
+
+
+def test_cached_part_is_reused(tiny, tmp_path):
+    p, tw, twin_dir = tiny
+    again = ensure_fast(p, twin_dir)
+    pd.testing.assert_frame_equal(again.truth, tw.truth)
+    assert np.array_equal(again.video[5], tw.video[5])
+
+
+def test_bad_frame_index(tiny):
+    _, tw, _ = tiny
+    with pytest.raises(IndexError):
+        tw.video.render(40)
+    with pytest.raises(InputError, match="integer"):
+        tw.video["3"]

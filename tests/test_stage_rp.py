@@ -1,0 +1,148 @@
+"""Stage 06 (R-P comparison) on measured-like curves made by the model with a known R0."""
+import dataclasses
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from cavilib import params as P
+from cavilib.errors import ChainError, InputError
+from cavilib.stages import rp_compare as st
+from cavilib.stages._common import context
+
+YAML = """
+condition: {name: t06, sigma_ratio: 0.97, sigma_vi: 0.66, velocity_m_s: 8.0}
+seed: 3
+aero: {n_panels: 160}
+rp: {x_end_c: 0.5, sensitivity: false}
+"""
+
+
+@pytest.fixture(scope="module")
+def setup():
+    return st.setup_from_params(P.loads(YAML))
+
+
+@pytest.fixture(scope="module")
+def same_r0(setup):
+    """Six bubbles of R0 = 0.3 mm: noise, late first detection, gaps at collapses, rebounds."""
+    rng = np.random.default_rng(42)
+    return st.synthetic_tracks(np.full(6, 0.3e-3), sigma=setup.sigma(), rng=rng, setup=setup,
+                               x_end_c=0.45, detect_mm2=0.8, noise_rel=0.03, noise_mm2=0.08)
+
+
+@pytest.fixture(scope="module")
+def result(same_r0, setup):
+    return st.compare(same_r0, setup, per_bubble=False, with_sensitivity=False)
+
+
+def test_population_fit_recovers_R0_and_event_positions(result, same_r0):
+    s = result.summary
+    assert same_r0.groupby("bubble")["x_c"].min().min() > 0.005      # detected late, not at LE
+    assert s["R0_fit_mm"] == pytest.approx(0.3, rel=0.05)
+    assert not s["fit_at_bound"] and s["model_cavitates"]
+    assert s["n_with_collapse"] == 6
+    assert abs(s["x_c_max_measured"] - s["x_c_max_model"]) < 0.01
+    assert abs(s["x_c_collapse_measured"] - s["x_c_collapse_model"]) < 0.01
+    # the model's growth changes concavity near the paper's 17 % of chord
+    assert 0.14 < s["growth"]["x_inflection_model"] < 0.22
+    # rebounds: the curves were cut at x/c = 0.45, the model's first rebound is inside
+    assert s["rebounds"]["measured"]["share_with_rebound"] >= 0.8
+    assert s["rebounds"]["model"]["count_within_measured_range"] >= 1
+    first = s["rebounds"]["model"]["size_share_of_max"][0]
+    assert s["rebounds"]["measured"]["first_size_share_of_max"]["median"] == pytest.approx(first, abs=0.1)
+
+
+def test_per_bubble_fit_recovers_each_R0(setup):
+    truth = np.array([0.2e-3, 0.3e-3, 0.45e-3])
+    tr = st.synthetic_tracks(truth, sigma=setup.sigma(), rng=np.random.default_rng(5),
+                             setup=setup, x_end_c=0.45)
+    t = st.validate_tracks(tr)
+    ev, before = st.measured_events(t)
+    per = st.fit_per_bubble(t, before, setup)
+    np.testing.assert_allclose(per["R0_m"].to_numpy(), truth[per["bubble"].to_numpy()], rtol=0.05)
+
+
+def test_normalisation_maps_first_collapse_and_max_to_one(result):
+    n, ev = result.normalised, result.events.set_index("bubble")
+    assert n["bubble"].nunique() == len(ev)
+    for b, g in n.groupby("bubble"):
+        e = ev.loc[b]
+        assert g["area_n"].max() == pytest.approx(1.0)
+        assert g["x_n"].iloc[0] == pytest.approx(0.0)                 # first detection
+        x_at = lambda xc: (xc - e["x_start"]) / (e["x_collapse"] - e["x_start"])  # noqa: E731
+        assert x_at(e["x_collapse"]) == pytest.approx(1.0)
+        # the largest area sits at the measured maximum, before x' = 1
+        assert g["x_n"].iloc[int(np.argmax(g["area_n"]))] == pytest.approx(x_at(e["x_max"]))
+        assert x_at(e["x_max"]) < 1.0
+    m, mod = result.model_normalised, result.model
+    assert m["area_n"].max() == pytest.approx(1.0, abs=1e-3)
+    xn_col = (mod["x_collapse"] - mod["x_start"]) / (mod["x_collapse"] - mod["x_start"])
+    assert xn_col == 1.0
+    i_min = np.argmin(np.where(m["x_n"] > 0.8, m["area_n"], np.inf))  # the first collapse
+    assert m["x_n"].iloc[i_min] == pytest.approx(1.0, abs=0.01)
+
+
+def test_user_tracks_missing_column_is_a_clear_error(same_r0, setup, tmp_path):
+    with pytest.raises(InputError, match=r"missing column\(s\) \['area_mm2'\]"):
+        st.compare(same_r0.drop(columns="area_mm2"), setup)
+    with pytest.raises(InputError, match="DataFrame"):
+        st.validate_tracks([1, 2, 3])
+    # the same through a params file naming the user's table
+    path = tmp_path / "my_tracks.csv"
+    same_r0.rename(columns={"x_c": "x_mm"}).to_csv(path, index=False)
+    p = P.loads(YAML + f"\nsource: files\nrp: {{tracks: {path.name}, sensitivity: false}}\n",
+                file=str(tmp_path / "p.yaml"), base_dir=str(tmp_path))
+    ctx = context(p, str(tmp_path / "runs"))
+    with pytest.raises(InputError, match=r"my_tracks.csv.*missing column\(s\) \['x_c'\]"):
+        st.run(ctx)
+    # no tracks at all: the chain's upstream error names notebook 05
+    p2 = P.loads(YAML, file=str(tmp_path / "p2.yaml"), base_dir=str(tmp_path))
+    with pytest.raises(ChainError, match="notebook 05"):
+        st.run(context(p2, str(tmp_path / "runs2")))
+
+
+def test_user_table_round_trip_and_files(same_r0, tmp_path):
+    path = tmp_path / "tracks.csv"
+    same_r0.drop(columns="t_s").to_csv(path, index=False)            # t_s is optional
+    p = P.loads(YAML + f"\nsource: files\nrp: {{tracks: {path.name}, per_bubble: false, sensitivity: false}}\n",
+                file=str(tmp_path / "p.yaml"), base_dir=str(tmp_path))
+    res = st.run(context(p, str(tmp_path / "runs")))
+    assert res.files["summary"].is_file() and res.files["fit"].is_file()
+    assert res.summary["R0_fit_mm"] == pytest.approx(0.3, rel=0.05)
+    assert "twin_truth" not in res.summary
+    facts = st.check_facts(res)
+    assert facts["model_cavitates"] and facts["fit_not_at_bound"]
+
+
+def test_nominal_sigma_that_never_cavitates_is_reported(same_r0, setup):
+    nominal = dataclasses.replace(setup, sigma_mode="nominal")
+    assert nominal.sigma() > -nominal.cp_min and not nominal.cavitates()
+    res = st.compare(same_r0, nominal, per_bubble=False, with_sensitivity=False)
+    s = res.summary
+    assert s["model_cavitates"] is False
+    assert s["model_growth_ratio"] < 3                    # only the gas expands
+    assert np.isfinite(s["fit_rmse"]) and s["fit_rmse"] > 2 * 0.05
+    st.summary_table(res)
+    assert st.check_facts(res)["model_cavitates"] is False
+
+
+def test_measured_speed_needs_speeds(same_r0, setup):
+    meas = dataclasses.replace(setup, speed="measured")
+    with pytest.raises(InputError, match="speed"):
+        st.compare(same_r0.drop(columns="t_s"), meas, per_bubble=False, with_sensitivity=False)
+    sp = st.measured_speeds(st.validate_tracks(same_r0), chord=setup.chord)
+    # local inviscid speed over the first half chord is between V and V sqrt(1 - Cp,min)
+    assert np.all((sp > 8.0) & (sp < 8.0 * np.sqrt(1 - setup.cp_min)))
+    feats = pd.DataFrame({"bubble": sp.index, "speed_m_s": 9.0})
+    assert np.all(st.measured_speeds(same_r0, feats) == 9.0)
+
+
+def test_cp_from_a_user_table(tmp_path):
+    x = np.linspace(0, 1, 51)
+    pd.DataFrame({"x_c": x, "cp": -0.5 * np.sin(np.pi * x) ** 0.5}).to_csv(tmp_path / "cp.csv", index=False)
+    p = P.loads(YAML + "\naero: {source: table, table: cp.csv}\n", file=str(tmp_path / "p.yaml"),
+                base_dir=str(tmp_path))
+    s = st.setup_from_params(p)
+    assert s.cp_source.startswith("table") and s.cp_min == pytest.approx(-0.5)
+    assert s.sigma() == pytest.approx(0.97 * 0.5)
