@@ -1,0 +1,633 @@
+"""Stage 04: cavity areas on the foil and chordwise distributions (paper §3.5.1, §4.1).
+
+Per stereo frame (independent, so :func:`cavilib.executor.run_frames` can run it serially, in a
+process pool or on Dask with identical results):
+
+1. undistort + dewarp both images with remap maps built once
+   (:func:`cavilib.dewarp.undistort_dewarp_map`, calibrated camera and vacuum homography H);
+2. segment (``cavities.segment``: classical or SAM), measure (:func:`segment.regionprops_table`)
+   and filter the objects (z-score + RANSAC, :func:`segment.filter_objects`), reporting what was
+   removed;
+3. match the cavities between the cameras by their centroids (ideal pixels; epipolar constraint
+   + the camera-to-camera homography of stage 02, :func:`matching.match_points`);
+4. shape-by-silhouette on the foil surface of stage 03, projected once per camera with the
+   pinhole model (the images are already corrected): cavity area = sum of the area elements of
+   the surface points inside the cavity in both views, centroid x/c;
+5. streaming per-point occupancy for I_ca / T_ca and the extent T_ce.
+
+Outputs: ``data/cavities.parquet`` (one row per matched cavity and frame) and
+``data/04_summary.json``. On the twin, the summary also holds the error against the truth: area
+error of the cavities above ``cavities.min_area_mm2`` (matched to the true cavities by overlap of
+the true footprints on the surface points) and the segmentation IoU.
+"""
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pandas as pd
+
+from .. import stats
+from ..dewarp import dewarp_image, undistort_dewarp_map
+from ..errors import InputError, ParamsError
+from ..executor import run_frames
+from ..io import open_frames, write_json, write_table
+from ..matching import match_points
+from ..optics import fundamental_matrix
+from ..segment import filter_objects, regionprops_table, relabel, segment
+from ..silhouette import cavity_areas, point_cavity_index, surface_projection
+from ._common import Context
+
+__all__ = ["CavitiesRun", "FrameJob", "run", "frame_sources", "make_job", "process_frame",
+           "frame_detail", "check_facts", "summary_table", "global_table", "CAVITY_TABLE_COLUMNS"]
+
+log = logging.getLogger(__name__)
+
+CAVITY_TABLE_COLUMNS = ["frame", "cavity", "x_c", "area_mm2", "centroid_x_mm", "centroid_y_mm",
+                        "centroid_z_mm", "label1", "label2", "n_points", "area1_px", "area2_px",
+                        "matched", "true_cavity", "true_area_mm2", "true_kind", "true_complete"]
+_FILTER_REASONS = ("border", "elongated", "area", "zscore", "ransac")
+
+
+# --------------------------------------------------------------------------------------------
+# the per-frame job (picklable: sent once per chunk to a worker)
+# --------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True, eq=False)
+class FrameJob:
+    """Everything a worker needs to measure frames (picklable).
+
+    ``cams``: the calibrated (cam1, cam2); ``H``: (H1, H2) vacuum homographies (m = H m') or
+    None; ``H12``: camera-to-camera homography of ideal pixels; ``surface``: the stage-03 grid
+    (points_mm in the calibration frame, area_mm2, x_c, grid_shape); ``video``: user globs
+    {cam1, cam2} or None for the twin; ``truth_sy``: (s, y) true surface coordinates of each
+    surface point (twin only), ``truth_domain``: (s0, s1, y0, y1) of the measurable region.
+    """
+
+    params: object
+    cams: tuple
+    H: tuple | None
+    H12: np.ndarray
+    surface: dict
+    video: dict | None = None
+    twin_dir: str | None = None
+    truth_sy: tuple | None = None
+    truth_domain: tuple | None = None
+    key: str = ""
+
+
+_SETUP: dict = {}
+
+
+@dataclass(eq=False)
+class _Setup:
+    job: FrameJob
+    maps: tuple
+    proj: tuple
+    src: tuple
+    F: np.ndarray
+    seg_kw: dict
+    world: object = None
+    extra: dict = field(default_factory=dict)
+
+
+def frame_sources(params, *, twin_dir=None):
+    """The stereo frame sources (cam1, cam2): the twin's lazy videos or the user's globs."""
+    if params.is_twin and not params.cavities.video:
+        from ..synth.bubbles import stereo_video
+        return stereo_video(params, twin_dir=twin_dir)
+    v = params.cavities.video
+    if not v or not {"cam1", "cam2"} <= set(v):
+        raise ParamsError(f"{params.path}: `cavities.video` needs globs for cam1 and cam2 when "
+                          "`source: files`")
+    return _open_pair(v)
+
+
+def _open_pair(v: dict):
+    s1, s2 = open_frames(v["cam1"]), open_frames(v["cam2"])
+    if len(s1) != len(s2):
+        raise InputError(f"`cavities.video`: {len(s1)} frames for cam1 ({v['cam1']}) but "
+                         f"{len(s2)} for cam2 ({v['cam2']}); the stereo frames are paired by "
+                         "sorted name, give equal counts")
+    return s1, s2
+
+
+def _seg_kwargs(params) -> dict:
+    sp = params.cavities.segment
+    kw = {"method": sp.method, "polarity": sp.polarity, "min_area_px": int(sp.min_area_px)}
+    if sp.method == "classical":
+        kw["background_px"] = float(params.cavities.background_px)
+    else:
+        from .. import sam as _sam
+        if not (sp.sam.encoder and sp.sam.decoder):
+            raise ParamsError(f"{params.path}: `cavities.segment.method: sam` needs "
+                              "`cavities.segment.sam.encoder` and `.decoder` (ONNX files)")
+        kw.update(model=_sam.load_sam(sp.sam.encoder, sp.sam.decoder),
+                  points_per_side=sp.sam.points_per_side, pred_iou_thresh=sp.sam.pred_iou_thresh,
+                  stability_score_thresh=sp.sam.stability_score_thresh,
+                  box_nms_thresh=sp.sam.nms_thresh, min_mask_region_area=sp.sam.min_region_px)
+    return kw
+
+
+def _setup(job: FrameJob) -> _Setup:
+    """Per-process setup of a job (maps, projections, sources), built once and cached."""
+    key = job.key or str(id(job))
+    if key in _SETUP:
+        return _SETUP[key]
+    p = job.params
+    cam1, cam2 = job.cams
+    H1, H2 = (None, None) if job.H is None else job.H
+    maps = (undistort_dewarp_map(cam1, H1), undistort_dewarp_map(cam2, H2))
+    pts = np.asarray(job.surface["points_mm"], float)
+    proj = (surface_projection(pts, cam1), surface_projection(pts, cam2))
+    if job.video is not None:
+        s1, s2 = _open_pair(job.video)
+    else:
+        s1, s2 = frame_sources(p, twin_dir=job.twin_dir)
+    world = getattr(s1, "world", None)
+    setup = _Setup(job, maps, proj, (s1, s2), fundamental_matrix(cam1, cam2), _seg_kwargs(p),
+                   world)
+    if len(_SETUP) > 3:
+        _SETUP.pop(next(iter(_SETUP)))
+    _SETUP[key] = setup
+    return setup
+
+
+def _read(src, i, maps, cam_name):
+    """Frame i of a source (image and, for the twin, truth labels), checked against the maps."""
+    truth = None
+    if hasattr(src, "render"):
+        img, truth = src.render(i)
+    else:
+        img = src[i]
+    img = np.asarray(img)
+    w, h = maps.src_size
+    if img.ndim == 3:
+        img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    if img.shape[:2] != (h, w):
+        raise InputError(f"{src.name(i)}: frame is {img.shape[1]}x{img.shape[0]} px but the "
+                         f"{cam_name} calibration is for {w}x{h}; use the frames of the "
+                         "calibrated cameras (or recalibrate)")
+    return img, truth
+
+
+def _segment_filter(img, setup: _Setup, seed):
+    p = setup.job.params.cavities
+    lab = segment(img, **setup.seg_kw)
+    props = regionprops_table(lab, image=img)
+    kept, removed = filter_objects(props, z_max=p.filter.z_max, ransac=p.filter.ransac,
+                                   drop_border=p.filter.drop_border,
+                                   max_elongation=p.filter.max_elongation,
+                                   ransac_tol=p.filter.ransac_tol, seed=seed)
+    kept = kept.sort_values("label").reset_index(drop=True)
+    return lab, relabel(lab, kept["label"].to_numpy()), kept, removed
+
+
+def _reasons(removed: pd.DataFrame) -> dict:
+    out = {r: 0 for r in _FILTER_REASONS}
+    for reason in removed.get("reason", pd.Series(dtype=str)):
+        for r in str(reason).split("+"):
+            if r in out:
+                out[r] += 1
+    out["n_removed"] = int(len(removed))
+    return out
+
+
+def process_frame(job: FrameJob, i: int, *, detail: bool = False) -> dict:
+    """Measure stereo frame ``i``: segmentation, filter, matching, silhouette areas (+ truth).
+
+    Returns
+    -------
+    dict with ``cavities`` (DataFrame), ``member`` ((N,) bool: surface points in a cavity),
+    ``report`` (counts, filter reasons, matching), ``iou`` ([cam1, cam2] or None) and, on the
+    twin, ``true_member`` ((N,) bool). With ``detail``, also the corrected images, the label
+    images before / after the filter, the pairs and the per-point cavity index (for figures).
+    """
+    st = _setup(job)
+    p = job.params
+    i = int(i)
+    imgs, segs, truths = [], [], []
+    for k, (src, maps, name) in enumerate(zip(st.src, st.maps, ("cam1", "cam2"))):
+        img, truth = _read(src, i, maps, name)
+        c = dewarp_image(img, maps)
+        lab_all, lab, kept, removed = _segment_filter(c, st, seed=[p.seed, i, k])
+        imgs.append(c)
+        segs.append((lab_all, lab, kept, removed))
+        if truth is not None:
+            truths.append(cv2.remap(truth, maps.map_x, maps.map_y, cv2.INTER_NEAREST,
+                                    borderMode=cv2.BORDER_CONSTANT, borderValue=0))
+    k1, k2 = segs[0][2], segs[1][2]
+    pts1 = k1[["x_px", "y_px"]].to_numpy(float)
+    pts2 = k2[["x_px", "y_px"]].to_numpy(float)
+    m = p.cavities.matching
+    idx, mrep = match_points(pts1, pts2, F=st.F, H=job.H12, epipolar_tol_px=m.epipolar_tol_px,
+                             homography_tol_px=m.homography_tol_px)
+    pairs = idx + 1                           # relabel() numbered the kept objects 1..k in order
+    surf = job.surface
+    lab1, lab2 = segs[0][1], segs[1][1]
+    cav = cavity_areas(lab1, lab2, pairs, st.proj[0], st.proj[1], surf["area_mm2"],
+                       surf["x_c"], surf["points_mm"])
+    kpt = point_cavity_index(lab1, lab2, pairs, st.proj[0], st.proj[1])
+    member = kpt >= 0
+    cav.insert(0, "frame", i)
+    cav["area1_px"] = k1["area_px"].to_numpy()[cav["label1"].to_numpy() - 1] if len(cav) else []
+    cav["area2_px"] = k2["area_px"].to_numpy()[cav["label2"].to_numpy() - 1] if len(cav) else []
+    for c, v in (("matched", False), ("true_cavity", -1), ("true_area_mm2", np.nan),
+                 ("true_kind", ""), ("true_complete", False)):
+        cav[c] = v
+    cav = cav.astype({"true_cavity": np.int64, "matched": bool, "true_complete": bool})
+    report = {"frame": i, "n_segments": [int(segs[0][0].max()), int(segs[1][0].max())],
+              "n_kept": [len(k1), len(k2)], "n_pairs": int(len(pairs)),
+              "n_cavities": int(len(cav)),
+              "filter": {n: _reasons(s[3]) for n, s in zip(("cam1", "cam2"), segs)},
+              "removed_epipolar": int(mrep["removed_epipolar"]),
+              "removed_homography": int(mrep["removed_homography"])}
+    out = {"cavities": cav, "member": member, "report": report, "iou": None}
+    if truths and job.truth_sy is not None and st.world is not None:
+        out.update(_truth(job, st, i, cav, kpt, segs, truths))
+        cav = out["cavities"]
+    if detail:
+        out.update(images=imgs, labels_all=[s[0] for s in segs], labels=[lab1, lab2],
+                   kept=[k1, k2], removed=[segs[0][3], segs[1][3]], pairs=pairs, point_cavity=kpt,
+                   truth_labels=truths or None)
+    return out
+
+
+def _truth(job, st, i, cav, kpt, segs, truths) -> dict:
+    """Twin only: segmentation IoU and the measured cavities matched to the true cavities."""
+    from ..synth.bubbles import footprint_index_sy, true_cavities
+    world = st.world
+    t = st.src[0].time_s(i)
+    iou = []
+    for (lab_all, lab, _, _), tr in zip(segs, truths):
+        a, b = lab > 0, tr != 0
+        u = np.count_nonzero(a | b)
+        iou.append(float(np.count_nonzero(a & b) / u) if u else 1.0)
+    s, y = job.truth_sy
+    fp = footprint_index_sy(world, t, s, y)
+    true_member = fp >= 0
+    groups, b2c = true_cavities(world, t)
+    cav = cav.copy()
+    if len(cav) and len(groups):
+        lut = np.full(int(world.bubbles["bubble_id"].max()) + 2, -1, np.int64)
+        for b, c in b2c.items():
+            lut[b] = c
+        tc = np.where(fp >= 0, lut[np.maximum(fp, 0)], -1)
+        sel = (kpt >= 0) & (tc >= 0)
+        w = np.asarray(job.surface["area_mm2"], float)[sel]
+        code = kpt[sel] * (len(groups) + 1) + tc[sel]
+        uc, inv = np.unique(code, return_inverse=True)
+        ov = np.bincount(inv, weights=w)
+        mk, mt = uc // (len(groups) + 1), uc % (len(groups) + 1)
+        # mutual best overlap: each measured cavity to one true cavity and back
+        ov_df = pd.DataFrame({"k": mk, "t": mt, "ov": ov})
+        best_k = ov_df.loc[ov_df.groupby("k")["ov"].idxmax()]
+        best_t = ov_df.loc[ov_df.groupby("t")["ov"].idxmax()]
+        mutual = best_k.merge(best_t, on=["k", "t", "ov"])
+        s0, s1, y0, y1 = job.truth_domain
+        g = groups.set_index("true_cavity")
+        rows = cav.index[cav["cavity"].isin(mutual["k"])]
+        kmap = dict(zip(mutual["k"], mutual["t"]))
+        for r in rows:                       # a few dozen cavities
+            tcv = kmap[int(cav.at[r, "cavity"])]
+            gr = g.loc[tcv]
+            cav.at[r, "matched"] = True
+            cav.at[r, "true_cavity"] = int(tcv)
+            cav.at[r, "true_area_mm2"] = float(gr["area_mm2"])
+            cav.at[r, "true_kind"] = str(gr["kind"])
+            cav.at[r, "true_complete"] = bool(gr["s0_mm"] > s0 + 0.5 and gr["s1_mm"] < s1 - 0.5
+                                              and gr["y0_mm"] > y0 + 0.5 and gr["y1_mm"] < y1 - 0.5)
+    return {"cavities": cav, "iou": iou, "true_member": true_member,
+            "n_true": int(len(groups))}
+
+
+def _measure_chunk(item) -> dict:
+    """Worker task: frames [a, b) of a job -> cavity rows, reports, occupancies."""
+    job, a, b = item
+    occ = stats.occupancy_init(job.surface["area_mm2"])
+    occ_true = stats.occupancy_init(job.surface["area_mm2"]) if job.truth_sy is not None else None
+    cavs, reports, ious = [], [], []
+    for i in range(a, b):
+        r = process_frame(job, i)
+        cavs.append(r["cavities"])
+        reports.append(r["report"])
+        occ = stats.occupancy_update(occ, r["member"])
+        if occ_true is not None and "true_member" in r:
+            occ_true = stats.occupancy_update(occ_true, r["true_member"])
+        if r["iou"] is not None:
+            ious.append(r["iou"])
+    return {"cavities": cavs, "reports": reports, "occ": occ, "occ_true": occ_true,
+            "iou": ious}
+
+
+# --------------------------------------------------------------------------------------------
+# the stage
+# --------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class CavitiesRun:
+    """What notebook 04 shows: the cavity table, distributions, occupancy and the summary."""
+
+    cavities: pd.DataFrame
+    distribution: pd.DataFrame
+    occupancy: object
+    summary: dict
+    files: dict
+    job: FrameJob
+    reports: list
+    true_occupancy: object = None
+
+
+def _check_surface(surface: dict, proj, path) -> None:
+    both = proj[0].in_image & proj[1].in_image
+    frac = float(np.mean(both)) if both.size else 0.0
+    if frac < 0.2:
+        raise InputError(f"{path}: only {100 * frac:.0f} % of the {both.size} surface points "
+                         "project into both calibrated images; the surface belongs to another "
+                         "rig or calibration — re-run notebook 03 with this calibration")
+
+
+def make_job(ctx: Context, *, calibration=None, dewarp: dict | None = None,
+             surface: dict | None = None) -> FrameJob:
+    """Assemble the per-frame job from the upstream results (or the given ones)."""
+    p = ctx.params
+    if calibration is None:
+        from .calibration import load_selected
+        calibration = load_selected(ctx)
+    if dewarp is None:
+        from .dewarp import load_dewarp
+        dewarp = load_dewarp(ctx)
+    surf_path = ctx.data / "foil_surface.npz"
+    if surface is None:
+        from ..foil import load_surface
+        surface = load_surface(surf_path)
+    cam1, cam2 = calibration.cam1, calibration.cam2
+    H = dewarp.get("H")
+    Ht = None if H is None else (np.asarray(H["cam1"], float), np.asarray(H["cam2"], float))
+    H12 = np.asarray(dewarp["H_cam1_to_cam2"], float)
+    n = len(surface["points_mm"])
+    shape = tuple(surface["grid_shape"])
+    if shape[0] * shape[1] != n:
+        raise InputError(f"{surf_path}: grid_shape {shape} does not hold {n} points; regenerate "
+                         "the surface with notebook 03")
+    if "image_size" in dewarp and tuple(dewarp["image_size"]) != tuple(cam1.image_size):
+        raise InputError(f"{ctx.data / 'dewarp.json'}: homographies for images of "
+                         f"{tuple(dewarp['image_size'])} px but the calibration is for "
+                         f"{tuple(cam1.image_size)}; re-run notebook 02")
+    surf = {k: np.asarray(surface[k]) for k in ("points_mm", "area_mm2", "x_c")}
+    surf["grid_shape"] = shape
+    proj = (surface_projection(surf["points_mm"], cam1), surface_projection(surf["points_mm"], cam2))
+    _check_surface(surf, proj, surf_path)
+    truth_sy = domain = None
+    twin = p.is_twin and not p.cavities.video
+    if twin:
+        from ..synth.bubbles import surface_true_sy
+        truth_sy, domain = surface_true_sy(p, (cam1, cam2), Ht, surf["points_mm"], proj)
+    from ..params import params_hash
+    key = f"{params_hash(p)}:{id(surface)}:{id(calibration)}"
+    return FrameJob(params=p, cams=(cam1, cam2), H=Ht, H12=H12, surface=surf,
+                    video=None if twin else dict(p.cavities.video or {}),
+                    twin_dir=str(ctx.twin) if twin else None, truth_sy=truth_sy,
+                    truth_domain=domain, key=key)
+
+
+def _chordwise_json(dist: pd.DataFrame) -> list:
+    rows = []
+    for r in dist.itertuples(index=False):
+        rows.append({"x_c_lo": float(r.x_c_lo), "x_c_hi": float(r.x_c_hi), "n": int(r.n),
+                     "median": None if not np.isfinite(r.median) else float(r.median),
+                     "q25": None if not np.isfinite(r.q25) else float(r.q25),
+                     "q75": None if not np.isfinite(r.q75) else float(r.q75)})
+    return rows
+
+
+def _safe(fn, *a, **k):
+    try:
+        return fn(*a, **k)
+    except InputError as exc:
+        log.warning("%s", exc)
+        return None
+
+
+def run(ctx: Context, *, calibration=None, dewarp: dict | None = None,
+        surface: dict | None = None, job: FrameJob | None = None,
+        progress: bool = False) -> CavitiesRun:
+    """Run stage 04 and write ``data/cavities.parquet`` and ``data/04_summary.json``."""
+    p = ctx.params
+    job = job or make_job(ctx, calibration=calibration, dewarp=dewarp, surface=surface)
+    st = _setup(job)
+    n = min(len(st.src[0]), len(st.src[1]))
+    if n == 0:
+        raise InputError(f"{st.src[0].name(0) if len(st.src[0]) else 'cavities.video'}: the "
+                         "stereo video is empty")
+    if p.cavities.max_frames:
+        n = min(n, int(p.cavities.max_frames))
+    cs = int(p.cavities.chunk_frames)
+    items = [(job, a, min(a + cs, n)) for a in range(0, n, cs)]
+    ex = {"kind": p.executor.kind, "workers": p.executor.workers}
+    if p.executor.address:
+        ex["address"] = p.executor.address
+    parts = run_frames(_measure_chunk, items, executor=ex, progress=progress)
+    cav_list = [c for part in parts for c in part["cavities"]]
+    cavs = (pd.concat(cav_list, ignore_index=True) if cav_list
+            else pd.DataFrame(columns=CAVITY_TABLE_COLUMNS))
+    cavs = cavs[[c for c in CAVITY_TABLE_COLUMNS if c in cavs.columns]]
+    reports = [r for part in parts for r in part["reports"]]
+    occ = parts[0]["occ"]
+    for part in parts[1:]:
+        occ = stats.occupancy_merge(occ, part["occ"])
+    occ_true = None
+    if parts[0]["occ_true"] is not None:
+        occ_true = parts[0]["occ_true"]
+        for part in parts[1:]:
+            occ_true = stats.occupancy_merge(occ_true, part["occ_true"])
+    bins = np.linspace(0.0, 1.0, p.cavities.n_bins + 1)
+    dist = stats.chordwise_distribution(cavs, bins=bins) if len(cavs) else None
+    surf = job.surface
+    extent = _safe(stats.occupancy_extent, occ.count, surf["x_c"], n_frames=occ.n_frames,
+                   min_fraction=p.cavities.extent_min_fraction)
+    ica = _safe(stats.ica_tca, occ) if occ.total_mm2 > 0 else None
+    collapse = _safe(stats.collapse_region, cavs, bins=bins, distribution=dist) \
+        if dist is not None else None
+    filt = {r: 0 for r in _FILTER_REASONS + ("n_removed",)}
+    for rep in reports:
+        for cam in rep["filter"].values():
+            for k2, v in cam.items():
+                filt[k2] += v
+    proj = st.proj
+    both = proj[0].in_image & proj[1].in_image
+    pix_area = []
+    for pr in proj:   # surface area per image pixel: total area / pixels hit
+        n_pix = len(np.unique(pr.flat_index[both]))
+        pix_area.append(float(np.asarray(surf["area_mm2"])[both].sum() / max(n_pix, 1)))
+    summary = {
+        "condition": p.condition.name, "sigma_ratio": p.condition.sigma_ratio,
+        "sigma_v": p.condition.sigma_v, "n_frames": int(n), "n_cavities": int(len(cavs)),
+        "n_surface_points": int(len(surf["area_mm2"])),
+        "chordwise": _chordwise_json(dist) if dist is not None else [],
+        "extent_x_c": None if extent is None else [float(extent[0]), float(extent[1])],
+        "ica_tca_mean": ica, "total_cavitation_area_mm2": float(occ.total_mm2),
+        "collapse_region": None if collapse is None else [float(collapse[0]), float(collapse[1])],
+        "resolution_mm2": float(np.min(surf["area_mm2"][both])) if both.any() else None,
+        "pixel_footprint_mm2": {"cam1": pix_area[0], "cam2": pix_area[1]},
+        "filter": filt,
+        "matching": {"removed_epipolar": int(sum(r["removed_epipolar"] for r in reports)),
+                     "removed_homography": int(sum(r["removed_homography"] for r in reports)),
+                     "n_pairs": int(sum(r["n_pairs"] for r in reports)),
+                     "n_kept_cam1": int(sum(r["n_kept"][0] for r in reports)),
+                     "n_kept_cam2": int(sum(r["n_kept"][1] for r in reports))},
+        "executor": p.executor.kind,
+    }
+    if job.truth_sy is not None:
+        summary["twin_truth"] = _truth_summary(p, cavs, parts, occ_true)
+        summary["area_error"] = summary["twin_truth"]["area_error"]
+        summary["segmentation_iou"] = summary["twin_truth"]["segmentation_iou"]
+    prov = ctx.provenance("04_chordwise_distributions",
+                          inputs=[f for f in (ctx.data / "calibration.json",
+                                              ctx.data / "dewarp.json",
+                                              ctx.data / "foil_surface.npz") if f.is_file()])
+    files = {"cavities": write_table(ctx.data / "cavities.parquet", cavs, provenance=prov),
+             "summary": write_json(ctx.data / "04_summary.json", summary, provenance=prov)}
+    return CavitiesRun(cavs, dist, occ, summary, files, job, reports, occ_true)
+
+
+def _truth_summary(p, cavs, parts, occ_true) -> dict:
+    ious = [v for part in parts for pair in part["iou"] for v in pair]
+    sel = (cavs["matched"] & cavs["true_complete"] & (cavs["true_area_mm2"] > p.cavities.min_area_mm2)
+           if len(cavs) else pd.Series(dtype=bool))
+    err = (100.0 * (cavs.loc[sel, "area_mm2"] - cavs.loc[sel, "true_area_mm2"])
+           / cavs.loc[sel, "true_area_mm2"]) if len(cavs) else pd.Series(dtype=float)
+    single = cavs.loc[sel, "true_kind"] == "single" if len(cavs) else pd.Series(dtype=bool)
+    area_error = {"n": int(sel.sum()),
+                  "median_abs_pct": float(np.median(np.abs(err))) if len(err) else None,
+                  "bias_pct": float(np.median(err)) if len(err) else None,
+                  "mean_pct": float(np.mean(err)) if len(err) else None,
+                  "p90_abs_pct": float(np.quantile(np.abs(err), 0.9)) if len(err) else None,
+                  "median_abs_pct_single": float(np.median(np.abs(err[single]))) if single.any()
+                  else None,
+                  "min_area_mm2": p.cavities.min_area_mm2}
+    n_meas = int(len(cavs))
+    out = {"area_error": area_error,
+           "segmentation_iou": float(np.median(ious)) if ious else None,
+           "matched_fraction": float(cavs["matched"].mean()) if n_meas else None,
+           "n_unmatched_cavities": int((~cavs["matched"]).sum()) if n_meas else 0}
+    if occ_true is not None and occ_true.total_mm2 > 0:
+        out["ica_tca_true"] = stats.ica_tca(occ_true)
+        out["total_cavitation_area_true_mm2"] = occ_true.total_mm2
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# notebook helpers
+# --------------------------------------------------------------------------------------------
+
+def frame_detail(result: CavitiesRun, i: int) -> dict:
+    """Everything about one frame for the figures (images, labels, pairs, per-point index)."""
+    return process_frame(result.job, int(i), detail=True)
+
+
+def busiest_frame(result: CavitiesRun) -> int:
+    """The frame with the most matched cavities (a good example for Fig. 7)."""
+    c = result.cavities
+    if not len(c):
+        return 0
+    return int(c.groupby("frame").size().idxmax())
+
+
+def summary_table(result: CavitiesRun, *, digits: int = 3) -> pd.DataFrame:
+    """The numbers a person would quote, rounded."""
+    s = result.summary
+    rows = {"frames": s["n_frames"], "cavities": s["n_cavities"],
+            "extent start x/c": (s["extent_x_c"] or [np.nan])[0],
+            "extent end x/c": (s["extent_x_c"] or [np.nan, np.nan])[1],
+            "I_ca/T_ca": s["ica_tca_mean"],
+            "collapse start x/c": (s["collapse_region"] or [np.nan])[0],
+            "collapse end x/c": (s["collapse_region"] or [np.nan, np.nan])[1],
+            "smallest surface element [mm2]": s["resolution_mm2"],
+            "pixel footprint cam1 [mm2]": s["pixel_footprint_mm2"]["cam1"]}
+    if "twin_truth" in s:
+        t = s["twin_truth"]
+        rows.update({"area error median |%|": t["area_error"]["median_abs_pct"],
+                     "area error bias %": t["area_error"]["bias_pct"],
+                     "cavities compared": t["area_error"]["n"],
+                     "segmentation IoU": t["segmentation_iou"],
+                     "I_ca/T_ca of the truth": t.get("ica_tca_true")})
+    return pd.DataFrame({"value": pd.Series(rows, dtype=float)}).round(digits)
+
+
+def global_table(ctx: Context, result: CavitiesRun | None = None) -> tuple[pd.DataFrame, list]:
+    """Fig. 12 data: this condition and the compared ones whose 04_summary.json exists.
+
+    Returns (table indexed by condition, list of missing condition names).
+    """
+    from ..io import read_json
+    rows, missing = [], []
+    summaries = []
+    if result is not None:
+        summaries.append(result.summary)
+    try:
+        others = ctx.compare_params()
+    except Exception as exc:  # noqa: BLE001 - a broken compare entry is reported, not fatal
+        log.warning("compare params: %s", exc)
+        others = []
+    for op in others:
+        path = op.run_dir(ctx.run.parent) / "data" / "04_summary.json"
+        if path.is_file():
+            summaries.append(read_json(path))
+        else:
+            missing.append(op.condition.name)
+    for s in summaries:
+        ext = s.get("extent_x_c") or [np.nan, np.nan]
+        col = s.get("collapse_region") or [np.nan, np.nan]
+        rows.append({"condition": s["condition"], "sigma_ratio": s["sigma_ratio"],
+                     "sigma_v": s["sigma_v"], "extent_start": ext[0], "extent_end": ext[1],
+                     "ica_tca": s.get("ica_tca_mean"), "collapse_start": col[0],
+                     "collapse_end": col[1]})
+    df = pd.DataFrame(rows).drop_duplicates("condition").set_index("condition")
+    return df.sort_values("sigma_ratio", ascending=False), missing
+
+
+def check_facts(result: CavitiesRun) -> dict:
+    """Facts for nbval: counts and tolerance checks that do not depend on last digits."""
+    s = result.summary
+    facts = {"n_frames": s["n_frames"], "has_cavities": s["n_cavities"] > 0,
+             "extent_found": s["extent_x_c"] is not None,
+             "collapse_found": s["collapse_region"] is not None}
+    if s["extent_x_c"]:
+        facts["extent_starts_before_10pct"] = s["extent_x_c"][0] < 0.10
+    if "twin_truth" in s:
+        ae = s["twin_truth"]["area_error"]
+        # the achieved level at ci size is ~10-15 % (segmentation edges, see the report)
+        facts["area_median_abs_error_below_20pct"] = bool(ae["median_abs_pct"] is not None
+                                                          and ae["median_abs_pct"] < 20)
+        facts["segmentation_iou_above_0.7"] = bool((s["twin_truth"]["segmentation_iou"] or 0) > 0.7)
+    return facts
+
+
+# the paper's I_ca / T_ca (§4.1.1-4.1.3) at sigma_v = ratio * 0.66
+PAPER_GLOBAL = pd.DataFrame({"sigma_ratio": [0.97, 0.93, 0.89], "ica_tca": [0.10, 0.25, 0.95]},
+                            index=pd.Index(["A", "B", "C"], name="condition"))
+PAPER_GLOBAL["sigma_v"] = PAPER_GLOBAL["sigma_ratio"] * 0.66
+
+
+def frame_getter(result: CavitiesRun):
+    """``get(i) -> (corrected images, kept labels, matched label pairs)`` for the scrubber."""
+    def get(i):
+        d = frame_detail(result, i)
+        return d["images"], d["labels"], d["pairs"]
+    return get
+
+
+def chordwise_marks(result: CavitiesRun) -> dict:
+    """x/c of the maximum median and of the collapse region, to mark on the distribution."""
+    d = result.distribution
+    marks = {}
+    if d is not None and np.isfinite(d["median"]).any():
+        marks["max"] = float(d.loc[d["median"].idxmax(), "x_c_mid"])
+    cr = result.summary.get("collapse_region")
+    if cr:
+        marks["collapse start"], marks["collapse end"] = cr
+    return marks

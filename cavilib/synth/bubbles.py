@@ -1,0 +1,1048 @@
+"""The twin's bubble world (§3.5, §4.1): travelling bubbles grown by Rayleigh–Plesset on the foil.
+
+One *bubble world* per condition covers the whole recording (``twin.bubbles.n_frames`` stereo
+frames at ``stereo_fps``) and is shared by every camera of the rig: the stereo pair of notebook 04
+and the fast camera of notebook 05 film the same bubbles.
+
+Physics
+-------
+* Nuclei are released by a Poisson process over the imaged span (the surface grid's spanwise range
+  plus a margin) near the leading edge, ``x0_c ~ U(0.02, 0.05)``, with log-normal radii
+  (``twin.bubbles.R0_mm``, ``R0_spread``). Each one is grown by
+  :func:`cavilib.rp.travelling_population` along ``Cp(x)`` of :mod:`cavilib.aero` at the
+  condition's cavitation number (:func:`cavilib.rp.effective_sigma` with ``rp.sigma_mode``) plus a
+  turbulent pressure fluctuation ``N(0, 0.007)`` per bubble (clipped at 2.5 sigma).
+* Convection: the local surface speed times a per-bubble factor ``N(1, 0.05)``. ``rp`` takes the
+  speed *law* per population, not a per-bubble factor on the local speed, so the factor is applied
+  as a reparametrisation of time along the bubble's computed path, ``t -> t / f``: the radius
+  history as a function of chordwise position is the model's, the bubble only travels it faster
+  or slower (this neglects the second-order change of the bubble's response to a faster pressure
+  drop; documented choice).
+* Rebounds: the model bubble rebounds many times after its first collapse; the paper observes
+  usually one rebound (§4.1.1: "the collapse phase is followed by rebounds ... up to 43 %"). The
+  twin keeps only the first rebound, with its radius damped by ``_REBOUND_DAMPING`` (0.6: the
+  model's inviscid rebound reaches ~80 % of the maximum area, the paper's are brief), and ends the
+  bubble's life at the second collapse (documented choice).
+* Footprints on the wall are not circles: an ellipse in the surface's intrinsic coordinates
+  (arc length ``s`` from the leading edge, span ``y``; the extruded surface is developable, so
+  areas there are true surface areas) with small boundary harmonics, slightly flattened
+  chordwise, and stretched spanwise towards collapse (§4.1.4). Its area is the model's
+  ``pi R**2`` exactly: ``a b (1 + sum c_k**2 / 2) = R**2``.
+* Free bubbles (``kind='free'``, a share ``twin.bubbles.free_fraction`` of the nuclei) travel 1–5
+  mm off the wall without growing much: they are seen in the images (small bright spheres) but
+  have no footprint on the surface.
+* Denser conditions: the release rate grows as sigma_ratio falls (default
+  ``rate_per_s = 0``: ``_BASE_RATE * exp(_RATE_SLOPE * (0.97 - sigma_ratio))``), so neighbouring
+  bubbles overlap and coalesce (B). Below ``twin.bubbles.sheet_below_ratio`` (condition C, §4.1.3)
+  a single large agglomerate (``kind='agglomerate'``) covers the chord between a jagged,
+  time-varying upstream edge around 22 % and a shedding downstream edge around 70 %; single
+  bubbles upstream are absorbed when they reach it.
+
+Images
+------
+:func:`render_frame` works for any camera of the rig: each supersampled pixel's water-side ray is
+intersected once with the true foil (:func:`foil_view`, cached per camera, window, pose and
+supersampling), which gives its surface coordinates ``(s, y)``. Per frame, only the pixels in each
+bubble's bounding box are evaluated. Appearance: a diffuse grey foil with the strobes' uneven
+lighting; bubbles front-lit: a bright rim up to the footprint edge, a core slightly darker than
+the foil, a specular highlight, so that no single grey-level threshold segments them; free
+bubbles as small bright blobs; the sensor model of :func:`imaging.sensor_image` finishes it.
+
+The videos are lazy, deterministic frame sources (:class:`BubbleVideo`, :func:`stereo_video`):
+frame ``i`` of camera index ``c`` is rendered on demand with ``default_rng([seed, tag, c, i])``.
+Only the small tables (bubbles, paths) are written to ``twin/bubbles/``.
+"""
+from __future__ import annotations
+
+import hashlib
+import logging
+from dataclasses import dataclass, field
+from functools import lru_cache
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pandas as pd
+
+from .. import aero, rp
+from ..foil import FoilPose, naca_section
+from ..io import read_table, write_table
+from ..optics import Camera, Window
+from .foilpose import foil_hits, true_foil_pose
+from .imaging import _key as _ray_key
+from .imaging import lighting_field, ray_table, sensor_image
+
+__all__ = ["BubbleWorld", "FoilView", "BubbleVideo", "bubble_world", "states_at", "foil_view",
+           "render_frame", "truth_footprints", "footprint_index_sy", "true_cavities",
+           "surface_sy", "surface_true_sy", "stereo_video", "fast_video", "ensure_bubbles", "default_rate_per_s",
+           "arc_length_mm", "x_c_of_arc", "PATH_DT_S", "BUBBLE_COLUMNS", "PATH_COLUMNS",
+           "STATE_COLUMNS", "KIND_SINGLE", "KIND_FREE", "KIND_AGGLOMERATE"]
+
+log = logging.getLogger(__name__)
+
+KIND_SINGLE, KIND_FREE, KIND_AGGLOMERATE = "single", "free", "agglomerate"
+PATH_DT_S = 1.0 / 11000.0          # the fast camera's frame period (§2)
+BUBBLE_COLUMNS = ["bubble_id", "kind", "t_release_s", "x0_c", "y_mm", "R0_mm", "sigma",
+                  "speed_factor", "z_off_mm", "aspect0", "elong_collapse", "c2", "c3", "c4",
+                  "phi2", "phi3", "phi4", "t_max_s", "t_collapse_s", "t_end_s", "path_start",
+                  "path_n"]
+PATH_COLUMNS = ["bubble_id", "t_s", "x_c", "x_mm", "y_mm", "R_mm", "area_mm2", "a_mm", "b_mm",
+                "z_off_mm"]
+STATE_COLUMNS = ["bubble_id", "kind", "x_mm", "y_mm", "x_c", "a_mm", "b_mm", "R_mm", "area_mm2",
+                 "z_off_mm"]
+
+# twin constants (not in the paper; plausible, documented values)
+_BASE_RATE = 8000.0        # nuclei per second over the imaged span at sigma_ratio 0.97
+_RATE_SLOPE = 10.0         # d ln(rate) / d(-sigma_ratio)
+_SIGMA_TURB = 0.007        # turbulent spread of the local cavitation number [-]
+_SPEED_SPREAD = 0.05       # spread of the convection speed factor [-]
+_X0_RANGE_C = (0.02, 0.05)
+_X_END_C = 0.62
+_REBOUND_DAMPING = 0.6     # radius factor of the (only) rebound: the paper's rebounds are brief
+_SPAN_MARGIN_MM = 8.0
+_ALBEDO = 0.34             # diffuse foil
+_TUNNEL_DARK = 0.05
+_CELL_MM = 2.0             # cells of the (s, y) -> pixel bounding-box lookup
+_CHORD_MM = 200.0
+_THICK = 0.15
+_MODEL_VERSION = 3         # bump when the world's model changes: invalidates cached twin tables
+
+
+def _tag(name: str) -> int:
+    return int(hashlib.sha256(name.encode()).hexdigest()[:8], 16)
+
+
+# --------------------------------------------------------------------------------------------
+# surface-intrinsic coordinates
+# --------------------------------------------------------------------------------------------
+
+@lru_cache(maxsize=4)
+def _arc_table(chord_mm: float = _CHORD_MM, t: float = _THICK, n: int = 6001):
+    beta = np.linspace(0.0, np.pi, n)
+    x = 0.5 * (1.0 - np.cos(beta))
+    z = naca_section(x, t=t, chord_mm=chord_mm)
+    s = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(x) * chord_mm, np.diff(z)))])
+    return x, s
+
+
+def arc_length_mm(x_c, *, chord_mm: float = _CHORD_MM, t: float = _THICK) -> np.ndarray:
+    """Arc length of the upper surface from the leading edge to chord fraction ``x_c`` [mm]."""
+    x, s = _arc_table(chord_mm, t)
+    return np.interp(np.asarray(x_c, float), x, s)
+
+
+def x_c_of_arc(s_mm, *, chord_mm: float = _CHORD_MM, t: float = _THICK) -> np.ndarray:
+    """Inverse of :func:`arc_length_mm`: chord fraction at arc length ``s_mm`` [-]."""
+    x, s = _arc_table(chord_mm, t)
+    return np.interp(np.asarray(s_mm, float), s, x)
+
+
+def _body_normal(x_c, t: float = _THICK, chord_mm: float = _CHORD_MM) -> np.ndarray:
+    h = 1e-5
+    xc = np.clip(np.asarray(x_c, float), h, 1 - h)
+    slope = (naca_section(xc + h, t=t, chord_mm=chord_mm)
+             - naca_section(xc - h, t=t, chord_mm=chord_mm)) / (2 * h * chord_mm)
+    n = np.stack([-slope, np.zeros_like(slope), np.ones_like(slope)], axis=-1)
+    return n / np.linalg.norm(n, axis=-1, keepdims=True)
+
+
+def surface_sy(points_mm_world, pose: FoilPose, *, chord_mm: float = _CHORD_MM,
+               t: float = _THICK) -> tuple[np.ndarray, np.ndarray]:
+    """Surface coordinates (arc length s [mm], span y [mm]) of world points on the true foil."""
+    p = np.asarray(points_mm_world, float).reshape(-1, 3)
+    body = (p - pose.offset_mm) @ pose.matrix
+    return arc_length_mm(body[:, 0] / chord_mm, chord_mm=chord_mm, t=t), body[:, 1]
+
+
+def surface_true_sy(params, cams, H, points_mm, projections):
+    """True surface coordinates of measured surface points, seen through the cameras (twin only).
+
+    A measured surface point (in the calibration frame) projects to an ideal pixel of each
+    corrected image; that pixel is taken back to the raw vacuum image (the calibrated distortion,
+    then ``H``), whose ray through the TRUE optics (lens, bulged window) hits the true foil at
+    some (s, y). The mean of the two cameras' hits is the point's true location: what a perfect
+    segmentation would assign to it. Used to match measured cavities to the true ones.
+
+    Returns
+    -------
+    (s_mm, y_mm) : two (N,) ndarrays (NaN where a point is outside either image), and the domain
+    (s0, s1, y0, y1) [mm] of the points seen by both cameras.
+    """
+    from ..dewarp import apply_homography
+    from ..optics import distort_normalized, pixel_rays, trace_to_water
+    from .campaign import condition_window, twin_rig
+    rig = twin_rig(params)
+    win = condition_window(params, rig)
+    pose = true_foil_pose(params)
+    true_cams = (rig.cam1, rig.cam2)
+    n = len(points_mm)
+    acc_s, acc_y = np.zeros(n), np.zeros(n)
+    ok_all = np.ones(n, bool)
+    for k in range(2):
+        pr = projections[k]
+        ok = pr.in_image & np.all(np.isfinite(pr.px), axis=1)
+        ok_all &= ok
+        px = np.where(ok[:, None], pr.px, 0.0)
+        Kinv = np.linalg.inv(cams[k].K)
+        xy = px @ Kinv[:2, :2].T + Kinv[:2, 2]
+        m_atm = distort_normalized(xy, cams[k])
+        m = m_atm if H is None else apply_homography(m_atm, H[k])
+        o, d = pixel_rays(m, true_cams[k])
+        o, d = trace_to_water(o, d, win)
+        hit, _, _ = foil_hits(o, d, pose)
+        ok_all &= np.all(np.isfinite(hit), axis=1)
+        s, y = surface_sy(np.nan_to_num(hit.astype(np.float64)), pose)
+        acc_s += s
+        acc_y += y
+    s, y = acc_s / 2, acc_y / 2
+    s[~ok_all] = np.nan
+    y[~ok_all] = np.nan
+    dom = ((float(np.nanmin(s)), float(np.nanmax(s)), float(np.nanmin(y)), float(np.nanmax(y)))
+           if ok_all.any() else (0.0, 0.0, 0.0, 0.0))
+    return (s, y), dom
+
+
+# --------------------------------------------------------------------------------------------
+# the sheet (agglomerate) of condition C
+# --------------------------------------------------------------------------------------------
+
+def _sheet_params(rng: np.random.Generator) -> dict:
+    """Edge modes of the agglomerate: spanwise wavelengths, temporal frequencies, amplitudes."""
+    nu, nd = 7, 5
+    lam_u = np.concatenate([rng.uniform(18, 45, 3), rng.uniform(4, 9, nu - 3)])
+    amp_u = np.concatenate([rng.uniform(1.0, 1.8, 3), rng.uniform(0.3, 0.7, nu - 3)])
+    lam_d = rng.uniform(10, 40, nd)
+    amp_d = rng.uniform(0.5, 1.1, nd)
+    return {"k_u": 2 * np.pi / lam_u, "a_u": amp_u, "w_u": 2 * np.pi * rng.uniform(15, 60, nu),
+            "p_u": rng.uniform(0, 2 * np.pi, nu),
+            "k_d": 2 * np.pi / lam_d, "a_d": amp_d, "w_d": 2 * np.pi * rng.uniform(10, 40, nd),
+            "p_d": rng.uniform(0, 2 * np.pi, nd),
+            "f_shed": rng.uniform(45, 65), "shed_mm": 3.0, "p_shed": rng.uniform(0, 1)}
+
+
+def _sheet_edges(sheet: dict, y_mm, t_s) -> tuple[np.ndarray, np.ndarray]:
+    """Upstream and downstream edge of the agglomerate at span ``y`` and time ``t`` [mm of s]."""
+    y, t = np.broadcast_arrays(np.asarray(y_mm, float), np.asarray(t_s, float))
+    t1 = t[..., None]
+    y1 = y[..., None]
+    up = sheet["s_up"] + np.sum(sheet["a_u"] * np.sin(sheet["k_u"] * y1 + sheet["w_u"] * t1
+                                                       + sheet["p_u"]), axis=-1)
+    phase = (sheet["f_shed"] * t + sheet["p_shed"] + 0.02 * y) % 1.0
+    dn = (sheet["s_dn"] + np.sum(sheet["a_d"] * np.sin(sheet["k_d"] * y1 + sheet["w_d"] * t1
+                                                       + sheet["p_d"]), axis=-1)
+          + sheet["shed_mm"] * (phase - 0.5))
+    return up, np.maximum(dn, up + 1.0)
+
+
+# --------------------------------------------------------------------------------------------
+# the world
+# --------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True, eq=False)
+class BubbleWorld:
+    """Every bubble of a condition's recording.
+
+    Attributes
+    ----------
+    bubbles : DataFrame
+        One row per bubble (:data:`BUBBLE_COLUMNS`): ``bubble_id``, ``kind`` ('single' | 'free' |
+        'agglomerate'), ``t_release_s`` [s], ``x0_c`` [-], ``y_mm`` (spanwise body coordinate)
+        [mm], ``R0_mm`` [mm], ``sigma`` [-], ``speed_factor`` [-], ``z_off_mm`` (0 on the wall)
+        [mm], shape parameters ``aspect0`` (chordwise / spanwise axis before the maximum),
+        ``elong_collapse`` (spanwise stretch at collapse), boundary harmonics ``c2..c4`` /
+        ``phi2..phi4``, model events ``t_max_s``, ``t_collapse_s``, ``t_end_s`` [s] and the
+        bubble's rows in ``path`` (``path_start``, ``path_n``).
+    path : DataFrame
+        One row per bubble and time step of ``PATH_DT_S`` (:data:`PATH_COLUMNS`): ``t_s``,
+        ``x_c``, ``x_mm`` (body chordwise coordinate), ``y_mm``, ``R_mm`` (equivalent radius of
+        the footprint), ``area_mm2`` (true footprint area on the surface), ``a_mm`` / ``b_mm``
+        (footprint semi-axes along the surface chordwise / spanwise), ``z_off_mm``.
+    pose : FoilPose
+        The true foil pose (shared with the laser twin).
+    duration_s : float
+        Length of the recording [s].
+    sigma_eff : float
+        Cavitation number driving the model bubbles [-].
+    sheet : dict or None
+        Edge model of the agglomerate (condition C), else None.
+    span_mm : (float, float)
+        Spanwise range in which nuclei are released [mm].
+    """
+
+    bubbles: pd.DataFrame
+    path: pd.DataFrame
+    pose: FoilPose
+    duration_s: float
+    sigma_eff: float
+    sheet: dict | None = None
+    span_mm: tuple = (-48.0, 48.0)
+    seed: int = 0
+    _arrays: dict = field(default_factory=dict, repr=False)
+
+    def __post_init__(self):
+        p = self.path
+        arr = {c: p[c].to_numpy(np.float64) for c in PATH_COLUMNS if c != "bubble_id"}
+        b = self.bubbles
+        arr["start"] = b["path_start"].to_numpy(np.int64)
+        arr["n"] = b["path_n"].to_numpy(np.int64)
+        arr["t0"] = b["t_release_s"].to_numpy(np.float64)
+        arr["kind"] = b["kind"].to_numpy(object)
+        arr["id"] = b["bubble_id"].to_numpy(np.int64)
+        shape = b[["aspect0", "c2", "c3", "c4", "phi2", "phi3", "phi4"]].to_numpy(np.float64)
+        arr["shape"] = shape
+        self._arrays.update(arr)
+
+
+def default_rate_per_s(sigma_ratio: float) -> float:
+    """Nuclei released per second over the imaged span for a condition [1/s] (twin default)."""
+    return float(_BASE_RATE * np.exp(_RATE_SLOPE * (0.97 - float(sigma_ratio))))
+
+
+def _cp_and_sigma(params):
+    a = params.aero
+    if a.source == "table" and a.table:
+        table = aero.load_cp_table(a.table)
+    else:
+        table = aero.pressure_distribution(params.foil.naca, params.condition.alpha_deg,
+                                           n_panels=a.n_panels)
+    cp = aero.cp_function(table, side="upper")
+    cpm, _ = aero.cp_min(table)
+    c = params.condition
+    sig = rp.effective_sigma(c.sigma_ratio, c.sigma_vi, cpm, mode=params.rp.sigma_mode)
+    return cp, sig
+
+
+def _fluid(params) -> rp.Fluid:
+    f = params.fluid
+    return rp.Fluid(rho=f.rho_kg_m3, p_vapour=f.p_vapour_pa, surface_tension=f.surface_tension_n_m,
+                    nu=f.nu_m2_s)
+
+
+_WORLD_CACHE: dict = {}
+
+
+def _world_key(params) -> str:
+    from .campaign import twin_key
+    d = params.to_dict()
+    return twin_key(params, "bubbles", _MODEL_VERSION, d["stereo_fps"], d["aero"], d["rp"],
+                    d["foil"]["surface"])
+
+
+def bubble_world(params, *, twin_dir=None) -> BubbleWorld:
+    """The bubble world of a condition (cached in memory; read from / written to
+    ``twin_dir/bubbles`` when given and current).
+
+    Parameters
+    ----------
+    params : Params
+        Uses ``twin.bubbles``, ``condition``, ``fluid``, ``aero``, ``rp``, ``stereo_fps``,
+        ``seed`` and ``foil.surface.y_range_mm`` (the imaged span).
+    twin_dir : path, optional
+        The run's twin folder; the tables are cached there.
+
+    Returns
+    -------
+    BubbleWorld
+    """
+    key = _world_key(params)
+    if key in _WORLD_CACHE:
+        return _WORLD_CACHE[key]
+    world = None
+    if twin_dir is not None:
+        from .campaign import is_current
+        folder = Path(twin_dir) / "bubbles"
+        if is_current(folder, key):
+            try:
+                world = _load_world(params, folder)
+            except Exception:  # noqa: BLE001 - a damaged cache is simply rebuilt
+                world = None
+    if world is None:
+        world = _make_world(params)
+        if twin_dir is not None:
+            _save_world(world, Path(twin_dir) / "bubbles", key)
+    if len(_WORLD_CACHE) > 4:
+        _WORLD_CACHE.pop(next(iter(_WORLD_CACHE)))
+    _WORLD_CACHE[key] = world
+    return world
+
+
+def _save_world(world: BubbleWorld, folder: Path, key: str) -> None:
+    from .campaign import mark_current
+    write_table(folder / "bubbles.parquet", world.bubbles)
+    write_table(folder / "path.parquet", world.path)
+    mark_current(folder, key)
+
+
+def _load_world(params, folder: Path) -> BubbleWorld:
+    bubbles = read_table(folder / "bubbles.parquet")
+    path = read_table(folder / "path.parquet")
+    _, sig = _cp_and_sigma(params)
+    return _assemble(params, bubbles, path, sig)
+
+
+def _sheet_for(params, rng=None):
+    tb = params.twin.bubbles
+    if params.condition.sigma_ratio > tb.sheet_below_ratio:
+        return None
+    rng = rng or np.random.default_rng([params.seed, _tag("bubbles-sheet")])
+    sheet = _sheet_params(rng)
+    sheet["s_up"] = float(arc_length_mm(0.22))
+    sheet["s_dn"] = float(arc_length_mm(0.70))
+    return sheet
+
+
+def _assemble(params, bubbles, path, sig) -> BubbleWorld:
+    tb = params.twin.bubbles
+    duration = tb.n_frames / params.stereo_fps
+    y0, y1 = params.foil.surface.y_range_mm
+    return BubbleWorld(bubbles=bubbles, path=path, pose=true_foil_pose(params),
+                       duration_s=float(duration), sigma_eff=float(sig), sheet=_sheet_for(params),
+                       span_mm=(float(y0) - _SPAN_MARGIN_MM, float(y1) + _SPAN_MARGIN_MM),
+                       seed=int(params.seed))
+
+
+def _make_world(params) -> BubbleWorld:
+    tb = params.twin.bubbles
+    c = params.condition
+    rng = np.random.default_rng([params.seed, _tag("bubbles-world")])
+    cp, sig = _cp_and_sigma(params)
+    fluid = _fluid(params)
+    V = c.velocity_m_s
+    chord_m = params.foil.chord_mm * 1e-3
+    duration = tb.n_frames / params.stereo_fps
+    y0, y1 = params.foil.surface.y_range_mm
+    span = (float(y0) - _SPAN_MARGIN_MM, float(y1) + _SPAN_MARGIN_MM)
+    rate = tb.rate_per_s if tb.rate_per_s > 0 else default_rate_per_s(c.sigma_ratio)
+    lead = 0.014                     # a bubble's lifetime [s]: the field is full at t = 0
+    t_lo, t_hi = -lead, duration
+    n = int(rng.poisson(rate * (t_hi - t_lo)))
+    n = max(n, 1)
+    t_rel = np.sort(rng.uniform(t_lo, t_hi, n))
+    x0 = rng.uniform(*_X0_RANGE_C, n)
+    y = rng.uniform(span[0], span[1], n)
+    R0 = tb.R0_mm * np.exp(tb.R0_spread * rng.standard_normal(n))
+    sig_b = sig + _SIGMA_TURB * np.clip(rng.standard_normal(n), -2.5, 2.5)
+    f_speed = np.clip(1.0 + _SPEED_SPREAD * rng.standard_normal(n), 0.8, 1.2)
+    free = rng.random(n) < tb.free_fraction
+    z_off = np.where(free, rng.uniform(1.0, 5.0, n), 0.0)
+    aspect0 = np.clip(rng.normal(0.9, 0.05, n), 0.75, 1.05)
+    elong = np.clip(rng.normal(0.55, 0.08, n), 0.35, 0.8)
+    harm = np.abs(rng.normal(0.0, 0.035, (n, 3)))
+    phis = rng.uniform(0, 2 * np.pi, (n, 3))
+    sheet = _sheet_for(params)
+
+    # -- wall bubbles: Rayleigh-Plesset, all at once. The model bubble starts at the stagnation
+    # point (its gas content in equilibrium there, as the nuclei that reach the wall pass it) and
+    # its life on the wall starts when it reaches its release position x0_c.
+    wall = np.flatnonzero(~free)
+    tabs = {}
+    ev = {}
+    if wall.size:
+        pop = rp.travelling_population(R0[wall] * 1e-3, sigma=sig_b[wall], velocity=V, cp=cp,
+                                       chord=chord_m, x0_c=0.0, x_end_c=_X_END_C,
+                                       speed=params.rp.speed if params.rp.speed != "measured"
+                                       else "local", fluid=fluid)
+        tab = pop.table
+        bcol = tab["bubble"].to_numpy()
+        starts = np.searchsorted(bcol, np.arange(wall.size), side="left")
+        stops = np.searchsorted(bcol, np.arange(wall.size), side="right")
+        tt, xx, RR = (tab[k].to_numpy() for k in ("t_s", "x_c", "R_m"))
+        t_max_all = pop.events["t_max_s"].to_numpy()
+        t_col_all = pop.events["t_collapse_s"].to_numpy()
+        for j, i in enumerate(wall):
+            sl = slice(starts[j], stops[j])
+            t_on = float(np.interp(x0[i], xx[sl], tt[sl]))
+            keep = tt[sl] >= t_on
+            tabs[i] = (np.r_[0.0, tt[sl][keep] - t_on], np.r_[x0[i], xx[sl][keep]],
+                       np.r_[np.interp(t_on, tt[sl], RR[sl]), RR[sl][keep]] * 1e3)
+            ev[i] = (t_max_all[j] - t_on, t_col_all[j] - t_on)
+
+    rows_b, paths = [], []
+    start = 0
+    dt = PATH_DT_S
+    for i in range(n):     # per-bubble bookkeeping (a few hundred to a few thousand objects)
+        kind = KIND_FREE if free[i] else KIND_SINGLE
+        if free[i]:
+            # a free bubble: convected at the local speed a few mm off the wall, nearly inert
+            life = rng.uniform(0.003, 0.008)
+            tk = np.arange(0.0, life, dt)
+            xk = np.empty_like(tk)
+            xk[0] = x0[i] + rng.uniform(0.0, 0.2)
+            u = V * np.sqrt(np.maximum(1.0 - cp(xk[0]), 0.05 ** 2)) * f_speed[i]
+            xk = xk[0] + np.cumsum(np.r_[0.0, np.full(tk.size - 1, u * dt)]) / chord_m
+            Rk = R0[i] * (1.0 + 0.6 * np.clip(tk / 0.002, 0, 1)) * 1.5
+            t_max = t_col = np.nan
+        else:
+            t_rp, x_rp, R_rp = tabs[i]
+            t_rp = t_rp / f_speed[i]                     # speed factor: time reparametrisation
+            t_max, t_col = (v / f_speed[i] for v in ev[i])
+            t_end = _end_of_first_rebound(t_rp, R_rp, t_col)
+            tk = np.arange(0.0, t_end, dt)
+            if tk.size < 2:
+                tk = np.array([0.0, dt])
+            xk = np.interp(tk, t_rp, x_rp)
+            Rk = np.interp(tk, t_rp, R_rp)
+            if np.isfinite(t_col):
+                Rk = np.where(tk > t_col, _REBOUND_DAMPING * Rk, Rk)
+            if sheet is not None:
+                # absorbed by the agglomerate when the bubble's front reaches its upstream edge
+                up, _ = _sheet_edges(sheet, np.full(tk.size, y[i]), t_rel[i] + tk)
+                front = arc_length_mm(xk) + Rk
+                hit = np.flatnonzero(front >= up)
+                if hit.size:
+                    tk, xk, Rk = tk[:hit[0] + 1], xk[:hit[0] + 1], Rk[:hit[0] + 1]
+                    if tk.size < 2:
+                        tk, xk, Rk = np.r_[tk, tk + dt], np.r_[xk, xk], np.r_[Rk, Rk]
+        # footprint axes: flattened chordwise before the maximum, stretched spanwise to collapse
+        if free[i]:
+            ratio = np.ones_like(tk)
+        else:
+            ph = np.clip((tk - t_max) / max(t_col - t_max, 1e-6), 0.0, 1.0) if np.isfinite(
+                t_col) and np.isfinite(t_max) else np.zeros_like(tk)
+            ratio = aspect0[i] * (1.0 - (1.0 - elong[i]) * ph)
+            ratio = np.where(tk > t_col, aspect0[i] * elong[i] * 1.1, ratio) if np.isfinite(
+                t_col) else ratio
+        kfac = 1.0 + 0.5 * np.sum(harm[i] ** 2) if not free[i] else 1.0
+        a = Rk * np.sqrt(ratio / kfac)
+        b = Rk / np.sqrt(ratio * kfac)
+        area = np.pi * Rk ** 2 if not free[i] else np.zeros_like(Rk)
+        m = tk.size
+        paths.append(np.column_stack([np.full(m, i), t_rel[i] + tk, xk, xk * params.foil.chord_mm,
+                                      np.full(m, y[i]), Rk, area, a, b, np.full(m, z_off[i])]))
+        rows_b.append((i, kind, t_rel[i], x0[i], y[i], R0[i], sig_b[i], f_speed[i], z_off[i],
+                       aspect0[i], elong[i], *harm[i], *phis[i], t_rel[i] + t_max,
+                       t_rel[i] + t_col, t_rel[i] + tk[-1], start, m))
+        start += m
+    if sheet is not None:
+        i = n
+        tk = np.arange(t_lo, t_hi + dt, dt)
+        ys = np.linspace(y0, y1, 81)
+        up, dn = _sheet_edges(sheet, ys[None, :].repeat(tk.size, 0), tk[:, None])
+        length = dn - up
+        area = np.trapezoid(length, ys, axis=1)
+        cen = x_c_of_arc(0.5 * (up + dn).mean(axis=1))
+        m = tk.size
+        a = 0.5 * length.mean(axis=1)
+        b = np.full(m, 0.5 * (y1 - y0))
+        paths.append(np.column_stack([np.full(m, i), tk, cen, cen * params.foil.chord_mm,
+                                      np.full(m, 0.5 * (y0 + y1)), np.sqrt(area / np.pi), area, a,
+                                      b, np.zeros(m)]))
+        rows_b.append((i, KIND_AGGLOMERATE, t_lo, 0.22, 0.5 * (y0 + y1), 0.0, sig, 1.0, 0.0, 1.0,
+                       1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, np.nan, np.nan, tk[-1], start, m))
+    bubbles = pd.DataFrame(rows_b, columns=BUBBLE_COLUMNS).astype(
+        {"bubble_id": np.int64, "path_start": np.int64, "path_n": np.int64})
+    path = pd.DataFrame(np.vstack(paths), columns=PATH_COLUMNS).astype({"bubble_id": np.int64})
+    log.info("bubble world: %d bubbles (%d free), %d path rows, sigma_eff %.4f", len(bubbles),
+             int(free.sum()), len(path), sig)
+    return _assemble(params, bubbles, path, sig)
+
+
+def _end_of_first_rebound(t, R, t_col) -> float:
+    """Time of the collapse that ends the first rebound (or the end of the model's path)."""
+    if not np.isfinite(t_col):
+        return float(t[-1])
+    after = t > t_col
+    if after.sum() < 3:
+        return float(t[-1])
+    ta, Ra = t[after], R[after]
+    # first local maximum after the collapse (the rebound), then the next local minimum
+    d = np.diff(Ra)
+    up = np.flatnonzero((d[:-1] > 0) & (d[1:] <= 0))
+    if not up.size:
+        return float(t[-1])
+    k = up[0] + 1
+    down = np.flatnonzero((d[k:-1] < 0) & (d[k + 1:] >= 0))
+    if not down.size:
+        return float(ta[-1])
+    return float(ta[k + down[0] + 1])
+
+
+# --------------------------------------------------------------------------------------------
+# states at a time
+# --------------------------------------------------------------------------------------------
+
+def _alive(world: BubbleWorld, t_s: float):
+    A = world._arrays
+    kf = (float(t_s) - A["t0"]) / PATH_DT_S
+    alive = (kf >= 0) & (kf <= A["n"] - 1)
+    idx = np.flatnonzero(alive)
+    k = np.minimum(np.floor(kf[idx]).astype(np.int64), A["n"][idx] - 2)
+    k = np.maximum(k, 0)
+    frac = np.clip(kf[idx] - k, 0.0, 1.0)
+    r0 = A["start"][idx] + k
+    return idx, r0, frac
+
+
+def states_at(world: BubbleWorld, t_s: float) -> pd.DataFrame:
+    """The bubbles alive at time ``t_s``, interpolated on the path grid.
+
+    Returns
+    -------
+    DataFrame with :data:`STATE_COLUMNS`: ``bubble_id``, ``kind``, ``x_mm``, ``y_mm`` (foil body
+    coordinates of the footprint centre [mm]), ``x_c``, ``a_mm``, ``b_mm`` (footprint semi-axes
+    along the surface, chordwise and spanwise [mm]), ``R_mm`` (equivalent radius [mm]),
+    ``area_mm2`` (true footprint area [mm2]; 0 for free bubbles), ``z_off_mm``.
+    """
+    A = world._arrays
+    idx, r0, frac = _alive(world, t_s)
+    out = {"bubble_id": A["id"][idx], "kind": A["kind"][idx]}
+    for c in ("x_mm", "y_mm", "x_c", "a_mm", "b_mm", "R_mm", "area_mm2", "z_off_mm"):
+        v = A[c]
+        out[c] = v[r0] * (1 - frac) + v[r0 + 1] * frac
+    return pd.DataFrame(out, columns=STATE_COLUMNS)
+
+
+# --------------------------------------------------------------------------------------------
+# footprints on the surface
+# --------------------------------------------------------------------------------------------
+
+def _shape_rows(world, ids):
+    return world._arrays["shape"][ids]
+
+
+def _inside_q(s, y, st, shape):
+    """Normalised radius q (inside where q < 1) of points (s, y) for one footprint state."""
+    s_c = arc_length_mm(st["x_c"])
+    u = (s - s_c) / st["a_mm"]
+    v = (y - st["y_mm"]) / st["b_mm"]
+    r = np.hypot(u, v)
+    th = np.arctan2(v, u)
+    _, c2, c3, c4, p2, p3, p4 = shape
+    rho = 1.0 + c2 * np.cos(2 * th + p2) + c3 * np.cos(3 * th + p3) + c4 * np.cos(4 * th + p4)
+    return r / rho, u, v
+
+
+def footprint_index_sy(world: BubbleWorld, t_s: float, s_mm, y_mm, *, states=None) -> np.ndarray:
+    """Bubble id of the footprint covering each surface point (s, y) at ``t_s``, or -1.
+
+    Parameters
+    ----------
+    s_mm, y_mm : (N,) ndarray
+        Surface coordinates: arc length from the leading edge, span (body frame) [mm].
+
+    Returns
+    -------
+    (N,) int64 ndarray of bubble ids (-1: no footprint). Free bubbles have no footprint.
+    """
+    s = np.asarray(s_mm, float).reshape(-1)
+    y = np.asarray(y_mm, float).reshape(-1)
+    out = np.full(s.size, -1, np.int64)
+    st = states_at(world, t_s) if states is None else states
+    if world.sheet is not None and (st["kind"] == KIND_AGGLOMERATE).any():
+        bid = int(st.loc[st["kind"] == KIND_AGGLOMERATE, "bubble_id"].iloc[0])
+        up, dn = _sheet_edges(world.sheet, y, t_s)
+        out[(s > up) & (s < dn)] = bid
+    wall = st[st["kind"] == KIND_SINGLE]
+    if not len(wall):
+        return out
+    order = np.argsort(s)
+    ss = s[order]
+    for row in wall.itertuples(index=False):     # a few dozen bubbles; each on its s-window
+        r = max(row.a_mm, row.b_mm) * 1.2
+        s_c = float(arc_length_mm(row.x_c))
+        lo, hi = np.searchsorted(ss, [s_c - r, s_c + r])
+        if hi <= lo:
+            continue
+        sel = order[lo:hi]
+        sel = sel[np.abs(y[sel] - row.y_mm) <= r]
+        if not sel.size:
+            continue
+        q, _, _ = _inside_q(s[sel], y[sel], row._asdict(), _shape_rows(world, row.bubble_id))
+        out[sel[q < 1.0]] = row.bubble_id
+    return out
+
+
+def truth_footprints(world: BubbleWorld, t_s: float, surface_points_mm_world) -> np.ndarray:
+    """Bubble id whose true footprint contains each world surface point at ``t_s`` (-1: none).
+
+    Parameters
+    ----------
+    surface_points_mm_world : (N, 3) ndarray
+        Points on the true foil in the twin's world frame [mm].
+    """
+    s, y = surface_sy(surface_points_mm_world, world.pose)
+    return footprint_index_sy(world, t_s, s, y)
+
+
+def true_cavities(world: BubbleWorld, t_s: float, *, res_mm: float = 0.15,
+                  s_range_mm=(0.0, 180.0), y_range_mm=None):
+    """True cavities at ``t_s``: connected groups of overlapping footprints (coalescence).
+
+    Footprints are painted on a raster of the surface coordinates (s, y) at ``res_mm``; a true
+    cavity is a connected component. Its area is the exact footprint area for an isolated
+    bubble, and the raster's for a group (or the clipped sheet).
+
+    Returns
+    -------
+    groups : DataFrame
+        One row per true cavity: ``true_cavity``, ``n_bubbles``, ``area_mm2`` [mm2],
+        ``s0_mm, s1_mm, y0_mm, y1_mm`` (bounding box on the surface [mm]), ``x_c`` (centroid),
+        ``kind`` ('single', 'agglomerate' if it holds several bubbles or the sheet).
+    bubble_to_cavity : dict
+        bubble id -> true cavity index.
+    """
+    yr = world.span_mm if y_range_mm is None else y_range_mm
+    st = states_at(world, t_s)
+    ns = int(np.ceil((s_range_mm[1] - s_range_mm[0]) / res_mm))
+    ny = int(np.ceil((yr[1] - yr[0]) / res_mm))
+    lab = np.zeros((ny, ns), np.int32)
+    sv = s_range_mm[0] + (np.arange(ns) + 0.5) * res_mm
+    yv = yr[0] + (np.arange(ny) + 0.5) * res_mm
+    ids = st["bubble_id"].to_numpy()
+    if world.sheet is not None and (st["kind"] == KIND_AGGLOMERATE).any():
+        up, dn = _sheet_edges(world.sheet, yv, t_s)
+        m = (sv[None, :] > up[:, None]) & (sv[None, :] < dn[:, None])
+        bid = int(st.loc[st["kind"] == KIND_AGGLOMERATE, "bubble_id"].iloc[0])
+        lab[m] = bid + 1
+    wall = st[st["kind"] == KIND_SINGLE]
+    for row in wall.itertuples(index=False):
+        r = max(row.a_mm, row.b_mm) * 1.2
+        s_c = float(arc_length_mm(row.x_c))
+        i0, i1 = np.searchsorted(sv, [s_c - r, s_c + r])
+        j0, j1 = np.searchsorted(yv, [row.y_mm - r, row.y_mm + r])
+        if i1 <= i0 or j1 <= j0:
+            continue
+        S, Y = np.meshgrid(sv[i0:i1], yv[j0:j1])
+        q, _, _ = _inside_q(S, Y, row._asdict(), _shape_rows(world, row.bubble_id))
+        patch = lab[j0:j1, i0:i1]
+        patch[q < 1.0] = row.bubble_id + 1
+    fg = (lab > 0).astype(np.uint8)
+    n_cc, cc = cv2.connectedComponents(fg, connectivity=8, ltype=cv2.CV_32S)
+    cols = ["true_cavity", "n_bubbles", "area_mm2", "s0_mm", "s1_mm", "y0_mm", "y1_mm", "x_c",
+            "kind"]
+    if n_cc <= 1:
+        return pd.DataFrame(columns=cols), {}
+    # which component each visible bubble belongs to (a bubble may be fully hidden: skip it)
+    flat_cc = cc.ravel()
+    flat_lab = lab.ravel()
+    sel = np.flatnonzero(flat_lab)
+    code = np.unique((flat_lab[sel].astype(np.int64) - 1) * n_cc + flat_cc[sel])
+    pairs = np.column_stack([code // n_cc, code % n_cc])
+    b2c = {int(b): int(c) - 1 for b, c in pairs}
+    counts = np.bincount(flat_cc, minlength=n_cc)[1:]
+    nb = np.bincount(pairs[:, 1], minlength=n_cc)[1:]
+    area = counts * res_mm ** 2
+    # exact area for isolated single bubbles
+    st_idx = {int(b): k for k, b in enumerate(ids)}
+    kinds = st["kind"].to_numpy()
+    areas_exact = st["area_mm2"].to_numpy()
+    kind_c = np.full(n_cc - 1, KIND_SINGLE, dtype=object)
+    for b, c in b2c.items():
+        k = st_idx[b]
+        if nb[c] == 1 and kinds[k] == KIND_SINGLE:
+            area[c] = areas_exact[k]
+        if nb[c] > 1 or kinds[k] == KIND_AGGLOMERATE:
+            kind_c[c] = KIND_AGGLOMERATE
+    stats = cv2.connectedComponentsWithStats(fg, connectivity=8, ltype=cv2.CV_32S)[2][1:]
+    sx = np.bincount(flat_cc[sel], weights=sv[sel % ns], minlength=n_cc)[1:] / np.maximum(counts, 1)
+    groups = pd.DataFrame({
+        "true_cavity": np.arange(n_cc - 1), "n_bubbles": nb, "area_mm2": area,
+        "s0_mm": s_range_mm[0] + stats[:, 0] * res_mm,
+        "s1_mm": s_range_mm[0] + (stats[:, 0] + stats[:, 2]) * res_mm,
+        "y0_mm": yr[0] + stats[:, 1] * res_mm, "y1_mm": yr[0] + (stats[:, 1] + stats[:, 3]) * res_mm,
+        "x_c": x_c_of_arc(sx), "kind": kind_c})
+    return groups, b2c
+
+
+# --------------------------------------------------------------------------------------------
+# rendering
+# --------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True, eq=False)
+class FoilView:
+    """Per-supersampled-pixel view of the true foil from one camera (computed once).
+
+    ``s_mm``, ``y_mm``: surface coordinates of the ray's hit (NaN: the ray misses the foil);
+    ``cos_inc``: cosine of incidence; ``background``: the foil's radiance (supersampled);
+    ``cell_box``: (n_s_cells, n_y_cells, 4) pixel bounding boxes (r0, r1, c0, c1) of the
+    supersampled pixels in each 2 mm cell of (s, y); ``lighting``: the strobes' field.
+    """
+
+    s_mm: np.ndarray
+    y_mm: np.ndarray
+    cos_inc: np.ndarray
+    background: np.ndarray
+    cell_box: np.ndarray
+    y0_cell_mm: float
+    lighting: np.ndarray
+    ss: int
+    image_size: tuple
+    table: object
+
+
+_VIEW_CACHE: dict = {}
+
+
+def foil_view(camera: Camera, window: Window | None, pose: FoilPose, ss: int = 2) -> FoilView:
+    """The foil seen by ``camera`` through ``window``: per-pixel surface coordinates (cached).
+
+    Uses :func:`cavilib.synth.imaging.ray_table` and
+    :func:`cavilib.synth.foilpose.foil_hits` once per camera, window, pose and ``ss``.
+    """
+    key = (_ray_key(camera, window, ss), hash(pose))
+    if key in _VIEW_CACHE:
+        return _VIEW_CACHE[key]
+    table = ray_table(camera, window, ss=ss)
+    hit, x_c, cos_inc = foil_hits(table.origin, table.direction, pose)
+    H, W = x_c.shape
+    ok = np.isfinite(x_c)
+    body = (hit.reshape(-1, 3).astype(np.float64) - pose.offset_mm) @ pose.matrix
+    s = np.where(ok.ravel(), arc_length_mm(np.nan_to_num(x_c.ravel())), np.nan)
+    y = np.where(ok.ravel(), body[:, 1], np.nan)
+    s = s.reshape(H, W).astype(np.float32)
+    y = y.reshape(H, W).astype(np.float32)
+    # faint machining texture (fixed), Lambertian shading; dark tunnel past the section
+    texture = 1.0 + 0.03 * np.sin(0.33 * np.nan_to_num(s)) * np.cos(0.05 * np.nan_to_num(y))
+    cosv = np.nan_to_num(cos_inc, nan=0.0)
+    bg = np.where(ok, _ALBEDO * (0.55 + 0.45 * cosv) * texture, _TUNNEL_DARK).astype(np.float32)
+    # bounding boxes of the supersampled pixels in each (s, y) cell
+    y0 = float(np.nanmin(y)) if ok.any() else 0.0
+    cs = np.where(ok, np.floor(np.nan_to_num(s) / _CELL_MM), -1).astype(np.int64)
+    cy = np.where(ok, np.floor((np.nan_to_num(y) - y0) / _CELL_MM), -1).astype(np.int64)
+    ns, ny = int(cs.max()) + 2, int(cy.max()) + 2
+    box = np.empty((ns * ny, 4), np.int64)
+    box[:, 0], box[:, 1], box[:, 2], box[:, 3] = H, -1, W, -1
+    rr, cc = np.mgrid[0:H, 0:W]
+    flat = (cs * ny + cy)[ok]
+    np.minimum.at(box[:, 0], flat, rr[ok])
+    np.maximum.at(box[:, 1], flat, rr[ok])
+    np.minimum.at(box[:, 2], flat, cc[ok])
+    np.maximum.at(box[:, 3], flat, cc[ok])
+    rng = np.random.default_rng([_tag("bubbles-light"), _tag(camera.name)])
+    light = lighting_field(camera.image_size, rng=rng, strength=0.3)
+    view = FoilView(s, y, cos_inc, bg, box.reshape(ns, ny, 4), y0, light, ss,
+                    tuple(camera.image_size), table)
+    if len(_VIEW_CACHE) > 4:
+        _VIEW_CACHE.pop(next(iter(_VIEW_CACHE)))
+    _VIEW_CACHE[key] = view
+    return view
+
+
+def _box(view: FoilView, s_lo, s_hi, y_lo, y_hi):
+    """Pixel bounding box (r0, r1, c0, c1), exclusive ends, of the cells covering a patch."""
+    ns, ny = view.cell_box.shape[:2]
+    i0 = int(np.clip(np.floor(s_lo / _CELL_MM), 0, ns))
+    i1 = int(np.clip(np.floor(s_hi / _CELL_MM) + 1, 0, ns))
+    j0 = int(np.clip(np.floor((y_lo - view.y0_cell_mm) / _CELL_MM), 0, ny))
+    j1 = int(np.clip(np.floor((y_hi - view.y0_cell_mm) / _CELL_MM) + 1, 0, ny))
+    if i1 <= i0 or j1 <= j0:
+        return None
+    b = view.cell_box[i0:i1, j0:j1].reshape(-1, 4)
+    r0, r1, c0, c1 = b[:, 0].min(), b[:, 1].max(), b[:, 2].min(), b[:, 3].max()
+    if r1 < r0 or c1 < c0:
+        return None
+    return int(r0), int(r1) + 1, int(c0), int(c1) + 1
+
+
+def _bubble_radiance(q, u, v, bg):
+    """Front-lit bubble: core darker than the foil, bright rim up to the edge, a highlight."""
+    rim = np.clip((q - 0.55) / 0.3, 0.0, 1.0) ** 1.5     # brightest in the outer ring
+    core = bg * 0.8
+    hl = np.exp(-((u + 0.32) ** 2 + (v + 0.28) ** 2) / 0.012)
+    return core + (0.62 - core) * rim + 0.55 * hl
+
+
+def _sheet_radiance(s, y, t_s, bg, seed):
+    """The agglomerate: bright, mottled cloud with streaks."""
+    k = 0.7 + 0.3 * np.sin(0.9 * s + 0.4 * y + 2e3 * t_s + seed) * np.cos(1.7 * y - 0.5 * s)
+    return np.clip(0.45 + 0.2 * k, 0.0, 1.0)
+
+
+def render_frame(world: BubbleWorld, t_s: float, camera: Camera, window: Window | None, *,
+                 rng: np.random.Generator, ss: int = 2, foil: FoilView | None = None,
+                 noise: dict | None = None):
+    """Render the bubbles at ``t_s`` in any camera of the rig.
+
+    Parameters
+    ----------
+    world : BubbleWorld
+    t_s : float
+        Time [s].
+    camera : Camera
+        A true camera of the rig (stereo or fast).
+    window : Window or None
+        The window in its state for the condition (``campaign.condition_window``).
+    rng : numpy.random.Generator
+        Noise of this frame.
+    ss : int
+        Supersampling per axis.
+    foil : FoilView, optional
+        A precomputed :func:`foil_view` (else it is taken from the cache).
+
+    Returns
+    -------
+    image : (rows, cols) uint8
+    truth_labels : (rows, cols) int32
+        0 background, ``bubble_id + 1`` where the bubble's footprint is the visible surface
+        (majority of the pixel's samples), ``-(bubble_id + 1)`` where a free bubble (off the
+        wall, not on the surface) hides it.
+    """
+    view = foil if foil is not None else foil_view(camera, window, world.pose, ss)
+    ss = view.ss
+    rad = view.background.copy()
+    lab = np.zeros(rad.shape, np.int32)
+    st = states_at(world, t_s)
+    if world.sheet is not None and (st["kind"] == KIND_AGGLOMERATE).any():
+        bid = int(st.loc[st["kind"] == KIND_AGGLOMERATE, "bubble_id"].iloc[0])
+        ok = np.isfinite(view.s_mm)
+        s = view.s_mm[ok]
+        y = view.y_mm[ok]
+        up, dn = _sheet_edges(world.sheet, y, t_s)
+        m = (s > up) & (s < dn)
+        vals = rad[ok]
+        vals[m] = _sheet_radiance(s[m], y[m], t_s, vals[m], world.seed)
+        rad[ok] = vals
+        lv = lab[ok]
+        lv[m] = bid + 1
+        lab[ok] = lv
+    shape_all = world._arrays["shape"]
+    for row in st[st["kind"] == KIND_SINGLE].itertuples(index=False):
+        r = max(row.a_mm, row.b_mm) * 1.15
+        s_c = float(arc_length_mm(row.x_c))
+        box = _box(view, s_c - r, s_c + r, row.y_mm - r, row.y_mm + r)
+        if box is None:
+            continue
+        r0, r1, c0, c1 = box
+        S = view.s_mm[r0:r1, c0:c1]
+        Y = view.y_mm[r0:r1, c0:c1]
+        with np.errstate(invalid="ignore"):
+            q, u, v = _inside_q(S, Y, row._asdict(), shape_all[row.bubble_id])
+            inside = q < 1.0
+        if not inside.any():
+            continue
+        patch = rad[r0:r1, c0:c1]
+        patch[inside] = _bubble_radiance(q[inside], u[inside], v[inside], patch[inside])
+        lab[r0:r1, c0:c1][inside] = row.bubble_id + 1
+    free = st[st["kind"] == KIND_FREE]
+    if len(free):
+        _render_free(world, free, view, rad, lab)
+    img = sensor_image(rad, ss, rng=rng, lighting=view.lighting * rng.normal(1.0, 0.015),
+                       blur_px=0.6, **(noise or {}))
+    return img, _downsample_labels(lab, ss)
+
+
+def _render_free(world, free, view, rad, lab):
+    """Free bubbles: bright spheres 1-5 mm off the wall (ray-sphere intersection)."""
+    pose = world.pose
+    R = pose.matrix
+    o_all, d_all = view.table.origin, view.table.direction
+    for row in free.itertuples(index=False):
+        x_c = row.x_c
+        nb = _body_normal(x_c)
+        zb = float(naca_section(x_c, t=_THICK, chord_mm=_CHORD_MM))
+        cb = np.array([row.x_mm, row.y_mm, zb]) + nb * (row.z_off_mm + row.R_mm)
+        c = R @ cb + pose.offset_mm
+        s_c = float(arc_length_mm(x_c))
+        m = row.z_off_mm * 1.2 + 2 * row.R_mm + 1.0
+        box = _box(view, s_c - m, s_c + m, row.y_mm - m, row.y_mm + m)
+        if box is None:
+            continue
+        r0, r1, c0, c1 = box
+        o = o_all[r0:r1, c0:c1].astype(np.float64)
+        d = d_all[r0:r1, c0:c1].astype(np.float64)
+        oc = o - c
+        bq = np.sum(oc * d, axis=-1)
+        disc = bq ** 2 - (np.sum(oc * oc, axis=-1) - row.R_mm ** 2)
+        hit = disc > 0
+        if not hit.any():
+            continue
+        depth = np.sqrt(np.clip(disc, 0, None)) / row.R_mm     # 1 at the centre, 0 at the limb
+        patch = rad[r0:r1, c0:c1]
+        patch[hit] = 0.35 + 0.5 * depth[hit] ** 0.5
+        lab[r0:r1, c0:c1][hit] = -(row.bubble_id + 1)
+
+
+def _downsample_labels(lab, ss):
+    """Pixel labels from supersampled labels: the most frequent label if >= half the samples."""
+    h, w = lab.shape[0] // ss, lab.shape[1] // ss
+    blocks = lab.reshape(h, ss, w, ss).transpose(0, 2, 1, 3).reshape(h, w, ss * ss)
+    nz = blocks != 0
+    cover = nz.sum(axis=-1)
+    # the label of the block's centre-most non-zero sample (blocks hold 1 label nearly always)
+    first = np.take_along_axis(blocks, np.argmax(nz, axis=-1)[..., None], axis=-1)[..., 0]
+    return np.where(cover * 2 >= ss * ss, first, 0).astype(np.int32)
+
+
+# --------------------------------------------------------------------------------------------
+# videos
+# --------------------------------------------------------------------------------------------
+
+class BubbleVideo:
+    """A lazy, deterministic bubble video of one camera (a FrameSource-like object).
+
+    ``len(video)`` frames; ``video[i]`` renders frame i at ``t = t0 + i / fps`` with
+    ``default_rng([seed, tag, cam_index, i])``; ``video.truth(i)`` the truth labels of that frame.
+    """
+
+    def __init__(self, params, world: BubbleWorld, camera: Camera, window: Window | None, *,
+                 cam_index: int, fps: float, n_frames: int, part: str = "bubbles", t0_s: float = 0.0):
+        self.params = params
+        self.world = world
+        self.camera = camera
+        self.window = window
+        self.cam_index = int(cam_index)
+        self.fps = float(fps)
+        self.n = int(n_frames)
+        self.part = part
+        self.t0_s = float(t0_s)
+        self.ss = int(params.twin.supersample)
+        self._tag = _tag(f"{part}-frames")
+
+    def __len__(self) -> int:
+        return self.n
+
+    def time_s(self, i: int) -> float:
+        """Time of frame i [s]."""
+        return self.t0_s + int(i) / self.fps
+
+    def name(self, i: int) -> str:
+        return f"twin:{self.part}/{self.camera.name}[{int(i)}]"
+
+    def render(self, i: int):
+        """(image, truth_labels) of frame i."""
+        if not 0 <= int(i) < self.n:
+            raise IndexError(i)
+        rng = np.random.default_rng([self.params.seed, self._tag, self.cam_index, int(i)])
+        return render_frame(self.world, self.time_s(i), self.camera, self.window, rng=rng,
+                            ss=self.ss)
+
+    def __getitem__(self, i: int) -> np.ndarray:
+        return self.render(i)[0]
+
+    def truth(self, i: int) -> np.ndarray:
+        return self.render(i)[1]
+
+    def chunks(self, size: int = 64, *, start: int = 0, stop: int | None = None):
+        stop = self.n if stop is None else min(stop, self.n)
+        for a in range(start, stop, size):
+            b = min(a + size, stop)
+            yield a, np.stack([self[i] for i in range(a, b)])
+
+
+def stereo_video(params, world: BubbleWorld | None = None, *, twin_dir=None):
+    """The stereo pair's bubble videos (cam1, cam2) at ``stereo_fps``: lazy frame sources."""
+    from .campaign import condition_window, twin_rig
+    world = world or bubble_world(params, twin_dir=twin_dir)
+    rig = twin_rig(params)
+    win = condition_window(params, rig)
+    n = params.twin.bubbles.n_frames
+    return tuple(BubbleVideo(params, world, cam, win, cam_index=k, fps=params.stereo_fps,
+                             n_frames=n) for k, cam in enumerate((rig.cam1, rig.cam2)))
+
+
+def fast_video(params, world: BubbleWorld | None = None, *, twin_dir=None) -> BubbleVideo:
+    """The fast camera's bubble video at ``bubbles.fps`` (frame 10 k is stereo frame k)."""
+    from .campaign import condition_window, twin_rig
+    world = world or bubble_world(params, twin_dir=twin_dir)
+    rig = twin_rig(params)
+    win = condition_window(params, rig)
+    n = params.twin.bubbles.n_fast_frames or 10 * params.twin.bubbles.n_frames
+    return BubbleVideo(params, world, rig.fast, win, cam_index=2, fps=params.bubbles.fps,
+                       n_frames=n, part="bubbles-fast")
+
+
+def ensure_bubbles(params, twin_dir) -> dict:
+    """The twin part ``bubbles``: writes ``twin/bubbles/bubbles.parquet`` and ``path.parquet``."""
+    bubble_world(params, twin_dir=twin_dir)
+    folder = Path(twin_dir) / "bubbles"
+    return {"bubbles": folder / "bubbles.parquet", "path": folder / "path.parquet"}

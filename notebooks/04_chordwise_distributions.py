@@ -1,0 +1,143 @@
+# ---
+# jupyter:
+#   jupytext:
+#     formats: ipynb,py:percent
+#   kernelspec:
+#     display_name: Python 3 (cavilib)
+#     language: python
+#     name: python3
+# ---
+
+# %% [markdown]
+# # 04 · Cavity areas on the foil and chordwise distributions
+#
+# *Paper §3.5.1 and §4.1, Figs. 7, 9–12.*
+#
+# Each stereo frame is corrected first — lens distortion removed and the vacuum dewarping of
+# notebook 02 applied, with remap maps computed once — so that the plain pinhole model holds
+# (§3.5.1: "these corrections were applied to the images"). The cavities are then segmented
+# (the classical front-lit segmenter by default; SAM through onnxruntime with
+# `cavities.segment.method: sam`), the foil edge, reflections and other outliers are removed by
+# the z-score + RANSAC object filter, and the cavities are paired between the cameras by their
+# centroids with the epipolar constraint and the camera-to-camera homography (§3.4). The
+# **modified shape-by-silhouette** gives each cavity's area on the foil: the surface of
+# notebook 03 is projected once into each camera; a surface point belongs to a cavity when it
+# falls inside it in *both* views, and the cavity's area is the sum of the points' area elements.
+#
+# By default the frames come from the digital twin's bubble world: nuclei grown by the
+# Rayleigh–Plesset model along the panel-method Cp(x), filmed through the true lenses and the
+# window bulged by the condition's vacuum. Set `source: files` and `cavities.video` for your own
+# stereo frames.
+
+# %% tags=["parameters"]
+params_path: str = "../params/ci.yaml"  # the condition's params file
+runs_dir: str = ""  # parent folder of the run folders; "" = runs/ beside params/
+
+# %%
+import matplotlib.pyplot as plt
+import pandas as pd
+
+from cavilib import plots
+from cavilib.stages import cavities as stage
+from cavilib.stages._common import context
+
+ctx = context(params_path, runs_dir or None)
+print(f"condition {ctx.params.condition.name}: sigma_v/sigma_vi = {ctx.params.condition.sigma_ratio}, "
+      f"source = {ctx.params.source}; executor = {ctx.params.executor.kind}; results in {ctx.run}")
+
+# %% [markdown]
+# ## Measure every stereo frame
+# Per frame: correct, segment, filter, match, silhouette; the per-point occupancy is accumulated
+# on the way (for I_ca/T_ca and the extent). The per-frame work runs through
+# `cavilib.executor.run_frames` (serial, a process pool or Dask: `executor` in the params).
+
+# %%
+result = stage.run(ctx)
+s = result.summary
+print(f"{s['n_frames']} frames, {s['n_cavities']} matched cavities; object filter removed "
+      f"{s['filter']['n_removed']} objects {dict((k, v) for k, v in s['filter'].items() if k != 'n_removed')}")
+
+# %% [markdown]
+# ## Fig. 7(a) analogue: segmentation of a stereo pair
+# Filled: the objects kept by the filter; red: the objects it removed (the foil's leading edge
+# against the dark tunnel, truncated objects at the border, outliers of the size–shape law).
+
+# %%
+frame = stage.busiest_frame(result)
+detail = stage.frame_detail(result, frame)
+axes = plots.segmentation_pair(detail["images"], detail["labels_all"], detail["labels"])
+axes[0].figure.suptitle(f"frame {frame}: corrected (undistorted, dewarped) images")
+ctx.save(axes[0].figure, "04_segmentation")
+
+# %% [markdown]
+# ## Fig. 7(b) analogue: cavities matched between the cameras (same colour, same cavity)
+
+# %%
+axes = plots.matching_pair(detail["images"], detail["labels"], detail["pairs"])
+ctx.save(axes[0].figure, "04_matching")
+
+# %% [markdown]
+# ## Fig. 7(c) analogue: the cavities on the reconstructed foil surface
+
+# %%
+ax = plots.surface_cavities(result.job.surface["points_mm"], result.job.surface["grid_shape"],
+                            detail["point_cavity"])
+ctx.save(ax.figure, "04_surface_cavities")
+
+# %% [markdown]
+# ## Figs. 9–11 analogue: a frame and the chordwise distribution of cavity sizes
+# The median and interquartile range of the cavity area in each x/c bin (by the cavity's
+# area-weighted centroid). The paper's condition A (Fig. 9): onset between 3 and 7 % of the chord,
+# almost linear growth to a maximum between 27 and 31 %, a sharp collapse by about 35 %, and
+# rebounds up to 43 %; the spread is large (coalesced pairs above, free bubbles and bubbles that
+# hardly grew below).
+
+# %%
+axes = plots.frame_and_distribution(detail["images"][0], detail["labels"][0], result.distribution,
+                                    marks=stage.chordwise_marks(result),
+                                    title=f"condition {ctx.params.condition.name}")
+ctx.save(axes[0].figure, "04_chordwise")
+
+# %%
+stage.summary_table(result)
+
+# %% [markdown]
+# ## Fig. 12 analogue: global characteristics against the cavitation number
+# The total cavitation extent T_ce (from the per-point occupancy), the mean ratio of the
+# instantaneous to the total cavitation area I_ca/T_ca, and the collapse region (the steepest
+# drop of the median area after its maximum). Conditions named in `compare` appear once their
+# runs exist.
+
+# %%
+table, missing = stage.global_table(ctx, result)
+axes = plots.global_characteristics(table, paper=stage.PAPER_GLOBAL)
+ctx.save(axes[0].figure, "04_global")
+print("missing runs (run the chain for them to complete Fig. 12):", missing or "none")
+table.round(3)
+
+# %% [markdown]
+# ## Scrub the frames
+# With a live kernel a slider steps through the frames with the matched cavities overlaid;
+# under papermill / nbval this is a static figure of the first frame.
+
+# %%
+scrubber = plots.frame_scrubber(stage.frame_getter(result), s["n_frames"])
+scrubber
+
+# %% [markdown]
+# ## Against the twin's truth
+# Measured cavities are matched to the true cavities (connected groups of true footprints) by
+# their overlap on the surface points; the area error is taken over cavities larger than
+# `cavities.min_area_mm2` that lie entirely inside the measured surface. The segmentation IoU
+# compares the kept segments with the true visible bubbles, per image.
+
+# %%
+s.get("twin_truth", "no ground truth: user data")
+
+# %%
+# NBVAL_CHECK_OUTPUT
+print(stage.check_facts(result))
+
+# %%
+plt.close("all")
+print(f"wrote {result.files['summary']}")

@@ -1,0 +1,147 @@
+"""Stage 04 on a small refraction-free twin: the true cameras are exact pinhole cameras, H = I,
+and the surface grid is the true foil, so what is measured is segmentation + silhouette alone."""
+from pathlib import Path
+from types import SimpleNamespace
+
+import cv2
+import numpy as np
+import pandas as pd
+import pytest
+
+from cavilib.errors import InputError
+from cavilib.foil import surface_grid
+from cavilib.io import read_json
+from cavilib.params import load
+from cavilib.silhouette import project_surface
+from cavilib.stages import cavities as S
+from cavilib.stages._common import context
+from cavilib.synth.campaign import twin_rig
+from cavilib.synth.foilpose import true_foil_pose
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def _inputs(p, step_mm=0.4):
+    """Calibration in camera-1 frame, identity dewarping, true surface grid in that frame."""
+    rig = twin_rig(p)
+    c1, c2 = rig.cam1, rig.cam2
+    R1, T1 = c1.R, c1.T
+    cal = SimpleNamespace(cam1=c1.with_(R=np.eye(3), T=np.zeros(3)),
+                          cam2=c2.with_(R=c2.R @ R1.T, T=c2.T - c2.R @ R1.T @ T1))
+    g = dict(surface_grid(true_foil_pose(p), x_range_c=(0.0, 0.85),
+                          y_range_mm=p.foil.surface.y_range_mm, dx_mm=step_mm, dy_mm=step_mm))
+    g["points_mm"] = g["points_mm"] @ R1.T + T1
+    sub = g["points_mm"][::97]
+    a, b = project_surface(sub, cal.cam1), project_surface(sub, cal.cam2)
+    ok = np.all(np.isfinite(a), 1) & np.all(np.isfinite(b), 1)
+    H12, _ = cv2.findHomography(a[ok], b[ok], 0)
+    return cal, {"H": None, "H_cam1_to_cam2": H12}, g
+
+
+def _params(**kw):
+    base = dict(twin__refraction=False, twin__bubbles__n_frames=3)
+    base.update(kw)
+    return load(ROOT / "params/ci.yaml", **base)
+
+
+@pytest.fixture(scope="module")
+def run_a(tmp_path_factory):
+    p = _params()
+    ctx = context(p, str(tmp_path_factory.mktemp("runs")))
+    cal, dw, g = _inputs(p)
+    return ctx, S.run(ctx, calibration=cal, dewarp=dw, surface=g)
+
+
+def test_areas_recovered_on_refraction_free_twin(run_a):
+    """Tolerance achieved at ci size (0.3 mm pixels, 0.4 mm grid): median |error| of cavities
+    over 1 mm2 ~12 % (asserted < 15 %), a positive bias of the same size (asserted < 15 %): the
+    classical segmenter's edges sit ~0.3-0.5 px outside the true footprint after optics blur and
+    remapping, which is 10-30 % of the area of a 1-5 mm2 bubble (5-6 px across) and a few % of
+    a 30 mm2 one. This does NOT meet the issue's 5 % / 2 % target at this resolution (see the
+    report). Segmentation IoU above 0.85."""
+    ctx, r = run_a
+    s = r.summary
+    ae = s["area_error"]
+    assert ae["n"] >= 40
+    assert ae["median_abs_pct"] < 15.0
+    assert -3.0 < ae["bias_pct"] < 15.0
+    assert s["segmentation_iou"] > 0.85
+    assert s["twin_truth"]["matched_fraction"] > 0.9
+    c = r.cavities
+    big = c[c.matched & c.true_complete & (c.true_area_mm2 > 15) & (c.true_kind == "single")]
+    err = (big.area_mm2 - big.true_area_mm2) / big.true_area_mm2
+    assert np.median(np.abs(err)) < 0.08           # large single bubbles: within 8 %
+    # the files
+    tab = pd.read_parquet(ctx.data / "cavities.parquet")
+    assert len(tab) == s["n_cavities"] and {"frame", "cavity", "x_c", "area_mm2",
+                                            "label1", "label2", "matched"} <= set(tab.columns)
+    js = read_json(ctx.data / "04_summary.json")
+    assert js["n_frames"] == 3 and js["resolution_mm2"] > 0
+    assert js["filter"]["n_removed"] >= 0 and "chordwise" in js
+
+
+def test_executor_process_gives_identical_results(tmp_path):
+    p = _params(twin__image_size=[320, 200], twin__bubbles__n_frames=2, seed=5,
+                cavities__chunk_frames=1, executor__kind="process", executor__workers=2)
+    cal, dw, g = _inputs(p, step_mm=0.8)
+    ctx = context(p, str(tmp_path / "proc"))
+    par = S.run(ctx, calibration=cal, dewarp=dw, surface=g)
+    import dataclasses
+    ps = dataclasses.replace(p, executor=dataclasses.replace(p.executor, kind="serial"))
+    ctx2 = context(ps, str(tmp_path / "ser"))
+    ser = S.run(ctx2, calibration=cal, dewarp=dw, surface=g)
+    assert len(ser.cavities) > 0
+    pd.testing.assert_frame_equal(ser.cavities, par.cavities)
+    assert np.array_equal(ser.occupancy.count, par.occupancy.count)
+
+
+def _user_frames(tmp_path, n1=2, n2=2, size=(640, 400), bad=None):
+    for cam, n in (("cam1", n1), ("cam2", n2)):
+        d = tmp_path / cam
+        d.mkdir(parents=True, exist_ok=True)
+        for i in range(n):
+            w, h = size if (cam, i) != bad else (320, 200)
+            cv2.imwrite(str(d / f"{i:03d}.png"), np.full((h, w), 80, np.uint8))
+    return {"cam1": str(tmp_path / "cam1" / "*.png"), "cam2": str(tmp_path / "cam2" / "*.png")}
+
+
+def _files_params(tmp_path, video):
+    text = (ROOT / "params/ci.yaml").read_text()
+    text += f"\ncavities:\n  video: {{cam1: '{video['cam1']}', cam2: '{video['cam2']}'}}\n"
+    f = tmp_path / "user.yaml"
+    f.write_text(text.replace("source: twin", "source: files")
+                 .replace("twin:\n", "twin:\n  refraction: false\n", 1))
+    return load(f)
+
+
+def test_wrong_size_frame_is_named(tmp_path):
+    p = _files_params(tmp_path, _user_frames(tmp_path, bad=("cam2", 1)))
+    cal, dw, g = _inputs(p)
+    with pytest.raises(InputError, match=r"001\.png.*320x200"):
+        S.run(context(p, str(tmp_path / "r")), calibration=cal, dewarp=dw, surface=g)
+
+
+def test_unequal_and_empty_videos(tmp_path):
+    p = _files_params(tmp_path, _user_frames(tmp_path, n1=2, n2=1))
+    cal, dw, g = _inputs(p)
+    with pytest.raises(InputError, match="equal counts"):
+        S.run(context(p, str(tmp_path / "r")), calibration=cal, dewarp=dw, surface=g)
+    empty = tmp_path / "empty"
+    (empty / "cam1").mkdir(parents=True)
+    (empty / "cam2").mkdir(parents=True)
+    for cam in ("cam1", "cam2"):
+        (empty / cam / "notes.txt").write_text("no frames here")
+    p2 = _files_params(empty, {"cam1": str(empty / "cam1" / "*"), "cam2": str(empty / "cam2" / "*")})
+    with pytest.raises(InputError, match="no image files"):
+        S.run(context(p2, str(tmp_path / "r2")), calibration=cal, dewarp=dw, surface=g)
+
+
+def test_surface_from_another_rig(tmp_path):
+    p = _params()
+    cal, dw, g = _inputs(p, step_mm=1.0)
+    g["points_mm"] = g["points_mm"] + np.array([400.0, 0.0, 0.0])
+    with pytest.raises(InputError, match="another\\s+rig"):
+        S.make_job(context(p, str(tmp_path)), calibration=cal, dewarp=dw, surface=g)
+    g2 = dict(g, grid_shape=(3, 3))
+    with pytest.raises(InputError, match="grid_shape"):
+        S.make_job(context(p, str(tmp_path)), calibration=cal, dewarp=dw, surface=g2)
