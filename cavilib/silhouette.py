@@ -282,20 +282,6 @@ def point_cavity_index(labels1, labels2, pairs, surf_idx1: SurfaceProjection,
     k = np.full(surf_idx1.n_points, -1, dtype=np.int64)
     k[idx] = cav
     return k
-    cand = np.flatnonzero(l1)                 # inside some region in camera 1
-    l2 = _labels_at(f2, surf_idx2, "labels2", cand).astype(np.int64)
-    keep = l2 > 0                             # ... and in camera 2
-    cand, l2 = cand[keep], l2[keep]
-    a1 = l1[cand].astype(np.int64)
-    base = int(max(l2.max(initial=0), p[:, 1].max())) + 1
-    pair_code = p[:, 0] * base + p[:, 1]
-    order = np.argsort(pair_code)
-    sorted_code = pair_code[order]
-    code = a1 * base + l2
-    pos = np.minimum(np.searchsorted(sorted_code, code), len(sorted_code) - 1)
-    hit = sorted_code[pos] == code
-    k[cand[hit]] = order[pos[hit]]
-    return k
 
 
 def silhouette_mask(labels1, labels2, pairs, surf_idx1: SurfaceProjection,

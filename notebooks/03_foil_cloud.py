@@ -38,7 +38,7 @@
 
 # %% tags=["parameters"]
 params_path: str = "../params/ci.yaml"  # the condition's params file
-runs_dir: str = ""  # parent folder of the run folders; "" = runs/ beside params/
+runs_dir: str = ""  # parent folder of the run folders (empty: runs/ beside params/)
 
 # %%
 import matplotlib.pyplot as plt

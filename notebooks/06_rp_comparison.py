@@ -176,12 +176,12 @@ result.sensitivity.round(3)
 # ## Try it yourself
 # In JupyterLab a panel appears here: an R0 slider and the σ choice redraw the model over the
 # measurements. Under papermill and nbval (headless runs) a static figure shows the model for half
-# and twice the fitted R0 instead. The rule (`cavilib.plots.widgets_wanted`): `CAVILIB_WIDGETS=1`/`0`
+# and twice the fitted R0 instead. The rule (`cavilib.plots.live_kernel`): `CAVILIB_WIDGETS=1`/`0`
 # forces it; otherwise widgets are built only in a live IPython kernel whose cell was sent by a
 # front-end that allows stdin — JupyterLab does, papermill and nbval never do.
 
 # %%
-if plots.widgets_wanted():
+if plots.live_kernel():
     display(plots.rp_widget(result.tracks, result.median, functools.partial(stage.model_for, result),
                             R0_mm=round(s["R0_fit_mm"], 3), events=result.events))
 else:

@@ -48,3 +48,11 @@ def test_select_steps():
     assert len(select_steps(condition="A")) == 6
     with pytest.raises(ParamsError, match="unknown notebook"):
         select_steps("09")
+
+
+@pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.name)
+def test_papermill_documents_the_parameters(path):
+    import papermill as pm
+    found = pm.inspect_notebook(str(path))
+    assert set(found) == {"params_path", "runs_dir"}
+    assert all(p["help"] and p["inferred_type_name"] == "str" for p in found.values())

@@ -2,7 +2,7 @@
 
 The private modules hold the figures of one notebook each and are re-exported here.
 """
-from ._style import CAMERA_COLOURS, new_axes  # noqa: F401
+from ._style import CAMERA_COLOURS, live_kernel, new_axes  # noqa: F401
 from ._calibration import *  # noqa: F401,F403
 from ._dewarp import *  # noqa: F401,F403
 from ._bubbles import *  # noqa: F401,F403

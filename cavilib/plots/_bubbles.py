@@ -7,10 +7,10 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 
-from ._style import new_axes
+from ._style import live_kernel, new_axes
 
 __all__ = ["scale_fit_figure", "lifecycle_strip", "key_events_figure", "feature_distributions",
-           "correlation_figure", "track_overview", "track_browser", "live_kernel",
+           "correlation_figure", "track_overview", "track_browser",
            "FEATURE_LABELS"]
 
 FEATURE_LABELS = {
@@ -245,34 +245,6 @@ def track_overview(tracks, *, ax=None, max_tracks=400):
     ax.set_xlabel("x/c [-]")
     ax.set_ylabel("area [mm²]")
     return ax
-
-
-def live_kernel() -> bool:
-    """True in an interactive Jupyter session (widgets are shown), False under papermill,
-    nbval/pytest or nbclient (static figures instead).
-
-    ``CAVILIB_WIDGETS=1`` / ``0`` in the environment forces the answer. Otherwise the kernel
-    must be an IPython ZMQ kernel whose parent process is not a batch executor.
-    """
-    env = os.environ.get("CAVILIB_WIDGETS")
-    if env is not None:
-        return env.strip() not in ("0", "false", "no", "")
-    if "PYTEST_CURRENT_TEST" in os.environ or "PAPERMILL_INPUT_PATH" in os.environ:
-        return False
-    try:
-        from IPython import get_ipython
-        ip = get_ipython()
-        if ip is None or type(ip).__name__ != "ZMQInteractiveShell":
-            return False
-        import ipywidgets  # noqa: F401
-    except ImportError:
-        return False
-    try:
-        cmd = Path(f"/proc/{os.getppid()}/cmdline").read_bytes().replace(b"\0", b" ").decode()
-    except OSError:
-        return True
-    batch = ("papermill", "pytest", "nbval", "nbclient", "nbconvert", "build_notebooks")
-    return not any(b in cmd for b in batch)
 
 
 def track_browser(result, *, bubbles=None):

@@ -9,30 +9,11 @@ import numpy as np
 import pandas as pd
 from matplotlib import colors as mcolors
 
-from ._style import new_axes
+from ._style import live_kernel, new_axes
 
-__all__ = ["live_kernel", "segmentation_pair", "matching_pair", "surface_cavities",
+__all__ = ["segmentation_pair", "matching_pair", "surface_cavities",
            "chordwise_distribution", "frame_and_distribution", "global_characteristics",
            "frame_scrubber", "label_overlay"]
-
-
-def live_kernel() -> bool:
-    """True in an interactive Jupyter session (a front end can show widgets).
-
-    False in plain Python, under papermill / nbclient / nbval (no front end: their kernels are
-    started without the ``JPY_SESSION_NAME`` a Jupyter server sets) and whenever the environment
-    variable ``CAVILIB_STATIC`` is set.
-    """
-    if os.environ.get("CAVILIB_STATIC"):
-        return False
-    try:
-        from IPython import get_ipython
-    except ImportError:
-        return False
-    ip = get_ipython()
-    if ip is None or "IPKernelApp" not in getattr(ip, "config", {}):
-        return False
-    return bool(os.environ.get("JPY_SESSION_NAME") or os.environ.get("VSCODE_PID"))
 
 
 def _cmap(n, seed=3):

@@ -10,7 +10,7 @@ import pandas as pd
 
 from ._style import PAPER_GREY, new_axes
 
-__all__ = ["rp_area", "rp_normalised", "r0_histogram", "rp_sensitivity", "widgets_wanted",
+__all__ = ["rp_area", "rp_normalised", "r0_histogram", "rp_sensitivity", 
            "rp_widget"]
 
 MODEL_COLOUR = "tab:red"
@@ -173,44 +173,6 @@ def rp_sensitivity(table: pd.DataFrame, *, ax=None):
 
 
 # ------------------------------------------------------------------------------ live panel
-def _request_allows_stdin() -> bool:
-    """Whether the kernel's current execute request allows stdin.
-
-    Interactive front-ends (JupyterLab, Notebook 7, VS Code) send ``allow_stdin: true`` because
-    a person can answer ``input()``; headless executors send ``false``: nbclient (hence
-    papermill, ``cavilib run`` and tools/build_notebooks.py) sets ``allow_stdin = False`` and nbval
-    executes every cell with ``allow_stdin=False``.
-    """
-    try:
-        from IPython import get_ipython
-        kernel = getattr(get_ipython(), "kernel", None)
-        if kernel is None:
-            return False
-        parent = kernel.get_parent("shell") if hasattr(kernel, "get_parent") else {}
-        content = (parent or {}).get("content", {})
-        if "allow_stdin" in content:
-            return bool(content["allow_stdin"])
-        return bool(getattr(kernel, "_allow_stdin", False))
-    except Exception:  # noqa: BLE001 - any doubt means: no widgets
-        return False
-
-
-def widgets_wanted() -> bool:
-    """True when the live comparison panel should be built instead of a static figure.
-
-    Rule: ``CAVILIB_WIDGETS=1`` / ``0`` forces it; otherwise :func:`cavilib.plots.live_kernel`
-    (an IPython ZMQ kernel with ipywidgets, not started by a known batch runner) **and** the
-    cell was sent by a front-end that allows stdin (see :func:`_request_allows_stdin`). The
-    second test is what separates JupyterLab from papermill / nbval, whose kernels are ZMQ
-    kernels too but always execute with ``allow_stdin=False`` (whatever process started them).
-    """
-    from ._bubbles import live_kernel
-    env = os.environ.get("CAVILIB_WIDGETS")
-    if env is not None:
-        return live_kernel()
-    return live_kernel() and _request_allows_stdin()
-
-
 def rp_widget(tracks, median, model_fn, *, R0_mm=0.3, sigma_mode="inception_scaled",
               R0_range_mm=(0.05, 1.0), sigma_modes=("inception_scaled", "nominal"), events=None):
     """A live Fig. 13(a): R0 slider and sigma-mode choice redraw the model over the measurements.
