@@ -121,9 +121,17 @@ def _seed_velocity(new_pos, est_pos, est_vel, v0):
     return np.median(est_vel[idx], axis=1)
 
 
-def _link_sorted(frames, pos, search, memory, predict, v0):
-    """Core linker on rows sorted by frame. Returns labels and gap records."""
+def _link_sorted(frames, pos, search, memory, predict, v0, radius=None, gate_min=None,
+                 gate_factor=1.0, max_area_ratio=None):
+    """Core linker on rows sorted by frame. Returns labels and gap records.
+
+    With ``radius`` (per row [px]) a track's gate is
+    ``min(search, (gate_min + gate_factor * r_last) * sqrt(frames elapsed))`` and candidate
+    costs are squared distances normalised by the squared gate; else the gate is ``search``.
+    """
     n_rows, dim = pos.shape
+    sized = radius is not None
+    a_rad = np.empty(0)
     labels = np.empty(n_rows, dtype=np.int64)
     uf, starts = np.unique(frames, return_index=True)
     ends = np.r_[starts[1:], n_rows]
@@ -140,6 +148,8 @@ def _link_sorted(frames, pos, search, memory, predict, v0):
         alive = (f - a_last - 1) <= memory
         a_id, a_pos, a_vel, a_has, a_last, a_row = (v[alive] for v in
                                                     (a_id, a_pos, a_vel, a_has, a_last, a_row))
+        if sized:
+            a_rad = a_rad[alive]
         det = pos[s:e]
         n_t, n_d = a_id.size, det.shape[0]
         if n_t:
@@ -150,7 +160,17 @@ def _link_sorted(frames, pos, search, memory, predict, v0):
             ti = sdm["i"].astype(np.int64)
             dj = sdm["j"].astype(np.int64)
             d2 = sdm["v"] ** 2
-            mt, md = _assign(ti, dj, d2, n_t, n_d, big)
+            if sized:
+                gate = np.minimum(search, (gate_min + gate_factor * a_rad) * np.sqrt(dt))
+                inside = sdm["v"] <= gate[ti]
+                if max_area_ratio is not None:      # radii ratio = sqrt(area ratio)
+                    q = np.maximum(radius[s + dj], 1e-9) / np.maximum(a_rad[ti], 1e-9)
+                    inside &= q <= max_area_ratio ** 0.5
+                ti, dj = ti[inside], dj[inside]
+                d2 = d2[inside] / gate[ti] ** 2
+                mt, md = _assign(ti, dj, d2, n_t, n_d, 1.0)
+            else:
+                mt, md = _assign(ti, dj, d2, n_t, n_d, big)
         else:
             mt = md = np.empty(0, np.int64)
         # update matched tracks
@@ -165,6 +185,8 @@ def _link_sorted(frames, pos, search, memory, predict, v0):
             a_pos[mt] = det[md]
             a_last[mt] = f
             a_row[mt] = s + md
+            if sized:
+                a_rad[mt] = radius[s + md]
             labels[s + md] = a_id[mt]
         # newborn tracks, ids in order of (sorted) appearance
         new = np.ones(n_d, bool)
@@ -185,6 +207,8 @@ def _link_sorted(frames, pos, search, memory, predict, v0):
             a_has = np.r_[a_has, np.zeros(nj.size, bool)]
             a_last = np.r_[a_last, np.full(nj.size, f)]
             a_row = np.r_[a_row, s + nj]
+            if sized:
+                a_rad = np.r_[a_rad, radius[s + nj]]
     gaps = np.vstack(gaps) if gaps else np.empty((0, 5), np.int64)
     return labels, gaps
 
@@ -222,7 +246,8 @@ def _gap_rows(sorted_df, gaps, t_column, id_column):
 
 def link(detections, *, search_range_px, memory=3, predictor="last_displacement",
          pos_columns=("x", "y"), t_column="frame", id_column="bubble", fill_gaps=True,
-         initial_velocity_px=None):
+         initial_velocity_px=None, area_column=None, gate_min_px=3.0, gate_radius_factor=1.0,
+         max_area_ratio=None):
     """Link per-frame detections into tracks, in the manner of ``trackpy.link``.
 
     Parameters
@@ -258,6 +283,22 @@ def link(detections, *, search_range_px, memory=3, predictor="last_displacement"
         measured velocity (e.g. the free-stream convection); default 0. Only with the
         ``'last_displacement'`` predictor; without it, the first link of each track needs
         ``search_range_px`` larger than one frame's displacement.
+    area_column : str, optional
+        Area column [px2]. When given, the gate scales with the bubble's size: a track whose
+        last detection has the equivalent radius ``r = sqrt(area / pi)`` [px] and was seen
+        ``dt`` frames ago links only within
+        ``min(search_range_px, (gate_min_px + gate_radius_factor * r) * sqrt(dt))`` of its
+        prediction (a big bubble's centroid jumps more when it changes shape or fragments at
+        collapse; a small one's hardly moves off the prediction), and the assignment minimises
+        the squared distances normalised by each track's squared gate. ``search_range_px``
+        is then the largest gate. Default None: one gate ``search_range_px`` for all.
+    gate_min_px, gate_radius_factor : float
+        Gate of a sized track [px] and [-] (only with ``area_column``).
+    max_area_ratio : float, optional
+        With ``area_column``: a track links only to a detection at most ``max_area_ratio``
+        times its last area (> 1): a bubble does not grow that much between two detections, a
+        blob of merged bubbles does. Shrinking is not limited (a collapse is fast). Default
+        None: no area check.
 
     Returns
     -------
@@ -306,11 +347,29 @@ def link(detections, *, search_range_px, memory=3, predictor="last_displacement"
     if v0.shape != (len(pos_columns),) or not np.all(np.isfinite(v0)):
         raise InputError(f"`initial_velocity_px` must hold {len(pos_columns)} finite values "
                          f"[px/frame], one per pos column, got {initial_velocity_px!r}")
+    radius = None
+    if area_column is not None:
+        _check_columns(detections, [area_column], "detections")
+        area = _finite_column(detections, area_column, "detections")
+        if np.any(area < 0):
+            raise InputError(f"column '{area_column}' of `detections` holds negative areas")
+        for name, v in (("gate_min_px", gate_min_px), ("gate_radius_factor", gate_radius_factor)):
+            if not np.isfinite(v) or v < 0:
+                raise InputError(f"`{name}` must be >= 0 and finite, got {v!r}")
+        if gate_min_px <= 0 and gate_radius_factor <= 0:
+            raise InputError("`gate_min_px` and `gate_radius_factor` cannot both be 0")
+        if max_area_ratio is not None and not (np.isfinite(max_area_ratio)
+                                               and max_area_ratio > 1):
+            raise InputError(f"`max_area_ratio` must be > 1, got {max_area_ratio!r}")
+        radius = np.sqrt(area / np.pi)
     frames = _frames_column(detections, t_column, "detections")
     pos = np.column_stack([_finite_column(detections, c, "detections") for c in pos_columns])
     order = np.lexsort(tuple(pos[:, k] for k in range(pos.shape[1] - 1, -1, -1)) + (frames,))
     labels, gaps = _link_sorted(frames[order], pos[order], search, int(memory),
-                                predictor == "last_displacement", v0)
+                                predictor == "last_displacement", v0,
+                                None if radius is None else radius[order],
+                                float(gate_min_px), float(gate_radius_factor),
+                                None if max_area_ratio is None else float(max_area_ratio))
     sorted_df = detections.iloc[order].copy()
     sorted_df[id_column] = labels
     sorted_df["interpolated"] = False
@@ -337,7 +396,8 @@ def link(detections, *, search_range_px, memory=3, predictor="last_displacement"
 # ----------------------------------------------------------------------------- classification
 def classify_tracks(tracks, *, min_length=8, max_area_jump=0.5, neighbour_px=30.0,
                     event_frames=2, area_column="area_px", pos_columns=("x", "y"),
-                    t_column="frame", id_column="bubble"):
+                    t_column="frame", id_column="bubble", contact_margin_px=None,
+                    partner_area_ratio=None):
     """Classify tracks as single bubbles, merges, splits or short tracks.
 
     A merge leaves a signature: one track ends and, within ``event_frames`` frames and
@@ -360,6 +420,16 @@ def classify_tracks(tracks, *, min_length=8, max_area_jump=0.5, neighbour_px=30.
         Largest frame difference between the area jump and the other track's end / start.
     area_column, pos_columns, t_column, id_column : str
         Column names.
+    contact_margin_px : float, optional
+        Size-aware neighbourhood (areas in px2 of the same pixels as the positions): the other
+        track must also lie within ``r_a + r_b + contact_margin_px`` of the jump, ``r`` the
+        equivalent radii ``sqrt(area / pi)`` of the two objects there, i.e. the two must
+        (nearly) touch. Default None: ``neighbour_px`` only.
+    partner_area_ratio : float, optional
+        The other track must be able to explain the jump: its area there (last for a merge,
+        first for a split) within ``[|dA| / ratio, ratio * |dA|]`` of the area change ``dA``
+        (> 1). A collapsing bubble shrinks fast, and the birth of an unrelated small bubble
+        next to it is then no split. Default None: no check.
 
     Returns
     -------
@@ -380,6 +450,12 @@ def classify_tracks(tracks, *, min_length=8, max_area_jump=0.5, neighbour_px=30.
     for name, v in (("max_area_jump", max_area_jump), ("neighbour_px", neighbour_px)):
         if not np.isfinite(v) or v <= 0:
             raise InputError(f"`{name}` must be > 0 and finite, got {v!r}")
+    if contact_margin_px is not None and not (np.isfinite(contact_margin_px)
+                                              and contact_margin_px >= 0):
+        raise InputError(f"`contact_margin_px` must be >= 0 and finite, got {contact_margin_px!r}")
+    if partner_area_ratio is not None and not (np.isfinite(partner_area_ratio)
+                                               and partner_area_ratio > 1):
+        raise InputError(f"`partner_area_ratio` must be > 1, got {partner_area_ratio!r}")
     df = tracks
     if "interpolated" in df.columns:
         df = df[~df["interpolated"].to_numpy(dtype=bool)]
@@ -418,6 +494,13 @@ def classify_tracks(tracks, *, min_length=8, max_area_jump=0.5, neighbour_px=30.
         else:                  # the other track started within event_frames of the drop
             ok = np.abs(fr[r] - fr[e]) <= event_frames
         ok &= tid[e] != tid[r]
+        if contact_margin_px is not None:
+            rad = lambda k: np.sqrt(np.maximum(area[k], 0.0) / np.pi)
+            dist = np.linalg.norm(pos[e] - pos[r], axis=1)
+            ok &= dist <= rad(e) + rad(r) + contact_margin_px
+        if partner_area_ratio is not None:
+            da = np.abs(area[e] - prev_a[e])
+            ok &= (area[r] >= da / partner_area_ratio) & (area[r] <= da * partner_area_ratio)
         for ee, rr in zip(e[ok], r[ok]):
             a, b = slot[ee], slot[rr]
             for s_, p_ in ((a, b), (b, a)):

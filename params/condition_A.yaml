@@ -11,7 +11,10 @@ twin:
   supersample: 3
   calibration: {n_calibration: 50, n_test: 50}
   laser: {n_frames: 2000, dots_per_frame: 4}
-  bubbles: {n_frames: 600}
+  # 600 stereo frames (0.55 s) and 6000 fast frames: ~600 single bubbles expected (the ci twin,
+  # same condition, keeps ~47 of 470 frames that can hold a whole life); stage 05 renders and
+  # segments ~0.35 s per 640x400 fast frame: ~20 min on 2 workers
+  bubbles: {n_frames: 600, n_fast_frames: 6000}
 calibration:
   board: {type: chessboard, inner_corners: [9, 6], square_mm: 5.0}
   # images: {cam1: "/data/tunnel/calib/cam1/*.png", cam2: "/data/tunnel/calib/cam2/*.png"}

@@ -66,10 +66,10 @@ def test_flicker_drops_detections_and_truth_keeps_identity(tiny):
         if np.any(video.truth_labels(other) == row.bubble_id + 1):
             checked += 1
     assert checked >= 2
-    # flickers last 1-3 frames
+    # flickers last 1-3 frames (overlapping events of one bubble chain into longer runs)
     lengths = fl.assign(g=fl.groupby("bubble_id")["frame"].diff().ne(1).cumsum()) \
         .groupby("g").size()
-    assert lengths.max() <= 6 and lengths.min() >= 1
+    assert lengths.min() >= 1 and (lengths <= 3).mean() >= 0.8 and lengths.median() <= 3
 
 
 def test_truth_centroids_and_areas_match_rendered_footprints(tiny):

@@ -14,7 +14,8 @@ from cavilib.synth.fastcam import stereo_cavities_standin
 @pytest.fixture(scope="module")
 def run05(tmp_path_factory):
     runs = tmp_path_factory.mktemp("runs")
-    p = load("params/ci.yaml", twin__bubbles__n_frames=16, twin__bubbles__n_fast_frames=160)
+    # 300 fast frames (27 ms): three bubble lives, so that whole lives are seen
+    p = load("params/ci.yaml", twin__bubbles__n_frames=30, twin__bubbles__n_fast_frames=300)
     ctx = context(p, str(runs))
     # stage 04 stand-in: the true cavities of the stereo instants with stereo-like errors
     write_table(ctx.data / "cavities.parquet", stereo_cavities_standin(p, twin_dir=ctx.twin))
@@ -36,28 +37,68 @@ def test_outputs_written(run05):
 
 def test_tracking_against_truth(run05):
     _, r = run05
-    t = r.summary["tracking"]
-    # isolated true bubbles (never touching another in the image): measured 0.93 here
-    assert t["completeness"] >= 0.9
-    assert t["purity"] >= 0.95
-    # the single bubbles kept for the features are followed whole
-    assert r.summary["tracking_single"]["completeness"] >= 0.95
+    s = r.summary
+    t = s["tracking"]
+    # isolated true bubbles (never within the segmenter's bridging gap of another): 0.986
+    assert t["completeness"] >= 0.95
+    assert t["purity"] >= 0.98
+    assert s["tracking_isolated_2px"]["completeness"] >= 0.9
+    # the single bubbles kept for the features are followed whole, without switches (0 here)
+    assert s["tracking_single"]["completeness"] >= 0.95
+    assert s["tracking_single"]["id_switch_pct"] <= 5.0
+    assert s["n_single_bubbles"] >= 8                             # 16 here
+    # the truth's visible life starts at the measured detection limit, above min_area_px
+    assert s["detection_limit_px"] >= 6
 
 
 def test_scale_fit_recovers_true_ratio(run05):
     _, r = run05
     sf = r.summary["scale_fit"]
-    # fitted mm2/px vs true area / detected px of isolated single bubbles: within 8 %
-    assert abs(sf["truth_median_error_pct"]) < 8.0
-    assert sf["scatter_pct"] < 20.0
+    # calibrated area vs true area of isolated single bubbles (-0.6 % here); the edge offset
+    # of the segmenter is found (the rim inflates small bubbles): ~1.3 px
+    assert abs(sf["truth_median_error_pct"]) < 5.0
+    assert sf["scatter_pct"] < 12.0
+    assert 0.3 < sf["edge_px"] < 2.5
     assert r.summary["position_fit"]["truth_rms_x_c"] < 0.005     # < 1 mm of chord
     assert r.summary["pairing"]["n_pairs"] >= 50
 
 
-def test_max_area_feature_close_to_truth(run05):
+def test_features_close_to_truth(run05):
     _, r = run05
-    assert r.summary["feature_error"]["max_area_mm2"] < 15.0
-    assert r.summary["feature_error"]["speed_m_s"] < 10.0
+    fe = r.summary["feature_error"]
+    # median |error| over the single bubbles, against the true visible lives: all < 8 % here
+    assert fe["max_area_mm2"] < 8.0 and fe["lifetime_s"] < 8.0 and fe["speed_m_s"] < 3.0
+    assert r.summary["feature_error_median_pct"] < 10.0
+    assert r.summary["rebound_agreement"] >= 0.75
+
+
+def test_fit_scale_recovers_edge_offset():
+    # a rim of 1 px around every region: sqrt(A_px) = sqrt(A_true_px) + 1
+    rng = np.random.default_rng(1)
+    x, y = rng.uniform(0, 300, 300), rng.uniform(0, 200, 300)
+    true_px = rng.uniform(10, 400, 300)
+    a_px = (np.sqrt(true_px) + 1.0) ** 2
+    pairs = pd.DataFrame({"x_px": x, "y_px": y, "area_px": a_px,
+                          "area_mm2": 0.15 * true_px * (1 + 0.03 * rng.standard_normal(300))})
+    plain = stage.fit_scale(pairs, degree=0)
+    f = stage.fit_scale(pairs, degree=0, fit_edge=True)
+    assert f.edge_px == pytest.approx(1.0, abs=0.15)
+    assert f.coefficient_mm2_px == pytest.approx(0.15, rel=0.03)
+    assert f.scatter_pct < 4.0 < plain.scatter_pct
+    assert np.allclose(f.area_mm2(a_px, x, y), 0.15 * true_px, rtol=0.05)
+
+
+def test_isolated_bubbles_use_the_footprint_ellipses():
+    # two bubbles 9 px apart along y: circles of r = 3 px would not touch, but their
+    # footprints are stretched spanwise (semi-axis 4.5 px along y) and do
+    t = pd.DataFrame({"frame": [0, 0, 0], "bubble_id": [1, 2, 3], "visible": True,
+                      "x_px": [50.0, 50.0, 120.0], "y_px": [50.0, 59.0, 50.0],
+                      "area_px": [np.pi * 9] * 3,
+                      "ax_px": [2.0] * 3, "ay_px": [0.0] * 3, "bx_px": [0.0] * 3,
+                      "by_px": [4.5] * 3})
+    assert list(stage._isolated_bubbles(t, margin_px=1.0)) == [3]
+    circles = t.drop(columns=["ax_px", "ay_px", "bx_px", "by_px"])
+    assert list(stage._isolated_bubbles(circles, margin_px=1.0)) == [1, 2, 3]
 
 
 def test_fit_scale_recovers_known_polynomial():

@@ -191,3 +191,47 @@ def test_bad_values():
         classify_tracks(tr.drop(columns="area_px"))
     with pytest.raises(InputError, match="truth_x"):
         tracking_scores(tr, "truth_x")
+
+
+def test_size_scaled_gate_and_area_ratio():
+    # a big bubble (r ~ 10 px) whose centroid jitters by 3 px, and a small one (r ~ 2 px)
+    # passing 9 px from its prediction's path: one gate for all either loses the big one or
+    # lets the small one's track jump; the size-scaled gate follows both
+    rng = np.random.default_rng(4)
+    rows = []
+    for f in range(12):
+        rows.append((f, 3.0 * f + rng.uniform(-3, 3), 0.0 + rng.uniform(-3, 3), 320.0, 0))
+        rows.append((f, 3.0 * f, 30.0, 12.0, 1))
+        if f in (5, 6):     # a clutter blob appears 7 px from the small bubble
+            rows.append((f, 3.0 * f + 5.0, 37.0, 400.0, -1))
+    df = pd.DataFrame(rows, columns=["frame", "x", "y", "area_px", "truth"])
+    sized = link(df, search_range_px=25.0, initial_velocity_px=(3.0, 0.0),
+                 area_column="area_px", gate_min_px=2.0, gate_radius_factor=1.5,
+                 max_area_ratio=4.0)
+    s = tracking_scores(sized.assign(truth=sized["truth"].where(sized["truth"] >= 0)), "truth")
+    assert s.completeness == 1.0 and s.id_switches == 0
+    # the small track never continued on the blob
+    small = sized[sized["truth"] == 1]["bubble"].unique()
+    assert set(sized.loc[sized["truth"] == -1, "bubble"]).isdisjoint(small)
+    with pytest.raises(InputError, match="max_area_ratio"):
+        link(df, search_range_px=5.0, area_column="area_px", max_area_ratio=0.5)
+    with pytest.raises(InputError, match="negative"):
+        link(df.assign(area_px=-1.0), search_range_px=5.0, area_column="area_px")
+
+
+def test_classify_collapse_next_to_newborn_is_no_split():
+    # bubble 0 collapses fast (area halves per frame) while a small unrelated bubble starts
+    # 27 px away: the plain rule calls it a split, the contact and area checks do not
+    rows = [(k, 3.0 * k, 0.0, 300.0 * 0.5 ** max(k - 10, 0), 0) for k in range(16)]
+    rows += [(k, 10.0 + 3.0 * k, 25.0, 10.0 + k, 1) for k in range(11, 25)]
+    # and a true split: bubble 2 halves while bubble 3 starts touching it with that area
+    rows += [(k, 3.0 * k, 200.0, 200.0 if k < 10 else 100.0, 2) for k in range(20)]
+    rows += [(k, 3.0 * k, 211.0, 100.0, 3) for k in range(10, 20)]
+    df = pd.DataFrame(rows, columns=["frame", "x", "y", "area_px", "truth"])
+    tr = link(df, search_range_px=5.0, initial_velocity_px=(3.0, 0.0))
+    plain = classify_tracks(tr, min_length=4, neighbour_px=30.0)
+    aware = classify_tracks(tr, min_length=4, neighbour_px=30.0, contact_margin_px=3.0,
+                            partner_area_ratio=3.0)
+    kind = lambda c: dict(zip(tr.groupby("bubble")["truth"].first()[c["bubble"]], c["kind"]))
+    assert kind(plain)[0] == "split"
+    assert kind(aware) == {0: "single", 1: "single", 2: "split", 3: "split"}

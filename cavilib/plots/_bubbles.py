@@ -43,13 +43,17 @@ def scale_fit_figure(pairs, scale, ax=None):
     x, y = pairs["x_px"].to_numpy(float), pairs["y_px"].to_numpy(float)
     k = scale.mm2_per_px(x, y)
     a.plot(pairs["area_px"], pairs["area_mm2"], ".", ms=3, alpha=0.6, label="pairs")
-    xs = np.linspace(0, float(pairs["area_px"].max()), 2)
-    a.plot(xs, scale.coefficient_mm2_px * xs, "r-", lw=1,
-           label=f"{scale.coefficient_mm2_px:.4f} mm²/px at the centre")
+    xs = np.linspace(0, float(pairs["area_px"].max()), 200)
+    edge = float(getattr(scale, "edge_px", 0.0))
+    a.plot(xs, scale.coefficient_mm2_px * np.maximum(np.sqrt(xs) - edge, 0.5) ** 2, "r-", lw=1,
+           label=f"{scale.coefficient_mm2_px:.4f} mm²/px at the centre"
+                 + (f", edge {edge:+.2f} px" if edge else ""))
     a.set_xlabel("fast camera area [px]")
     a.set_ylabel("stereo area [mm²]")
     a.legend(fontsize=7)
-    r = 100 * (pairs["area_mm2"].to_numpy(float) / (pairs["area_px"].to_numpy(float) * k) - 1)
+    corr = scale.corrected_px(pairs["area_px"].to_numpy(float)) if hasattr(scale, "corrected_px") \
+        else pairs["area_px"].to_numpy(float)
+    r = 100 * (pairs["area_mm2"].to_numpy(float) / (corr * k) - 1)
     sc = b.scatter(x, r, c=y, s=6, cmap="viridis")
     b.axhline(0, color="k", lw=0.6)
     b.set_ylim(-60, 60)

@@ -66,6 +66,11 @@ class ScaleFit:
 
     ``coefficient_mm2_px`` is the scale at the image centre [mm2/px]; ``scatter_pct`` the robust
     spread (1.4826 MAD) of the pairs' relative residuals [%].
+
+    ``edge_px`` is the segmenter's edge offset [px]: a region's equivalent radius exceeds the
+    bubble's by about a constant (the blurred bright rim is cut outside the true edge), so the
+    calibrated area is ``k(u, v) * (sqrt(area_px) - edge_px)**2`` and ``k`` is the scale of
+    that corrected area (0: plain proportionality).
     """
 
     degree: int
@@ -76,15 +81,26 @@ class ScaleFit:
     scatter_pct: float
     n_pairs: int
     n_inliers: int
+    edge_px: float = 0.0
 
     def mm2_per_px(self, x_px, y_px) -> np.ndarray:
-        """The fitted scale at fast-image positions [mm2/px]."""
+        """The fitted scale at fast-image positions [mm2/px] (of the edge-corrected area)."""
         M = _monomials(np.asarray(x_px, float), np.asarray(y_px, float), self.degree,
                        self.centre_px, self.norm_px)
         return np.exp(M @ np.asarray(self.coef))
 
+    def corrected_px(self, area_px) -> np.ndarray:
+        """Edge-corrected pixel area ``(sqrt(area_px) - edge_px)**2`` [px] (>= 1/4 px)."""
+        r = np.sqrt(np.maximum(np.asarray(area_px, float), 0.0)) - self.edge_px
+        return np.maximum(r, 0.5) ** 2
+
+    def area_mm2(self, area_px, x_px, y_px) -> np.ndarray:
+        """Calibrated area of fast-camera regions [mm2]."""
+        return self.corrected_px(area_px) * self.mm2_per_px(x_px, y_px)
+
     def as_dict(self) -> dict:
         return {"coefficient": self.coefficient_mm2_px, "scatter_pct": self.scatter_pct,
+                "edge_px": self.edge_px,
                 "degree": self.degree, "coef": list(self.coef), "centre_px": list(self.centre_px),
                 "norm_px": self.norm_px, "n_pairs": self.n_pairs, "n_inliers": self.n_inliers}
 
@@ -289,12 +305,17 @@ def track(det: pd.DataFrame, params) -> tuple[pd.DataFrame, pd.DataFrame, np.nda
     v0 = _flow_prior(det, tp.search_range_px)
     tr = link(det, search_range_px=tp.search_range_px, memory=int(tp.memory),
               predictor=tp.predictor, pos_columns=("x_px", "y_px"), t_column="frame",
-              id_column="bubble", fill_gaps=True, initial_velocity_px=v0)
+              id_column="bubble", fill_gaps=True, initial_velocity_px=v0,
+              area_column="area_px", gate_min_px=float(tp.gate_min_px),
+              gate_radius_factor=float(tp.gate_radius_factor),
+              max_area_ratio=tp.max_area_ratio)
     tr["t_s"] = tr["frame"].to_numpy(float) / float(params.bubbles.fps)
     cls = classify_tracks(tr, min_length=int(tp.min_length), max_area_jump=tp.max_area_jump,
                           neighbour_px=tp.neighbour_px, event_frames=int(tp.event_frames),
                           area_column="area_px", pos_columns=("x_px", "y_px"),
-                          t_column="frame", id_column="bubble")
+                          t_column="frame", id_column="bubble",
+                          contact_margin_px=tp.contact_margin_px,
+                          partner_area_ratio=tp.partner_area_ratio)
     real = tr[~tr["interpolated"].to_numpy(bool)]
     border_ids = np.unique(real.loc[real["touches_border"].astype(bool).to_numpy(), "bubble"])
     is_border = cls["bubble"].isin(border_ids).to_numpy() & cls["kind"].isin(
@@ -320,6 +341,41 @@ def _mark_free(classes, tracks, min_max_area_mm2):
     cls.loc[m, "reason"] = f"largest area < bubbles.min_max_area_mm2 = {min_max_area_mm2} mm2"
     cls.attrs["counts"] = {k: int((cls["kind"] == k).sum())
                            for k in ("single", "merge", "split", "short", "border", "free")}
+    tr = tracks.copy()
+    tr["kind"] = tr["bubble"].map(dict(zip(cls["bubble"], cls["kind"]))).astype(str)
+    return cls, tr
+
+
+def _mark_incomplete(classes, tracks, max_end_fraction, max_start_x_c, margin_frames):
+    """Single tracks whose life was cut become ``'incomplete'``.
+
+    A bubble's life begins and ends below the detection limit (inception, final collapse), so
+    a track whose first or last detected area exceeds ``max_end_fraction`` x its largest one
+    was cut (by a merge or split the classification missed, a tracking loss); a life begins at
+    inception near the leading edge, so a track first seen downstream of ``max_start_x_c`` is
+    the continuation of a lost one (e.g. a rebound whose collapse was bridged by no track);
+    tracks seen within ``margin_frames`` of the video's first or last frame may be cut by it.
+    """
+    real = tracks[~tracks["interpolated"].to_numpy(bool)].sort_values(["bubble", "frame"])
+    g = real.groupby("bubble")["area_px"]
+    amax, a0, a1 = g.max(), g.first(), g.last()
+    cut = set(amax.index[(a0 > max_end_fraction * amax) | (a1 > max_end_fraction * amax)])
+    if "x_c" in real.columns:
+        x0 = real.groupby("bubble")["x_c"].first()
+        cut |= set(x0.index[x0 > max_start_x_c])
+    first, last = int(real["frame"].min()), int(real["frame"].max())
+    fr = real.groupby("bubble")["frame"]
+    video_end = set(fr.min().index[(fr.min() <= first + margin_frames)
+                                   | (fr.max() >= last - margin_frames)])
+    cls = classes.copy()
+    m = (cls["kind"] == "single") & cls["bubble"].isin(cut | video_end)
+    cls.loc[m, "kind"] = "incomplete"
+    cls.loc[m, "reason"] = (f"first or last area > bubbles.max_end_area_fraction = "
+                            f"{max_end_fraction} x the largest, first seen beyond "
+                            f"x/c = {max_start_x_c}, or cut by the video's ends")
+    cls.attrs["counts"] = {k: int((cls["kind"] == k).sum())
+                           for k in ("single", "merge", "split", "short", "border", "incomplete",
+                                     "free")}
     tr = tracks.copy()
     tr["kind"] = tr["bubble"].map(dict(zip(cls["bubble"], cls["kind"]))).astype(str)
     return cls, tr
@@ -561,7 +617,8 @@ def pair_with_stereo(det: pd.DataFrame, cavities: pd.DataFrame, params) -> tuple
     return pairs.sort_values(["frame", "x_px"]).reset_index(drop=True), report
 
 
-def fit_scale(pairs: pd.DataFrame, *, degree: int = 1, centre_px=None, norm_px=None) -> ScaleFit:
+def fit_scale(pairs: pd.DataFrame, *, degree: int = 1, centre_px=None, norm_px=None,
+              fit_edge: bool = False, edge_range_px=(-1.0, 3.0)) -> ScaleFit:
     """Fit the pixel-area -> mm2 scale on the fast-stereo pairs (robust, log-ratio polynomial).
 
     The polynomial of ``log(area_mm2 / area_px)`` is fitted by least absolute deviations (a
@@ -574,6 +631,11 @@ def fit_scale(pairs: pd.DataFrame, *, degree: int = 1, centre_px=None, norm_px=N
         ``x_px, y_px, area_px`` (fast) and ``area_mm2`` (stereo), e.g. :func:`pair_with_stereo`.
     degree : int
         Degree of the polynomial in the normalised fast-image position (0 = one constant ratio).
+    fit_edge : bool
+        Also fit the segmenter's edge offset ``edge_px`` (see :class:`ScaleFit`) by a search
+        over ``edge_range_px`` [px] minimising the absolute log residuals: small bubbles are
+        inflated more than big ones by a rim of constant width, which a single ratio cannot
+        follow. False: ``edge_px = 0``.
 
     Returns
     -------
@@ -593,13 +655,25 @@ def fit_scale(pairs: pd.DataFrame, *, degree: int = 1, centre_px=None, norm_px=N
     centre = centre_px or (float(x.mean()), float(y.mean()))
     norm = norm_px or float(max(np.ptp(x), np.ptp(y), 1.0)) / 2
     M = _monomials(x, y, degree, centre, norm)
-    coef, keep = _l1_lstsq(M, lr)
-    r = lr - M @ coef
+    a_px = pairs["area_px"].to_numpy(float)
+    log_mm2 = np.log(pairs["area_mm2"].to_numpy(float))
+
+    def _fit(edge):
+        lr_e = log_mm2 - 2 * np.log(np.maximum(np.sqrt(a_px) - edge, 0.5))
+        coef_e, keep_e = _l1_lstsq(M, lr_e)
+        return coef_e, keep_e, lr_e - M @ coef_e
+
+    edge = 0.0
+    if fit_edge:
+        grid = np.linspace(float(edge_range_px[0]), float(edge_range_px[1]), 81)
+        cost = [np.abs(_fit(e)[2]).sum() for e in grid]
+        edge = float(grid[int(np.argmin(cost))])
+    coef, keep, r = _fit(edge)
     scatter = 100 * 1.4826 * float(np.median(np.abs(r[keep] - np.median(r[keep]))))
     return ScaleFit(degree=int(degree), coef=tuple(float(c) for c in coef),
                     centre_px=tuple(centre), norm_px=float(norm),
                     coefficient_mm2_px=float(np.exp(coef[0])), scatter_pct=scatter,
-                    n_pairs=int(len(pairs)), n_inliers=int(keep.sum()))
+                    n_pairs=int(len(pairs)), n_inliers=int(keep.sum()), edge_px=edge)
 
 
 def fit_position(pairs: pd.DataFrame, *, degree: int = 2, centre_px=None,
@@ -631,7 +705,7 @@ def apply_calibration(tracks: pd.DataFrame, scale: ScaleFit, position: PositionF
     x = tracks["x_px"].to_numpy(float)
     y = tracks["y_px"].to_numpy(float)
     out = tracks.copy()
-    out["area_mm2"] = tracks["area_px"].to_numpy(float) * scale.mm2_per_px(x, y)
+    out["area_mm2"] = scale.area_mm2(tracks["area_px"].to_numpy(float), x, y)
     for k, v in position(x, y).items():
         out[k] = v
     return out
@@ -640,8 +714,9 @@ def apply_calibration(tracks: pd.DataFrame, scale: ScaleFit, position: PositionF
 # ----------------------------------------------------------------------------- twin scoring
 def _truth_ids(rows: pd.DataFrame, truth: pd.DataFrame, *, gate_px: float = 4.0) -> np.ndarray:
     """True bubble id of each detection: the nearest visible true centroid of the same frame
-    within ``max(gate_px, 0.6 x equivalent radius)``; a true bubble claimed twice keeps the
-    nearer detection; -1 for clutter."""
+    within ``max(gate_px, 0.6 x equivalent radius)``, if the detection is no larger than
+    ``3 x max(true area, 10 px) + 20 px``; a true bubble claimed twice keeps the nearer
+    detection; -1 for clutter (and for blobs of several bubbles)."""
     t = truth[truth["visible"].astype(bool)]
     P = t[["x_px", "y_px"]].to_numpy(float)
     span = 10.0 * (np.ptp(P) + np.ptp(rows[["x_px", "y_px"]].to_numpy(float)) + 100.0)
@@ -651,6 +726,10 @@ def _truth_ids(rows: pd.DataFrame, truth: pd.DataFrame, *, gate_px: float = 4.0)
     req = np.maximum(gate_px, 0.6 * np.sqrt(rows["area_px"].to_numpy(float) / np.pi))
     d, j = cKDTree(A).query(Q, distance_upper_bound=float(req.max()))
     ok = np.isfinite(d) & (d <= req)
+    # the true footprint must be able to explain the detection's size (a clutter region, e.g.
+    # the leading-edge glint, or a blob of many bubbles is nobody's detection)
+    a_true = np.where(ok, t["area_px"].to_numpy(float)[np.minimum(j, len(t) - 1)], 0.0)
+    ok &= rows["area_px"].to_numpy(float) <= 3.0 * np.maximum(a_true, 10.0) + 20.0
     ids = np.full(len(rows), -1, np.int64)
     jj = np.where(ok, j, -1)
     # duplicates: keep the nearest detection per true row
@@ -665,38 +744,90 @@ def _truth_ids(rows: pd.DataFrame, truth: pd.DataFrame, *, gate_px: float = 4.0)
 
 def _isolated_bubbles(truth: pd.DataFrame, *, margin_px: float = 2.0) -> np.ndarray:
     """Ids of the true bubbles whose image footprint never comes within ``margin_px`` of
-    another visible footprint (equivalent circles) over their visible life: the bubbles a
-    tracker can follow as one object; the rest merge in the image, which the paper excludes."""
+    another visible footprint over their visible life: the bubbles a tracker can follow as one
+    object; the rest merge in the image, which the paper excludes.
+
+    Each footprint is bounded by the image ellipse of its semi-axis vectors (truth columns
+    ``ax_px, ay_px, bx_px, by_px``; equivalent circles when absent); two footprints may touch
+    when the distance of their centres is below the sum of the ellipses' extents (support
+    functions) along the line joining them plus the margin (a conservative test: a spanwise
+    stretched collapsing bubble touches a neighbour above or below it sooner than its
+    equivalent circle says).
+    """
     t = truth[truth["visible"].astype(bool)]
     P = t[["x_px", "y_px"]].to_numpy(float)
-    r = np.sqrt(np.maximum(t["area_px"].to_numpy(float), 1.0) / np.pi)
+    if {"ax_px", "ay_px", "bx_px", "by_px"} <= set(t.columns):
+        A = t[["ax_px", "ay_px"]].to_numpy(float)
+        B = t[["bx_px", "by_px"]].to_numpy(float)
+    else:
+        r = np.sqrt(np.maximum(t["area_px"].to_numpy(float), 1.0) / np.pi)
+        A = np.column_stack([r, 0 * r])
+        B = np.column_stack([0 * r, r])
+    ext = np.maximum(np.hypot(*A.T), np.hypot(*B.T))
+    ext = np.maximum(ext, 0.5)
     big = 1e6
-    A = np.column_stack([P, t["frame"].to_numpy(float) * big])
-    tree = cKDTree(A)
-    reach = 2 * float(r.max()) + margin_px
-    pairs = tree.query_pairs(reach, output_type="ndarray")
-    d = np.linalg.norm(P[pairs[:, 0]] - P[pairs[:, 1]], axis=1)
-    touch = d < r[pairs[:, 0]] + r[pairs[:, 1]] + margin_px
+    tree = cKDTree(np.column_stack([P, t["frame"].to_numpy(float) * big]))
+    pairs = tree.query_pairs(2 * float(ext.max()) + margin_px, output_type="ndarray")
+    i, j = pairs[:, 0], pairs[:, 1]
+    dv = P[j] - P[i]
+    d = np.linalg.norm(dv, axis=1)
+    u = dv / np.maximum(d, 1e-9)[:, None]
+    h = lambda k: np.maximum(np.hypot((A[k] * u).sum(1), (B[k] * u).sum(1)), 0.5)
+    touch = d < h(i) + h(j) + margin_px
     bad = np.unique(t["bubble_id"].to_numpy()[pairs[touch].ravel()])
     ids = np.unique(t["bubble_id"])
     return ids[~np.isin(ids, bad)]
 
 
+def detection_limit_px(rows_truth_id, rows_frame, truth, ids, *, min_area_px: float,
+                       level: float = 0.5) -> tuple[float, pd.DataFrame]:
+    """The segmenter's detection limit on the twin: the smallest true image footprint [px]
+    from which at least ``level`` of the visible, unhidden footprints of bubbles ``ids`` are
+    detected (in geometric area bins, from ``min_area_px``).
+
+    Returns (limit_px, table of bins with ``area_px`` (bin start), ``n`` and ``detected``).
+    """
+    t = truth[truth["visible"].astype(bool) & ~truth["hidden"].astype(bool)
+              & truth["bubble_id"].isin(ids)]
+    got = pd.MultiIndex.from_arrays([np.asarray(rows_frame), np.asarray(rows_truth_id)])
+    key = pd.MultiIndex.from_arrays([t["frame"].to_numpy(), t["bubble_id"].to_numpy()])
+    det = key.isin(got)
+    edges = min_area_px * 1.25 ** np.arange(0, 20)
+    k = np.digitize(t["area_px"].to_numpy(float), edges) - 1
+    tab = pd.DataFrame({"bin": k, "det": det})
+    tab = tab[tab["bin"] >= 0].groupby("bin")["det"].agg(["size", "mean"])
+    tab = pd.DataFrame({"area_px": edges[tab.index], "n": tab["size"].to_numpy(),
+                        "detected": tab["mean"].to_numpy()})
+    ok = tab[(tab["n"] >= 10) & (tab["detected"] >= level)]
+    limit = float(ok["area_px"].iloc[0]) if len(ok) else float(min_area_px)
+    return max(limit, float(min_area_px)), tab
+
+
 def twin_scores(tracks, classes, features, truth, params) -> tuple[dict, pd.DataFrame, pd.DataFrame]:
     """Tracking scores against the true identities and feature errors against the true paths.
 
-    The true features are those of the truth table's rows where the bubble is observable
-    (true footprint >= ``bubbles.segment.min_area_px`` and inside the image), computed with the
-    same :func:`cavilib.features.bubble_features` options, so that a bubble's life starts
-    where a camera can first see it (the paper notes that the first detection depends on the
-    bubble's size and lighting, §4.2).
+    Populations: ``tracking`` scores the true bubbles that never touch another in the segmented
+    image (:func:`_isolated_bubbles` with a margin of the gap the segmenter bridges,
+    ``2 x bubbles.closing_px + 1`` px), ``tracking_isolated_2px`` the same with a 2 px margin,
+    ``tracking_single`` the tracks kept as single bubbles, ``tracking_all`` every detection.
+    ``id_switch_pct`` is the number of identity switches over the number of tracks [%].
+
+    The true features are computed from each true bubble's **visible life**: the truth rows
+    where its true image footprint is at least the segmenter's detection limit
+    (:func:`detection_limit_px`, measured on the isolated bubbles: half of the footprints of
+    that size are detected) and inside the image, flicker frames included, with the same
+    :func:`cavilib.features.bubble_features` options as the measurement, so that a true life
+    starts and ends where the camera can see the bubble, like a measured one (the paper notes
+    that the tracker does not see tiny bubbles, §4.2).
 
     Returns
     -------
     scores : dict
-        ``tracking`` {completeness, purity, id_switches, id_switch_pct, n_tracks, n_true,
-        n_detections}, ``tracking_single`` (the same on single bubbles only),
-        ``feature_error`` {feature: median |error| [%]}, ``feature_error_n``.
+        ``tracking``, ``tracking_isolated_2px``, ``tracking_single``, ``tracking_all``
+        {completeness, purity, id_switches, id_switch_pct, n_tracks, n_true, n_detections},
+        ``feature_error`` {feature: median |error| [%]}, ``feature_error_bias``
+        {feature: median signed error [%]}, ``feature_error_n``, ``detection_limit_px``,
+        ``rebound_agreement``, ``single_truth_isolated_share``.
     true_features : DataFrame (index true bubble id)
     comparison : DataFrame: one row per single bubble with estimated and true features.
     """
@@ -704,19 +835,38 @@ def twin_scores(tracks, classes, features, truth, params) -> tuple[dict, pd.Data
     real = ~tr["interpolated"].to_numpy(bool)
     tr["truth_id"] = -1
     tr.loc[real, "truth_id"] = _truth_ids(tr[real], truth)
-    s_all = tracking_scores(tr, "truth_id")
-    iso = _isolated_bubbles(truth)
-    tr_iso = tr[tr["truth_id"].isin(iso)]
-    s_iso = tracking_scores(tr_iso, "truth_id") if len(tr_iso) else s_all
-    single = tr[tr["kind"] == "single"]
-    s_single = tracking_scores(single, "truth_id") if (single["truth_id"] >= 0).any() else None
     b = params.bubbles
+    margin = 2.0 * float(b.closing_px) + 1.0
+    rr = tr[real]
+
+    def _score(rows, population):
+        if not len(rows) or not (rows["truth_id"] >= 0).any():
+            return None
+        sc = tracking_scores(rows, "truth_id")
+        return {**sc.as_dict(), "id_switch_pct": 100.0 * sc.id_switches / max(sc.n_tracks, 1),
+                "population": population}
+
+    iso = _isolated_bubbles(truth, margin_px=margin)
+    iso2 = _isolated_bubbles(truth, margin_px=2.0)
+    single = rr[rr["kind"] == "single"]
+    scores = {
+        "tracking": _score(rr[rr["truth_id"].isin(iso)],
+                           f"true bubbles never within {margin:g} px of another in the image "
+                           "(the gap the segmenter bridges)"),
+        "tracking_isolated_2px": _score(rr[rr["truth_id"].isin(iso2)],
+                                        "true bubbles never within 2 px of another"),
+        "tracking_single": _score(single, "tracks kept as single bubbles"),
+        "tracking_all": _score(rr, "every detection (image merges included)"),
+        "n_isolated_true": int(len(iso)),
+    }
+    limit, det_tab = detection_limit_px(rr["truth_id"], rr["frame"], truth, iso,
+                                        min_area_px=float(b.segment.min_area_px))
     fopts = dict(id_column="bubble_id", t_column="t_s", area_column="area_mm2",
                  pos_columns=["x_mm", "y_mm"], chord_mm=params.foil.chord_mm,
                  min_samples=int(b.min_samples), smooth=int(b.smooth),
                  rebound_prominence=b.rebound_prominence,
                  max_rel_area_rate_1_s=b.max_rel_area_rate_1_s)
-    obs = truth[(truth["area_px"] >= b.segment.min_area_px) & truth["in_image"].astype(bool)]
+    obs = truth[(truth["area_px"] >= limit) & truth["in_image"].astype(bool)]
     true_f = feat.bubble_features(obs, **fopts)
     # dominant true bubble of each single track
     rs = single[single["truth_id"] >= 0]
@@ -726,30 +876,33 @@ def twin_scores(tracks, classes, features, truth, params) -> tuple[dict, pd.Data
     comp = comp.join(share.rename("truth_share"))
     comp = comp[comp["truth_id"].isin(true_f.index)]
     tf = true_f.loc[comp["truth_id"].to_numpy()]
-    err, n_err = {}, {}
+    err, bias, n_err = {}, {}, {}
     for c in feat.FEATURE_COLUMNS:
         est = comp[c].to_numpy(float)
         tru = tf[c].to_numpy(float)
         comp[f"true_{c}"] = tru
         ok = np.isfinite(est) & np.isfinite(tru) & (np.abs(tru) > 0)
-        e = 100 * np.abs(est[ok] - tru[ok]) / np.abs(tru[ok])
-        err[c] = float(np.median(e)) if e.size else float("nan")
+        e = 100 * (est[ok] - tru[ok]) / np.abs(tru[ok])
+        err[c] = float(np.median(np.abs(e))) if e.size else float("nan")
+        bias[c] = float(np.median(e)) if e.size else float("nan")
         n_err[c] = int(e.size)
-    rb = comp["has_rebound"].to_numpy(bool) == tf["has_rebound"].to_numpy(bool)
-    n_tr = max(s_all.n_tracks, 1)
-    n_iso = max(s_iso.n_true, 1)
-    scores = {"tracking": {**s_iso.as_dict(), "id_switch_pct": 100 * s_iso.id_switches / n_iso,
-                           "population": "true bubbles never touching another in the image"},
-              "tracking_all": {**s_all.as_dict(), "id_switch_pct": 100 * s_all.id_switches / n_tr,
-                               "population": "every detection (image merges included)"},
-              "tracking_single": None if s_single is None else {
-                  **s_single.as_dict(),
-                  "id_switch_pct": 100 * s_single.id_switches / max(s_single.n_tracks, 1)},
-              "feature_error": err, "feature_error_n": n_err,
-              "rebound_agreement": float(rb.mean()) if rb.size else float("nan"),
-              "n_true_bubbles_observable": int(len(true_f)),
-              "n_true_single": int(truth.loc[truth["kind"] == "single", "bubble_id"].nunique())
-              if "kind" in truth else None}
+    comp["true_has_rebound"] = tf["has_rebound"].to_numpy(bool)
+    rb = comp["has_rebound"].to_numpy(bool) == comp["true_has_rebound"].to_numpy(bool)
+    fe = [v for v in err.values() if np.isfinite(v)]
+    scores.update({
+        "feature_error": err, "feature_error_bias": bias, "feature_error_n": n_err,
+        "feature_error_median_pct": float(np.median(fe)) if fe else float("nan"),
+        "rebound_agreement": float(rb.mean()) if rb.size else float("nan"),
+        "detection_limit_px": limit,
+        "detection_curve": det_tab.round(4).to_dict(orient="list"),
+        "true_life_definition": (f"truth rows with true image footprint >= {limit:g} px (the "
+                                 "detection limit: half of such footprints of isolated bubbles "
+                                 "are detected) and inside the image"),
+        "single_truth_isolated_share": float(np.isin(comp["truth_id"], iso2).mean())
+        if len(comp) else float("nan"),
+        "n_true_bubbles_observable": int(len(true_f)),
+        "n_true_single": int(truth.loc[truth["kind"] == "single", "bubble_id"].nunique())
+        if "kind" in truth else None})
     return scores, true_f, comp
 
 
@@ -768,11 +921,14 @@ def run(ctx: Context, *, progress: bool = False) -> BubblesRun:
     pairs, pair_report = pair_with_stereo(det, cav, p)
     centre = (0.5 * float(det["x_px"].max() + det["x_px"].min()),
               0.5 * float(det["y_px"].max() + det["y_px"].min()))
-    scale = fit_scale(pairs, degree=int(b.scale_degree), centre_px=centre)
+    scale = fit_scale(pairs, degree=int(b.scale_degree), centre_px=centre,
+                      fit_edge=bool(b.scale_fit_edge))
     position = fit_position(pairs, degree=int(b.position_degree))
     tracks = apply_calibration(tracks, scale, position)
     det = apply_calibration(det, scale, position)
     classes, tracks = _mark_free(classes, tracks, float(b.min_max_area_mm2))
+    classes, tracks = _mark_incomplete(classes, tracks, float(b.max_end_area_fraction),
+                                       float(b.max_start_x_c), int(b.tracking.memory) + 1)
     single = tracks[tracks["kind"] == "single"]
     fopts = dict(id_column="bubble", t_column="t_s", area_column="area_mm2",
                  pos_columns=["x_mm", "y_mm"], chord_mm=p.foil.chord_mm,
@@ -792,7 +948,8 @@ def run(ctx: Context, *, progress: bool = False) -> BubblesRun:
         "condition": p.condition.name, "n_fast_frames": int(det["frame"].max() + 1),
         "fps": b.fps, "n_detections": int(len(det)), "n_tracks": int(len(classes)),
         "n_single_bubbles": int(len(features)),
-        "n_excluded": {k: counts[k] for k in ("merge", "split", "short", "border", "free")},
+        "n_excluded": {k: counts[k] for k in ("merge", "split", "short", "border", "incomplete",
+                                              "free")},
         "flow_prior_px_per_frame": [float(v) for v in v0],
         "pairing": pair_report,
         "options": {k: fopts[k] for k in ("min_samples", "smooth", "rebound_prominence",
@@ -812,13 +969,13 @@ def run(ctx: Context, *, progress: bool = False) -> BubblesRun:
         key = pd.MultiIndex.from_arrays([real["frame"].to_numpy(), tid])
         ok = (tid >= 0) & key.isin(tt.index)
         m = tt.loc[key[ok]]
-        iso = np.isin(tid[ok], _isolated_bubbles(truth)) & (m["kind"].to_numpy() == "single") \
+        iso = np.isin(tid[ok], _isolated_bubbles(truth, margin_px=2.0 * b.closing_px + 1.0)) & (m["kind"].to_numpy() == "single") \
             & (m["area_px"].to_numpy(float) >= 4 * b.segment.min_area_px)
         r_ok = real[ok][iso]
         true_ratio = m["area_mm2"].to_numpy(float)[iso] / r_ok["area_px"].to_numpy(float)
-        fit_ratio = scale.mm2_per_px(r_ok["x_px"].to_numpy(float), r_ok["y_px"].to_numpy(float))
-        summary["scale_fit"]["truth_median_error_pct"] = float(
-            np.median(100 * (fit_ratio - true_ratio) / true_ratio))
+        # calibrated area against the true area (the scale and the edge offset together)
+        summary["scale_fit"]["truth_median_error_pct"] = float(np.median(100 * (
+            r_ok["area_mm2"].to_numpy(float) / m["area_mm2"].to_numpy(float)[iso] - 1)))
         summary["scale_fit"]["truth_ratio_mm2_px"] = float(np.median(true_ratio))
         summary["scale_fit"]["segmentation_area_bias_pct"] = float(np.median(
             100 * (r_ok["area_px"].to_numpy(float) / m["area_px"].to_numpy(float)[iso] - 1)))
@@ -943,13 +1100,16 @@ def summary_table(result: BubblesRun, *, digits: int = 3) -> pd.DataFrame:
 def check_facts(result: BubblesRun) -> dict:
     """Facts for nbval: counts and tolerance booleans that do not depend on last digits."""
     s = result.summary
-    facts = {"n_single_bubbles_at_least_5": s["n_single_bubbles"] >= 5,
-             "scale_fit_scatter_below_25pct": s["scale_fit"]["scatter_pct"] < 25.0,
+    facts = {"n_single_bubbles_at_least_20": s["n_single_bubbles"] >= 20,
+             "scale_fit_scatter_below_10pct": s["scale_fit"]["scatter_pct"] < 10.0,
              "features_columns": len(feat.FEATURE_COLUMNS)}
-    if "tracking" in s:
-        facts["completeness_at_least_0.9"] = s["tracking"]["completeness"] >= 0.9
-        facts["id_switches_at_most_5pct_of_tracks"] = s["tracking"]["id_switch_pct"] <= 5.0
+    if "tracking" in s and s["tracking"] is not None:
+        single = s.get("tracking_single") or {}
+        facts["completeness_isolated_at_least_0.95"] = s["tracking"]["completeness"] >= 0.95
+        facts["completeness_single_at_least_0.95"] = single.get("completeness", 0.0) >= 0.95
+        facts["id_switches_at_most_5pct_of_tracks"] = (
+            s["tracking"]["id_switch_pct"] <= 5.0 and single.get("id_switch_pct", 100.0) <= 5.0)
         facts["scale_within_10pct_of_truth"] = abs(s["scale_fit"]["truth_median_error_pct"]) < 10
-        fe = [v for v in s["feature_error"].values() if np.isfinite(v)]
-        facts["median_feature_error_below_15pct"] = bool(fe) and float(np.median(fe)) < 15.0
+        facts["median_feature_error_below_10pct"] = bool(
+            np.isfinite(s["feature_error_median_pct"]) and s["feature_error_median_pct"] < 10.0)
     return facts

@@ -50,7 +50,8 @@ DROPOUT_RATE = 0.012
 DROPOUT_FRAMES = (1, 3)
 
 TRUTH_COLUMNS = ["frame", "t_s", "bubble_id", "kind", "x_px", "y_px", "area_px", "area_mm2",
-                 "x_c", "x_mm", "y_mm", "in_image", "hidden", "visible"]
+                 "x_c", "x_mm", "y_mm", "ax_px", "ay_px", "bx_px", "by_px", "in_image", "hidden",
+                 "visible"]
 
 
 def _tag(name: str) -> int:
@@ -205,8 +206,11 @@ def fast_truth(world: BubbleWorld, video: FastVideo) -> pd.DataFrame:
     ``y_px`` (true footprint centre in the fast image [px]), ``area_px`` (true footprint area in
     the image [px]: ``area_mm2`` times the local area magnification), ``area_mm2`` (true area on
     the surface [mm2]; 0 for free bubbles), ``x_c``, ``x_mm``, ``y_mm`` (body coordinates of the
-    centre [mm]), ``in_image``, ``hidden`` (flicker) and ``visible`` (in the image, not hidden,
-    at least one pixel).
+    centre [mm]), ``ax_px, ay_px`` and ``bx_px, by_px`` (image vectors of the footprint's
+    chordwise and spanwise semi-axes, enlarged by its boundary harmonics: the footprint lies
+    inside the image ellipse they span; a free bubble's sphere radius for free bubbles [px]),
+    ``in_image``, ``hidden`` (flicker) and ``visible`` (in the image, not hidden, at least one
+    pixel).
     """
     parts = []
     for j in range(len(video)):       # a loop over frames; the states are vectorised
@@ -226,8 +230,19 @@ def fast_truth(world: BubbleWorld, video: FastVideo) -> pd.DataFrame:
     # ds along x_c * chord is not arc length: scale by the surface's arc-length element
     slope = (naca_section(np.clip(st["x_c"].to_numpy(float) + 1e-5, 0, 1))
              - naca_section(np.clip(st["x_c"].to_numpy(float) - 1e-5, 0, 1))) / (2e-5 * 200.0)
-    jac = np.abs(ex[:, 0] * ey[:, 1] - ex[:, 1] * ey[:, 0]) / np.sqrt(1.0 + slope ** 2)
+    arc = np.sqrt(1.0 + slope ** 2)
+    jac = np.abs(ex[:, 0] * ey[:, 1] - ex[:, 1] * ey[:, 0]) / arc
     area_px = st["area_mm2"].to_numpy(float) * jac
+    # the footprint's semi-axes in the image (chordwise: along the arc; spanwise), enlarged by
+    # the largest boundary harmonic excursion; a free bubble's silhouette is its sphere
+    shape = world.bubbles.set_index("bubble_id").loc[st["bubble_id"].to_numpy(),
+                                                     ["c2", "c3", "c4"]].abs().sum(axis=1)
+    rho = 1.0 + shape.to_numpy(float)
+    free = st["kind"].to_numpy() == KIND_FREE
+    a_mm = np.where(free, st["R_mm"].to_numpy(float), st["a_mm"].to_numpy(float) * rho)
+    b_mm = np.where(free, st["R_mm"].to_numpy(float), st["b_mm"].to_numpy(float) * rho)
+    ax = ex / arc[:, None] * a_mm[:, None]
+    bx = ey * b_mm[:, None]
     w, hgt = cam.image_size
     R_px = np.sqrt(np.maximum(area_px, 0) / np.pi)
     in_img = (c[:, 0] >= -0.5 - R_px) & (c[:, 0] <= w - 0.5 + R_px) & \
@@ -244,6 +259,7 @@ def fast_truth(world: BubbleWorld, video: FastVideo) -> pd.DataFrame:
         "x_px": c[:, 0], "y_px": c[:, 1], "area_px": area_px,
         "area_mm2": st["area_mm2"].to_numpy(float), "x_c": st["x_c"].to_numpy(float),
         "x_mm": st["x_mm"].to_numpy(float), "y_mm": st["y_mm"].to_numpy(float),
+        "ax_px": ax[:, 0], "ay_px": ax[:, 1], "bx_px": bx[:, 0], "by_px": bx[:, 1],
         "in_image": in_img, "hidden": hidden})
     out["visible"] = out["in_image"] & ~out["hidden"] & ((out["area_px"] >= 1.0)
                                                         | (out["kind"] == KIND_FREE))
@@ -267,9 +283,10 @@ def ensure_fast(params, twin_dir) -> FastTwin:
     from .campaign import is_current, mark_current, twin_key
     folder = Path(twin_dir) / "fast"
     d = params.to_dict()
+    from .campaign import twin_rig
     key = twin_key(params, "fast", d["bubbles"]["fps"], d["bubbles"]["stereo_every"],
                    d["stereo_fps"], d["aero"], d["rp"], d["foil"]["surface"], DROPOUT_RATE,
-                   DROPOUT_FRAMES)
+                   DROPOUT_FRAMES, twin_rig(params).fast.to_dict(), TRUTH_COLUMNS)
     world = bubble_world(params, twin_dir=twin_dir)
     n = n_fast_frames(params)
     files = {"truth": folder / "truth.parquet", "flicker": folder / "flicker.parquet"}
@@ -296,9 +313,44 @@ def ensure_fast(params, twin_dir) -> FastTwin:
     return FastTwin(video, truth, flicker, world, files)
 
 
+def _merge_touching(st: pd.DataFrame, gap_mm: float) -> pd.DataFrame:
+    """Footprints of one instant that touch (axis-aligned ellipse extents along the line of
+    centres plus ``gap_mm``) merged into one row: summed area, area-weighted centre."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
+    xy = np.column_stack([st["x_c"].to_numpy(float) * 200.0, st["y_mm"].to_numpy(float),
+                          st["frame"].to_numpy(float) * 1e6])
+    a, b = st["a_mm"].to_numpy(float), st["b_mm"].to_numpy(float)
+    pairs = cKDTree(xy).query_pairs(2 * float(max(a.max(), b.max())) + gap_mm,
+                                    output_type="ndarray")
+    if pairs.size:
+        i, j = pairs[:, 0], pairs[:, 1]
+        dv = xy[j, :2] - xy[i, :2]
+        d = np.linalg.norm(dv, axis=1)
+        u = dv / np.maximum(d, 1e-9)[:, None]
+        h = lambda k: np.hypot(a[k] * u[:, 0], b[k] * u[:, 1])
+        pairs = pairs[d < h(i) + h(j) + gap_mm]
+    n = len(st)
+    g = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(n, n)) \
+        if len(pairs) else coo_matrix((n, n))
+    _, comp = connected_components(g, directed=False)
+    st = st.assign(_c=comp, _w=st["area_mm2"].to_numpy(float))
+    big = st.sort_values("_w", ascending=False).groupby("_c").head(1).set_index("_c")
+    agg = st.assign(**{f"_{c}": st[c] * st["_w"] for c in ("x_c", "y_mm", "z_off_mm")}) \
+        .groupby("_c").agg(area_mm2=("_w", "sum"), _x_c=("_x_c", "sum"), _y_mm=("_y_mm", "sum"),
+                           _z_off_mm=("_z_off_mm", "sum"))
+    out = big.copy()
+    out["area_mm2"] = agg["area_mm2"]
+    for c in ("x_c", "y_mm", "z_off_mm"):
+        out[c] = agg[f"_{c}"] / agg["area_mm2"]
+    return out.reset_index(drop=True).drop(columns="_w").sort_values(["frame", "bubble_id"]) \
+        .reset_index(drop=True)
+
+
 def stereo_cavities_standin(params, world: BubbleWorld | None = None, *, twin_dir=None,
                             area_noise: float = 0.05, position_noise_mm: float = 0.15,
-                            miss_fraction: float = 0.1) -> pd.DataFrame:
+                            miss_fraction: float = 0.1, merge_gap_mm: float = 0.5) -> pd.DataFrame:
     """A stand-in for stage 04's ``cavities.parquet`` built from the truth (tests only).
 
     One row per wall bubble alive at each stereo frame ``k`` (``t = k / stereo_fps``) whose
@@ -306,7 +358,9 @@ def stereo_cavities_standin(params, world: BubbleWorld | None = None, *, twin_di
     ``cavity``, ``x_c``, ``area_mm2``, ``centroid_x_mm/_y_mm/_z_mm`` (world frame) and
     ``matched``; areas carry a relative error ``N(0, area_noise)``, centroids
     ``N(0, position_noise_mm)`` and a share ``miss_fraction`` is unmatched, like a stereo
-    measurement. It lets stage 05 be tested without running notebooks 01-04.
+    measurement. Footprints that touch on the surface (within ``merge_gap_mm``) come out as one
+    cavity (summed area, area-weighted centroid; ``bubble_id`` of the largest), as a stereo
+    segmentation sees them. It lets stage 05 be tested without running notebooks 01-04.
     """
     world = world or bubble_world(params, twin_dir=twin_dir)
     rng = np.random.default_rng([params.seed, _tag("fast-standin")])
@@ -320,6 +374,7 @@ def stereo_cavities_standin(params, world: BubbleWorld | None = None, *, twin_di
         if len(st):
             parts.append(st.assign(frame=k))
     st = pd.concat(parts, ignore_index=True)
+    st = _merge_touching(st, merge_gap_mm)
     P = _surface_points(st, world) + rng.normal(0.0, position_noise_mm, (len(st), 3))
     out = pd.DataFrame({
         "frame": st["frame"].to_numpy(np.int64),

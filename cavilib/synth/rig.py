@@ -18,6 +18,10 @@ from ..optics import (Camera, Window, look_at, plate_deflection_amplitude_mm,
 __all__ = ["TwinRig", "make_rig", "window_for_condition", "P_ATM_PA"]
 
 P_ATM_PA = 101325.0
+#: aim point of the fast camera [mm]: the middle of the single bubbles' life (x/c ~ 0.27)
+FAST_TARGET_MM = (55.0, 0.0, 14.0)
+#: chordwise width of the fast camera's field in air at the aim point [mm]
+FAST_FIELD_WIDTH_MM = 122.0
 
 
 @dataclass(frozen=True)
@@ -53,6 +57,7 @@ def _lens(seed_offset: int, rng: np.random.Generator) -> np.ndarray:
 def make_rig(*, image_size=(1280, 800), fast_image_size=(640, 400), refraction: bool = True,
              standoff_mm: float = 300.0, sensor_angle_deg: float = 10.0,
              target_mm=(85.0, 0.0, 5.0), field_width_mm: float = 190.0,
+             fast_target_mm=FAST_TARGET_MM, fast_field_width_mm: float = FAST_FIELD_WIDTH_MM,
              window: Window | None = None, seed: int = 0) -> TwinRig:
     """Build the twin's rig.
 
@@ -72,6 +77,15 @@ def make_rig(*, image_size=(1280, 800), fast_image_size=(640, 400), refraction: 
         The point both optical axes aim at.
     field_width_mm : float
         Chordwise width of the stereo field of view at the target [mm]; sets the focal length.
+    fast_target_mm : (3,) [mm]
+        The point the fast camera's optical axis aims at. The fast camera (the Phantom of §2)
+        follows single bubbles over their whole life, from inception near the leading edge
+        (x/c ~ 0.02-0.05) to their last collapse (x/c ~ 0.3-0.55), so its field covers
+        x/c ~ 0 to ~0.55 on a spanwise strip (|y| < ~36 mm) narrower than the stereo field,
+        at ~2.8 px/mm per 320 px of sensor width (default: aimed at x = 55 mm, x/c = 0.27).
+    fast_field_width_mm : float
+        Chordwise width of the fast field at the target in air [mm] (sets its focal length; the
+        window's refraction shrinks the field seen on the foil by ~10 %).
     seed : int
         Draws the lens coefficients.
     """
@@ -90,9 +104,11 @@ def make_rig(*, image_size=(1280, 800), fast_image_size=(640, 400), refraction: 
                       [0, f, hgt / 2 - 4.0 * sign], [0, 0, 1]])
         cams.append(Camera(K, _lens(0, rng), R, T, image_size, name=name))
     fw, fh = fast_image_size
-    f_fast = fw * h / (0.75 * field_width_mm)
-    centre = target + np.array([-off, 0.0, h])
-    R, T = look_at(centre, target, up=(0.0, 1.0, 0.0))
+    ftarget = np.asarray(fast_target_mm, float)
+    fh_mm = standoff_mm - ftarget[2]
+    f_fast = fw * fh_mm / float(fast_field_width_mm)
+    centre = ftarget + np.array([-fh_mm * np.tan(np.deg2rad(sensor_angle_deg)), 0.0, fh_mm])
+    R, T = look_at(centre, ftarget, up=(0.0, 1.0, 0.0))
     fast = Camera(np.array([[f_fast, 0, fw / 2], [0, f_fast, fh / 2], [0, 0, 1]]),
                   _lens(1, rng), R, T, fast_image_size, name="fast")
     return TwinRig(cams[0], cams[1], fast, window if refraction else None)
