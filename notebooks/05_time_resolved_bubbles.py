@@ -21,7 +21,12 @@
 # 1. segments every fast frame and **tracks** each bubble: a bubble's centroid is predicted from
 #    its last displacement and linked to the nearest detection within a gate; a bubble missed for
 #    a few frames is bridged (gap filling), and past that its life has ended (§3.5.2);
-# 2. excludes **merges, splits and short lives**, keeping single bubbles;
+# 2. excludes **merges, splits and short lives**, keeping single bubbles. Here a merge (split)
+#    needs an actual neighbour track that touches the bubble and ends (starts) within two frames
+#    of an area jump up (down) it can explain: a collapsing bubble shrinks fast on its own, which
+#    is no split. Tracks that touch the image border, start or end large (a life cut by an
+#    undetected merge or by the video's ends: `bubbles.max_end_area_fraction`) or stay small
+#    (free bubbles) are excluded too;
 # 3. couples the fast camera with the stereo data: at every tenth fast frame a stereo frame
 #    exists, whose cavities notebook 04 measured in mm² on the foil surface; pairing the fast
 #    bubbles with those cavities gives the coefficients that turn **pixel areas into mm²** and
@@ -35,7 +40,15 @@
 # curvature and refraction). By default the frames come from the digital twin (the rig's fast
 # camera looking at the same bubbles as the stereo pair, through the bulged window, with strobe
 # flicker that drops detections for 1–3 frames); set `source: files` and `bubbles.video` to
-# analyse your own fast video.
+# analyse your own fast video. The twin's fast camera frames the single bubbles' whole life,
+# x/c ≈ 0 to 0.55 on a spanwise strip of about ±36 mm, narrower than the stereo field and at a
+# finer scale per mm.
+#
+# The linking gate scales with the bubble's size (`bubbles.tracking.gate_min_px`,
+# `gate_radius_factor`): a large bubble's centroid jumps when it changes shape or fragments at
+# collapse, a small one's hardly leaves the prediction; a track never continues on a blob four
+# times its area (`max_area_ratio`), and `memory` bridges the flicker and the dip between
+# collapse and rebound.
 
 # %% tags=["parameters"]
 params_path: str = "../params/ci.yaml"  # the condition's params file
@@ -73,7 +86,10 @@ print(f"{s['n_fast_frames']} fast frames, {s['n_detections']} detections, {s['n_
 # Each pair is one bubble seen at the same instant by the fast camera (pixels) and by the stereo
 # rig (mm² on the surface). The ratio is fitted as `log(mm²/px) = poly(x_px, y_px)`
 # (`bubbles.scale_degree`): the scale changes across the image with the foil's curvature and the
-# perspective. The scatter of the pairs about the fit is the uncertainty of a single scaled area.
+# perspective. The segmenter cuts a bubble's blurred rim slightly outside its edge, which
+# inflates small bubbles more than large ones, so the fit also finds that edge offset
+# (`bubbles.scale_fit_edge`: `mm² = k(x, y) (√px − edge)²`). The scatter of the pairs about the
+# fit is the uncertainty of a single scaled area.
 
 # %%
 pd.DataFrame({k: s["pairing"][k] for k in ("n_sync_frames", "n_putative", "n_similarity_pairs",
@@ -143,16 +159,29 @@ ax = plots.track_overview(result.tracks)
 
 # %% [markdown]
 # ## Against the twin's truth
-# `tracking` scores the linking on the true bubbles that never touch another in the image
-# (those a tracker can follow as one object); `tracking_all` on every detection, where image
-# merges of neighbouring bubbles also break identities (the paper excludes them).
+# `tracking` scores the linking on the true bubbles whose footprints never come within the gap
+# the segmenter bridges (2 × `closing_px` + 1 px) of another one in the image: those a tracker
+# can follow as one object; `tracking_isolated_2px` relaxes that to 2 px (some of those merge
+# in the segmented image); `tracking_single` scores the tracks kept as single bubbles and
+# `tracking_all` every detection, where image merges of neighbouring bubbles also break
+# identities (the paper excludes them). `id_switch_pct` is identity switches per track.
+#
+# The true features are computed, with the same function and options as the measured ones, from
+# each true bubble's **visible life**: the frames where its true image footprint is at least
+# the segmenter's detection limit (measured on the twin: the footprint size of which half are
+# detected) — the paper's tracker does not see tiny bubbles either (§4.2).
 
 # %%
-pd.DataFrame({k: s.get(k) for k in ("tracking", "tracking_all", "tracking_single")}).T \
+pd.DataFrame({k: s.get(k) for k in ("tracking", "tracking_isolated_2px", "tracking_single",
+                                    "tracking_all")}).T \
     if "tracking" in s else "no ground truth: user data"
 
 # %%
-pd.Series(s.get("feature_error", {}), name="median |error| [%]").round(1)
+print(s.get("true_life_definition", "no ground truth: user data"))
+
+# %%
+pd.DataFrame({"median |error| [%]": s.get("feature_error", {}),
+              "median signed error [%]": s.get("feature_error_bias", {})}).round(1)
 
 # %%
 # NBVAL_CHECK_OUTPUT
