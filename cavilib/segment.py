@@ -26,7 +26,8 @@ from scipy import ndimage
 from .errors import InputError, ParamsError
 
 __all__ = ["as_gray", "estimate_background", "contrast_map", "detect_polarity", "segment",
-           "masks_to_labels", "regionprops_table", "filter_objects", "relabel"]
+           "masks_to_labels", "regionprops_table", "filter_objects", "relabel",
+           "deconvolve_gaussian", "consistent_margin", "sample_labels"]
 
 log = logging.getLogger(__name__)
 
@@ -262,6 +263,75 @@ def _refine_edges(strength: np.ndarray, mask: np.ndarray, frac: float, q: float)
     return ((strength >= level[lab]) & (mask > 0)).astype(np.uint8)
 
 
+def deconvolve_gaussian(gray: np.ndarray, sigma_px: float, *,
+                        regularisation: float = 0.01) -> np.ndarray:
+    """Wiener deconvolution of a Gaussian point-spread function of width ``sigma_px``.
+
+    ``G = F(I) H / (H**2 + k)`` with ``H = exp(-2 pi**2 sigma**2 |f|**2)`` (the Gaussian's
+    transfer function) and ``k = regularisation`` (noise-to-signal power; 0.01 lets the
+    transfer function be inverted down to ~10 % of its DC gain). The image is padded by
+    point-symmetric reflection (``4 sigma + 8`` px) so the periodic FFT does not wrap edges.
+
+    Why: a front-lit bubble's outline is a bright specular rim whose OUTER boundary is the bubble
+    edge. At a few px per bubble the rim is narrower than the optics' blur, so the image shows a
+    ridge, not a step; a ridge's half-maximum lies ``~1.2 sigma - w/2`` outside the rim (width
+    ``w``). Undoing the known blur restores the rim's plateau, whose half-contrast level is the
+    edge again. The PSF is a property of the optics (lens, sensor, pixel integration, the
+    bilinear remap of the correction), measured once, e.g. from the edge spread of a
+    calibration-board image; it is not tuned on bubbles.
+
+    Parameters
+    ----------
+    gray : ndarray, shape (rows, cols)
+        Grey image [counts].
+    sigma_px : float
+        Standard deviation of the Gaussian PSF [px] (> 0).
+    regularisation : float
+        Wiener constant k [-] (> 0).
+
+    Returns
+    -------
+    ndarray of float32, same shape [counts].
+    """
+    if not (np.isfinite(sigma_px) and sigma_px > 0):
+        raise ParamsError(f"`psf_sigma_px` = {sigma_px}; use the PSF width of the corrected "
+                          "images in px (> 0), or 0 to switch deconvolution off")
+    if not (np.isfinite(regularisation) and regularisation > 0):
+        raise ParamsError(f"`psf_regularisation` = {regularisation}; use k > 0 (e.g. 0.01)")
+    g = np.asarray(gray, dtype=np.float64)
+    pad = int(np.ceil(4 * sigma_px)) + 8
+    gp = np.pad(g, pad, mode="reflect", reflect_type="odd")
+    h, w = gp.shape
+    fy = np.fft.fftfreq(h)[:, None]
+    fx = np.fft.rfftfreq(w)[None, :]
+    H = np.exp(-2.0 * np.pi ** 2 * sigma_px ** 2 * (fx ** 2 + fy ** 2))
+    out = np.fft.irfft2(np.fft.rfft2(gp) * (H / (H * H + regularisation)), s=gp.shape)
+    return out[pad:pad + g.shape[0], pad:pad + g.shape[1]].astype(np.float32)
+
+
+def _local_edge(strength_e: np.ndarray, region: np.ndarray, frac: float,
+                window_px: float) -> tuple[np.ndarray, np.ndarray]:
+    """Cut a detected region at ``frac`` of the LOCAL inside plateau; return (mask, margin).
+
+    The plateau next to an edge point is the largest edge strength within ``window_px`` of it
+    (a grey dilation restricted to the detected region): on the inner side of a step edge or
+    of a rim that is the rim's level, while a specular highlight further inside, or a brighter
+    part of the same bubble, does not raise the level of this edge. The outside plateau is the
+    background (residual 0). ``margin = strength - frac * plateau`` is > 0 inside; it varies
+    smoothly across the edge, so its zero crossing locates the edge to a fraction of a pixel.
+    """
+    k = _odd(2 * window_px + 1)
+    se = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
+    plateau = cv2.dilate(np.where(region > 0, strength_e, 0).astype(np.float32), se)
+    ratio = strength_e / np.maximum(plateau, 1e-6)
+    # normalised to [-1, 1]: -1 at the outside plateau, 0 at the edge level, +1 at the inside
+    # plateau, so that the margin looks like a blurred unit step whatever the contrast
+    margin = np.where(ratio >= frac, (ratio - frac) / (1.0 - frac), (ratio - frac) / frac)
+    margin = np.clip(margin, -1.0, 1.0).astype(np.float32)
+    mask = ((region > 0) & (margin >= 0)).astype(np.uint8)
+    return mask, margin
+
+
 def _watershed_split(mask: np.ndarray, min_distance_px: float) -> np.ndarray:
     """Split touching blobs of a 0/1 mask between the maxima of its distance transform.
 
@@ -306,7 +376,9 @@ def _segment_classical(gray: np.ndarray, *, polarity: str, min_area_px: int,
                        closing_px: int = 3, fill_holes: bool = True, smooth_px: float = 0.7,
                        split_touching: bool = False, split_min_distance_px: float = 4.0,
                        edge_fraction: float = 0.5, edge_quantile: float = 0.9,
-                       background_passes: int = 2) -> np.ndarray:
+                       background_passes: int = 2, edge_mode: str = "object",
+                       edge_window_px: float = 2.0, psf_sigma_px: float = 0.0,
+                       psf_regularisation: float = 0.01, return_margin: bool = False):
     if not (0 < low <= high):
         raise ParamsError(f"hysteresis thresholds `low`={low}, `high`={high} [noise sigma]; need "
                           f"0 < low <= high (e.g. low=3, high=6)")
@@ -317,7 +389,23 @@ def _segment_classical(gray: np.ndarray, *, polarity: str, min_area_px: int,
         log.info("segment: auto polarity -> %s (noise sigma %.3g counts)", polarity, sigma)
     strength = {"bright": z, "dark": -z, "both": np.abs(z)}[polarity]
     mask = _hysteresis(strength, low, high)
-    if edge_fraction > 0:
+    margin = None
+    if edge_mode not in ("object", "local"):
+        raise ParamsError(f"`edge_mode`={edge_mode!r}; use 'object' (cut at a fraction of each "
+                          "object's contrast quantile) or 'local' (of the local plateau)")
+    if edge_mode == "local":
+        if not (0 < edge_fraction < 1) or not edge_window_px > 0:
+            raise ParamsError(f"edge_mode='local' needs 0 < edge_fraction < 1 and "
+                              f"edge_window_px > 0; got {edge_fraction}, {edge_window_px}")
+        # the edge is placed on the unsmoothed (optionally deconvolved) image: detection above
+        # may smooth, but any blur moves the half-level of a curved or ridge-like edge outward
+        e = gray if psf_sigma_px <= 0 else deconvolve_gaussian(
+            gray, psf_sigma_px, regularisation=psf_regularisation)
+        ze, se_ = contrast_map(e, background_px=background_px, passes=background_passes)
+        ze = ze * (se_ / sigma)                      # in the detection's noise units
+        strength_e = {"bright": ze, "dark": -ze, "both": np.abs(ze)}[polarity]
+        mask, margin = _local_edge(strength_e, mask, edge_fraction, edge_window_px)
+    elif edge_fraction > 0:
         mask = _refine_edges(strength, mask, edge_fraction, edge_quantile)
     if closing_px > 0:
         se = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * closing_px + 1,) * 2)
@@ -328,7 +416,98 @@ def _segment_classical(gray: np.ndarray, *, polarity: str, min_area_px: int,
         lab = _watershed_split(mask, split_min_distance_px)
     else:
         _, lab = cv2.connectedComponents(mask, connectivity=8, ltype=cv2.CV_32S)
-    return _compact_labels(lab, min_area_px)
+    lab = _compact_labels(lab, min_area_px)
+    if not return_margin:
+        return lab
+    if margin is None:       # object mode: a margin that only encodes the pixel mask
+        margin = np.where(lab > 0, 1.0, -1.0).astype(np.float32)
+    return lab, consistent_margin(lab, margin)
+
+
+def consistent_margin(labels: np.ndarray, margin: np.ndarray) -> np.ndarray:
+    """Make a sub-pixel edge margin agree in sign with a label image at the pixel centres.
+
+    ``margin`` in [-1, 1] is > 0 inside objects. Pixels of ``labels`` whose margin is not
+    positive (filled holes such as a dark core, gaps closed by the closing) are interior by
+    construction and get +1 (the inside plateau); pixels outside ``labels`` whose margin is not
+    negative (objects removed later, e.g. by :func:`filter_objects` + :func:`relabel`: call this
+    again with the new labels) get -1. Interpolating the result between pixel centres
+    reproduces the label image at the centres and locates the edge between them
+    (:func:`sample_labels`); a margin that only jumped to a tiny positive value inside would
+    let the interpolation's negative lobes cut into the interior.
+    """
+    lab = np.asarray(labels)
+    m = np.clip(np.asarray(margin, dtype=np.float32), -1.0, 1.0)
+    if m.shape != lab.shape:
+        raise InputError(f"`margin` is {m.shape}, `labels` is {lab.shape}; they must match")
+    inside = lab > 0
+    return np.where(inside, np.where(m > 0, m, 1.0),
+                    np.where(m < 0, m, -1.0)).astype(np.float32)
+
+
+def _keys_weights(t: np.ndarray) -> np.ndarray:
+    """Keys' cubic convolution weights (a = -0.5) of the 4 taps at offsets -1, 0, 1, 2."""
+    t2, t3 = t * t, t * t * t
+    return np.stack([-0.5 * t3 + t2 - 0.5 * t, 1.5 * t3 - 2.5 * t2 + 1.0,
+                     -1.5 * t3 + 2.0 * t2 + 0.5 * t, 0.5 * t3 - 0.5 * t2], axis=-1)
+
+
+def _interp_cubic(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Bicubic (Keys) interpolation of ``img`` at (x, y), pixel centres at integers, edges
+    replicated. Vectorised over the points (16 taps each)."""
+    rows, cols = img.shape
+    x = np.clip(np.asarray(x, float), 0, cols - 1)
+    y = np.clip(np.asarray(y, float), 0, rows - 1)
+    x0, y0 = np.floor(x).astype(np.int64), np.floor(y).astype(np.int64)
+    wx, wy = _keys_weights(x - x0), _keys_weights(y - y0)
+    out = np.zeros(x.shape, np.float64)
+    for j in range(4):                          # 4 x 4 taps, each vectorised over all points
+        rr = np.clip(y0 + j - 1, 0, rows - 1)
+        for i in range(4):
+            cc = np.clip(x0 + i - 1, 0, cols - 1)
+            out += wy[:, j] * wx[:, i] * img[rr, cc]
+    return out
+
+
+def sample_labels(labels: np.ndarray, margin: np.ndarray | None, px: np.ndarray) -> np.ndarray:
+    """Label under sub-pixel points ``px`` (x, y), from labels + a sub-pixel edge margin.
+
+    Without ``margin``: the label of the nearest pixel (``floor(x + 0.5)``). With it: a point is
+    inside where the interpolation of ``margin`` (pixel centres at integer coordinates) is
+    > 0, and takes the label of its nearest pixel in the label image dilated by
+    one pixel (so that a point just outside an object's outer pixel centres but inside its
+    sub-pixel edge is labelled). Points outside the image get 0. The margin is interpolated
+    bicubically (Keys): linear interpolation would cut a curved edge by chords between pixel
+    centres, an inscribed polygon that loses ~1/(6 R**2) of a bubble of radius R [px] per view.
+
+    Why: testing a point against a pixel mask displaces each edge by a random -0.5..0.5 px.
+    Intersecting two such masks (shape-by-silhouette) keeps a point near the edge with
+    probability ~p**2 instead of p, an expected loss of ~perimeter / 6 px**2 per object (18 % of
+    a 9 px bubble, 4 % of a 300 px one) that no better segmentation removes; the sub-pixel edge
+    reduces the per-view displacement to the edge-location noise.
+
+    Returns
+    -------
+    (N,) int64 labels (0 = background).
+    """
+    lab = np.asarray(labels)
+    p = np.asarray(px, dtype=np.float64).reshape(-1, 2)
+    rows, cols = lab.shape
+    ok = np.all(np.isfinite(p), axis=1)
+    c = np.where(ok, np.floor(p[:, 0] + 0.5), -1)
+    r = np.where(ok, np.floor(p[:, 1] + 0.5), -1)
+    inside = ok & (c >= 0) & (c < cols) & (r >= 0) & (r < rows)
+    ci, ri = c[inside].astype(np.int64), r[inside].astype(np.int64)
+    out = np.zeros(len(p), np.int64)
+    if margin is None:
+        out[inside] = lab[ri, ci]
+        return out
+    m = np.asarray(margin, dtype=np.float32)
+    grown = cv2.dilate(lab.astype(np.float32), np.ones((3, 3), np.uint8)).astype(np.int64)
+    grown = np.where(lab > 0, lab, grown)            # a pixel keeps its own label
+    val = _interp_cubic(m, p[inside, 0], p[inside, 1])
+    out[inside] = np.where(val > 0, grown[ri, ci], 0)
+    return out
 
 
 def segment(image: np.ndarray, *, method: str = "classical", polarity: str = "auto",
@@ -358,11 +537,26 @@ def segment(image: np.ndarray, *, method: str = "classical", polarity: str = "au
         ``edge_quantile`` (each region is cut at ``edge_fraction`` x its ``edge_quantile``
         contrast quantile, i.e. the edge at half the object's own contrast; 0.5 / 0.9),
         ``background_passes`` (background re-estimated with bubbles masked out, 2).
+        Edge placement: ``edge_mode="object"`` (default; the cut above) or ``"local"``: each
+        detected region is cut at ``edge_fraction`` of the LOCAL inside plateau (the largest
+        edge strength within ``edge_window_px`` [px], 2), measured on the unsmoothed image,
+        Wiener-deconvolved by a Gaussian PSF of ``psf_sigma_px`` [px] if > 0 (0; see
+        :func:`deconvolve_gaussian`, ``psf_regularisation`` 0.01). This is the half-contrast
+        point between the outside (background) and inside plateaus of the edge itself, which is
+        where a blurred step lies; ``"object"`` mode puts the edge of small or rim-lit bubbles
+        0.3-0.7 px outside the footprint (their own contrast quantile is blurred down).
+        ``return_margin`` (False): also return the sub-pixel edge margin (see below).
 
     Returns
     -------
     labels : ndarray of int32, shape (rows, cols)
         0 background, objects numbered 1..n.
+    margin : ndarray of float32, shape (rows, cols)
+        Only with ``return_margin=True``: in [-1, 1], > 0 inside objects, < 0 outside,
+        consistent with ``labels`` at pixel centres and varying smoothly across the edges
+        (``"local"`` mode: the edge strength relative to its local level, -1 at the background,
+        0 at the edge, +1 at the inside plateau) so that :func:`sample_labels` can test
+        sub-pixel points; ``"object"`` mode gives a +-1 margin (edges halfway between centres).
     """
     gray = as_gray(image)
     if polarity not in _POLARITIES:
@@ -371,7 +565,9 @@ def segment(image: np.ndarray, *, method: str = "classical", polarity: str = "au
         raise ParamsError(f"`min_area_px`={min_area_px!r}; use a non-negative integer [px]")
     if method == "classical":
         allowed = {"background_px", "low", "high", "closing_px", "fill_holes", "smooth_px",
-                   "split_touching", "split_min_distance_px", "edge_fraction", "edge_quantile", "background_passes"}
+                   "split_touching", "split_min_distance_px", "edge_fraction", "edge_quantile",
+                   "background_passes", "edge_mode", "edge_window_px", "psf_sigma_px",
+                   "psf_regularisation", "return_margin"}
         bad = sorted(set(options) - allowed)
         if bad:
             raise ParamsError(f"unknown option(s) {bad} for method='classical'; allowed: "

@@ -2,6 +2,7 @@
 condition: {name: ci, sigma_ratio: 0.97, sigma_vi: 0.66, velocity_m_s: 8.0, alpha_deg: 0.0}
 seed: 11
 source: twin
+compare: [ci_B.yaml, ci_C.yaml]   # Fig. 12 of notebook 04 (run them with `cavilib run params/ci_B.yaml --only 01-04`)
 twin:
   image_size: [640, 400]
   fast_image_size: [320, 200]

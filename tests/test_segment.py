@@ -321,3 +321,111 @@ def test_filter_errors_and_small_populations():
     assert len(kept) == 3 and len(removed) == 0
     with pytest.raises(InputError):
         relabel(np.zeros((4, 4)), [1])
+
+
+# ---------------------------------------------------------------- sub-pixel edges (stage 04)
+def _small_rim_bubbles(seed, sigma_psf=0.8, ss=4, shape=(160, 240)):
+    """Small front-lit bubbles (radius 2.5-6 px) rendered at ss x ss supersampling: core darker
+    than the foil, a bright rim over the outer 30 % of the radius up to the edge, optics blur
+    ``sigma_psf`` [px], shot-like noise. Returns uint8 frame, exact areas [px], centres."""
+    rng = np.random.default_rng(seed)
+    rows, cols = shape
+    yy, xx = (np.mgrid[0:rows * ss, 0:cols * ss] + 0.5) / ss - 0.5   # pixel centres at integers
+    rad = np.full(xx.shape, 90.0)
+    centres, areas = [], []
+    for gy in range(3):
+        for gx in range(5):
+            cx, cy = 24 + 48 * gx + rng.uniform(-3, 3), 27 + 53 * gy + rng.uniform(-3, 3)
+            a, b = rng.uniform(2.5, 6.0), rng.uniform(2.5, 6.0)
+            q = np.hypot((xx - cx) / a, (yy - cy) / b)
+            rad = np.where(q < 0.7, 72.0, rad)
+            rad = np.where((q >= 0.7) & (q < 1.0), 190.0, rad)
+            centres.append((cx, cy))
+            areas.append(np.pi * a * b)
+    img = rad.reshape(rows, ss, cols, ss).mean(axis=(1, 3)).astype(np.float32)
+    img = cv2.GaussianBlur(img, (0, 0), sigma_psf) + rng.normal(0, 2.0, shape)
+    return np.clip(np.round(img), 0, 255).astype(np.uint8), np.array(areas), np.array(centres)
+
+
+def _area_errors(lab, areas, centres):
+    out = []
+    for (cx, cy), a in zip(centres, areas):
+        v = lab[int(round(cy)), int(round(cx))]
+        out.append((np.count_nonzero(lab == v) - a) / a if v else np.nan)
+    return np.array(out)
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_local_edge_on_deconvolved_image_removes_the_rim_bias(seed):
+    """A rim narrower than the blur is a ridge: its half-maximum lies outside the bubble. On
+    these 20-110 px bubbles (rim 30 % of the radius, PSF 0.8 px) the object-level cut (default)
+    overestimates the area by 35-40 % (median); the edge at half the local plateau of the
+    Wiener-deconvolved image (known PSF) by 6-9 % (asserted < 13 %; the rim of the smallest is
+    still not resolved after deconvolution). At most one of the 15 rings stays open (its core
+    unfilled: the centre pixel is then background)."""
+    img, areas, centres = _small_rim_bubbles(seed)
+    old = _area_errors(segment(img, min_area_px=6), areas, centres)
+    lab, margin = segment(img, min_area_px=6, edge_mode="local", psf_sigma_px=0.8,
+                          closing_px=2, return_margin=True)
+    new = _area_errors(lab, areas, centres)
+    assert np.all(np.isfinite(old)) and np.count_nonzero(~np.isfinite(new)) <= 1
+    assert np.median(old) > 0.25
+    assert 0.0 < np.nanmedian(new) < 0.13 and np.nanmedian(new) < np.median(old) / 3
+    # the margin agrees with the labels at pixel centres
+    assert margin.dtype == np.float32 and np.all((margin > 0) == (lab > 0))
+    # the default call is unchanged by the new options (backward compatible)
+    np.testing.assert_array_equal(segment(img, min_area_px=6),
+                                  segment(img, min_area_px=6, edge_mode="object"))
+
+
+def test_sample_labels_subpixel_intersection_is_unbiased():
+    """Two views of one disk (radius 3 px) rasterised at independent sub-pixel offsets (8
+    pairs). Testing points against the pixel masks and intersecting the views loses
+    ~perimeter/6 px2 (observed -12 %); the sub-pixel margin, interpolated bicubically, keeps
+    the intersection within 2 % of pi R**2 (observed -0.5..0 %); a single view is unbiased
+    either way."""
+    from cavilib.segment import consistent_margin, sample_labels
+    R = 3.0
+    rng = np.random.default_rng(3)
+    yy, xx = np.mgrid[0:40, 0:50].astype(float)
+    res = {"nearest": [], "subpixel": []}
+    for _ in range(8):
+        pts = rng.uniform(-2 * R, 2 * R, (20000, 2))
+        offs = rng.uniform(12, 28, (2, 2))
+        for mode in res:
+            keep = np.ones(len(pts), bool)
+            for off in offs:
+                signed = R - np.hypot(xx - off[0], yy - off[1])      # > 0 inside [px]
+                lab = (signed > 0).astype(np.int32)
+                mg = consistent_margin(lab, signed) if mode == "subpixel" else None
+                keep &= sample_labels(lab, mg, pts + off) == 1
+            res[mode].append(keep.mean() * (4 * R) ** 2 / (np.pi * R ** 2))
+    assert np.mean(res["nearest"]) < 0.93                # the pixel-mask undercount
+    assert abs(np.mean(res["subpixel"]) - 1.0) < 0.02
+    # points outside the image get 0; NaN points get 0
+    lab = np.ones((10, 10), np.int32)
+    out = sample_labels(lab, consistent_margin(lab, np.ones((10, 10))),
+                        np.array([[-3.0, 2.0], [np.nan, 1.0], [4.2, 4.7]]))
+    np.testing.assert_array_equal(out, [0, 0, 1])
+
+
+def test_subpixel_options_errors():
+    from cavilib.segment import consistent_margin, deconvolve_gaussian
+    img, _, _ = _small_rim_bubbles(0)
+    with pytest.raises(ParamsError, match="psf_sigma_px"):
+        deconvolve_gaussian(img, -1.0)
+    with pytest.raises(ParamsError, match="psf_regularisation"):
+        deconvolve_gaussian(img, 0.8, regularisation=0.0)
+    with pytest.raises(ParamsError, match="edge_mode"):
+        segment(img, edge_mode="gradient")
+    with pytest.raises(ParamsError, match="edge_fraction"):
+        segment(img, edge_mode="local", edge_fraction=1.5)
+    with pytest.raises(InputError, match="margin"):
+        consistent_margin(np.zeros((4, 4), np.int32), np.zeros((3, 4)))
+    # deconvolving what was blurred by the same PSF sharpens it back (flux is conserved)
+    x = np.zeros((64, 64), np.float32)
+    x[30:34, 30:34] = 100.0
+    b = cv2.GaussianBlur(x, (0, 0), 0.8)
+    d = deconvolve_gaussian(b, 0.8, regularisation=1e-4)
+    assert np.abs(d - x).max() < 0.35 * np.abs(b - x).max()
+    assert abs(d.sum() - x.sum()) < 1e-3 * x.sum()

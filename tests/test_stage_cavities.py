@@ -53,24 +53,25 @@ def run_a(tmp_path_factory):
 
 
 def test_areas_recovered_on_refraction_free_twin(run_a):
-    """Tolerance achieved at ci size (0.3 mm pixels, 0.4 mm grid): median |error| of cavities
-    over 1 mm2 ~12 % (asserted < 15 %), a positive bias of the same size (asserted < 15 %): the
-    classical segmenter's edges sit ~0.3-0.5 px outside the true footprint after optics blur and
-    remapping, which is 10-30 % of the area of a 1-5 mm2 bubble (5-6 px across) and a few % of
-    a 30 mm2 one. This does NOT meet the issue's 5 % / 2 % target at this resolution (see the
-    report). Segmentation IoU above 0.85."""
+    """Target (issue 6): median |area error| <= 5 % and |bias| <= 2 % for cavities over 1 mm2.
+    Achieved here (ci size: 0.4 mm pixels and grid, 3 frames, n ~ 65): median |error| 3.3 %
+    (asserted < 6 %), bias -1.9 % (asserted -5 .. +3 %), isolated bubbles over 15 mm2 3.3 %
+    (asserted < 6 %), segmentation IoU 0.86 (asserted > 0.8). The edges are placed at half the
+    local plateau of the PSF-deconvolved image and each surface point is tested against the
+    sub-pixel edge in both views (before: +12 % bias from edges ~0.5 px outside, and a
+    perimeter/6 px2 undercount from intersecting two pixel masks)."""
     ctx, r = run_a
     s = r.summary
     ae = s["area_error"]
     assert ae["n"] >= 40
-    assert ae["median_abs_pct"] < 15.0
-    assert -3.0 < ae["bias_pct"] < 15.0
-    assert s["segmentation_iou"] > 0.85
+    assert ae["median_abs_pct"] < 6.0
+    assert -5.0 < ae["bias_pct"] < 3.0
+    assert s["segmentation_iou"] > 0.8
     assert s["twin_truth"]["matched_fraction"] > 0.9
     c = r.cavities
     big = c[c.matched & c.true_complete & (c.true_area_mm2 > 15) & (c.true_kind == "single")]
     err = (big.area_mm2 - big.true_area_mm2) / big.true_area_mm2
-    assert np.median(np.abs(err)) < 0.08           # large single bubbles: within 8 %
+    assert len(big) >= 5 and np.median(np.abs(err)) < 0.06   # large single bubbles
     # the files
     tab = pd.read_parquet(ctx.data / "cavities.parquet")
     assert len(tab) == s["n_cavities"] and {"frame", "cavity", "x_c", "area_mm2",

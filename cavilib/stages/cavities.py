@@ -12,7 +12,11 @@ process pool or on Dask with identical results):
    + the camera-to-camera homography of stage 02, :func:`matching.match_points`);
 4. shape-by-silhouette on the foil surface of stage 03, projected once per camera with the
    pinhole model (the images are already corrected): cavity area = sum of the area elements of
-   the surface points inside the cavity in both views, centroid x/c;
+   the surface points inside the cavity in both views, centroid x/c. Edges and points are
+   sub-pixel: the classical segmenter places each edge at half the local inside plateau of the
+   PSF-deconvolved image (``cavities.edge_mode``, ``psf_sigma_px``) and every projected point is
+   tested against that edge (:func:`segment.sample_labels`, ``cavities.subpixel_edges``), not
+   against its nearest pixel: intersecting two pixel masks loses ~perimeter/6 px2 per cavity;
 5. streaming per-point occupancy for I_ca / T_ca and the extent T_ce.
 
 Outputs: ``data/cavities.parquet`` (one row per matched cavity and frame) and
@@ -37,8 +41,9 @@ from ..executor import run_frames
 from ..io import open_frames, write_json, write_table
 from ..matching import match_points
 from ..optics import fundamental_matrix
-from ..segment import filter_objects, regionprops_table, relabel, segment
-from ..silhouette import cavity_areas, point_cavity_index, surface_projection
+from ..segment import (consistent_margin, filter_objects, regionprops_table, relabel,
+                       sample_labels, segment)
+from ..silhouette import SurfaceProjection, cavity_areas, point_cavity_index, surface_projection
 from ._common import Context
 
 __all__ = ["CavitiesRun", "FrameJob", "run", "frame_sources", "make_job", "process_frame",
@@ -119,7 +124,10 @@ def _seg_kwargs(params) -> dict:
     sp = params.cavities.segment
     kw = {"method": sp.method, "polarity": sp.polarity, "min_area_px": int(sp.min_area_px)}
     if sp.method == "classical":
-        kw["background_px"] = float(params.cavities.background_px)
+        c = params.cavities
+        kw.update(background_px=float(c.background_px), edge_mode=c.edge_mode,
+                  psf_sigma_px=float(c.psf_sigma_px), closing_px=int(c.closing_px),
+                  split_touching=bool(c.split_touching), return_margin=True)
     else:
         from .. import sam as _sam
         if not (sp.sam.encoder and sp.sam.decoder):
@@ -150,6 +158,12 @@ def _setup(job: FrameJob) -> _Setup:
     world = getattr(s1, "world", None)
     setup = _Setup(job, maps, proj, (s1, s2), fundamental_matrix(cam1, cam2), _seg_kwargs(p),
                    world)
+    # the points as a 1 x N "image": per-point labels sampled at sub-pixel positions go through
+    # the silhouette functions unchanged (identity projection)
+    n_pts = len(pts)
+    setup.extra["point_proj"] = SurfaceProjection(px=np.zeros((n_pts, 2)),
+                                                  flat_index=np.arange(n_pts, dtype=np.int64),
+                                                  image_shape=(1, n_pts), name="points")
     if len(_SETUP) > 3:
         _SETUP.pop(next(iter(_SETUP)))
     _SETUP[key] = setup
@@ -175,15 +189,23 @@ def _read(src, i, maps, cam_name):
 
 
 def _segment_filter(img, setup: _Setup, seed):
+    """Segment + filter one corrected image: (all labels, kept labels, kept, removed, margin).
+
+    ``margin`` (classical segmenter) is the sub-pixel edge margin of the kept objects, or None.
+    """
     p = setup.job.params.cavities
-    lab = segment(img, **setup.seg_kw)
+    out = segment(img, **setup.seg_kw)
+    lab, margin = out if isinstance(out, tuple) else (out, None)
     props = regionprops_table(lab, image=img)
     kept, removed = filter_objects(props, z_max=p.filter.z_max, ransac=p.filter.ransac,
                                    drop_border=p.filter.drop_border,
                                    max_elongation=p.filter.max_elongation,
                                    ransac_tol=p.filter.ransac_tol, seed=seed)
     kept = kept.sort_values("label").reset_index(drop=True)
-    return lab, relabel(lab, kept["label"].to_numpy()), kept, removed
+    lab_kept = relabel(lab, kept["label"].to_numpy())
+    if margin is not None:
+        margin = consistent_margin(lab_kept, margin)
+    return lab, lab_kept, kept, removed, margin
 
 
 def _reasons(removed: pd.DataFrame) -> dict:
@@ -209,13 +231,14 @@ def process_frame(job: FrameJob, i: int, *, detail: bool = False) -> dict:
     st = _setup(job)
     p = job.params
     i = int(i)
-    imgs, segs, truths = [], [], []
+    imgs, segs, truths, margins = [], [], [], []
     for k, (src, maps, name) in enumerate(zip(st.src, st.maps, ("cam1", "cam2"))):
         img, truth = _read(src, i, maps, name)
         c = dewarp_image(img, maps)
-        lab_all, lab, kept, removed = _segment_filter(c, st, seed=[p.seed, i, k])
+        lab_all, lab, kept, removed, margin = _segment_filter(c, st, seed=[p.seed, i, k])
         imgs.append(c)
         segs.append((lab_all, lab, kept, removed))
+        margins.append(margin)
         if truth is not None:
             truths.append(cv2.remap(truth, maps.map_x, maps.map_y, cv2.INTER_NEAREST,
                                     borderMode=cv2.BORDER_CONSTANT, borderValue=0))
@@ -228,9 +251,15 @@ def process_frame(job: FrameJob, i: int, *, detail: bool = False) -> dict:
     pairs = idx + 1                           # relabel() numbered the kept objects 1..k in order
     surf = job.surface
     lab1, lab2 = segs[0][1], segs[1][1]
-    cav = cavity_areas(lab1, lab2, pairs, st.proj[0], st.proj[1], surf["area_mm2"],
-                       surf["x_c"], surf["points_mm"])
-    kpt = point_cavity_index(lab1, lab2, pairs, st.proj[0], st.proj[1])
+    if p.cavities.subpixel_edges and margins[0] is not None:
+        # each surface point against the sub-pixel edge of both views (segment.sample_labels)
+        pl = [sample_labels(lab, mg, pr.px)[None, :].astype(np.int32)
+              for lab, mg, pr in zip((lab1, lab2), margins, st.proj)]
+        args = (pl[0], pl[1], pairs, st.extra["point_proj"], st.extra["point_proj"])
+    else:
+        args = (lab1, lab2, pairs, st.proj[0], st.proj[1])
+    cav = cavity_areas(*args, surf["area_mm2"], surf["x_c"], surf["points_mm"])
+    kpt = point_cavity_index(*args)
     member = kpt >= 0
     cav.insert(0, "frame", i)
     cav["area1_px"] = k1["area_px"].to_numpy()[cav["label1"].to_numpy() - 1] if len(cav) else []
@@ -506,9 +535,15 @@ def _truth_summary(p, cavs, parts, occ_true) -> dict:
                   "bias_pct": float(np.median(err)) if len(err) else None,
                   "mean_pct": float(np.mean(err)) if len(err) else None,
                   "p90_abs_pct": float(np.quantile(np.abs(err), 0.9)) if len(err) else None,
-                  "median_abs_pct_single": float(np.median(np.abs(err[single]))) if single.any()
-                  else None,
                   "min_area_mm2": p.cavities.min_area_mm2}
+    # isolated bubbles vs true agglomerates (touching / overlapping footprints, the sheet):
+    # the latter include merged neighbours, which inflate the distribution (paper §4.1.1)
+    for tag, m in (("single", single), ("merged", ~single)):
+        e = err[m] if len(err) else err
+        area_error[f"n_{tag}"] = int(len(e))
+        area_error[f"median_abs_pct_{tag}"] = float(np.median(np.abs(e))) if len(e) else None
+        area_error[f"bias_pct_{tag}"] = float(np.median(e)) if len(e) else None
+        area_error[f"p90_abs_pct_{tag}"] = float(np.quantile(np.abs(e), 0.9)) if len(e) else None
     n_meas = int(len(cavs))
     out = {"area_error": area_error,
            "segmentation_iou": float(np.median(ious)) if ious else None,
@@ -553,6 +588,10 @@ def summary_table(result: CavitiesRun, *, digits: int = 3) -> pd.DataFrame:
         rows.update({"area error median |%|": t["area_error"]["median_abs_pct"],
                      "area error bias %": t["area_error"]["bias_pct"],
                      "cavities compared": t["area_error"]["n"],
+                     "isolated: median |%|": t["area_error"].get("median_abs_pct_single"),
+                     "isolated: bias %": t["area_error"].get("bias_pct_single"),
+                     "agglomerates: median |%|": t["area_error"].get("median_abs_pct_merged"),
+                     "agglomerates: 90th pct |%|": t["area_error"].get("p90_abs_pct_merged"),
                      "segmentation IoU": t["segmentation_iou"],
                      "I_ca/T_ca of the truth": t.get("ica_tca_true")})
     return pd.DataFrame({"value": pd.Series(rows, dtype=float)}).round(digits)
@@ -600,9 +639,12 @@ def check_facts(result: CavitiesRun) -> dict:
         facts["extent_starts_before_10pct"] = s["extent_x_c"][0] < 0.10
     if "twin_truth" in s:
         ae = s["twin_truth"]["area_error"]
-        # the achieved level at ci size is ~10-15 % (segmentation edges, see the report)
-        facts["area_median_abs_error_below_20pct"] = bool(ae["median_abs_pct"] is not None
-                                                          and ae["median_abs_pct"] < 20)
+        # issue 6 target: median |error| <= 5 %, |bias| <= 2 %; achieved at ci size ~3.5 % and
+        # about -2.5 % (checked with margin; last digits vary with the platform)
+        facts["area_median_abs_error_below_6pct"] = bool(ae["median_abs_pct"] is not None
+                                                         and ae["median_abs_pct"] < 6)
+        facts["area_bias_within_5pct"] = bool(ae["bias_pct"] is not None
+                                              and abs(ae["bias_pct"]) < 5)
         facts["segmentation_iou_above_0.7"] = bool((s["twin_truth"]["segmentation_iou"] or 0) > 0.7)
     return facts
 

@@ -953,14 +953,23 @@ def _render_free(world, free, view, rad, lab):
 
 
 def _downsample_labels(lab, ss):
-    """Pixel labels from supersampled labels: the most frequent label if >= half the samples."""
+    """Pixel labels from supersampled labels: labelled if more than half the samples are.
+
+    A pixel covered by exactly half its samples (possible for even ``ss``) is a tie; ties are
+    broken by a checkerboard of pixels so that the truth is unbiased on average. Counting every
+    tie as inside would put the true outline ~0.25 px outside the footprint at ``ss = 2`` (every
+    pixel whose covered fraction is between 1/4 and 3/4 along an axis-aligned edge is a tie).
+    """
     h, w = lab.shape[0] // ss, lab.shape[1] // ss
     blocks = lab.reshape(h, ss, w, ss).transpose(0, 2, 1, 3).reshape(h, w, ss * ss)
     nz = blocks != 0
     cover = nz.sum(axis=-1)
-    # the label of the block's centre-most non-zero sample (blocks hold 1 label nearly always)
+    # the label of the block's first non-zero sample (blocks hold 1 label nearly always)
     first = np.take_along_axis(blocks, np.argmax(nz, axis=-1)[..., None], axis=-1)[..., 0]
-    return np.where(cover * 2 >= ss * ss, first, 0).astype(np.int32)
+    n = ss * ss
+    tie_in = (np.add.outer(np.arange(h), np.arange(w)) % 2) == 0
+    inside = (cover * 2 > n) | ((cover * 2 == n) & tie_in)
+    return np.where(inside, first, 0).astype(np.int32)
 
 
 # --------------------------------------------------------------------------------------------
