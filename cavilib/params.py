@@ -254,9 +254,13 @@ class SegmentParams:
 class FilterParams:
     z_max: float = F(3.0, lo=0.0, lo_open=True, doc="z-score limit on log pixel size")
     ransac: bool = F(True, doc="RANSAC purification of the size population")
-    drop_border: bool = F(True, doc="remove objects touching the image border (foil edge, truncated objects)")
+    drop_border: bool = F(True, doc="flag objects touching the image border as outliers (foil edge, truncated objects); with `rescue`, a stereo-matched border object on the foil is kept for the occupancy but flagged `touches_border` and left out of the per-cavity statistics")
     max_elongation: float = F(4.0, lo=1.0, doc="largest accepted axis ratio of an object [-]")
     ransac_tol: float = F(0.6, lo=0.0, lo_open=True, doc="RANSAC inlier band of log(area) vs log(major axis); 0.6 passes bubbles stretched 2:1 near collapse")
+    rescue: bool = F(True, doc="keep a flagged outlier (z-score / RANSAC / elongated / border) if it is stereo-matched and lies on the foil in both views (kind 'agglomerate', or a border-cut cavity); False = the flags remove it")
+    min_surface_fraction: float = F(0.6, lo=0.0, hi=1.0, lo_open=True, doc="rescue: share of the object's pixels inside the projected foil surface grid, in each view [-] (window reflections and the region off the foil fail)")
+    min_shared_fraction: float = F(0.5, lo=0.0, hi=1.0, lo_open=True, doc="rescue: surface points inside both silhouettes / surface points of the smaller of the two [-] (the stereo match of an extended object: its views must cover the same foil area)")
+    min_shared_points: int = F(8, lo=1, doc="rescue: least surface points inside both silhouettes [-]")
 
 
 @dataclass(frozen=True)

@@ -146,3 +146,87 @@ def test_surface_from_another_rig(tmp_path):
     g2 = dict(g, grid_shape=(3, 3))
     with pytest.raises(InputError, match="grid_shape"):
         S.make_job(context(p, str(tmp_path)), calibration=cal, dewarp=dw, surface=g2)
+
+
+def test_populations_in_table_and_summary(run_a):
+    """Two populations: per-cavity statistics on single, complete cavities only; the occupancy on
+    all kept cavitation (single + agglomerate + border-cut)."""
+    ctx, r = run_a
+    tab = pd.read_parquet(ctx.data / "cavities.parquet")
+    assert {"kind", "touches_border"} <= set(tab.columns)
+    assert set(tab["kind"]) <= {"cavity", "agglomerate"}
+    k = r.summary["kinds"]
+    assert sum(k.values()) == len(tab) == r.summary["n_cavities"]
+    assert k["cavity"] == int(((tab.kind == "cavity") & ~tab.touches_border).sum()) > 0
+    # the chordwise distribution counts single complete cavities only
+    assert int(r.distribution["n"].sum()) <= k["cavity"]
+    f = r.summary["filter"]
+    assert f["n_flagged"] == f["n_rescued"] + f["n_removed"]
+    assert r.summary["ica_tca_truth"] == r.summary["twin_truth"]["ica_tca_true"] > 0
+    # every surface point in a kept object counts for the occupancy, agglomerates included
+    agg_frames = tab.loc[tab.kind == "agglomerate", "frame"].unique()
+    if len(agg_frames):
+        d = S.frame_detail(r, int(agg_frames[0]))
+        c = d["point_cavity"]
+        kinds = tab[tab.frame == agg_frames[0]].sort_values("cavity")["kind"].to_numpy()
+        assert (c >= 0).sum() > 0 and (kinds == "agglomerate").any()
+
+
+def _fake_setup(shift2=(3, 0), **filt):
+    """A 60 x 80 px stereo pair seeing a foil grid covering cols 10..69, rows 10..49; camera 2
+    sees the same foil shifted by ``shift2`` px (the 'homography')."""
+    from cavilib.silhouette import SurfaceProjection
+    gy, gx = np.mgrid[10:50:0.5, 10:70:0.5]
+    shape = gx.shape
+    projs = []
+    for dx, dy in ((0, 0), shift2):
+        px = np.column_stack([gx.ravel() + dx, gy.ravel() + dy])
+        flat = (np.round(px[:, 1]).astype(np.int64) * 80 + np.round(px[:, 0]).astype(np.int64))
+        projs.append(SurfaceProjection(px=px, flat_index=flat, image_shape=(60, 80)))
+    fp = dict(rescue=True, min_surface_fraction=0.6, min_shared_fraction=0.5,
+              min_shared_points=8)
+    fp.update(filt)
+    params = SimpleNamespace(cavities=SimpleNamespace(filter=SimpleNamespace(**fp)))
+    st = S._Setup(job=SimpleNamespace(params=params), maps=None, proj=tuple(projs), src=None,
+                  F=None, seg_kw={})
+    st.extra["foil_mask"] = tuple(S._foil_mask(pr, shape) for pr in projs)
+    st.extra["both"] = projs[0].in_image & projs[1].in_image
+    return st
+
+
+def _objs(labels):
+    return pd.DataFrame({"label": np.asarray(labels, np.int64)})
+
+
+def test_rescue_keeps_stereo_matched_outliers_on_the_foil():
+    st = _fake_setup()
+    lab1 = np.zeros((60, 80), np.int32)
+    lab2 = np.zeros_like(lab1)
+    lab1[15:35, 15:45] = 1          # agglomerate on the foil, seen by both (shifted by 3 px)
+    lab2[15:35, 18:48] = 3
+    lab1[2:8, 20:60] = 2            # reflection above the foil (cam 1 only, off the grid)
+    lab1[40:46, 50:56] = 4          # flagged object on the foil with no partner in cam 2
+    lab2[40:46, 20:26] = 5          # ... and an unrelated one in cam 2
+    lab1[20:24, 55:59] = 6          # a kept single cavity already matched by its centroid
+    lab2[20:24, 58:62] = 7
+    flagged = (_objs([1, 2, 4]), _objs([3, 5]))
+    kept = (_objs([6]), _objs([7]))
+    resc, pairs = S._rescue(st, (lab1, lab2), kept, flagged, np.array([[0, 0]]))
+    assert pairs.tolist() == [[1, 3]]
+    assert resc[0].tolist() == [1] and resc[1].tolist() == [3]
+    # the same scene with the cameras disagreeing (cam 2 object elsewhere): nothing rescued
+    lab2b = np.zeros_like(lab2)
+    lab2b[40:48, 10:30] = 3
+    _, pairs_b = S._rescue(st, (lab1, lab2b), kept, flagged, np.array([[0, 0]]))
+    assert len(pairs_b) == 0
+    # rescue off: the flags remove every outlier (the paper's plain filter)
+    _, pairs_off = S._rescue(_fake_setup(rescue=False), (lab1, lab2), kept, flagged,
+                             np.array([[0, 0]]))
+    assert len(pairs_off) == 0
+
+
+def test_outlier_kind():
+    fl = pd.DataFrame({"label": [1, 2, 3, 4], "reason": ["border", "zscore", "border", "elongated"],
+                       "z_log_area": [0.5, 4.0, 5.0, np.nan]})
+    assert S._outlier_kind(fl, 3.0).tolist() == ["cavity", "agglomerate", "agglomerate",
+                                                 "agglomerate"]

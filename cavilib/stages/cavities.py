@@ -6,10 +6,11 @@ process pool or on Dask with identical results):
 1. undistort + dewarp both images with remap maps built once
    (:func:`cavilib.dewarp.undistort_dewarp_map`, calibrated camera and vacuum homography H);
 2. segment (``cavities.segment``: classical or SAM), measure (:func:`segment.regionprops_table`)
-   and filter the objects (z-score + RANSAC, :func:`segment.filter_objects`), reporting what was
-   removed;
-3. match the cavities between the cameras by their centroids (ideal pixels; epipolar constraint
-   + the camera-to-camera homography of stage 02, :func:`matching.match_points`);
+   and flag the population outliers (z-score + RANSAC + shape + border,
+   :func:`segment.filter_objects`);
+3. match the single cavities between the cameras by their centroids (ideal pixels; epipolar
+   constraint + the camera-to-camera homography of stage 02, :func:`matching.match_points`),
+   then decide on the flagged objects by geometric evidence, not size (:func:`_rescue`);
 4. shape-by-silhouette on the foil surface of stage 03, projected once per camera with the
    pinhole model (the images are already corrected): cavity area = sum of the area elements of
    the surface points inside the cavity in both views, centroid x/c. Edges and points are
@@ -19,9 +20,27 @@ process pool or on Dask with identical results):
    against its nearest pixel: intersecting two pixel masks loses ~perimeter/6 px2 per cavity;
 5. streaming per-point occupancy for I_ca / T_ca and the extent T_ce.
 
+Two populations (paper §3.5.1 vs §4.1):
+
+* **non-cavity objects, removed**: flagged objects without geometric support — no partner in the
+  other view covering the same foil surface points (the stereo match), or not on the foil (share
+  of pixels inside the projected surface grid below ``cavities.filter.min_surface_fraction``:
+  window reflections, the region off the foil). The paper's "foil surface or reflections on the
+  tunnel window, much larger than the cavitating structures".
+* **cavitation on the foil, kept**: the kept single cavities (``kind='cavity'``) and the flagged
+  objects that are stereo-matched and on the foil in BOTH views: size / shape outliers are
+  ``kind='agglomerate'`` (B's agglomerates, C's sheet); objects flagged only for touching the
+  image border stay ``kind='cavity'``. Every row has ``touches_border`` (either view's object
+  touches the image edge, so its area is cut).
+
+Per-cavity statistics (chordwise distribution, Fig. 11 "without agglomeration"; twin area
+error) use ``kind == 'cavity' and not touches_border``; the occupancy, I_ca/T_ca (Fig. 12, "all
+cavities"), the extent T_ce and the collapse region use every kept row.
+
 Outputs: ``data/cavities.parquet`` (one row per matched cavity and frame) and
-``data/04_summary.json``. On the twin, the summary also holds the error against the truth: area
-error of the cavities above ``cavities.min_area_mm2`` (matched to the true cavities by overlap of
+``data/04_summary.json`` (``kinds``: counts per kind; ``filter``: flags, rescued, removed). On
+the twin, the summary also holds ``ica_tca_truth`` and the error against the truth: area
+error of the single cavities above ``cavities.min_area_mm2`` (matched to the true cavities by overlap of
 the true footprints on the surface points) and the segmentation IoU.
 """
 from __future__ import annotations
@@ -53,8 +72,10 @@ log = logging.getLogger(__name__)
 
 CAVITY_TABLE_COLUMNS = ["frame", "cavity", "x_c", "area_mm2", "centroid_x_mm", "centroid_y_mm",
                         "centroid_z_mm", "label1", "label2", "n_points", "area1_px", "area2_px",
+                        "kind", "touches_border",
                         "matched", "true_cavity", "true_area_mm2", "true_kind", "true_complete"]
-_FILTER_REASONS = ("border", "elongated", "area", "zscore", "ransac")
+_FILTER_REASONS = ("border", "elongated", "area", "zscore", "ransac", "n_rescued")
+KINDS = ("cavity", "agglomerate")
 
 
 # --------------------------------------------------------------------------------------------
@@ -164,10 +185,26 @@ def _setup(job: FrameJob) -> _Setup:
     setup.extra["point_proj"] = SurfaceProjection(px=np.zeros((n_pts, 2)),
                                                   flat_index=np.arange(n_pts, dtype=np.int64),
                                                   image_shape=(1, n_pts), name="points")
+    setup.extra["foil_mask"] = tuple(_foil_mask(pr, tuple(job.surface["grid_shape"]))
+                                     for pr in proj)
+    setup.extra["both"] = proj[0].in_image & proj[1].in_image
     if len(_SETUP) > 3:
         _SETUP.pop(next(iter(_SETUP)))
     _SETUP[key] = setup
     return setup
+
+
+def _foil_mask(proj: SurfaceProjection, grid_shape) -> np.ndarray:
+    """(rows, cols) bool: pixels inside the outline of the projected surface grid (the foil)."""
+    rows, cols = proj.image_shape
+    px = np.asarray(proj.px, float).reshape(tuple(grid_shape) + (2,))
+    ring = np.concatenate([px[0, :], px[1:, -1], px[-1, -2::-1], px[-2:0:-1, 0]])
+    ring = ring[np.all(np.isfinite(ring), axis=1)]
+    mask = np.zeros((rows, cols), np.uint8)
+    if len(ring) >= 3:
+        lim = 4.0 * max(rows, cols)
+        cv2.fillPoly(mask, [np.round(np.clip(ring, -lim, lim)).astype(np.int32)], 1)
+    return mask.astype(bool)
 
 
 def _read(src, i, maps, cam_name):
@@ -189,9 +226,11 @@ def _read(src, i, maps, cam_name):
 
 
 def _segment_filter(img, setup: _Setup, seed):
-    """Segment + filter one corrected image: (all labels, kept labels, kept, removed, margin).
+    """Segment + filter one corrected image: (all labels, kept, flagged, raw margin).
 
-    ``margin`` (classical segmenter) is the sub-pixel edge margin of the kept objects, or None.
+    ``kept``: the single-cavity population (sorted by label); ``flagged``: the objects the
+    z-score / RANSAC / shape / border tests flag (with ``reason``), candidates for the rescue of
+    :func:`_rescue`. ``margin`` (classical segmenter) is the raw sub-pixel edge margin or None.
     """
     p = setup.job.params.cavities
     out = segment(img, **setup.seg_kw)
@@ -202,19 +241,107 @@ def _segment_filter(img, setup: _Setup, seed):
                                    max_elongation=p.filter.max_elongation,
                                    ransac_tol=p.filter.ransac_tol, seed=seed)
     kept = kept.sort_values("label").reset_index(drop=True)
-    lab_kept = relabel(lab, kept["label"].to_numpy())
-    if margin is not None:
-        margin = consistent_margin(lab_kept, margin)
-    return lab, lab_kept, kept, removed, margin
+    return lab, kept, removed.sort_values("label").reset_index(drop=True), margin
 
 
-def _reasons(removed: pd.DataFrame) -> dict:
+def _outlier_kind(flagged: pd.DataFrame, z_max: float) -> np.ndarray:
+    """'agglomerate' for size / shape outliers, 'cavity' for objects flagged only as border-cut
+    (unless their size score is itself an outlier)."""
+    if not len(flagged):
+        return np.zeros(0, dtype=object)
+    r = flagged["reason"].astype(str).to_numpy()
+    z = flagged["z_log_area"].to_numpy(float)
+    only_border = (r == "border") & ~(np.nan_to_num(z, nan=0.0) > z_max)
+    return np.where(only_border, "cavity", "agglomerate").astype(object)
+
+
+def _rescue(st: _Setup, labs, kept, flagged, pairs1) -> tuple[list, np.ndarray]:
+    """Flagged objects that are cavitation on the foil: stereo-matched and on the surface.
+
+    Population 1 of the module docstring. A flagged object (size z-score / RANSAC / elongated /
+    border) is kept iff (a) its pixels lie on the projected foil grid in its view (share >=
+    ``min_surface_fraction``: reflections on the window and the region off the foil fail) and
+    (b) it has a partner in the other view covering the same foil area: the surface points inside
+    both silhouettes (the points are the calibrated geometry, so this is the homography + the
+    epipolar constraint applied to every point of the object, robust for extended or border-cut
+    objects whose centroids do not correspond) are >= ``min_shared_fraction`` of the smaller
+    silhouette's points and >= ``min_shared_points``; mutual best partners, one-to-one. Partners
+    are the objects left unmatched by the centroid matching (flagged or kept), at least one side
+    flagged.
+
+    Returns (per camera: the old labels rescued, in new-label order), and the (M, 2) old-label
+    pairs of the rescued stereo objects.
+    """
+    fp = st.job.params.cavities.filter
+    both = st.extra["both"]
+    empty = ([np.zeros(0, np.int64), np.zeros(0, np.int64)], np.zeros((0, 2), np.int64))
+    if not fp.rescue or not (len(flagged[0]) or len(flagged[1])):
+        return empty
+    samp, ok_obj, is_flag = [], [], []
+    for k in range(2):
+        lab, pr, mask = labs[k], st.proj[k], st.extra["foil_mask"][k]
+        nl = int(max([lab.max()] + [d["label"].max() for d in (kept[k], flagged[k]) if len(d)])) + 1
+        s = np.zeros(len(both), np.int64)
+        s[both] = lab.ravel()[pr.flat_index[both]]
+        samp.append(s)
+        area = np.bincount(lab.ravel(), minlength=nl).astype(float)
+        on = np.bincount(lab[mask], minlength=nl).astype(float)
+        frac = on / np.maximum(area, 1.0)
+        flag = np.zeros(nl, bool)
+        flag[flagged[k]["label"].to_numpy(np.int64)] = True
+        avail = np.zeros(nl, bool)
+        avail[flagged[k]["label"].to_numpy(np.int64)] = True
+        avail[kept[k]["label"].to_numpy(np.int64)] = True
+        used = kept[k]["label"].to_numpy(np.int64)[pairs1[:, k]] if len(pairs1) else []
+        avail[np.asarray(used, np.int64)] = False
+        avail[0] = False
+        ok_obj.append(avail & (frac >= fp.min_surface_fraction))
+        is_flag.append(flag)
+    s1, s2 = samp
+    sel = (s1 > 0) & (s2 > 0)
+    if not sel.any():
+        return empty
+    n1 = np.bincount(s1[s1 > 0], minlength=len(ok_obj[0]))
+    n2 = np.bincount(s2[s2 > 0], minlength=len(ok_obj[1]))
+    m2 = len(ok_obj[1])
+    code, cnt = np.unique(s1[sel] * m2 + s2[sel], return_counts=True)
+    l1, l2 = code // m2, code % m2
+    good = (ok_obj[0][l1] & ok_obj[1][l2] & (is_flag[0][l1] | is_flag[1][l2])
+            & (cnt >= fp.min_shared_points)
+            & (cnt >= fp.min_shared_fraction * np.minimum(n1[l1], n2[l2])))
+    df = pd.DataFrame({"l1": l1[good], "l2": l2[good], "n": cnt[good]})
+    if not len(df):
+        return empty
+    df = df.sort_values(["n", "l1", "l2"], ascending=[False, True, True], kind="stable")
+    best1 = df.drop_duplicates("l1")            # each object's best partner, then mutual
+    best2 = df.drop_duplicates("l2")
+    mutual = best1.merge(best2, on=["l1", "l2", "n"]).sort_values("l1")
+    pr_ = mutual[["l1", "l2"]].to_numpy(np.int64)
+    out = []
+    for k in range(2):
+        kept_lab = set(kept[k]["label"].tolist())
+        out.append(np.array([v for v in np.unique(pr_[:, k]) if v not in kept_lab], np.int64))
+    return out, pr_
+
+
+def _lut_relabel(lab: np.ndarray, order: np.ndarray) -> np.ndarray:
+    """Label image with old labels ``order`` renumbered 1..len(order) (others -> 0)."""
+    lut = np.zeros(int(max(lab.max(), order.max() if len(order) else 0)) + 1, np.int32)
+    lut[order] = np.arange(1, len(order) + 1, dtype=np.int32)
+    return lut[lab]
+
+
+def _reasons(removed: pd.DataFrame, n_rescued: int = 0) -> dict:
+    """Counts of the filter flags; ``n_flagged`` objects flagged, ``n_rescued`` of them kept as
+    stereo-matched cavitation on the foil, ``n_removed`` the rest (non-cavity objects)."""
     out = {r: 0 for r in _FILTER_REASONS}
     for reason in removed.get("reason", pd.Series(dtype=str)):
         for r in str(reason).split("+"):
             if r in out:
                 out[r] += 1
-    out["n_removed"] = int(len(removed))
+    out["n_flagged"] = int(len(removed))
+    out["n_rescued"] = int(n_rescued)
+    out["n_removed"] = int(len(removed)) - int(n_rescued)
     return out
 
 
@@ -235,9 +362,9 @@ def process_frame(job: FrameJob, i: int, *, detail: bool = False) -> dict:
     for k, (src, maps, name) in enumerate(zip(st.src, st.maps, ("cam1", "cam2"))):
         img, truth = _read(src, i, maps, name)
         c = dewarp_image(img, maps)
-        lab_all, lab, kept, removed, margin = _segment_filter(c, st, seed=[p.seed, i, k])
+        lab_all, kept, flagged, margin = _segment_filter(c, st, seed=[p.seed, i, k])
         imgs.append(c)
-        segs.append((lab_all, lab, kept, removed))
+        segs.append([lab_all, None, kept, flagged])
         margins.append(margin)
         if truth is not None:
             truths.append(cv2.remap(truth, maps.map_x, maps.map_y, cv2.INTER_NEAREST,
@@ -248,7 +375,29 @@ def process_frame(job: FrameJob, i: int, *, detail: bool = False) -> dict:
     m = p.cavities.matching
     idx, mrep = match_points(pts1, pts2, F=st.F, H=job.H12, epipolar_tol_px=m.epipolar_tol_px,
                              homography_tol_px=m.homography_tol_px)
-    pairs = idx + 1                           # relabel() numbered the kept objects 1..k in order
+    idx = np.asarray(idx, np.int64).reshape(-1, 2)
+    # population 1: flagged objects that are stereo-matched cavitation on the foil are kept
+    resc, rpairs = _rescue(st, (segs[0][0], segs[1][0]), (k1, k2), (segs[0][3], segs[1][3]), idx)
+    z_max = p.cavities.filter.z_max
+    objs, new_of = [], []
+    for k in range(2):
+        kept, flagged = segs[k][2], segs[k][3]
+        kk = kept.assign(kind="cavity", reason="")
+        fl = flagged.assign(kind=_outlier_kind(flagged, z_max))
+        extra = fl.set_index("label").loc[resc[k]].reset_index() if len(resc[k]) else fl.iloc[:0]
+        obj = pd.concat([kk, extra], ignore_index=True)
+        order = obj["label"].to_numpy(np.int64)
+        lab = _lut_relabel(segs[k][0], order)
+        segs[k][1] = lab
+        if margins[k] is not None:
+            margins[k] = consistent_margin(lab, margins[k])
+        lut = dict(zip(order.tolist(), range(1, len(order) + 1)))
+        objs.append(obj)
+        new_of.append(lut)
+    pairs = idx + 1                           # the kept objects are numbered 1..k in label order
+    if len(rpairs):
+        rp = np.array([[new_of[0][a], new_of[1][b]] for a, b in rpairs], np.int64)
+        pairs = np.concatenate([pairs, rp]) if len(pairs) else rp
     surf = job.surface
     lab1, lab2 = segs[0][1], segs[1][1]
     if p.cavities.subpixel_edges and margins[0] is not None:
@@ -262,16 +411,31 @@ def process_frame(job: FrameJob, i: int, *, detail: bool = False) -> dict:
     kpt = point_cavity_index(*args)
     member = kpt >= 0
     cav.insert(0, "frame", i)
-    cav["area1_px"] = k1["area_px"].to_numpy()[cav["label1"].to_numpy() - 1] if len(cav) else []
-    cav["area2_px"] = k2["area_px"].to_numpy()[cav["label2"].to_numpy() - 1] if len(cav) else []
+    o1, o2 = objs
+    r1 = cav["label1"].to_numpy(np.int64) - 1 if len(cav) else np.zeros(0, np.int64)
+    r2 = cav["label2"].to_numpy(np.int64) - 1 if len(cav) else np.zeros(0, np.int64)
+    cav["area1_px"] = o1["area_px"].to_numpy()[r1]
+    cav["area2_px"] = o2["area_px"].to_numpy()[r2]
+    agg = (o1["kind"].to_numpy(object)[r1] == "agglomerate") | \
+          (o2["kind"].to_numpy(object)[r2] == "agglomerate")
+    cav["kind"] = np.where(agg, "agglomerate", "cavity").astype(object)
+    cav["touches_border"] = (o1["touches_border"].to_numpy(bool)[r1]
+                             | o2["touches_border"].to_numpy(bool)[r2])
     for c, v in (("matched", False), ("true_cavity", -1), ("true_area_mm2", np.nan),
                  ("true_kind", ""), ("true_complete", False)):
         cav[c] = v
-    cav = cav.astype({"true_cavity": np.int64, "matched": bool, "true_complete": bool})
+    cav = cav.astype({"true_cavity": np.int64, "matched": bool, "true_complete": bool,
+                      "touches_border": bool})
+    n_resc = [len(resc[0]), len(resc[1])]
     report = {"frame": i, "n_segments": [int(segs[0][0].max()), int(segs[1][0].max())],
               "n_kept": [len(k1), len(k2)], "n_pairs": int(len(pairs)),
               "n_cavities": int(len(cav)),
-              "filter": {n: _reasons(s[3]) for n, s in zip(("cam1", "cam2"), segs)},
+              "filter": {n: _reasons(s[3], r)
+                         for n, s, r in zip(("cam1", "cam2"), segs, n_resc)},
+              "kinds": {"cavity": int(((cav["kind"] == "cavity") & ~cav["touches_border"]).sum()),
+                        "agglomerate": int((cav["kind"] == "agglomerate").sum()),
+                        "touches_border": int(cav["touches_border"].sum())},
+              "n_rescued_pairs": int(len(rpairs)),
               "removed_epipolar": int(mrep["removed_epipolar"]),
               "removed_homography": int(mrep["removed_homography"])}
     out = {"cavities": cav, "member": member, "report": report, "iou": None}
@@ -280,7 +444,8 @@ def process_frame(job: FrameJob, i: int, *, detail: bool = False) -> dict:
         cav = out["cavities"]
     if detail:
         out.update(images=imgs, labels_all=[s[0] for s in segs], labels=[lab1, lab2],
-                   kept=[k1, k2], removed=[segs[0][3], segs[1][3]], pairs=pairs, point_cavity=kpt,
+                   kept=[k1, k2], removed=[segs[0][3], segs[1][3]], objects=objs,
+                   pairs=pairs, point_cavity=kpt,
                    truth_labels=truths or None)
     return out
 
@@ -474,14 +639,18 @@ def run(ctx: Context, *, calibration=None, dewarp: dict | None = None,
         for part in parts[1:]:
             occ_true = stats.occupancy_merge(occ_true, part["occ_true"])
     bins = np.linspace(0.0, 1.0, p.cavities.n_bins + 1)
-    dist = stats.chordwise_distribution(cavs, bins=bins) if len(cavs) else None
+    # population 2: per-cavity statistics on single, complete cavities; the global quantities
+    # (occupancy, I_ca/T_ca, extent, collapse region) on all cavitation on the surface
+    single = _single(cavs)
+    dist = stats.chordwise_distribution(cavs[single], bins=bins) if single.any() else None
+    dist_all = stats.chordwise_distribution(cavs, bins=bins) if len(cavs) else None
     surf = job.surface
     extent = _safe(stats.occupancy_extent, occ.count, surf["x_c"], n_frames=occ.n_frames,
                    min_fraction=p.cavities.extent_min_fraction)
     ica = _safe(stats.ica_tca, occ) if occ.total_mm2 > 0 else None
-    collapse = _safe(stats.collapse_region, cavs, bins=bins, distribution=dist) \
-        if dist is not None else None
-    filt = {r: 0 for r in _FILTER_REASONS + ("n_removed",)}
+    collapse = _safe(stats.collapse_region, cavs, bins=bins, distribution=dist_all) \
+        if dist_all is not None else None
+    filt = {r: 0 for r in _FILTER_REASONS + ("n_flagged", "n_removed")}
     for rep in reports:
         for cam in rep["filter"].values():
             for k2, v in cam.items():
@@ -495,6 +664,18 @@ def run(ctx: Context, *, calibration=None, dewarp: dict | None = None,
     summary = {
         "condition": p.condition.name, "sigma_ratio": p.condition.sigma_ratio,
         "sigma_v": p.condition.sigma_v, "n_frames": int(n), "n_cavities": int(len(cavs)),
+        "kinds": {"cavity": int(single.sum()),
+                  "cavity_touching_border": int(((cavs["kind"] == "cavity")
+                                                 & cavs["touches_border"]).sum())
+                  if len(cavs) else 0,
+                  "agglomerate": int((cavs["kind"] == "agglomerate").sum()) if len(cavs) else 0,
+                  "agglomerate_touching_border": int(((cavs["kind"] == "agglomerate")
+                                                      & cavs["touches_border"]).sum())
+                  if len(cavs) else 0},
+        "statistics_population": {"chordwise, area error": "kind == 'cavity' and not "
+                                  "touches_border",
+                                  "occupancy, I_ca/T_ca, extent, collapse region":
+                                  "all (cavities + agglomerates, border-cut included)"},
         "n_surface_points": int(len(surf["area_mm2"])),
         "chordwise": _chordwise_json(dist) if dist is not None else [],
         "extent_x_c": None if extent is None else [float(extent[0]), float(extent[1])],
@@ -506,6 +687,7 @@ def run(ctx: Context, *, calibration=None, dewarp: dict | None = None,
         "matching": {"removed_epipolar": int(sum(r["removed_epipolar"] for r in reports)),
                      "removed_homography": int(sum(r["removed_homography"] for r in reports)),
                      "n_pairs": int(sum(r["n_pairs"] for r in reports)),
+                     "n_rescued_pairs": int(sum(r["n_rescued_pairs"] for r in reports)),
                      "n_kept_cam1": int(sum(r["n_kept"][0] for r in reports)),
                      "n_kept_cam2": int(sum(r["n_kept"][1] for r in reports))},
         "executor": p.executor.kind,
@@ -514,6 +696,7 @@ def run(ctx: Context, *, calibration=None, dewarp: dict | None = None,
         summary["twin_truth"] = _truth_summary(p, cavs, parts, occ_true)
         summary["area_error"] = summary["twin_truth"]["area_error"]
         summary["segmentation_iou"] = summary["twin_truth"]["segmentation_iou"]
+        summary["ica_tca_truth"] = summary["twin_truth"].get("ica_tca_true")
     prov = ctx.provenance("04_chordwise_distributions",
                           inputs=[f for f in (ctx.data / "calibration.json",
                                               ctx.data / "dewarp.json",
@@ -523,10 +706,17 @@ def run(ctx: Context, *, calibration=None, dewarp: dict | None = None,
     return CavitiesRun(cavs, dist, occ, summary, files, job, reports, occ_true)
 
 
+def _single(cavs: pd.DataFrame) -> pd.Series:
+    """Rows for the per-cavity statistics: single cavities whose area is not cut by the image."""
+    if not len(cavs):
+        return pd.Series(np.zeros(0, bool), index=cavs.index)
+    return (cavs["kind"] == "cavity") & ~cavs["touches_border"].astype(bool)
+
+
 def _truth_summary(p, cavs, parts, occ_true) -> dict:
     ious = [v for part in parts for pair in part["iou"] for v in pair]
     sel = (cavs["matched"] & cavs["true_complete"] & (cavs["true_area_mm2"] > p.cavities.min_area_mm2)
-           if len(cavs) else pd.Series(dtype=bool))
+           & _single(cavs) if len(cavs) else pd.Series(dtype=bool))
     err = (100.0 * (cavs.loc[sel, "area_mm2"] - cavs.loc[sel, "true_area_mm2"])
            / cavs.loc[sel, "true_area_mm2"]) if len(cavs) else pd.Series(dtype=float)
     single = cavs.loc[sel, "true_kind"] == "single" if len(cavs) else pd.Series(dtype=bool)
