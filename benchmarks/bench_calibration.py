@@ -14,9 +14,9 @@ import time
 import cv2
 import numpy as np
 import pandas as pd
-from scipy.special import erf
 
 from cavilib.calibration import board_object_points, detect_corners
+from cavilib.synth.analytic import analytic_board
 
 INNER = (9, 6)
 SQUARE = 5.0
@@ -24,21 +24,9 @@ SIZE = (1280, 800)
 
 
 def render(H, *, size=SIZE, blur_px=0.8, noise=1.5, rng):
-    """Blurred chessboard through homography H (board mm -> px); grid lines are exact zeros."""
-    w, h = size
-    gx, gy = np.meshgrid(np.arange(w, dtype=float), np.arange(h, dtype=float))
-    uv = cv2.perspectiveTransform(np.stack([gx, gy], -1).reshape(-1, 1, 2),
-                                  np.linalg.inv(H)).reshape(h, w, 2)
-    prod = np.ones((h, w))
-    inside = np.ones((h, w), bool)
-    for k, n_in in ((0, INNER[0]), (1, INNER[1])):
-        q = uv[..., k] / SQUARE
-        n = np.rint(q)
-        d_px = (q - n) * SQUARE / np.hypot(*np.gradient(uv[..., k]))
-        prod *= np.where(n % 2 == 0, 1.0, -1.0) * erf(d_px / (np.sqrt(2) * blur_px))
-        inside &= (q >= -1) & (q <= n_in)
-    img = np.where(inside, 125.0 - 90.0 * prod, 215.0) + rng.normal(0, noise, (h, w))
-    return np.clip(np.rint(img), 0, 255).astype(np.uint8)
+    """Blurred chessboard through homography H (board mm -> px) with exact corners."""
+    return analytic_board(H, size=size, inner_corners=INNER, square_mm=SQUARE, blur_px=blur_px,
+                          noise=noise, rng=rng)
 
 
 def random_homography(rng, f=2400.0):

@@ -291,30 +291,10 @@ def test_calibrate_stereo_bad_inputs(air):
 # ------------------------------------------------------------------------------------------
 
 def _render(H, *, size=(640, 480), inner=INNER, square=SQUARE, blur_px=0.7, noise=1.5, seed=0):
-    """Chessboard seen through the plane homography H (board mm -> px), with a Gaussian blur.
-
-    Analytic, not resampled: at each pixel centre the board coordinates (u, v) come from the
-    inverse homography (cv2.perspectiveTransform), the signed distances to the nearest grid lines
-    are converted to pixels with the local gradients of u and v, and the blurred checker is
-    g(u) g(v) with g = +-erf(d / (sqrt(2) blur)): zero exactly on the grid lines, so the saddle of
-    every inner corner sits exactly at H @ corner (the truth) whatever the pose.
-    """
-    from scipy.special import erf
-    w, h = size
-    gx, gy = np.meshgrid(np.arange(w, dtype=float), np.arange(h, dtype=float))
-    uv = cv2.perspectiveTransform(np.stack([gx, gy], -1).reshape(-1, 1, 2),
-                                  np.linalg.inv(H)).reshape(h, w, 2)
-    prod = np.ones((h, w))
-    inside = np.ones((h, w), bool)
-    for k, n_in in ((0, inner[0]), (1, inner[1])):
-        q = uv[..., k] / square
-        n = np.rint(q)
-        d_px = (q - n) * square / np.hypot(*np.gradient(uv[..., k]))
-        prod *= np.where(n % 2 == 0, 1.0, -1.0) * erf(d_px / (np.sqrt(2) * blur_px))
-        inside &= (q >= -1) & (q <= n_in)
-    img = np.where(inside, 125.0 - 90.0 * prod, 215.0)
-    img += np.random.default_rng(seed).normal(0, noise, img.shape)
-    return np.clip(np.rint(img), 0, 255).astype(np.uint8)
+    """Chessboard through the homography H with exact corners (see cavilib.synth.analytic)."""
+    from cavilib.synth.analytic import analytic_board
+    return analytic_board(H, size=size, inner_corners=inner, square_mm=square, blur_px=blur_px,
+                          noise=noise, rng=np.random.default_rng(seed))
 
 
 def _homography(rvec, t, f=1200.0, size=(640, 480)):
