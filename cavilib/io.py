@@ -26,8 +26,8 @@ from .errors import InputError
 
 __all__ = ["atomic_path", "write_json", "read_json", "write_npz", "read_npz", "write_table",
            "read_table", "write_png", "save_figure", "provenance", "file_sha256", "read_image",
-           "list_frames", "FrameSource", "open_frames", "write_frames", "package_versions",
-           "git_commit"]
+           "list_frames", "FrameSource", "frame_chunks", "open_frames", "write_frames",
+           "package_versions", "git_commit"]
 
 
 @contextlib.contextmanager
@@ -369,10 +369,16 @@ class FrameSource:
 
     def chunks(self, size: int = 64, *, start: int = 0, stop: int | None = None):
         """Yield (first index, (n, rows, cols) stack) blocks of consecutive frames."""
-        stop = self._n if stop is None else min(stop, self._n)
-        for a in range(start, stop, size):
-            b = min(a + size, stop)
-            yield a, np.stack([self[i] for i in range(a, b)])
+        return frame_chunks(self, size, start=start, stop=stop)
+
+
+def frame_chunks(source, size: int = 64, *, start: int = 0, stop: int | None = None):
+    """Yield (first index, (n, rows, cols) stack) blocks of consecutive frames of any frame
+    source (anything with ``len`` and integer indexing: user files or the twin's lazy videos)."""
+    stop = len(source) if stop is None else min(stop, len(source))
+    for a in range(start, stop, size):
+        b = min(a + size, stop)
+        yield a, np.stack([source[i] for i in range(a, b)])
 
 
 def open_frames(spec) -> FrameSource:

@@ -1022,10 +1022,9 @@ class BubbleVideo:
         return self.render(i)[1]
 
     def chunks(self, size: int = 64, *, start: int = 0, stop: int | None = None):
-        stop = self.n if stop is None else min(stop, self.n)
-        for a in range(start, stop, size):
-            b = min(a + size, stop)
-            yield a, np.stack([self[i] for i in range(a, b)])
+        """Yield (first index, (n, rows, cols) stack) blocks of consecutive frames."""
+        from ..io import frame_chunks
+        return frame_chunks(self, size, start=start, stop=stop)
 
 
 def stereo_video(params, world: BubbleWorld | None = None, *, twin_dir=None):

@@ -173,10 +173,8 @@ class FastVideo:
 
     def chunks(self, size: int = 64, *, start: int = 0, stop: int | None = None):
         """Yield (first index, (n, rows, cols) stack) blocks of consecutive frames."""
-        stop = self.n if stop is None else min(stop, self.n)
-        for a in range(start, stop, size):
-            b = min(a + size, stop)
-            yield a, np.stack([self[i] for i in range(a, b)])
+        from ..io import frame_chunks
+        return frame_chunks(self, size, start=start, stop=stop)
 
     def __getstate__(self):       # the world's caches stay behind; tables travel
         return self.__dict__

@@ -446,10 +446,9 @@ class LaserVideo:
         return render_frame(self.scene, self.cam_index, i, self._by_frame.get(i, self._empty))
 
     def chunks(self, size: int = 64, *, start: int = 0, stop: int | None = None):
-        stop = self._n if stop is None else min(stop, self._n)
-        for a in range(start, stop, size):
-            b = min(a + size, stop)
-            yield a, np.stack([self[i] for i in range(a, b)])
+        """Yield (first index, (n, rows, cols) stack) blocks of consecutive frames."""
+        from ..io import frame_chunks
+        return frame_chunks(self, size, start=start, stop=stop)
 
 
 def ensure_laser(params, twin_dir) -> dict:
