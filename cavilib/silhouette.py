@@ -29,7 +29,7 @@ from .errors import InputError
 from .optics import N_DIST, Camera, project_points
 
 __all__ = ["SurfaceProjection", "project_surface", "surface_projection", "point_cavity_index",
-           "silhouette_mask", "cavity_areas", "CAVITY_COLUMNS"]
+           "silhouette_mask", "cavity_areas", "joint_edge_labels", "CAVITY_COLUMNS"]
 
 log = logging.getLogger(__name__)
 
@@ -257,6 +257,54 @@ def _matched_points(labels1, labels2, pairs, surf_idx1, surf_idx2):
     pos = np.minimum(np.searchsorted(sorted_code, code), len(sorted_code) - 1)
     hit = sorted_code[pos] == code
     return cand[hit], order[pos[hit]], p
+
+
+def joint_edge_labels(labels1, margin1, labels2, margin2, *, rule: str = "mean"):
+    """Decide, per surface point, whether it lies inside the cavity edge seen by both views.
+
+    The inputs are per-point values sampled at the projected positions in each corrected
+    image (:func:`cavilib.segment.sample_margin`): a candidate label (0 = no object within a
+    pixel) and the sub-pixel edge margin (> 0 inside, about linear in the distance across the
+    edge, saturating at +-1).
+
+    ``rule="intersection"`` is the paper's silhouette: inside where both margins are > 0. Each
+    view's edge carries its own location noise (s.d. s), and the intersection keeps the inner
+    of the two edges, E[min(e1, e2)] = -s/sqrt(pi) = -0.56 s: every cavity loses a strip of its
+    perimeter, a bias of -2 to -3 % for the 1-10 mm2 cavities of condition A on the twin.
+    ``rule="mean"`` (default) places the edge once from both views: inside where
+    ``margin1 + margin2 > 0``, with a candidate label in each view. Where both margins are
+    linear across the edge band this zero lies at a weighted mean of the two edge positions,
+    unbiased whatever the weights; the carving that removes what only one view sees is kept,
+    because a point more than about a pixel outside either view has no candidate label there.
+
+    Parameters
+    ----------
+    labels1, labels2 : (N,) int ndarray
+        Candidate label of each point in camera 1 / 2.
+    margin1, margin2 : (N,) float ndarray
+        Edge margin of each point in camera 1 / 2 [-].
+    rule : {"mean", "intersection"}
+        Joint edge (default) or the plain intersection of the two sub-pixel silhouettes.
+
+    Returns
+    -------
+    (labels1, labels2) : (N,) int64 ndarrays, 0 where the point is outside.
+    """
+    l1 = np.asarray(labels1, dtype=np.int64).reshape(-1)
+    l2 = np.asarray(labels2, dtype=np.int64).reshape(-1)
+    m1 = np.asarray(margin1, dtype=float).reshape(-1)
+    m2 = np.asarray(margin2, dtype=float).reshape(-1)
+    if not (len(l1) == len(l2) == len(m1) == len(m2)):
+        raise InputError(f"joint_edge_labels: labels and margins must have one entry per point; "
+                         f"got {len(l1)}, {len(m1)}, {len(l2)}, {len(m2)}")
+    if rule == "mean":
+        inside = (l1 > 0) & (l2 > 0) & (m1 + m2 > 0)
+    elif rule == "intersection":
+        inside = (l1 > 0) & (l2 > 0) & (m1 > 0) & (m2 > 0)
+    else:
+        raise InputError(f"joint_edge_labels: rule={rule!r}; use 'mean' (one edge from both "
+                         "views) or 'intersection' (the paper's silhouette)")
+    return np.where(inside, l1, 0), np.where(inside, l2, 0)
 
 
 def point_cavity_index(labels1, labels2, pairs, surf_idx1: SurfaceProjection,

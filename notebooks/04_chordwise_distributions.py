@@ -23,6 +23,11 @@
 # **modified shape-by-silhouette** gives each cavity's area on the foil: the surface of
 # notebook 03 is projected once into each camera; a surface point belongs to a cavity when it
 # falls inside it in *both* views, and the cavity's area is the sum of the points' area elements.
+# Two refinements over the paper's rule, both measured on the twin: every point is tested
+# against each view's **sub-pixel edge** (not its nearest pixel), and the two views place **one
+# joint edge** (`cavities.edge_join: mean`): the plain intersection keeps the inner of two
+# independently noisy edges, which shrinks every cavity by a strip of ~0.56 edge-noise s.d.
+# (about −2.5 % of area at ci size; `edge_join: intersection` restores the paper's rule).
 #
 # By default the frames come from the digital twin's bubble world: nuclei grown by the
 # Rayleigh–Plesset model along the panel-method Cp(x), filmed through the true lenses and the

@@ -176,3 +176,62 @@ def test_no_pairs_gives_empty_table(surface, projections, frame):
     pts, area, x_c = surface
     df = cavity_areas(frame[0], frame[1], [], *projections, area, x_c, pts)
     assert isinstance(df, pd.DataFrame) and df.empty and list(df.columns) == CAVITY_COLUMNS
+
+
+# --- joint edge of the two views (cavities.edge_join) ------------------------------------------
+
+def _noisy_disk_views(rng, radius_mm, noise_mm, band_mm, rho, theta):
+    """Per-point candidate labels and margins of two views whose edges of one disk carry
+    independent smooth noise of s.d. ``noise_mm`` (harmonics 3-30 of the polar angle)."""
+    out = []
+    for _ in range(2):
+        k = np.arange(3, 31)
+        amp, ph = rng.normal(size=k.size), rng.uniform(0, 2 * np.pi, k.size)
+        e = (amp[:, None] * np.cos(k[:, None] * theta[None, :] + ph[:, None])).sum(0)
+        e *= noise_mm / np.sqrt(0.5 * np.sum(amp ** 2))      # s.d. over the angle = noise_mm
+        edge = radius_mm + e
+        margin = np.clip((edge - rho) / band_mm, -1.0, 1.0)
+        out += [np.where(rho < edge + band_mm, 1, 0), margin]
+    return out
+
+
+def test_joint_edge_removes_the_intersection_bias():
+    """Intersecting two independently noisy edges keeps the inner one: E[min] = -s/sqrt(pi), an
+    area bias of -2 x 0.564 s / R (-2.8 % for s = 0.05 mm, R = 2 mm); the joint 'mean' edge is
+    unbiased (within 0.4 %, 40 disks)."""
+    from cavilib.silhouette import joint_edge_labels
+    step = 0.02
+    g = np.arange(-2.6, 2.6 + 1e-9, step)
+    X, Y = np.meshgrid(g, g)
+    rho, theta = np.hypot(X, Y).ravel(), np.arctan2(Y, X).ravel()
+    rng = np.random.default_rng(7)
+    R, s = 2.0, 0.05
+    true_area = np.pi * R ** 2
+    err = {"mean": [], "intersection": []}
+    for _ in range(40):
+        l1, m1, l2, m2 = _noisy_disk_views(rng, R, s, 0.1, rho, theta)
+        for rule in err:
+            a, b = joint_edge_labels(l1, m1, l2, m2, rule=rule)
+            assert np.array_equal(a > 0, b > 0)
+            err[rule].append(np.count_nonzero(a) * step ** 2 / true_area - 1)
+    expected = -2 * s / np.sqrt(np.pi) / R
+    assert np.mean(err["intersection"]) == pytest.approx(expected, abs=0.006)
+    assert abs(np.mean(err["mean"])) < 0.004
+
+
+def test_joint_edge_keeps_the_carving_and_checks_inputs():
+    from cavilib.silhouette import joint_edge_labels
+    l1 = np.array([1, 1, 0, 2])
+    l2 = np.array([3, 3, 3, 0])
+    m1 = np.array([0.9, -0.3, 1.0, 1.0])
+    m2 = np.array([0.9, 0.5, 1.0, 1.0])
+    a, b = joint_edge_labels(l1, m1, l2, m2)
+    # point 2: outside camera 1 (no candidate); point 3: outside camera 2
+    np.testing.assert_array_equal(a, [1, 1, 0, 0])
+    np.testing.assert_array_equal(b, [3, 3, 0, 0])
+    a, _ = joint_edge_labels(l1, m1, l2, m2, rule="intersection")
+    np.testing.assert_array_equal(a, [1, 0, 0, 0])
+    with pytest.raises(InputError, match="rule"):
+        joint_edge_labels(l1, m1, l2, m2, rule="union")
+    with pytest.raises(InputError, match="one entry per point"):
+        joint_edge_labels(l1[:2], m1, l2, m2)
