@@ -33,8 +33,12 @@ def synth_detections(n_frames, per_frame, seed, *, width=4000.0, height=2000.0,
     f = birth[bid] + k
     x = x0[bid] + speed[bid] * k + rng.normal(0, noise_px, k.size)
     y = y0[bid] + drift[bid] * k + rng.normal(0, noise_px, k.size)
+    # equivalent radius 1.5 .. 4 px, growing then shrinking over the life, +-0.3 px edge noise
+    r = 1.5 + 2.5 * np.sin(np.pi * (k + 0.5) / lifetime[bid]) + rng.normal(0, 0.3, k.size)
+    area = np.pi * np.maximum(r, 0.8) ** 2
     keep = (f >= 0) & (f < n_frames) & (rng.random(k.size) > dropout)
-    return pd.DataFrame({"frame": f[keep], "x": x[keep], "y": y[keep], "truth": bid[keep]})
+    return pd.DataFrame({"frame": f[keep], "x": x[keep], "y": y[keep], "area_px": area[keep],
+                         "truth": bid[keep]})
 
 
 def main():
@@ -57,6 +61,16 @@ def main():
     s = tracking_scores(tr, "truth")
     rows.append(("cavilib.tracking.link", n / dt, s.completeness, s.purity, s.id_switches,
                  s.n_tracks))
+    # the stage's options: size-scaled gate, area-ratio check with slack, velocity kept
+    # across area jumps (params.bubbles.tracking)
+    t0 = time.perf_counter()
+    tr = link(det, search_range_px=a.search, memory=a.memory, initial_velocity_px=(12.0, 0.0),
+              fill_gaps=False, area_column="area_px", gate_min_px=4.0, gate_radius_factor=1.5,
+              max_area_ratio=4.0, radius_slack_px=1.0, velocity_area_jump=0.5)
+    dt = time.perf_counter() - t0
+    s = tracking_scores(tr, "truth")
+    rows.append(("cavilib.tracking.link (sized gate, area checks)", n / dt, s.completeness,
+                 s.purity, s.id_switches, s.n_tracks))
     try:
         import logging
         import trackpy

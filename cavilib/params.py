@@ -221,6 +221,8 @@ class RPParams:
     tracks: Glob | None = F(None, doc="your own single-bubble tracks (CSV/Parquet: bubble, x_c, area_mm2[, t_s]) instead of notebook 05's")
     fit_range: str = F("to_collapse", choices=["to_collapse", "all"],
                        doc="measured points the R0 fit uses: up to each bubble's first collapse, or all (rebounds too)")
+    fit_objective: str = F("median_curve", choices=["median_curve", "relative_points"],
+                           doc="population R0 fit: one model curve against the population's median area curve [mm2] (recovers the median nucleus), or the former per-point residuals scaled by each bubble's maximum (biased low for a spread of sizes)")
     per_bubble: bool = F(True, doc="also fit one R0 per bubble (the R0 distribution)")
     sensitivity: bool = F(True, doc="refit R0 for every sigma mode x speed model")
     complete_lives: bool = F(True, doc="compare only bubbles whose growth, maximum and first collapse were all seen")
@@ -272,7 +274,10 @@ class CavitiesParams:
     n_bins: int = F(50, lo=2, doc="chordwise bins of the distribution")
     min_area_mm2: float = F(1.0, lo=0.0, doc="smallest cavity counted in the area error [mm2]")
     max_frames: int | None = F(None, lo=1, doc="analyse at most this many frames")
-    background_px: float = F(64.0, lo=3.0, doc="classical segmenter: background median window [px] (2-3 bubble diameters)")
+    background_px: float = F(64.0, lo=3.0, doc="classical segmenter: background median window [px] (2-3 bubble diameters); used when there is no reference image")
+    reference: dict[str, Glob] | None = F(None, doc="{cam1: glob, cam2: glob} reference (background) frames of the non-cavitating foil, same cameras, light and tunnel pressure (flow below inception); the per-pixel median of each camera's files, undistorted + dewarped like the frames, is the classical segmenter's background (x a per-frame gain); null: running median of background_px (absorbs a sheet cavity larger than ~background_px / 2)")
+    twin_reference_frames: int = F(8, lo=0, doc="twin without cavities.video: bubble-free frames rendered (same rig, light, foil, own noise) whose median is the reference background; 0 = no reference (running median of background_px)")
+    reference_gain: bool = F(True, doc="with a reference: fit each frame's gain against it (strobe flicker), robustly with the objects masked out; false: gain 1")
     chunk_frames: int = F(8, lo=1, doc="frames per task sent to the executor")
     extent_min_fraction: float = F(0.005, lo=0.0, hi=0.99, doc="T_ce: points covered in at most this share of frames are ignored [-]")
     edge_mode: str = F("local", choices=["local", "object"], doc="classical segmenter: edge at half the local inside plateau ('local') or at half each object's contrast quantile ('object', the fast stage's default)")
@@ -280,6 +285,7 @@ class CavitiesParams:
     closing_px: int = F(2, lo=0, doc="classical segmenter: closing radius [px] before hole filling (closes rims broken by a highlight; larger values bridge neighbours into agglomerates)")
     split_touching: bool = F(False, doc="watershed split of touching cavities (the paper keeps agglomerates whole, §4.1.1)")
     subpixel_edges: bool = F(True, doc="shape-by-silhouette tests each surface point against the sub-pixel edge (bilinear edge margin) instead of its nearest pixel")
+    edge_join: str = F("mean", choices=["mean", "intersection"], doc="sub-pixel silhouette: one edge placed from both views' margins ('mean', unbiased) or the intersection of the two views' edges ('intersection', the paper's rule; keeps the inner of two noisy edges, about -2.5 % area on the twin)")
 
 
 @dataclass(frozen=True)
@@ -289,6 +295,8 @@ class TrackingParams:
     gate_min_px: float = F(4.0, lo=0.0, doc="size-scaled gate: (gate_min_px + gate_radius_factor x equivalent radius) x sqrt(frames elapsed), at most search_range_px [px]")
     max_area_ratio: float | None = F(4.0, lo=1.0, lo_open=True, doc="a track links only to a detection at most this many times its last area (a blob of merged bubbles is no continuation; shrinking is free: collapses are fast); null: no check")
     gate_radius_factor: float = F(1.5, lo=0.0, doc="size-scaled gate: share of the bubble's equivalent radius [-]")
+    radius_slack_px: float = F(1.0, lo=0.0, doc="the area-ratio check admits an equivalent radius up to sqrt(max_area_ratio) x the last one + this [px] (a region's edge is uncertain by ~1 px: a rebound from a few-pixel collapse minimum is no blob)")
+    velocity_area_jump: float | None = F(0.5, lo=0.0, lo_open=True, doc="a link whose relative area change exceeds this keeps the track's velocity (the centroid of a merging, collapsing or rebounding bubble jumps with its shape, not with the flow); null: every link updates it")
     min_length: int = F(8, lo=2, doc="shortest single-bubble life kept [frames]")
     max_area_jump: float = F(0.6, lo=0.0, lo_open=True, doc="relative area jump that flags a merge/split")
     predictor: str = F("last_displacement", choices=["last_displacement", "none"],

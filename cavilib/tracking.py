@@ -4,7 +4,8 @@ The fast camera sees each bubble convected over the foil, growing, collapsing an
 Every frame is segmented on its own; this module links the centroids frame to frame:
 
 1. each live track's position is predicted from its last displacement
-   (``position + velocity * frames_elapsed``, ``velocity`` = last displacement per frame),
+   (``position + velocity * frames_elapsed``, ``velocity`` = last displacement per frame;
+   optionally a displacement across an area jump, i.e. a shape change, is not taken as one),
 2. candidates are the detections within ``search_range_px`` of the prediction (``cKDTree``),
 3. a one-to-one assignment maximises the number of links and then minimises the sum of squared
    distances (``linear_sum_assignment`` per connected component of the candidate graph),
@@ -122,12 +123,15 @@ def _seed_velocity(new_pos, est_pos, est_vel, v0):
 
 
 def _link_sorted(frames, pos, search, memory, predict, v0, radius=None, gate_min=None,
-                 gate_factor=1.0, max_area_ratio=None):
+                 gate_factor=1.0, max_area_ratio=None, radius_slack=0.0, velocity_jump=None):
     """Core linker on rows sorted by frame. Returns labels and gap records.
 
     With ``radius`` (per row [px]) a track's gate is
     ``min(search, (gate_min + gate_factor * r_last) * sqrt(frames elapsed))`` and candidate
     costs are squared distances normalised by the squared gate; else the gate is ``search``.
+    The area check admits radii up to ``sqrt(max_area_ratio) * r_last + radius_slack``; with
+    ``velocity_jump`` a link whose relative area change exceeds it keeps the velocity of a
+    track that has measured one.
     """
     n_rows, dim = pos.shape
     sized = radius is not None
@@ -164,8 +168,7 @@ def _link_sorted(frames, pos, search, memory, predict, v0, radius=None, gate_min
                 gate = np.minimum(search, (gate_min + gate_factor * a_rad) * np.sqrt(dt))
                 inside = sdm["v"] <= gate[ti]
                 if max_area_ratio is not None:      # radii ratio = sqrt(area ratio)
-                    q = np.maximum(radius[s + dj], 1e-9) / np.maximum(a_rad[ti], 1e-9)
-                    inside &= q <= max_area_ratio ** 0.5
+                    inside &= radius[s + dj] <= max_area_ratio ** 0.5 * a_rad[ti] + radius_slack
                 ti, dj = ti[inside], dj[inside]
                 d2 = d2[inside] / gate[ti] ** 2
                 mt, md = _assign(ti, dj, d2, n_t, n_d, 1.0)
@@ -180,8 +183,16 @@ def _link_sorted(frames, pos, search, memory, predict, v0, radius=None, gate_min
             if np.any(long):
                 gaps.append(np.column_stack([a_id[mt][long], a_row[mt][long], s + md[long],
                                              a_last[mt][long], np.full(long.sum(), f)]))
-            a_vel[mt] = (det[md] - a_pos[mt]) / gap[:, None]
-            a_has[mt] = True
+            moved = np.ones(mt.size, bool)
+            if sized and velocity_jump is not None:
+                # across an area jump (merge into a blob, collapse, rebound) the centroid's
+                # displacement is the shape change, not the bubble's motion: keep the velocity
+                # of a track that has measured one (a newborn's seed is only a prior)
+                a0 = np.maximum(a_rad[mt], 1e-9) ** 2
+                a1 = np.maximum(radius[s + md], 1e-9) ** 2
+                moved = (np.abs(a1 - a0) / np.minimum(a0, a1) <= velocity_jump) | ~a_has[mt]
+            a_vel[mt[moved]] = (det[md[moved]] - a_pos[mt[moved]]) / gap[moved, None]
+            a_has[mt[moved]] = True
             a_pos[mt] = det[md]
             a_last[mt] = f
             a_row[mt] = s + md
@@ -247,7 +258,7 @@ def _gap_rows(sorted_df, gaps, t_column, id_column):
 def link(detections, *, search_range_px, memory=3, predictor="last_displacement",
          pos_columns=("x", "y"), t_column="frame", id_column="bubble", fill_gaps=True,
          initial_velocity_px=None, area_column=None, gate_min_px=3.0, gate_radius_factor=1.0,
-         max_area_ratio=None):
+         max_area_ratio=None, radius_slack_px=0.0, velocity_area_jump=None):
     """Link per-frame detections into tracks, in the manner of ``trackpy.link``.
 
     Parameters
@@ -299,6 +310,21 @@ def link(detections, *, search_range_px, memory=3, predictor="last_displacement"
         times its last area (> 1): a bubble does not grow that much between two detections, a
         blob of merged bubbles does. Shrinking is not limited (a collapse is fast). Default
         None: no area check.
+    radius_slack_px : float
+        With ``max_area_ratio``: the check admits an equivalent radius up to
+        ``sqrt(max_area_ratio) * r_last + radius_slack_px`` [px] (>= 0). A region's edge is
+        uncertain by about a pixel, so a pure ratio wrongly rejects the first frames of a
+        rebound from a few-pixel collapse minimum (7 px -> 29 px is a radius change of only
+        1.5 px). Default 0.
+    velocity_area_jump : float, optional
+        With ``area_column``: a link whose relative area change
+        ``|A_new - A_last| / min(A_new, A_last)`` exceeds this (> 0) does not update the
+        velocity of a track that has measured one (a newborn's seeded velocity is only a prior
+        and is always replaced), which keeps its previous value. The centroid of a bubble that
+        merges into a blob, collapses into fragments or rebounds jumps with the shape, not
+        with the flow; taking that jump as the velocity sends the prediction astray for the
+        rest of a gap, where it can catch an unrelated bubble. Default None: every link
+        updates it.
 
     Returns
     -------
@@ -361,6 +387,12 @@ def link(detections, *, search_range_px, memory=3, predictor="last_displacement"
         if max_area_ratio is not None and not (np.isfinite(max_area_ratio)
                                                and max_area_ratio > 1):
             raise InputError(f"`max_area_ratio` must be > 1, got {max_area_ratio!r}")
+        if not (np.isfinite(radius_slack_px) and radius_slack_px >= 0):
+            raise InputError(f"`radius_slack_px` must be >= 0 and finite, got "
+                             f"{radius_slack_px!r}")
+        if velocity_area_jump is not None and not (np.isfinite(velocity_area_jump)
+                                                   and velocity_area_jump > 0):
+            raise InputError(f"`velocity_area_jump` must be > 0, got {velocity_area_jump!r}")
         radius = np.sqrt(area / np.pi)
     frames = _frames_column(detections, t_column, "detections")
     pos = np.column_stack([_finite_column(detections, c, "detections") for c in pos_columns])
@@ -369,7 +401,9 @@ def link(detections, *, search_range_px, memory=3, predictor="last_displacement"
                                 predictor == "last_displacement", v0,
                                 None if radius is None else radius[order],
                                 float(gate_min_px), float(gate_radius_factor),
-                                None if max_area_ratio is None else float(max_area_ratio))
+                                None if max_area_ratio is None else float(max_area_ratio),
+                                float(radius_slack_px),
+                                None if velocity_area_jump is None else float(velocity_area_jump))
     sorted_df = detections.iloc[order].copy()
     sorted_df[id_column] = labels
     sorted_df["interpolated"] = False

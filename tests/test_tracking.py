@@ -235,3 +235,81 @@ def test_classify_collapse_next_to_newborn_is_no_split():
     kind = lambda c: dict(zip(tr.groupby("bubble")["truth"].first()[c["bubble"]], c["kind"]))
     assert kind(plain)[0] == "split"
     assert kind(aware) == {0: "single", 1: "single", 2: "split", 3: "split"}
+
+
+def _rebound_after_collapse():
+    """A bubble convected at 2.5 px/frame grows to 240 px, collapses to a 7 px minimum and
+    rebounds to 29 px in the next frame (the ci twin's bubble 198); its centroid jitters at the
+    minimum. A pure area ratio of 4 rejects 7 -> 29 px although the radius grows 1.5 px."""
+    grow = np.linspace(10.0, 240.0, 25)
+    area = np.r_[grow, 200.0, 150.0, 100.0, 66.0, 31.0, 7.0, 29.0, 38.0, 47.0, 54.0, 60.0,
+                 62.0, 60.0, 50.0, 35.0, 20.0]
+    f = np.arange(area.size)
+    y = np.where(area == 7.0, 21.5, 20.0)
+    return pd.DataFrame({"frame": f, "x": 10.0 + 2.5 * f, "y": y, "area_px": area, "truth": 0})
+
+
+def test_rebound_from_collapse_minimum_keeps_its_id():
+    df = _rebound_after_collapse()
+    opts = dict(search_range_px=25.0, memory=3, initial_velocity_px=(2.5, 0.0),
+                area_column="area_px", gate_min_px=4.0, gate_radius_factor=1.5,
+                max_area_ratio=4.0)
+    pure = tracking_scores(link(df, **opts), "truth")
+    assert pure.id_switches == 1 and pure.n_tracks == 2        # the rebound starts a new id
+    slack = tracking_scores(link(df, radius_slack_px=1.0, **opts), "truth")
+    assert slack.id_switches == 0 and slack.n_tracks == 1 and slack.completeness == 1.0
+
+
+def _merge_blob_then_newborn():
+    """Bubble A (truth 0) merges into a blob whose centroid jumps 9.5 px spanwise, the blob is
+    lost, and 9 frames later a newborn bubble B (truth 1) appears where A's prediction lands
+    if the blob's centroid jump is taken as A's velocity (the ci twin's bubbles 295 / 309)."""
+    rows = []
+    for k in range(10):                          # A: 2.6 px/frame at y = 92, growing
+        rows.append((k, 72.0 + 2.6 * k, 92.0, 100.0 + 8.0 * k, 0))
+    blob = (72.0 + 2.6 * 10 - 2.5, 92.0 + 9.5)     # frame 10: blob of A and an unseen neighbour
+    rows.append((10, *blob, 373.0, -1))
+    b0 = (blob[0] - 2.5 * 9 + 4.0, blob[1] + 9.5 * 9 + 4.0)
+    for k in range(19, 40):                        # B: newborn, 2.6 px/frame, small, growing
+        rows.append((k, b0[0] + 2.6 * (k - 19), b0[1], 7.0 + 1.5 * (k - 19), 1))
+    df = pd.DataFrame(rows, columns=["frame", "x", "y", "area_px", "truth"])
+    return df.assign(truth=df["truth"].where(df["truth"] >= 0))
+
+
+def test_centroid_jump_of_an_area_jump_is_not_taken_as_velocity():
+    df = _merge_blob_then_newborn()
+    opts = dict(search_range_px=25.0, memory=12, initial_velocity_px=(2.6, 0.0),
+                area_column="area_px", gate_min_px=4.0, gate_radius_factor=1.5,
+                max_area_ratio=4.0, radius_slack_px=1.0)
+    naive = link(df, **opts)
+    a_track = naive.loc[naive["truth"] == 0, "bubble"].unique()
+    assert set(naive.loc[naive["truth"] == 1, "bubble"]) & set(a_track)   # wrong continuation
+    assert tracking_scores(naive, "truth").id_switches == 1
+    kept = link(df, velocity_area_jump=0.5, **opts)
+    s = tracking_scores(kept, "truth")
+    assert s.id_switches == 0 and s.purity == 1.0 and s.completeness == 1.0
+    assert s.n_tracks == 2
+    # the blob is still A's (the merge is left to classify_tracks), B is a track of its own
+    a_kept = kept.loc[kept["truth"] == 0, "bubble"].unique()
+    assert len(a_kept) == 1 and (kept.loc[kept["area_px"] == 373.0, "bubble"] == a_kept[0]).all()
+    # a smooth growth (relative changes < 0.5) still updates the velocity: constant-velocity
+    # bubbles with growing areas link as before
+    grow = _grid_bubbles(6, 10, np.full((6, 2), [6.0, 1.0])).assign(
+        area_px=lambda d: 50.0 * 1.2 ** d["frame"])
+    s = tracking_scores(link(grow, search_range_px=10.0, area_column="area_px",
+                             velocity_area_jump=0.5), "truth")
+    assert s.completeness == 1.0 and s.id_switches == 0 and s.n_tracks == 6
+    for kw, word in ((dict(velocity_area_jump=0.0), "velocity_area_jump"),
+                     (dict(radius_slack_px=-1.0), "radius_slack_px")):
+        with pytest.raises(InputError, match=word):
+            link(df, search_range_px=5.0, area_column="area_px", **kw)
+
+
+def test_newborn_seed_velocity_is_replaced_even_across_an_area_jump():
+    # a bubble at 9 px/frame with a zero prior: its first link doubles the area, then it is
+    # missed for 2 frames; only a measured velocity predicts it 27 px further on
+    df = pd.DataFrame({"frame": [0, 1, 4, 5], "x": [0.0, 9.0, 36.0, 45.0], "y": 0.0,
+                       "area_px": [20.0, 40.0, 40.0, 40.0], "truth": 0})
+    tr = link(df, search_range_px=30.0, memory=3, area_column="area_px", gate_min_px=7.0,
+              gate_radius_factor=1.0, velocity_area_jump=0.5)
+    assert tr["bubble"].nunique() == 1 and tr["interpolated"].sum() == 2
