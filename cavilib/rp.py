@@ -36,7 +36,8 @@ log = logging.getLogger(__name__)
 
 __all__ = ["Fluid", "RPResult", "TravelResult", "Population", "solve", "effective_sigma",
            "travelling_bubble", "travelling_population", "fit_R0", "area_events",
-           "radius_events", "minnaert_omega", "rayleigh_collapse_time"]
+           "radius_events", "minnaert_omega", "rayleigh_collapse_time", "population_median_curve",
+           "FIT_OBJECTIVES"]
 
 RAYLEIGH_FACTOR = 0.914681
 
@@ -765,43 +766,155 @@ def _model_areas(R0s, bub_index, x_meas, kw):
     return out
 
 
-def fit_R0(measured, *, per_bubble=False, bounds=(0.02e-3, 2.0e-3), sigma, xatol=1e-3, **model):
-    """Fit the nucleus radius R0 to measured area-vs-x/c curves.
+#: objectives of :func:`fit_R0` (the first is the default)
+FIT_OBJECTIVES = ("median_curve", "relative_points")
 
-    Objective: for each measured point i of bubble b, the residual
-    ``(A_model(x_i; R0) - A_i) / max_b(A)`` (model area interpolated at the measured x_c,
-    normalised by that bubble's measured maximum area, so large and small bubbles weigh alike);
-    J = root-mean-square of the residuals over all points (population: one R0 for all bubbles,
-    as the paper did, which found 0.3 mm) or over one bubble's points (``per_bubble``).
-    Minimised over ln R0 within ``bounds`` by bounded Brent (population) or by a golden-section
-    search run for all bubbles at once (per bubble; each iteration is one vectorised population
-    solve).
+
+def population_median_curve(measured, *, step=0.0025, min_coverage=0.9):
+    """The population's median area curve along the chord, the target of the population fit.
+
+    Each bubble's curve (its rows in frame order, positions made non-decreasing) is interpolated
+    linearly on a common x/c grid within its own observed range. Before its first detection a
+    bubble is *below the detection limit*: it enters the median with the lowest rank (area 0)
+    instead of being dropped, because dropping it would leave only the bubbles that were
+    detected early, the large ones, and bias the median up. After its last point (its first
+    collapse with ``fit_range: to_collapse``, or the end of its track) it is absent. A grid point
+    is kept when (1) at least ``min_coverage`` of the bubbles are accounted for there (seen or
+    below detection) and (2) more than half of those were seen, so the median is an observed
+    area and not the placeholder of the undetected ones.
 
     Parameters
     ----------
     measured : DataFrame
-        Columns ``bubble``, ``x_c`` [-], ``area_mm2`` [mm2].
+        Columns ``bubble``, ``x_c`` [-], ``area_mm2`` [mm2]; rows of a bubble in frame order.
+    step : float, optional
+        Grid step [-] (chord fraction).
+    min_coverage : float, optional
+        Smallest share of the bubbles accounted for at a kept grid point [-].
+
+    Returns
+    -------
+    DataFrame
+        ``x_c, area_mm2`` (the median [mm2]), ``n_seen, n_below, n_absent`` (bubble counts).
+    """
+    if not isinstance(measured, pd.DataFrame) or not {"bubble", "x_c", "area_mm2"} <= set(measured.columns):
+        raise InputError("population_median_curve: measured must be a DataFrame with columns "
+                         "bubble, x_c, area_mm2")
+    if not (step > 0 and 0 < min_coverage <= 1):
+        raise InputError(f"population_median_curve: step={step!r} must be > 0 and "
+                         f"min_coverage={min_coverage!r} in (0, 1]")
+    m = measured[["bubble", "x_c", "area_mm2"]].dropna()
+    curves = []
+    for _, g in m.groupby("bubble", sort=True):          # a loop over bubbles, not points
+        xs = np.maximum.accumulate(g["x_c"].to_numpy(float))
+        a = g["area_mm2"].to_numpy(float)
+        keep = np.r_[True, np.diff(xs) > 0]
+        if keep.sum() >= 2:
+            curves.append((xs[keep], a[keep]))
+    cols = ["x_c", "area_mm2", "n_seen", "n_below", "n_absent"]
+    if not curves:
+        return pd.DataFrame(columns=cols)
+    lo = min(c[0][0] for c in curves)
+    hi = max(c[0][-1] for c in curves)
+    grid = np.arange(np.floor(lo / step) * step, hi + 1e-9 * step, step)
+    nb = len(curves)
+    M = np.full((nb, grid.size), np.nan)
+    below = np.zeros((nb, grid.size), bool)
+    eps = 1e-9 * step                                    # grid points on an end count inside
+    for k, (xs, a) in enumerate(curves):
+        inside = (grid >= xs[0] - eps) & (grid <= xs[-1] + eps)
+        M[k, inside] = np.interp(grid[inside], xs, a)
+        below[k] = grid < xs[0] - eps
+    seen = np.isfinite(M)
+    M[below] = 0.0                                       # lowest rank: not yet detected
+    n_seen, n_below = seen.sum(0), below.sum(0)
+    n_acc = n_seen + n_below
+    ok = (n_acc >= min_coverage * nb) & (n_seen > 0.5 * n_acc)
+    med = np.full(grid.size, np.nan)
+    if ok.any():
+        med[ok] = np.nanmedian(M[:, ok], axis=0)
+    return pd.DataFrame({"x_c": grid[ok], "area_mm2": med[ok], "n_seen": n_seen[ok],
+                         "n_below": n_below[ok], "n_absent": (nb - n_acc)[ok]})
+
+
+def _model_on_grid(R0, x, kw):
+    """Model area [mm2] of one nucleus R0 [m] at positions x [-]."""
+    tab = travelling_population(np.array([R0]), **kw).table
+    return np.interp(x, tab["x_c"].to_numpy(), tab["area_mm2"].to_numpy())
+
+
+def fit_R0(measured, *, per_bubble=False, objective="median_curve", bounds=(0.02e-3, 2.0e-3),
+           sigma, xatol=1e-3, step=0.0025, min_coverage=0.9, **model):
+    """Fit the nucleus radius R0 to measured area-vs-x/c curves.
+
+    Objectives (``objective``)
+    --------------------------
+    ``median_curve`` (default)
+        One model curve against the population's **median** area curve
+        (:func:`population_median_curve`: each bubble interpolated on a common x/c grid within
+        its own observed range, median per grid point), with absolute residuals [mm2]:
+        ``J = RMS_g (A_model(x_g; R0) - median_b A_b(x_g))``. Why it recovers the population's
+        median R0: where the model area A(x; R0) is monotone in R0 (the growth, the maximum and
+        the shrinking before the first collapse: a larger nucleus cavitates earlier and grows
+        larger), the median commutes with the monotone map, so
+        ``median_b A(x; R0_b) = A(x; median_b R0_b)`` at every x and the median curve *is* the
+        model curve of the median nucleus; measurement noise and the late detection of small
+        bubbles do not move a median (the undetected ones keep their lowest rank). Pass the
+        points before each bubble's first collapse (``fit_range: to_collapse``): after it,
+        rebounds break the monotonicity. This is what the paper's single curve against the
+        population in absolute mm2 (Fig. 13(a), one R0 "for all bubbles", 0.3 mm) implies;
+        the paper does not state its objective.
+    ``relative_points`` (the former objective, kept for comparison)
+        For each measured point i of bubble b, ``(A_model(x_i; R0) - A_i) / max_b(A)``; J = RMS
+        over all points. It is biased low for a population with a spread of sizes: one curve
+        against bubbles of different sizes, each residual scaled by that bubble's own maximum,
+        makes the large *relative* over-prediction of the small bubbles cost more than the
+        under-prediction of the large ones (about -8 % to -15 % in R0 on model-made populations
+        with a log-normal spread of 0.2-0.3, -29 % on the ci twin, whose bubbles also meet a
+        spread of cavitation numbers; see tests/test_rp.py).
+
+    With ``per_bubble`` each bubble is fitted on its own points; both objectives then have the
+    same minimiser (the median of one curve is the curve; the normalisation is a constant
+    factor) and differ only in the unit of ``rms``. Minimised over ln R0 within ``bounds`` by
+    bounded Brent (population) or by a golden-section search run for all bubbles at once (per
+    bubble; each iteration is one vectorised population solve).
+
+    Parameters
+    ----------
+    measured : DataFrame
+        Columns ``bubble``, ``x_c`` [-], ``area_mm2`` [mm2]; rows of a bubble in frame order.
     per_bubble : bool, optional
         One R0 per bubble instead of one for the population.
+    objective : {'median_curve', 'relative_points'}, optional
+        See above.
     bounds : tuple of float, optional
         Search interval for R0 [m].
     sigma : float
         Cavitation number of the model [-].
     xatol : float, optional
         Tolerance on ln R0 [-].
+    step, min_coverage : float, optional
+        Grid step [-] and coverage of the median curve (:func:`population_median_curve`).
     **model
         Passed to :func:`travelling_population` (velocity, cp, chord, x0_c, speed, fluid, ...).
 
     Returns
     -------
     dict or DataFrame
-        Population: ``{'R0_m', 'rms', 'n_points', 'n_bubbles'}``; per bubble: a DataFrame with
-        columns ``bubble, R0_m, rms``.
+        Population: ``{'R0_m', 'rms', 'rms_unit', 'rms_rel', 'objective', 'n_points',
+        'n_bubbles', 'n_grid', 'x_range', 'target'}`` (``rms`` in ``rms_unit``: mm2 for
+        ``median_curve``, share of each bubble's maximum for ``relative_points``; ``rms_rel``: as
+        a share of the target's maximum area; ``n_grid``, ``x_range``, ``target``: the median
+        curve's grid points, span and table (:func:`population_median_curve`), None for
+        ``relative_points``). Per bubble: a DataFrame ``bubble, R0_m, rms, rms_rel``.
     """
     from scipy.optimize import minimize_scalar
 
     if not isinstance(measured, pd.DataFrame) or not {"bubble", "x_c", "area_mm2"} <= set(measured.columns):
         raise InputError("fit_R0: measured must be a DataFrame with columns bubble, x_c, area_mm2")
+    if objective not in FIT_OBJECTIVES:
+        raise InputError(f"fit_R0: objective={objective!r}; use one of {list(FIT_OBJECTIVES)} "
+                         "(params `rp.fit_objective`)")
     m = measured[["bubble", "x_c", "area_mm2"]].dropna()
     if m.empty:
         raise InputError("fit_R0: no measured points")
@@ -816,26 +929,46 @@ def fit_R0(measured, *, per_bubble=False, bounds=(0.02e-3, 2.0e-3), sigma, xatol
         raise InputError("fit_R0: every bubble needs a positive measured area")
     kw = dict(model, sigma=sigma)
     kw.setdefault("x_end_c", float(min(1.0, x.max() + 1e-3)))
+    bnd = (np.log(lo), np.log(hi))
+
+    if not per_bubble and objective == "median_curve":
+        med = population_median_curve(m, step=step, min_coverage=min_coverage)
+        if len(med) < 3:
+            raise InputError(f"fit_R0: the population's median curve has {len(med)} grid points "
+                             f"(need >= 3) with min_coverage={min_coverage:g}: the bubbles' "
+                             "observed ranges hardly overlap; lower min_coverage, use more "
+                             "bubbles, or objective='relative_points'")
+        xg, ag = med["x_c"].to_numpy(), med["area_mm2"].to_numpy()
+
+        def J(lnr):
+            return float(np.sqrt(np.mean((_model_on_grid(np.exp(lnr), xg, kw) - ag) ** 2)))
+        res = minimize_scalar(J, bounds=bnd, method="bounded", options={"xatol": xatol})
+        return {"R0_m": float(np.exp(res.x)), "rms": float(res.fun), "rms_unit": "mm2",
+                "rms_rel": float(res.fun / ag.max()), "objective": objective,
+                "n_points": int(a.size), "n_bubbles": int(ids.size), "n_grid": int(xg.size),
+                "x_range": [float(xg[0]), float(xg[-1])], "target": med}
 
     if not per_bubble:
         def J(lnr):
             mod = _model_areas(np.array([np.exp(lnr)]), np.zeros_like(bidx), x, kw)
             return float(np.sqrt(np.mean(((mod - a) / amax) ** 2)))
-        res = minimize_scalar(J, bounds=(np.log(lo), np.log(hi)), method="bounded",
-                              options={"xatol": xatol})
-        return {"R0_m": float(np.exp(res.x)), "rms": float(res.fun), "n_points": int(a.size),
-                "n_bubbles": int(ids.size)}
+        res = minimize_scalar(J, bounds=bnd, method="bounded", options={"xatol": xatol})
+        return {"R0_m": float(np.exp(res.x)), "rms": float(res.fun),
+                "rms_unit": "share of each bubble's max area", "rms_rel": float(res.fun),
+                "objective": objective, "n_points": int(a.size), "n_bubbles": int(ids.size),
+                "n_grid": None, "x_range": None, "target": None}
 
     nb = ids.size
+    cnt = np.bincount(bidx, None, nb)
+    bmax = pd.Series(a).groupby(bidx).max().to_numpy()       # [mm2], one per bubble
 
-    def Jv(lnr):
+    def Jv(lnr):            # RMS relative to each bubble's maximum (same minimiser as absolute)
         mod = _model_areas(np.exp(lnr), bidx, x, kw)
-        r2 = ((mod - a) / amax) ** 2
-        return np.sqrt(np.bincount(bidx, r2, nb) / np.bincount(bidx, None, nb))
+        return np.sqrt(np.bincount(bidx, ((mod - a) / amax) ** 2, nb) / cnt)
 
     g = (np.sqrt(5) - 1) / 2
-    A = np.full(nb, np.log(lo))
-    B = np.full(nb, np.log(hi))
+    A = np.full(nb, bnd[0])
+    B = np.full(nb, bnd[1])
     c1, c2 = B - g * (B - A), A + g * (B - A)
     f1, f2 = Jv(c1), Jv(c2)
     while np.max(B - A) > xatol:
@@ -849,4 +982,6 @@ def fit_R0(measured, *, per_bubble=False, bounds=(0.02e-3, 2.0e-3), sigma, xatol
         f1, f2 = np.where(left, fn, f2), np.where(left, f1, fn)
         c1, c2 = nc1, nc2
     best = 0.5 * (A + B)
-    return pd.DataFrame({"bubble": ids, "R0_m": np.exp(best), "rms": Jv(best)})
+    rel = Jv(best)
+    rms = rel * bmax if objective == "median_curve" else rel
+    return pd.DataFrame({"bubble": ids, "R0_m": np.exp(best), "rms": rms, "rms_rel": rel})

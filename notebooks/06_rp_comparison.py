@@ -71,6 +71,21 @@ print(f"condition {ctx.params.condition.name}: sigma_v/sigma_vi = {ctx.params.co
 #
 # The bubble moves with the local inviscid surface speed $V\sqrt{1 - C_p}$ by default
 # (`rp.speed`: `local`, `free_stream` or `measured`, the median of the bubbles' measured speeds).
+#
+# ## One R0 for all bubbles: what the single curve is fitted to
+# The paper fitted one nucleus radius and drew one model curve over the whole population in mm²
+# (Fig. 13(a)); it does not state the objective. Here (`rp.fit_objective: median_curve`) the model
+# curve is fitted, in absolute mm², to the population's **median** area curve along the chord:
+# every bubble is interpolated on a common x/c grid within its own observed range, up to its first
+# collapse (`rp.fit_range`); before its first detection it is below the detection limit and keeps
+# the lowest rank (leaving it out would keep only the large, early-detected bubbles). The reason it
+# is the right target: before the first collapse the model area $A(x; R_0)$ grows with $R_0$ at
+# every x, and a median commutes with such a monotone map,
+# $\mathrm{median}_b\,A(x; R_{0,b}) = A(x; \mathrm{median}_b R_{0,b})$: the median curve is the
+# model curve of the median nucleus, and the fit returns the median R0. The former objective
+# (`relative_points`: each point's residual divided by its own bubble's maximum) is kept as an
+# option; with a spread of sizes it over-weights the relative over-prediction of the small
+# bubbles and returns a too small R0 (on the ci twin 0.21 mm against a true median of 0.30 mm).
 
 # %%
 result = stage.run(ctx)
@@ -79,18 +94,22 @@ print(f"Cp: {s['cp_source']}; Cp,min = {s['cp_min']:.3f} at x/c = {s['x_cp_min']
       f"model sigma = {s['sigma']:.3f} ({s['sigma_mode']})")
 print(f"{s['n_single_tracked']} single bubbles tracked; {s['n_bubbles']} with a complete first life "
       f"are compared (excluded: {s['n_excluded']}); "
-      f"fitted R0 = {s['R0_fit_mm']:.3f} mm (paper: 0.3 mm), fit RMSE = {s['fit_rmse']:.3f} "
-      f"of each bubble's maximum area, on {s['fit_n_points']} points")
+      f"fitted R0 = {s['R0_fit_mm']:.3f} mm (paper: 0.3 mm; objective {s['fit_objective']}), "
+      f"fit RMSE = {s['fit_rmse']:.3f} {s['fit_rmse_unit']} ({100 * s['fit_rmse_rel']:.1f} % of "
+      f"the target's maximum), from {s['fit_n_points']} points")
 
 # %% [markdown]
 # ## Fig. 13(a): measured areas along the chord and the R–P solution
 # Every measured single bubble is a thin line, their median the bold line (each bubble counts only
 # where it was observed), and the model for the fitted R0 is red. Dashed: the maxima; dotted: the
 # first collapses (black: median of the measured bubbles, from `cavilib.rp.area_events` on each
-# curve; red: the model). The open circle marks where the model's growth changes concavity.
+# curve; red: the model). The open circle marks where the model's growth changes concavity. The
+# dashed line is the fit's target, the median before the first collapse with undetected bubbles at
+# the lowest rank, over the grid where at least 90 % of the bubbles are accounted for.
 
 # %%
-ax = plots.rp_area(result.tracks, result.median, result.model, events=result.events)
+ax = plots.rp_area(result.tracks, result.median, result.model, events=result.events,
+                   fit_target=result.fit["target"])
 ctx.save(ax.figure, "06_rp_area")
 
 # %% [markdown]
@@ -150,9 +169,9 @@ pd.DataFrame({
 # Two cautions. An area curve does not separate the nucleus size from the local cavitation number
 # the bubble meets (turbulent pressure fluctuations) nor from where its gas content was set
 # (`rp.x0_c`, the model nucleus is in equilibrium there): the per-bubble R0 is an *effective*
-# nucleus. And the fit objective weighs each bubble by its own maximum area, so over-predicting a
-# small bubble costs more than under-predicting a large one: with a wide spread of sizes the
-# population R0 falls below the median of the per-bubble values.
+# nucleus. On the twin the population R0 (median-curve fit), the median of the per-bubble values
+# and the true median nucleus agree within a few per cent; with `rp.fit_objective:
+# relative_points` the population R0 would fall well below the other two.
 
 # %%
 truth = result.truth["R0_mm"] if result.truth else None

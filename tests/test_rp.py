@@ -127,6 +127,73 @@ def test_fit_R0_recovers_truth():
     pd.testing.assert_frame_equal(meas, before)       # input untouched
 
 
+def _measured_population(R0, *, rng, sigma, kw, fps=11000.0, noise_rel=0.03, noise_mm2=0.05,
+                         detect_mm2=0.5):
+    """Camera-like curves made by rp itself: frames at fps with a random phase, noise, a
+    detection limit, each bubble cut at its first collapse (what fit_range to_collapse passes)."""
+    pop = rp.travelling_population(R0, sigma=sigma, rtol=1e-7, atol=1e-9, **kw)
+    rows = []
+    for b in range(R0.size):                      # a loop over bubbles
+        g = pop.table[pop.table.bubble == b]
+        t = g.t_s.to_numpy()
+        k = np.r_[True, np.diff(t) > 0]
+        t, x, a = t[k], g.x_c.to_numpy()[k], g.area_mm2.to_numpy()[k]
+        tf = np.arange(rng.uniform(0, 1 / fps), t[-1], 1 / fps)
+        af = np.interp(tf, t, a) * (1 + noise_rel * rng.standard_normal(tf.size))
+        af = af + noise_mm2 * rng.standard_normal(tf.size)
+        xf = np.interp(tf, t, x) + 5e-4 * rng.standard_normal(tf.size)
+        keep = (af >= detect_mm2) & (np.interp(tf, t, x) <= pop.events.x_collapse_c[b])
+        rows.append(pd.DataFrame({"bubble": b, "x_c": xf[keep], "area_mm2": af[keep]}))
+    return pd.concat(rows, ignore_index=True)
+
+
+@pytest.mark.parametrize("seed, s_ln", [(2, 0.2), (4, 0.3)])
+def test_population_fit_recovers_the_median_of_a_lognormal_population(seed, s_ln):
+    """One R0 for all: the median-curve objective finds the median nucleus within 3 %, the
+    former per-bubble-normalised objective is biased low (the reason of the change)."""
+    cp = rp._default_cp()
+    sigma = rp.effective_sigma(0.97, 0.66, float(cp.cp.min()))
+    rng = np.random.default_rng(seed)
+    R0 = 0.3e-3 * np.exp(s_ln * rng.standard_normal(24))
+    kw = dict(speed="local", x_end_c=0.4)
+    meas = _measured_population(R0, rng=rng, sigma=sigma, kw=kw)
+    assert meas.groupby("bubble").x_c.min().max() > 0.02           # small ones detected late
+    fit = dict(sigma=sigma, bounds=(0.05e-3, 1.5e-3), rtol=1e-6, atol=1e-8, **kw)
+    new = rp.fit_R0(meas, **fit)
+    old = rp.fit_R0(meas, objective="relative_points", **fit)
+    med = np.median(R0)
+    assert new["objective"] == "median_curve" and new["rms_unit"] == "mm2"
+    assert new["R0_m"] == pytest.approx(med, rel=0.03)
+    # the bias of the old objective (seeds 1-4: -3 % to -7 % at s = 0.2, -7 % to -14 % at 0.3)
+    assert old["R0_m"] < 0.96 * med
+    assert new["rms_rel"] < 0.05 and new["n_grid"] > 50
+    # the target is the median curve; the model of the median nucleus lies on it
+    tgt = new["target"]
+    m = rp._model_on_grid(med, tgt.x_c.to_numpy(), dict(kw, sigma=sigma, rtol=1e-6, atol=1e-8))
+    assert np.sqrt(np.mean((m - tgt.area_mm2) ** 2)) < 0.05 * tgt.area_mm2.max()
+
+
+def test_population_median_curve_ranks_undetected_bubbles_lowest():
+    # three bubbles on A = k x: bubble 2 (largest) seen from 0.0, bubble 1 from 0.1, bubble 0
+    # (smallest) from 0.2; all seen to 0.4 (bubble 0 only to 0.3)
+    x = np.linspace(0, 0.4, 81)
+    rows = []
+    for b, (k, x0, x1) in enumerate([(10, 0.2, 0.3), (20, 0.1, 0.4), (30, 0.0, 0.4)]):
+        sel = (x >= x0 - 1e-12) & (x <= x1 + 1e-12)
+        rows.append(pd.DataFrame({"bubble": b, "x_c": x[sel], "area_mm2": k * x[sel]}))
+    m = pd.concat(rows, ignore_index=True)
+    med = rp.population_median_curve(m, step=0.05, min_coverage=1.0)
+    # at x < 0.1 two of three are undetected: no median; 0.1 <= x <= 0.3: the middle bubble
+    np.testing.assert_allclose(med.x_c, [0.1, 0.15, 0.2, 0.25, 0.3], atol=1e-9)
+    np.testing.assert_allclose(med.area_mm2, 20 * med.x_c, atol=1e-9)
+    assert list(med.n_below) == [1, 1, 0, 0, 0] and list(med.n_absent) == [0] * 5
+    # dropping the undetected instead would have given the mean of bubbles 1 and 2 at x = 0.1
+    loose = rp.population_median_curve(m, step=0.05, min_coverage=0.6)
+    assert loose.x_c.iloc[-1] == pytest.approx(0.4) and loose.n_absent.iloc[-1] == 1
+    with pytest.raises(InputError, match="min_coverage"):
+        rp.population_median_curve(m, min_coverage=0.0)
+
+
 def test_area_events_on_noisy_curve():
     rng = np.random.default_rng(0)
     x = np.linspace(0, 0.5, 400)
@@ -151,6 +218,12 @@ def test_bad_values():
         rp.effective_sigma(0.97, 0.66, -0.52, mode="bogus")
     with pytest.raises(InputError, match="measured"):
         rp.fit_R0(pd.DataFrame({"x": [1]}), sigma=0.5)
+    two = pd.DataFrame({"bubble": [0] * 3 + [1] * 3, "x_c": [0.1, 0.11, 0.12, 0.3, 0.31, 0.32],
+                        "area_mm2": [1.0, 2.0, 3.0, 1.0, 2.0, 3.0]})
+    with pytest.raises(InputError, match="objective"):
+        rp.fit_R0(two, sigma=0.5, objective="bogus")
+    with pytest.raises(InputError, match="overlap"):      # disjoint ranges: no median curve
+        rp.fit_R0(two, sigma=0.5)
     with pytest.raises(InputError):
         rp.area_events([0, 1, 0.5], [1, 2, 3])
 

@@ -1,5 +1,6 @@
 """Stage 06 (R-P comparison) on measured-like curves made by the model with a known R0."""
 import dataclasses
+import json
 
 import numpy as np
 import pandas as pd
@@ -51,6 +52,26 @@ def test_population_fit_recovers_R0_and_event_positions(result, same_r0):
     assert s["rebounds"]["model"]["count_within_measured_range"] >= 1
     first = s["rebounds"]["model"]["size_share_of_max"][0]
     assert s["rebounds"]["measured"]["first_size_share_of_max"]["median"] == pytest.approx(first, abs=0.1)
+
+
+def test_population_R0_is_the_median_nucleus_of_a_spread_population(setup):
+    """Log-normal nuclei (median 0.3 mm, s.d. of ln 0.25): the default objective finds the
+    median within 5 % and the check fact holds; the former objective falls below it."""
+    rng = np.random.default_rng(8)
+    R0 = 0.3e-3 * np.exp(0.25 * rng.standard_normal(16))
+    tr = st.synthetic_tracks(R0, sigma=setup.sigma(), rng=rng, setup=setup, x_end_c=0.45)
+    res = st.compare(tr, setup, per_bubble=False, with_sensitivity=False,
+                     truth={"R0_mm": 1e3 * R0})
+    s = res.summary
+    med = 1e3 * np.median(R0)
+    assert s["fit_objective"] == "median_curve"
+    assert s["R0_fit_mm"] == pytest.approx(med, rel=0.05)
+    assert abs(s["twin_truth"]["fit_error_pct"]) < 5
+    assert st.check_facts(res)["R0_fit_vs_true_median_within_10pct"]
+    assert res.fit["target"]["x_c"].iloc[-1] > 0.2                  # the fit reaches the growth
+    old = st.fit_population(res.tracks, res.tracks["before_collapse"],
+                            dataclasses.replace(setup, fit_objective="relative_points"))
+    assert old["objective"] == "relative_points" and 1e3 * old["R0_m"] < 0.97 * med
 
 
 def test_per_bubble_fit_recovers_each_R0(setup):
@@ -111,6 +132,9 @@ def test_user_table_round_trip_and_files(same_r0, tmp_path):
     assert res.files["summary"].is_file() and res.files["fit"].is_file()
     assert res.summary["R0_fit_mm"] == pytest.approx(0.3, rel=0.05)
     assert "twin_truth" not in res.summary
+    fitdoc = json.loads(res.files["fit"].read_text())
+    assert fitdoc["population"]["objective"] == "median_curve"
+    assert "median" in fitdoc["objective"] and fitdoc["population"]["rms_unit"] == "mm2"
     facts = st.check_facts(res)
     assert facts["model_cavitates"] and facts["fit_not_at_bound"]
 
@@ -122,7 +146,8 @@ def test_nominal_sigma_that_never_cavitates_is_reported(same_r0, setup):
     s = res.summary
     assert s["model_cavitates"] is False
     assert s["model_growth_ratio"] < 3                    # only the gas expands
-    assert np.isfinite(s["fit_rmse"]) and s["fit_rmse"] > 2 * 0.05
+    assert np.isfinite(s["fit_rmse"]) and s["fit_rmse_unit"] == "mm2"
+    assert s["fit_rmse_rel"] > 2 * 0.05                   # far worse than a cavitating fit
     st.summary_table(res)
     assert st.check_facts(res)["model_cavitates"] is False
 

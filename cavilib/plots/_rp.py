@@ -31,7 +31,7 @@ def _bubble_lines(ax, df, x, y, *, max_lines=300):
 
 
 def rp_area(tracks, median, model, *, ax=None, R0_mm=None, events=None, title=None,
-            extra_models=()):
+            extra_models=(), fit_target=None):
     """Fig. 13(a): measured single-bubble areas along the chord and the R-P solution.
 
     Parameters
@@ -47,6 +47,9 @@ def rp_area(tracks, median, model, *, ax=None, R0_mm=None, events=None, title=No
         Measured per-bubble events (medians of ``x_max``, ``x_collapse`` marked).
     extra_models : sequence of (label, model dict)
         Further model curves drawn thinner (e.g. other R0 or sigma choices).
+    fit_target : DataFrame, optional
+        ``x_c, area_mm2``: the median curve the population R0 was fitted to
+        (:func:`cavilib.rp.population_median_curve`), drawn dashed over its grid.
     """
     fig, ax = new_axes(ax, figsize=(7.5, 4.4))
     n = _bubble_lines(ax, tracks, "x_c", "area_mm2")
@@ -55,6 +58,10 @@ def rp_area(tracks, median, model, *, ax=None, R0_mm=None, events=None, title=No
         ax.fill_between(median["x"], median["q25"], median["q75"], color="k", alpha=0.12, lw=0,
                         label="measured quartiles")
         ax.plot(median["x"], median["median"], "k-", lw=2.2, label="measured median")
+    if fit_target is not None and len(fit_target):
+        ax.plot(fit_target["x_c"], fit_target["area_mm2"], "--", color="w", lw=3.2)
+        ax.plot(fit_target["x_c"], fit_target["area_mm2"], "--", color="0.15", lw=1.6,
+                label="fit target: median before the first collapse")
     c = model["curve"]
     r0 = R0_mm if R0_mm is not None else 1e3 * model["R0_m"]
     ax.plot(c["x_c"], c["area_mm2"], "-", color=MODEL_COLOUR, lw=1.8,
@@ -138,7 +145,8 @@ def r0_histogram(R0_mm, *, truth_mm=None, fit_mm=None, paper_mm=0.3, ax=None, bi
 def rp_sensitivity(table: pd.DataFrame, *, ax=None):
     """Fitted R0 and fit RMSE for every sigma mode x convection-speed model.
 
-    ``table``: :func:`cavilib.stages.rp_compare.sensitivity`. Non-cavitating combinations
+    ``table``: :func:`cavilib.stages.rp_compare.sensitivity` (the RMSE axis is labelled with its
+    ``rms_unit`` column: mm2 for the median-curve objective). Non-cavitating combinations
     (sigma >= -Cp,min) are hatched; fits at a search bound are marked with '!'.
     """
     fig, ax = new_axes(ax, ncols=2, figsize=(10, 3.8))
@@ -158,7 +166,9 @@ def rp_sensitivity(table: pd.DataFrame, *, ax=None):
                 if bool(bound):
                     a.annotate("!", (b_.get_x() + b_.get_width() / 2, b_.get_height()),
                                ha="center", va="bottom", color="k")
-    for a, lab in zip(ax, ("fitted R0 [mm]", "fit RMSE [share of max area]")):
+    unit = (str(table["rms_unit"].iloc[0]) if "rms_unit" in table.columns and len(table)
+            else "share of max area")
+    for a, lab in zip(ax, ("fitted R0 [mm]", f"fit RMSE [{unit}]")):
         a.set_xticks(range(len(speeds)))
         a.set_xticklabels([s.replace("_", " ") for s in speeds])
         a.set_xlabel("convection speed model")

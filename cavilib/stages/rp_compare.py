@@ -15,7 +15,12 @@ What it does
    stream V, or ``measured`` (each bubble's mean speed from notebook 05's features table, or from
    its track; the population fit and the model curve use the median of those speeds).
 4. The nucleus radius R0: one for the population (:func:`cavilib.rp.fit_R0`, as the paper did,
-   which found 0.3 mm) and one per bubble (the R0 distribution). By default the fit uses each
+   which found 0.3 mm) and one per bubble (the R0 distribution). The population fit
+   (``rp.fit_objective: median_curve``) matches the model curve to the population's median area
+   curve along the chord in mm2; where the model area is monotone in R0 (before the first
+   collapse) the median curve is the model curve of the median nucleus, so the fit recovers the
+   median R0. The former objective (``relative_points``: every point's residual scaled by its
+   bubble's maximum) is kept for comparison; it is biased low when the sizes spread. By default the fit uses each
    bubble's points up to its first collapse (``rp.fit_range``), because the rebounds are where
    the spherical model is known to be poorest (§4.2).
 5. The comparison in numbers: positions of the maximum and of the first collapse (model events
@@ -65,6 +70,12 @@ log = logging.getLogger(__name__)
 #: columns of a features table that may hold a bubble's mean convection speed [m/s]
 SPEED_COLUMNS = ("speed_m_s", "mean_speed_m_s", "cavity_speed_m_s", "velocity_m_s", "u_m_s")
 REQUIRED = ("bubble", "x_c", "area_mm2")
+_OBJECTIVE_DOC = {
+    "median_curve": "RMS over a common x/c grid of A_model(x; R0) - median_b A_b(x) [mm2]: the population's "
+                    "median curve, each bubble within its observed range, undetected ones at the lowest rank "
+                    "(cavilib.rp.fit_R0, cavilib.rp.population_median_curve)",
+    "relative_points": "RMS over points of (A_model(x_i; R0) - A_i) / max_b(A) (cavilib.rp.fit_R0; "
+                       "biased low for a spread of sizes)"}
 
 
 # ----------------------------------------------------------------------------------------------
@@ -98,6 +109,8 @@ class ModelSetup:
     rtol : float
         Integration tolerance of the fits [-].
     fit_range : {'to_collapse', 'all'}
+    fit_objective : {'median_curve', 'relative_points'}
+        Objective of the population fit (:func:`cavilib.rp.fit_R0`).
     x0_c : float
         Where the model nucleus starts, in equilibrium (``p_G0 = p(x0_c) - pv + 2S/R0``) [-].
         The fitted R0 depends on it: the gas content set at the leading edge (Cp ~ 1) is ten
@@ -121,6 +134,7 @@ class ModelSetup:
     rebound_ratio: float = 0.1
     rtol: float = 1e-6
     fit_range: str = "to_collapse"
+    fit_objective: str = "median_curve"
     x0_c: float = 0.0
     complete_lives: bool = True
     max_first_area_ratio: float = 0.5
@@ -182,7 +196,7 @@ def setup_from_params(params) -> ModelSetup:
                                      surface_tension=f.surface_tension_n_m, nu=f.nu_m2_s),
                       sigma_mode=r.sigma_mode, speed=r.speed, R0_bounds=(lo * 1e-3, hi * 1e-3),
                       x_end_c=r.x_end_c, rebound_ratio=r.rebound_ratio, rtol=r.rtol,
-                      fit_range=r.fit_range, x0_c=r.x0_c, complete_lives=r.complete_lives,
+                      fit_range=r.fit_range, fit_objective=r.fit_objective, x0_c=r.x0_c, complete_lives=r.complete_lives,
                       max_first_area_ratio=r.max_first_area_ratio)
 
 
@@ -569,10 +583,13 @@ def _fit_points(tracks, before, fit_range):
 
 def fit_population(tracks: pd.DataFrame, before: pd.Series, setup: ModelSetup, *,
                    sigma_mode: str | None = None, speed: str | None = None, speeds=None) -> dict:
-    """One R0 for all bubbles (:func:`cavilib.rp.fit_R0`; objective in its docstring).
+    """One R0 for all bubbles (:func:`cavilib.rp.fit_R0` with ``setup.fit_objective``).
 
-    Returns ``{'R0_m', 'rms', 'n_points', 'n_bubbles', 'sigma', 'sigma_mode', 'speed',
-    'at_bound'}``; ``at_bound`` is True when the optimum sits within 1 % (in ln R0) of a bound,
+    Default objective: the model curve against the population's median area curve [mm2], which
+    recovers the median nucleus (the reason is in :func:`cavilib.rp.fit_R0`).
+
+    Returns ``{'R0_m', 'rms', 'rms_unit', 'rms_rel', 'objective', 'n_points', 'n_bubbles',
+    'n_grid', 'x_range', 'sigma', 'sigma_mode', 'speed', 'at_bound'}``; ``at_bound`` is True when the optimum sits within 1 % (in ln R0) of a bound,
     i.e. the model cannot reproduce the measurements with any R0 in ``rp.R0_bounds_mm``.
     """
     mode = sigma_mode or setup.sigma_mode
@@ -580,7 +597,7 @@ def fit_population(tracks: pd.DataFrame, before: pd.Series, setup: ModelSetup, *
     sp = _speed_arg(setup, sp_name, speeds)
     sig = setup.sigma(mode)
     res = rp.fit_R0(_fit_points(tracks, before, setup.fit_range), sigma=sig,
-                    bounds=setup.R0_bounds, rtol=setup.rtol, atol=setup.rtol * 1e-2,
+                    objective=setup.fit_objective, bounds=setup.R0_bounds, rtol=setup.rtol, atol=setup.rtol * 1e-2,
                     **setup.model_kw(sp))
     lo, hi = np.log(setup.R0_bounds)
     lr = np.log(res["R0_m"])
@@ -599,7 +616,8 @@ def fit_per_bubble(tracks: pd.DataFrame, before: pd.Series, setup: ModelSetup, *
     m = _fit_points(tracks, before, setup.fit_range)
     ids = np.unique(m["bubble"].to_numpy())
     sp = _speed_arg(setup, speed or setup.speed, speeds, ids=ids)
-    res = rp.fit_R0(m, per_bubble=True, sigma=setup.sigma(sigma_mode), bounds=setup.R0_bounds,
+    res = rp.fit_R0(m, per_bubble=True, objective=setup.fit_objective,
+                    sigma=setup.sigma(sigma_mode), bounds=setup.R0_bounds,
                     rtol=setup.rtol, atol=setup.rtol * 1e-2, **setup.model_kw(sp))
     lo, hi = np.log(setup.R0_bounds)
     lr = np.log(res["R0_m"].to_numpy())
@@ -618,7 +636,8 @@ def sensitivity(tracks, before, setup: ModelSetup, *, speeds=None, start_ratio=0
     Returns
     -------
     DataFrame
-        One row per combination: ``sigma_mode, speed, sigma, cavitates, R0_mm, rms, at_bound,
+        One row per combination: ``sigma_mode, speed, sigma, cavitates, R0_mm, rms, rms_unit,
+        rms_rel, at_bound,
         growth_ratio, x_max, x_collapse, area_max_mm2``.
     """
     speeds_avail = ["local", "free_stream"] + (["measured"] if speeds is not None and len(speeds) else [])
@@ -633,6 +652,7 @@ def sensitivity(tracks, before, setup: ModelSetup, *, speeds=None, start_ratio=0
                                rtol=1e-6, start_ratio=start_ratio)
             rows.append({"sigma_mode": mode, "speed": sp, "sigma": f["sigma"],
                          "cavitates": m["cavitates"], "R0_mm": 1e3 * f["R0_m"], "rms": f["rms"],
+                         "rms_unit": f["rms_unit"], "rms_rel": f["rms_rel"],
                          "at_bound": f["at_bound"], "growth_ratio": m["growth_ratio"],
                          "x_max": m["x_max"], "x_collapse": m["x_collapse"],
                          "area_max_mm2": m["area_max_mm2"]})
@@ -809,7 +829,9 @@ def compare(tracks, setup: ModelSetup, *, features: pd.DataFrame | None = None,
     if per_q is not None:
         per_q["n_at_bound"] = int(per["at_bound"].sum())
     summary = {
-        "R0_fit_mm": 1e3 * fit["R0_m"], "fit_rmse": fit["rms"], "fit_at_bound": fit["at_bound"],
+        "R0_fit_mm": 1e3 * fit["R0_m"], "fit_rmse": fit["rms"], "fit_rmse_unit": fit["rms_unit"],
+        "fit_rmse_rel": fit["rms_rel"], "fit_objective": fit["objective"],
+        "fit_x_range": fit["x_range"], "fit_at_bound": fit["at_bound"],
         "fit_n_points": fit["n_points"], "fit_n_bubbles": fit["n_bubbles"],
         "fit_range": setup.fit_range, "paper_R0_mm": 0.3,
         "sigma_mode": setup.sigma_mode, "sigma": fit["sigma"], "speed": setup.speed,
@@ -840,6 +862,8 @@ def compare(tracks, setup: ModelSetup, *, features: pd.DataFrame | None = None,
         tq = _q(truth["R0_mm"])
         summary["twin_truth"] = {"R0_true_mm": tq, "R0_recovered_mm": per_q,
                                  "R0_fit_mm": 1e3 * fit["R0_m"],
+                                 "fit_error_pct": (100 * (1e3 * fit["R0_m"] / tq["median"] - 1)
+                                                   if tq["median"] else None),
                                  "median_error_pct": (100 * (per_q["median"] / tq["median"] - 1)
                                                       if per_q and per_q["median"] and tq["median"] else None),
                                  "note": truth.get("note", "")}
@@ -922,9 +946,11 @@ def run(ctx: Context, *, tracks: pd.DataFrame | None = None) -> RPComparison:
     res = compare(tracks, setup, features=feats, per_bubble=p.rp.per_bubble,
                   with_sensitivity=p.rp.sensitivity, truth=truth, what=what)
     prov = ctx.provenance("06_rp_comparison", inputs=inputs, R0_fit_mm=res.summary["R0_fit_mm"])
-    fitdoc = {"population": {k: res.fit[k] for k in ("R0_m", "rms", "n_points", "n_bubbles",
-                                                      "sigma", "sigma_mode", "speed", "at_bound")},
-              "objective": "RMS over points of (A_model(x_i; R0) - A_i) / max_b(A) (cavilib.rp.fit_R0)",
+    fitdoc = {"population": {k: res.fit[k] for k in ("R0_m", "rms", "rms_unit", "rms_rel",
+                                                      "objective", "n_points", "n_bubbles",
+                                                      "n_grid", "x_range", "sigma", "sigma_mode",
+                                                      "speed", "at_bound")},
+              "objective": _OBJECTIVE_DOC[setup.fit_objective],
               "fit_range": setup.fit_range, "R0_bounds_m": list(setup.R0_bounds),
               "cp_source": setup.cp_source, "cp_min": setup.cp_min,
               "sigma_ratio": setup.sigma_ratio, "sigma_vi": setup.sigma_vi,
@@ -1015,4 +1041,6 @@ def check_facts(result: RPComparison) -> dict:
         facts["nominal_sigma_cavitates"] = s["sensitivity"]["nominal_cavitates"]
     if "twin_truth" in s and s["twin_truth"]["median_error_pct"] is not None:
         facts["R0_median_vs_truth_within_50pct"] = abs(s["twin_truth"]["median_error_pct"]) < 50
+    if "twin_truth" in s and s["twin_truth"].get("fit_error_pct") is not None:
+        facts["R0_fit_vs_true_median_within_10pct"] = abs(s["twin_truth"]["fit_error_pct"]) < 10
     return facts
