@@ -169,9 +169,12 @@ pd.DataFrame({
 # Two cautions. An area curve does not separate the nucleus size from the local cavitation number
 # the bubble meets (turbulent pressure fluctuations) nor from where its gas content was set
 # (`rp.x0_c`, the model nucleus is in equilibrium there): the per-bubble R0 is an *effective*
-# nucleus. On the twin the population R0 (median-curve fit), the median of the per-bubble values
-# and the true median nucleus agree within a few per cent; with `rp.fit_objective:
-# relative_points` the population R0 would fall well below the other two.
+# nucleus. On the twin each tracked bubble's fitted R0 is compared with its own true nucleus
+# (`twin_truth.tracked`, through notebook 05's link of tracks to true bubbles): at ci size the
+# per-bubble values are unbiased (median error within a few per cent) but scattered by about
+# ±25 %, the turbulent σ and speed spread that the area curve folds into R0. The population R0
+# (median-curve fit) lands within a few per cent of the true median nucleus; with
+# `rp.fit_objective: relative_points` it would fall well below it.
 
 # %%
 truth = result.truth["R0_mm"] if result.truth else None

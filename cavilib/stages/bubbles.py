@@ -1001,6 +1001,12 @@ def run(ctx: Context, *, progress: bool = False) -> BubblesRun:
         "features": write_table(ctx.data / "bubble_features.csv", features.reset_index(),
                                 provenance=prov),
     }
+    if comp is not None:
+        # twin only: which true bubble each single track follows (notebook 06 compares each
+        # bubble's fitted R0 with its own true nucleus)
+        files["truth"] = write_table(ctx.data / "bubble_truth.csv",
+                                     comp[["truth_id", "truth_share"]].reset_index(),
+                                     provenance=prov)
     files["summary"] = write_json(ctx.data / "05_summary.json", summary, provenance=prov)
     return BubblesRun(det, tracks, classes, features, pairs, scale, position, corr, dist,
                       summary, files, source, truth, true_features, comp)

@@ -867,6 +867,16 @@ def compare(tracks, setup: ModelSetup, *, features: pd.DataFrame | None = None,
                                  "median_error_pct": (100 * (per_q["median"] / tq["median"] - 1)
                                                       if per_q and per_q["median"] and tq["median"] else None),
                                  "note": truth.get("note", "")}
+        tr_r0 = truth.get("tracked")
+        if per is not None and tr_r0 is not None and len(tr_r0):
+            pb = per.set_index("bubble")["R0_m"] * 1e3
+            common = pb.index.intersection(tr_r0.index)
+            e = 100 * (pb.loc[common].to_numpy() / tr_r0.loc[common].to_numpy() - 1)
+            summary["twin_truth"]["tracked"] = {
+                "R0_true_mm": _q(tr_r0.loc[common].to_numpy()),
+                "n": int(len(common)),
+                "per_bubble_error_pct": {"median_abs": _nanmed(np.abs(e)),
+                                         "bias": _nanmed(e)} if len(common) else None}
     return RPComparison(setup, t, ev, speeds, fit, model, per, med, norm, med_n, model_n, sens,
                         truth, summary)
 
@@ -907,11 +917,15 @@ def load_tracks(ctx: Context) -> tuple[pd.DataFrame, pd.DataFrame | None, list[P
     return tr, feats, [path] + ([feats_path] if feats is not None else [])
 
 
-def twin_truth(params, twin_dir=None) -> dict | None:
+def twin_truth(params, twin_dir=None, data_dir=None) -> dict | None:
     """The twin's true R0 of its single bubbles (``cavilib.synth.bubbles.bubble_world``).
 
-    All single bubbles of the recording's bubble world (the filmed ones are a random subset of
-    them, so their R0 population is the same in distribution).
+    ``R0_mm``: all single bubbles of the recording's bubble world. ``tracked`` (a Series, index
+    = track id, or None): the true R0 of the bubble each single track of notebook 05 follows
+    (``data_dir/bubble_truth.csv``). The tracked bubbles are NOT a random subset: a bubble
+    must grow above the detection limit and stay apart from its neighbours to be a single
+    track, so their R0 distribution may differ from the population's; the per-bubble fit is
+    judged against its own bubbles.
     """
     try:
         from ..synth.bubbles import bubble_world
@@ -923,7 +937,15 @@ def twin_truth(params, twin_dir=None) -> dict | None:
     if "kind" in b.columns:
         b = b[b["kind"].astype(str) == "single"]
     x0 = float(np.median(b["x0_c"])) if "x0_c" in b.columns else None
-    return {"R0_mm": b["R0_mm"].to_numpy(float), "x0_c_median": x0,
+    tracked = None
+    if data_dir is not None and (Path(data_dir) / "bubble_truth.csv").is_file():
+        # notebook 05's link of each single track to its true bubble
+        link = pd.read_csv(Path(data_dir) / "bubble_truth.csv")
+        r0 = b.set_index("bubble_id")["R0_mm"]
+        link = link[link["truth_id"].isin(r0.index)]
+        tracked = pd.Series(r0.loc[link["truth_id"]].to_numpy(float),
+                            index=link["bubble"].to_numpy(), name="R0_true_mm")
+    return {"R0_mm": b["R0_mm"].to_numpy(float), "x0_c_median": x0, "tracked": tracked,
             "note": "single bubbles of the twin's bubble world; its nuclei start in equilibrium at "
                     f"x/c ~ {x0:.3f} (model: rp.x0_c)" if x0 is not None else
                     "single bubbles of the twin's bubble world"}
@@ -942,7 +964,7 @@ def run(ctx: Context, *, tracks: pd.DataFrame | None = None) -> RPComparison:
         what = str(inputs[0])
     else:
         feats, inputs, what = None, [], "tracks (DataFrame)"
-    truth = twin_truth(p, ctx.twin) if p.is_twin and not own else None
+    truth = twin_truth(p, ctx.twin, ctx.data) if p.is_twin and not own else None
     res = compare(tracks, setup, features=feats, per_bubble=p.rp.per_bubble,
                   with_sensitivity=p.rp.sensitivity, truth=truth, what=what)
     prov = ctx.provenance("06_rp_comparison", inputs=inputs, R0_fit_mm=res.summary["R0_fit_mm"])
@@ -1041,6 +1063,10 @@ def check_facts(result: RPComparison) -> dict:
         facts["nominal_sigma_cavitates"] = s["sensitivity"]["nominal_cavitates"]
     if "twin_truth" in s and s["twin_truth"]["median_error_pct"] is not None:
         facts["R0_median_vs_truth_within_50pct"] = abs(s["twin_truth"]["median_error_pct"]) < 50
+    tracked = s.get("twin_truth", {}).get("tracked") or {}
+    if (tracked.get("per_bubble_error_pct") or {}).get("bias") is not None:
+        # each bubble's R0 against its own true nucleus: unbiased, scattered by the turbulence
+        facts["per_bubble_R0_bias_within_10pct"] = abs(tracked["per_bubble_error_pct"]["bias"]) < 10
     if "twin_truth" in s and s["twin_truth"].get("fit_error_pct") is not None:
         facts["R0_fit_vs_true_median_within_10pct"] = abs(s["twin_truth"]["fit_error_pct"]) < 10
     return facts
