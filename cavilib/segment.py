@@ -2,8 +2,9 @@
 
 Two segmenters produce the same output, a label image (int32, 0 = background, 1..n = objects):
 
-* ``method="classical"`` (default): background estimate + robust local contrast + hysteresis
-  threshold + closing + hole filling. It is built for strobe front-lit bubbles, which show bright
+* ``method="classical"`` (default): background estimate (a running median, or a reference
+  image of the non-cavitating foil x a fitted gain, ``background=``) + robust local contrast +
+  hysteresis threshold + closing + hole filling. It is built for strobe front-lit bubbles, which show bright
   rims / specular highlights *and* cores darker than a mid-grey, unevenly lit foil surface (so no
   single grey-level threshold works), and for backlit shadowgraphy (dark blobs on a light field).
 * ``method="sam"``: Segment Anything through onnxruntime (:mod:`cavilib.sam`), as in the paper.
@@ -25,9 +26,10 @@ from scipy import ndimage
 
 from .errors import InputError, ParamsError
 
-__all__ = ["as_gray", "estimate_background", "contrast_map", "detect_polarity", "segment",
+__all__ = ["as_gray", "estimate_background", "contrast_map", "reference_gain",
+           "detect_polarity", "segment",
            "masks_to_labels", "regionprops_table", "filter_objects", "relabel",
-           "deconvolve_gaussian", "consistent_margin", "sample_labels"]
+           "deconvolve_gaussian", "consistent_margin", "sample_labels", "sample_margin"]
 
 log = logging.getLogger(__name__)
 
@@ -144,32 +146,59 @@ def _robust_sigma(res: np.ndarray, scale_ref: np.ndarray) -> float:
 
 
 def contrast_map(gray: np.ndarray, *, background_px: float = 64.0, clip: float = 3.0,
-                 passes: int = 2) -> tuple[np.ndarray, float]:
+                 passes: int = 2, reference: np.ndarray | None = None,
+                 fit_gain: bool = True, return_gain: bool = False):
     """Signed residual ``(I - bg) / sigma`` in units of a robust noise estimate.
 
-    The background is estimated ``passes`` times: after each pass, pixels whose residual exceeds
-    ``clip`` sigma (bubbles, glints; dilated by 2 px) are replaced by the current background
-    before the next median, so dense or border-clipped bubbles do not bias the background.
+    Without ``reference`` the background is the running median of :func:`estimate_background`,
+    estimated ``passes`` times: after each pass, pixels whose residual exceeds ``clip`` sigma
+    (bubbles, glints; dilated by 2 px) are replaced by the current background before the next
+    median, so dense or border-clipped bubbles do not bias the background. The median absorbs
+    any structure larger than about half its window (a sheet cavity of condition C).
+
+    With ``reference`` (an image of the non-cavitating foil taken with the same cameras and
+    light, e.g. the median of a few frames before the run) the background is ``gain x
+    reference``, which has no size limit. The gain (strobe-to-strobe flicker of the light) is
+    estimated robustly by :func:`reference_gain`: started at the mode of ``I / reference`` and
+    refitted by least squares on the pixels that are not objects, with objects (``|residual| >
+    clip`` sigma, dilated by 2 px) masked out and the noise re-estimated on the remaining
+    pixels, iterated until the mask settles.
 
     Parameters
     ----------
     gray : ndarray, shape (rows, cols)
         Grey image [counts].
     background_px : float
-        Median window of :func:`estimate_background` [px].
+        Median window of :func:`estimate_background` [px] (not used with ``reference``).
     clip : float
         Outlier level between passes [noise sigma].
     passes : int
-        Number of background passes (>= 1).
+        Number of background passes (>= 1; with ``reference`` at least 3 and until the
+        object mask settles, at most ``passes + 4``).
+    reference : ndarray, optional
+        Background image of the same shape [counts] (float, any integer dtype).
+    fit_gain : bool
+        With ``reference``: fit the per-frame gain (True) or use gain 1.
+    return_gain : bool
+        Also return the gain (1.0 without ``reference``).
 
     Returns
     -------
     z : ndarray of float32
         Signed normalised residual [noise sigma]; > 0 brighter than the background.
     sigma : float
-        Noise estimate ``1.4826 * MAD(I - bg)`` [counts] (the MAD ignores the few bubble pixels).
+        Noise estimate ``1.4826 * MAD(I - bg)`` [counts] (the MAD ignores the few bubble pixels;
+        with ``reference``, it is taken over the pixels outside the object mask, so a sheet
+        covering most of the frame does not inflate it).
+    gain : float
+        Only with ``return_gain``: the fitted gain [-].
     """
     g = np.asarray(gray, dtype=np.float32)
+    if reference is not None:
+        ref = _check_reference(reference, g.shape)
+        gain, sigma, _ = reference_gain(g, ref, clip=clip, passes=passes, fit=fit_gain)
+        z = ((g - np.float32(gain) * ref) / sigma).astype(np.float32)
+        return (z, sigma, gain) if return_gain else (z, sigma)
     bg = estimate_background(g, size_px=background_px)
     for _ in range(max(1, int(passes)) - 1):
         res = g - bg
@@ -178,7 +207,131 @@ def contrast_map(gray: np.ndarray, *, background_px: float = 64.0, clip: float =
         bg = estimate_background(np.where(out, bg, g), size_px=background_px)
     res = g - bg
     sigma = _robust_sigma(res, g)
-    return (res / sigma).astype(np.float32), sigma
+    z = (res / sigma).astype(np.float32)
+    return (z, sigma, 1.0) if return_gain else (z, sigma)
+
+
+def _check_reference(reference, shape) -> np.ndarray:
+    """The reference image as float32, checked against the frame's shape."""
+    if not isinstance(reference, np.ndarray):
+        raise InputError(f"`background` (reference image) must be a numpy array of shape "
+                         f"{tuple(shape)}, got {type(reference).__name__}")
+    if reference.dtype == bool or not (np.issubdtype(reference.dtype, np.integer)
+                                       or np.issubdtype(reference.dtype, np.floating)):
+        raise InputError(f"`background` (reference image) has dtype {reference.dtype}; use "
+                         "uint8, uint16 or float grey levels [counts]")
+    ref = reference[..., 0] if reference.ndim == 3 and reference.shape[2] == 1 else reference
+    if ref.shape != tuple(shape):
+        raise InputError(f"`background` (reference image) is {ref.shape[:2]} "
+                         f"{'(colour)' if ref.ndim == 3 else ''} but the frame is "
+                         f"{tuple(shape)}; give a grey reference of the same (corrected) size")
+    ref = ref.astype(np.float32, copy=False)
+    if not np.all(np.isfinite(ref)):
+        raise InputError("`background` (reference image) contains NaN or inf")
+    if float(ref.max(initial=0.0)) <= 0:
+        raise InputError("`background` (reference image) is black (max <= 0); use an image "
+                         "of the lit, non-cavitating foil")
+    return ref
+
+
+def _densest(values: np.ndarray, frac: float) -> float:
+    """Centre (median) of the shortest interval holding ``frac`` of ``values`` (a mode).
+
+    A small ``frac`` (0.2) follows the narrow noise-only peak of the background population
+    even when wide, textured objects (a sheet) are the majority of the pixels."""
+    v = np.sort(values)
+    n = v.size
+    h = max(2, int(frac * n))
+    if n <= h:
+        return float(np.median(v))
+    i = int(np.argmin(v[h - 1:] - v[:n - h + 1]))
+    return float(v[i + h // 2])
+
+
+def _lag_sigma(res: np.ndarray, support: np.ndarray, lag: int = 3) -> float:
+    """Noise from differences of pixels ``lag`` apart (rows and columns), robust (MAD).
+
+    Extended objects (a sheet covering most of the frame) barely change over a few pixels, so
+    this does not depend on how much of the frame they cover (the MAD of the residual itself
+    breaks down beyond 50 %). At 3 px the blur of the optics and of the remap no longer
+    correlates the noise, so ``MAD / sqrt(2)`` is close to the pixel noise (textured objects
+    only raise it: a safe start for the object mask)."""
+    d = [res[:, lag:] - res[:, :-lag], res[lag:, :] - res[:-lag, :]]
+    m = [support[:, lag:] & support[:, :-lag], support[lag:, :] & support[:-lag, :]]
+    v = np.concatenate([di[mi] for di, mi in zip(d, m)])
+    return _robust_sigma(v, res) / np.sqrt(2.0)
+
+
+def reference_gain(gray: np.ndarray, reference: np.ndarray, *, clip: float = 3.0,
+                   passes: int = 2, fit: bool = True, max_samples: int = 200_000
+                   ) -> tuple[float, float, np.ndarray]:
+    """Gain of a frame against a reference background, with objects masked out.
+
+    Model: ``I = gain x reference + objects + noise``. Support: pixels where the reference is
+    at least a quarter of its 95th percentile (the lit foil; not the dark tunnel or the
+    zero border of a remapped image). Start: gain = the mode of ``I / reference`` on the
+    support (:func:`_densest`, robust to objects covering most of it), noise from differences
+    of pixels 3 px apart (:func:`_lag_sigma`, also robust to extended objects). Then, per pass:
+    object mask ``|I - gain ref| > clip sigma`` dilated by 2 px, gain refitted by least squares
+    ``sum(I ref) / sum(ref**2)`` over the support outside the mask, noise ``sigma = 1.4826
+    MAD`` of the residual there. At least 3 passes, then until the mask changes by < 0.1 % of
+    the pixels (at most ``passes + 4``).
+
+    Parameters
+    ----------
+    gray, reference : ndarray, same shape
+        Frame and reference [counts] (float32).
+    clip : float
+        Object level [noise sigma].
+    passes : int
+        Minimum number of passes (see above).
+    fit : bool
+        False: gain fixed at 1 (mask and noise are still estimated).
+    max_samples : int
+        Pixels used for the starting mode (a regular subsample).
+
+    Returns
+    -------
+    gain : float
+        [-]
+    sigma : float
+        Noise of the residual [counts].
+    objects : ndarray of bool
+        The final object mask (dilated).
+    """
+    g = np.asarray(gray, dtype=np.float32)
+    ref = np.asarray(reference, dtype=np.float32)
+    support = ref >= 0.25 * float(np.quantile(ref, 0.95))
+    if support.sum() < 64:
+        raise InputError("`background` (reference image): fewer than 64 lit pixels; use an "
+                         "image of the lit foil")
+    gain = 1.0
+    if fit:
+        gs, rs = g[support], ref[support]
+        step = max(1, gs.size // max_samples)
+        gain = _densest(gs[::step] / rs[::step], 0.2)
+    res = g - np.float32(gain) * ref
+    sigma = _lag_sigma(res, support)
+    mask = np.zeros(g.shape, bool)
+    se = np.ones((5, 5), np.uint8)
+    n_pass = max(3, int(passes))
+    for k in range(n_pass + 4):
+        new = cv2.dilate((np.abs(res) > clip * sigma).astype(np.uint8), se).astype(bool)
+        changed = np.count_nonzero(new != mask)
+        use = support & ~new
+        if use.sum() < 64:          # objects everywhere: keep the last estimate
+            log.warning("reference_gain: fewer than 64 background pixels left; gain %.4f "
+                        "and noise %.3g kept from the previous pass", gain, sigma)
+            break
+        mask = new
+        if fit:
+            rr = ref[use].astype(np.float64)
+            gain = float(np.dot(g[use].astype(np.float64), rr) / np.dot(rr, rr))
+        res = g - np.float32(gain) * ref
+        sigma = _robust_sigma(res[use], g)
+        if k + 1 >= n_pass and changed < 1e-3 * mask.size:
+            break
+    return float(gain), float(sigma), mask
 
 
 def detect_polarity(z: np.ndarray, *, high: float = 6.0, tail_fraction: float = 0.1) -> str:
@@ -378,12 +531,17 @@ def _segment_classical(gray: np.ndarray, *, polarity: str, min_area_px: int,
                        edge_fraction: float = 0.5, edge_quantile: float = 0.9,
                        background_passes: int = 2, edge_mode: str = "object",
                        edge_window_px: float = 2.0, psf_sigma_px: float = 0.0,
-                       psf_regularisation: float = 0.01, return_margin: bool = False):
+                       psf_regularisation: float = 0.01, return_margin: bool = False,
+                       background: np.ndarray | None = None, fit_gain: bool = True):
     if not (0 < low <= high):
         raise ParamsError(f"hysteresis thresholds `low`={low}, `high`={high} [noise sigma]; need "
                           f"0 < low <= high (e.g. low=3, high=6)")
+    ref = None if background is None else _check_reference(background, gray.shape)
     g = gray if smooth_px <= 0 else cv2.GaussianBlur(gray, (0, 0), sigmaX=smooth_px)
-    z, sigma = contrast_map(g, background_px=background_px, passes=background_passes)
+    gref = ref if ref is None or smooth_px <= 0 else cv2.GaussianBlur(ref, (0, 0),
+                                                                       sigmaX=smooth_px)
+    z, sigma, gain = contrast_map(g, background_px=background_px, passes=background_passes,
+                                  reference=gref, fit_gain=fit_gain, return_gain=True)
     if polarity == "auto":
         polarity = detect_polarity(z, high=high)
         log.info("segment: auto polarity -> %s (noise sigma %.3g counts)", polarity, sigma)
@@ -401,8 +559,13 @@ def _segment_classical(gray: np.ndarray, *, polarity: str, min_area_px: int,
         # may smooth, but any blur moves the half-level of a curved or ridge-like edge outward
         e = gray if psf_sigma_px <= 0 else deconvolve_gaussian(
             gray, psf_sigma_px, regularisation=psf_regularisation)
-        ze, se_ = contrast_map(e, background_px=background_px, passes=background_passes)
-        ze = ze * (se_ / sigma)                      # in the detection's noise units
+        if ref is None:
+            ze, se_ = contrast_map(e, background_px=background_px, passes=background_passes)
+            ze = ze * (se_ / sigma)                      # in the detection's noise units
+        else:   # the same reference through the same (linear) deconvolution, the same gain
+            eref = ref if psf_sigma_px <= 0 else deconvolve_gaussian(
+                ref, psf_sigma_px, regularisation=psf_regularisation)
+            ze = ((e - np.float32(gain) * eref) / sigma).astype(np.float32)
         strength_e = {"bright": ze, "dark": -ze, "both": np.abs(ze)}[polarity]
         mask, margin = _local_edge(strength_e, mask, edge_fraction, edge_window_px)
     elif edge_fraction > 0:
@@ -469,28 +632,25 @@ def _interp_cubic(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     return out
 
 
-def sample_labels(labels: np.ndarray, margin: np.ndarray | None, px: np.ndarray) -> np.ndarray:
-    """Label under sub-pixel points ``px`` (x, y), from labels + a sub-pixel edge margin.
+def sample_margin(labels: np.ndarray, margin: np.ndarray, px: np.ndarray):
+    """Candidate label and interpolated edge margin under sub-pixel points ``px`` (x, y).
 
-    Without ``margin``: the label of the nearest pixel (``floor(x + 0.5)``). With it: a point is
-    inside where the interpolation of ``margin`` (pixel centres at integer coordinates) is
-    > 0, and takes the label of its nearest pixel in the label image dilated by
-    one pixel (so that a point just outside an object's outer pixel centres but inside its
-    sub-pixel edge is labelled). Points outside the image get 0. The margin is interpolated
-    bicubically (Keys): linear interpolation would cut a curved edge by chords between pixel
-    centres, an inscribed polygon that loses ~1/(6 R**2) of a bubble of radius R [px] per view.
-
-    Why: testing a point against a pixel mask displaces each edge by a random -0.5..0.5 px.
-    Intersecting two such masks (shape-by-silhouette) keeps a point near the edge with
-    probability ~p**2 instead of p, an expected loss of ~perimeter / 6 px**2 per object (18 % of
-    a 9 px bubble, 4 % of a 300 px one) that no better segmentation removes; the sub-pixel edge
-    reduces the per-view displacement to the edge-location noise.
+    The label is that of the point's nearest pixel in ``labels`` dilated by one pixel (so that
+    a point just outside an object's outer pixel centres, but perhaps inside its sub-pixel
+    edge, has a candidate); the margin is ``margin`` interpolated bicubically (Keys) with pixel
+    centres at integer coordinates. Points outside the image get label 0 and margin -1.
 
     Returns
     -------
-    (N,) int64 labels (0 = background).
+    labels : (N,) int64
+        Candidate label (0 = no object within one pixel).
+    margin : (N,) float64
+        Interpolated margin [-] (> 0 inside the sub-pixel edge).
     """
     lab = np.asarray(labels)
+    m = np.asarray(margin, dtype=np.float32)
+    if m.shape != lab.shape:
+        raise InputError(f"`margin` is {m.shape}, `labels` is {lab.shape}; they must match")
     p = np.asarray(px, dtype=np.float64).reshape(-1, 2)
     rows, cols = lab.shape
     ok = np.all(np.isfinite(p), axis=1)
@@ -498,16 +658,51 @@ def sample_labels(labels: np.ndarray, margin: np.ndarray | None, px: np.ndarray)
     r = np.where(ok, np.floor(p[:, 1] + 0.5), -1)
     inside = ok & (c >= 0) & (c < cols) & (r >= 0) & (r < rows)
     ci, ri = c[inside].astype(np.int64), r[inside].astype(np.int64)
-    out = np.zeros(len(p), np.int64)
-    if margin is None:
-        out[inside] = lab[ri, ci]
-        return out
-    m = np.asarray(margin, dtype=np.float32)
     grown = cv2.dilate(lab.astype(np.float32), np.ones((3, 3), np.uint8)).astype(np.int64)
     grown = np.where(lab > 0, lab, grown)            # a pixel keeps its own label
-    val = _interp_cubic(m, p[inside, 0], p[inside, 1])
-    out[inside] = np.where(val > 0, grown[ri, ci], 0)
-    return out
+    out_lab = np.zeros(len(p), np.int64)
+    out_m = np.full(len(p), -1.0)
+    out_lab[inside] = grown[ri, ci]
+    out_m[inside] = _interp_cubic(m, p[inside, 0], p[inside, 1])
+    return out_lab, out_m
+
+
+def sample_labels(labels: np.ndarray, margin: np.ndarray | None, px: np.ndarray) -> np.ndarray:
+    """Label under sub-pixel points ``px`` (x, y), from labels + a sub-pixel edge margin.
+
+    Without ``margin``: the label of the nearest pixel (``floor(x + 0.5)``). With it: a point is
+    inside where the interpolation of ``margin`` (pixel centres at integer coordinates) is
+    > 0, and takes the label of its nearest pixel in the label image dilated by
+    one pixel (so that a point just outside an object's outer pixel centres but inside its
+    sub-pixel edge is labelled; :func:`sample_margin`). Points outside the image get 0. The
+    margin is interpolated bicubically (Keys): linear interpolation would cut a curved edge by
+    chords between pixel centres, an inscribed polygon that loses ~1/(6 R**2) of a bubble of
+    radius R [px] per view.
+
+    Why: testing a point against a pixel mask displaces each edge by a random -0.5..0.5 px.
+    Intersecting two such masks (shape-by-silhouette) keeps a point near the edge with
+    probability ~p**2 instead of p, an expected loss of ~perimeter / 6 px**2 per object (18 % of
+    a 9 px bubble, 4 % of a 300 px one) that no better segmentation removes; the sub-pixel edge
+    reduces the per-view displacement to the edge-location noise (and
+    :func:`cavilib.silhouette.joint_edge_labels` removes what is left of the bias).
+
+    Returns
+    -------
+    (N,) int64 labels (0 = background).
+    """
+    lab = np.asarray(labels)
+    if margin is None:
+        p = np.asarray(px, dtype=np.float64).reshape(-1, 2)
+        rows, cols = lab.shape
+        ok = np.all(np.isfinite(p), axis=1)
+        c = np.where(ok, np.floor(p[:, 0] + 0.5), -1)
+        r = np.where(ok, np.floor(p[:, 1] + 0.5), -1)
+        inside = ok & (c >= 0) & (c < cols) & (r >= 0) & (r < rows)
+        out = np.zeros(len(p), np.int64)
+        out[inside] = lab[r[inside].astype(np.int64), c[inside].astype(np.int64)]
+        return out
+    cand, val = sample_margin(lab, margin, px)
+    return np.where(val > 0, cand, 0)
 
 
 def segment(image: np.ndarray, *, method: str = "classical", polarity: str = "auto",
@@ -537,6 +732,13 @@ def segment(image: np.ndarray, *, method: str = "classical", polarity: str = "au
         ``edge_quantile`` (each region is cut at ``edge_fraction`` x its ``edge_quantile``
         contrast quantile, i.e. the edge at half the object's own contrast; 0.5 / 0.9),
         ``background_passes`` (background re-estimated with bubbles masked out, 2).
+        ``background`` (None): a reference image of the non-cavitating foil (same shape,
+        same cameras and light, e.g. the median of frames recorded before the run) [counts];
+        the background is then ``gain x background`` with the per-frame gain (light flicker)
+        fitted robustly with the objects masked out (:func:`reference_gain`; ``fit_gain``
+        True, False = gain 1), instead of the running median, which absorbs any structure
+        larger than about half of ``background_px`` (a sheet cavity). Both images get the
+        same pre-smoothing and deconvolution.
         Edge placement: ``edge_mode="object"`` (default; the cut above) or ``"local"``: each
         detected region is cut at ``edge_fraction`` of the LOCAL inside plateau (the largest
         edge strength within ``edge_window_px`` [px], 2), measured on the unsmoothed image,
@@ -567,7 +769,7 @@ def segment(image: np.ndarray, *, method: str = "classical", polarity: str = "au
         allowed = {"background_px", "low", "high", "closing_px", "fill_holes", "smooth_px",
                    "split_touching", "split_min_distance_px", "edge_fraction", "edge_quantile",
                    "background_passes", "edge_mode", "edge_window_px", "psf_sigma_px",
-                   "psf_regularisation", "return_margin"}
+                   "psf_regularisation", "return_margin", "background", "fit_gain"}
         bad = sorted(set(options) - allowed)
         if bad:
             raise ParamsError(f"unknown option(s) {bad} for method='classical'; allowed: "

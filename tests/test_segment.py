@@ -429,3 +429,103 @@ def test_subpixel_options_errors():
     d = deconvolve_gaussian(b, 0.8, regularisation=1e-4)
     assert np.abs(d - x).max() < 0.35 * np.abs(b - x).max()
     assert abs(d.sum() - x.sum()) < 1e-3 * x.sum()
+
+
+# ---------------------------------------------------------------- reference background (issue 6)
+def _sheet_scene(shape=(256, 400), seed=0, gain=1.0, noise=3.0, n_refs=8):
+    """A sheet cavity far larger than the median window (an ellipse 340 x 250 px, > 4 x 64 px,
+    ~60 % of the frame, bright and mottled) plus small front-lit bubbles beside it, on the
+    unevenly lit foil, lit with a strobe gain ``gain``; and a reference: the median of ``n_refs``
+    bubble-free frames with their own noise at gain 1. Returns (frame uint8, sheet truth, bubble
+    truth, reference float32)."""
+    rng = np.random.default_rng(seed)
+    rows, cols = shape
+    yy, xx = np.mgrid[0:rows, 0:cols].astype(np.float64)
+    bg = _background(shape, 110.0)
+    sheet = ((xx - 225) / 170) ** 2 + ((yy - 128) / 125) ** 2 <= 1
+    tex = 1.0 + 0.12 * np.sin(xx / 9.0 + 1.0) * np.cos(yy / 13.0)
+    scene = np.where(sheet, 205.0 * tex, bg)
+    bub = np.zeros(shape, bool)
+    for cx, cy, r in ((30, 40, 9), (32, 120, 7), (28, 205, 11)):     # left of the sheet
+        d = np.hypot(xx - cx, yy - cy) / r
+        bub |= d <= 1
+        scene = np.where(d <= 0.7, scene - 20, np.where(d <= 1, scene + 55, scene))
+
+    def expose(radiance, g, r):
+        img = cv2.GaussianBlur((radiance * g).astype(np.float32), (0, 0), 0.8)
+        return np.clip(np.round(img + r.normal(0, noise, shape)), 0, 255).astype(np.uint8)
+    frame = expose(scene, gain, rng)
+    refs = np.stack([expose(bg, 1.0, np.random.default_rng([seed, 99, k])) for k in range(n_refs)])
+    return frame, sheet, bub, np.median(refs, axis=0).astype(np.float32)
+
+
+def _iou(a, b):
+    return np.count_nonzero(a & b) / np.count_nonzero(a | b)
+
+
+def test_reference_recovers_a_sheet_the_median_window_misses():
+    """A sheet 340 x 250 px (> 4 x background_px = 64): the running median takes it for
+    background (IoU ~0.2); against the reference image it is segmented whole (IoU > 0.95),
+    and the small bubbles beside it are still found."""
+    frame, sheet, bub, ref = _sheet_scene(gain=1.03)
+    truth = sheet | bub
+    lab_med = segment(frame, background_px=64)
+    lab_ref = segment(frame, background_px=64, background=ref)
+    assert _iou(lab_med > 0, sheet) < 0.5
+    big = np.bincount(lab_ref[sheet]).argmax()
+    assert big > 0 and _iou(lab_ref == big, sheet) > 0.95
+    assert _iou(lab_ref > 0, truth) > 0.93
+    found = [lab_ref[bub & (np.hypot(*np.mgrid[0:256, 0:400][::-1]
+                                      - np.array([cx, cy])[:, None, None]) < 3)].max() > 0
+             for cx, cy in ((30, 40), (32, 120), (28, 205))]
+    assert all(found)
+    # local edge mode with deconvolution (the stage's settings) takes the same reference path
+    lab_loc = segment(frame, background=ref, edge_mode="local", psf_sigma_px=0.8, closing_px=2)
+    assert _iou(lab_loc > 0, truth) > 0.93
+
+
+@pytest.mark.parametrize("gain", [0.88, 0.97, 1.01, 1.06, 1.15])
+def test_reference_gain_under_flicker(gain):
+    """The strobe gain is recovered to < 0.3 % although the sheet covers ~55 % of the frame
+    (a plain ratio median would land on the sheet), and the noise to ~10 %: frame noise 3 plus
+    the reference's (median of 8: ~1.25 x 3 / sqrt 8), sqrt(9 + 1.8) = 3.3 counts."""
+    from cavilib.segment import reference_gain
+    frame, sheet, bub, ref = _sheet_scene(seed=4, gain=gain)
+    assert sheet.mean() > 0.5
+    g, sigma, objects = reference_gain(frame.astype(np.float32), ref)
+    assert abs(g - gain) < 0.003 * gain
+    # (not gain 1.00 exactly: integer frame - half-integer median reference puts the residual
+    # on a 0.5-count lattice and its MAD rounds to 2.0, sigma 2.97; remapped references are
+    # off the lattice)
+    assert 3.0 < sigma < 3.6
+    bgpx = ~cv2.dilate((sheet | bub).astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool)
+    # the foil: only the 3-sigma noise outliers (0.27 %) dilated 5 x 5, ~7 %, are masked
+    assert objects[sheet].mean() > 0.99 and objects[bgpx].mean() < 0.12
+    z, s2, g2 = contrast_map(as_gray(frame), reference=ref, return_gain=True)
+    assert g2 == pytest.approx(g) and s2 == pytest.approx(sigma)
+    assert abs(np.median(z[bgpx])) < 0.1
+    if abs(gain - 1) > 0.05:     # without the gain fit the foil is off by ~ (gain - 1) x 110
+        z1, _ = contrast_map(as_gray(frame), reference=ref, fit_gain=False)
+        assert abs(np.median(z1[bgpx])) > 1.0
+
+
+def test_reference_errors():
+    frame, _, _, ref = _sheet_scene(shape=(64, 96))
+    with pytest.raises(InputError, match="same"):
+        segment(frame, background=ref[:, :-1])
+    with pytest.raises(InputError, match="dtype"):
+        segment(frame, background=ref > 50)
+    with pytest.raises(InputError, match="numpy array"):
+        segment(frame, background=ref.tolist())
+    with pytest.raises(InputError, match="black"):
+        segment(frame, background=np.zeros_like(ref))
+    with pytest.raises(InputError, match="NaN"):
+        segment(frame, background=np.where(ref > 120, np.nan, ref))
+    with pytest.raises(InputError, match="colour"):
+        segment(frame, background=np.dstack([ref] * 3))
+    with pytest.raises(ParamsError, match="unknown option"):
+        segment(frame, reference=ref)
+    # a reference of the right shape in another dtype gives the same labels
+    a = segment(frame, background=ref)
+    b = segment(frame, background=np.round(ref).astype(np.uint16))
+    assert _iou(a > 0, b > 0) > 0.98

@@ -230,3 +230,73 @@ def test_outlier_kind():
                        "z_log_area": [0.5, 4.0, 5.0, np.nan]})
     assert S._outlier_kind(fl, 3.0).tolist() == ["cavity", "agglomerate", "agglomerate",
                                                  "agglomerate"]
+
+
+# ------------------------------------------------------------ reference backgrounds (issue 6)
+def _maps(p):
+    from cavilib.dewarp import undistort_dewarp_map
+    cal, _, _ = _inputs(p, step_mm=2.0)
+    return tuple(undistort_dewarp_map(c, None) for c in (cal.cam1, cal.cam2))
+
+
+def _ref_params(tmp_path, ref_text):
+    text = (ROOT / "params/ci.yaml").read_text() + f"\ncavities:\n  reference: {ref_text}\n"
+    f = tmp_path / "ref.yaml"
+    f.write_text(text.replace("twin:\n", "twin:\n  refraction: false\n", 1))
+    return load(f)
+
+
+def test_user_reference_is_the_corrected_median(tmp_path):
+    """cavities.reference: the per-pixel median of each camera's files, corrected with the
+    frames' maps; wrong size / unreadable file / missing camera are named."""
+    for cam in ("cam1", "cam2"):
+        d = tmp_path / f"ref_{cam}"
+        d.mkdir()
+        for i, level in enumerate((70, 80, 200)):      # a passing glint: the median ignores it
+            cv2.imwrite(str(d / f"{i:03d}.png"), np.full((400, 640), level, np.uint8))
+    refs = {c: str(tmp_path / f"ref_{c}" / "*.png") for c in ("cam1", "cam2")}
+    p = _ref_params(tmp_path, f"{{cam1: '{refs['cam1']}', cam2: '{refs['cam2']}'}}")
+    maps = _maps(p)
+    r1, r2 = S.reference_images(p, (None, None), maps, twin=False)
+    for r, mp in zip((r1, r2), maps):
+        assert r.dtype == np.float32 and r.shape == mp.map_x.shape
+        inside = (mp.map_x > 2) & (mp.map_x < 637) & (mp.map_y > 2) & (mp.map_y < 397)
+        assert inside.mean() > 0.5 and np.allclose(r[inside], 80.0, atol=1e-3)
+    # one file of the wrong size
+    cv2.imwrite(str(tmp_path / "ref_cam2" / "001.png"), np.full((200, 320), 80, np.uint8))
+    with pytest.raises(InputError, match=r"cavities\.reference\.cam2.*001\.png.*320x200"):
+        S.reference_images(p, (None, None), maps, twin=False)
+    # an unreadable file
+    (tmp_path / "ref_cam2" / "001.png").write_bytes(b"not a png")
+    with pytest.raises(InputError, match=r"cavities\.reference\.cam2"):
+        S.reference_images(p, (None, None), maps, twin=False)
+    # a glob matching nothing fails at load, naming the key
+    from cavilib.errors import ParamsError
+    with pytest.raises(ParamsError, match=r"reference"):
+        _ref_params(tmp_path, f"{{cam1: '{tmp_path}/nothing/*.png', cam2: '{refs['cam2']}'}}")
+    p1 = _ref_params(tmp_path, f"{{cam1: '{refs['cam1']}'}}")
+    with pytest.raises(ParamsError, match="cam1 and cam2"):
+        S.reference_images(p1, (None, None), maps, twin=False)
+    # SAM or no reference: the median-window path
+    p0 = load(ROOT / "params/ci.yaml", cavities__twin_reference_frames=0)
+    assert S.reference_images(p0, (None, None), maps, twin=True) == (None, None)
+
+
+def test_twin_reference_frames_are_bubble_free_and_honest(tmp_path):
+    """The twin's reference: bubble-free renderings of the same rig, light and foil, each with
+    its own noise and flicker (deterministic), whose median matches a bubble frame's foil."""
+    from cavilib.synth.bubbles import stereo_video
+    p = _params(twin__image_size=[320, 200], twin__bubbles__n_frames=2)
+    v1, _ = stereo_video(p, twin_dir=tmp_path)
+    a, b = v1.reference_frame(0), v1.reference_frame(1)
+    assert np.array_equal(a, v1.reference_frame(0)) and not np.array_equal(a, b)
+    ref = v1.reference(8)
+    img, truth = v1.render(1)
+    foil = (truth == 0) & (ref > 20)
+    far = ~cv2.dilate((truth != 0).astype(np.uint8), np.ones((7, 7), np.uint8)).astype(bool)
+    gain = np.median(img[foil & far] / ref[foil & far])
+    assert abs(gain - 1) < 0.06                                  # strobe flicker ~1.5 %
+    res = img.astype(float) - gain * ref
+    noise1 = 1.4826 * np.median(np.abs(a.astype(float) - b)) / np.sqrt(2)
+    assert np.median(np.abs(res[foil & far])) * 1.4826 < 1.3 * noise1   # just the noise
+    assert np.median(np.abs(res[truth > 0])) > 3 * noise1                # the bubbles stand out

@@ -5,7 +5,10 @@ process pool or on Dask with identical results):
 
 1. undistort + dewarp both images with remap maps built once
    (:func:`cavilib.dewarp.undistort_dewarp_map`, calibrated camera and vacuum homography H);
-2. segment (``cavities.segment``: classical or SAM), measure (:func:`segment.regionprops_table`)
+2. segment (``cavities.segment``: classical or SAM; the classical background is a reference
+   image of the non-cavitating foil x a per-frame gain when there is one,
+   ``cavities.reference`` or, on the twin, ``cavities.twin_reference_frames`` bubble-free
+   renderings, corrected like the frames, :func:`reference_images`), measure (:func:`segment.regionprops_table`)
    and flag the population outliers (z-score + RANSAC + shape + border,
    :func:`segment.filter_objects`);
 3. match the single cavities between the cameras by their centroids (ideal pixels; epipolar
@@ -16,8 +19,11 @@ process pool or on Dask with identical results):
    the surface points inside the cavity in both views, centroid x/c. Edges and points are
    sub-pixel: the classical segmenter places each edge at half the local inside plateau of the
    PSF-deconvolved image (``cavities.edge_mode``, ``psf_sigma_px``) and every projected point is
-   tested against that edge (:func:`segment.sample_labels`, ``cavities.subpixel_edges``), not
-   against its nearest pixel: intersecting two pixel masks loses ~perimeter/6 px2 per cavity;
+   tested against that edge (:func:`segment.sample_margin`, ``cavities.subpixel_edges``), not
+   against its nearest pixel: intersecting two pixel masks loses ~perimeter/6 px2 per cavity.
+   The two views' margins place one joint edge (``cavities.edge_join='mean'``,
+   :func:`silhouette.joint_edge_labels`); intersecting the two noisy edges would keep the inner
+   one, -0.56 s.d. of the edge noise all round every cavity (about -2.5 % of area);
 5. streaming per-point occupancy for I_ca / T_ca and the extent T_ce.
 
 Two populations (paper §3.5.1 vs §4.1):
@@ -61,11 +67,13 @@ from ..io import open_frames, write_json, write_table
 from ..matching import match_points
 from ..optics import fundamental_matrix
 from ..segment import (consistent_margin, filter_objects, regionprops_table, relabel,
-                       sample_labels, segment)
-from ..silhouette import SurfaceProjection, cavity_areas, point_cavity_index, surface_projection
+                       sample_margin, segment)
+from ..silhouette import (SurfaceProjection, cavity_areas, joint_edge_labels, point_cavity_index,
+                          surface_projection)
 from ._common import Context
 
-__all__ = ["CavitiesRun", "FrameJob", "run", "frame_sources", "make_job", "process_frame",
+__all__ = ["CavitiesRun", "FrameJob", "run", "frame_sources", "reference_images", "make_job",
+           "process_frame",
            "frame_detail", "check_facts", "summary_table", "global_table", "CAVITY_TABLE_COLUMNS"]
 
 log = logging.getLogger(__name__)
@@ -148,7 +156,8 @@ def _seg_kwargs(params) -> dict:
         c = params.cavities
         kw.update(background_px=float(c.background_px), edge_mode=c.edge_mode,
                   psf_sigma_px=float(c.psf_sigma_px), closing_px=int(c.closing_px),
-                  split_touching=bool(c.split_touching), return_margin=True)
+                  split_touching=bool(c.split_touching), return_margin=True,
+                  fit_gain=bool(c.reference_gain))
     else:
         from .. import sam as _sam
         if not (sp.sam.encoder and sp.sam.decoder):
@@ -179,6 +188,8 @@ def _setup(job: FrameJob) -> _Setup:
     world = getattr(s1, "world", None)
     setup = _Setup(job, maps, proj, (s1, s2), fundamental_matrix(cam1, cam2), _seg_kwargs(p),
                    world)
+    setup.extra["reference"] = reference_images(p, (s1, s2), maps,
+                                                twin=job.video is None)
     # the points as a 1 x N "image": per-point labels sampled at sub-pixel positions go through
     # the silhouette functions unchanged (identity projection)
     n_pts = len(pts)
@@ -192,6 +203,62 @@ def _setup(job: FrameJob) -> _Setup:
         _SETUP.pop(next(iter(_SETUP)))
     _SETUP[key] = setup
     return setup
+
+
+def reference_images(params, sources, maps, *, twin: bool) -> tuple:
+    """The classical segmenter's reference backgrounds (cam1, cam2), corrected like the frames.
+
+    ``cavities.reference`` {cam1, cam2} globs: the per-pixel median of each camera's files;
+    the twin (``twin``: frames from :func:`frame_sources`' lazy videos) without it: the median
+    of ``cavities.twin_reference_frames`` bubble-free renderings of the same rig, light and
+    foil (:meth:`cavilib.synth.bubbles.BubbleVideo.reference`). Each is undistorted + dewarped
+    with the frames' maps. ``(None, None)``: no reference (SAM, or none given: the running
+    median of ``cavities.background_px``).
+
+    Raises
+    ------
+    InputError
+        A reference file cannot be read, or its size differs from the calibrated camera's,
+        naming the key ``cavities.reference.<cam>`` and the file.
+    ParamsError
+        ``cavities.reference`` lacks cam1 or cam2.
+    """
+    c = params.cavities
+    if c.segment.method != "classical":
+        return (None, None)
+    out = []
+    if c.reference:
+        if not {"cam1", "cam2"} <= set(c.reference):
+            raise ParamsError(f"{params.path}: `cavities.reference` needs globs for cam1 and "
+                              f"cam2 (got {sorted(c.reference)})")
+        for name, mp in zip(("cam1", "cam2"), maps):
+            key = f"cavities.reference.{name}"
+            try:
+                src = open_frames(c.reference[name])
+            except InputError as exc:
+                raise InputError(f"{params.path}: `{key}`: {exc}") from None
+            w, h = mp.src_size
+            stack = []
+            for i in range(len(src)):            # a few reference files per camera
+                try:
+                    img = np.asarray(src[i])
+                except InputError as exc:
+                    raise InputError(f"{params.path}: `{key}`: {exc}") from None
+                if img.ndim == 3:
+                    img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+                if img.shape[:2] != (h, w):
+                    raise InputError(f"{params.path}: `{key}`: {src.name(i)} is "
+                                     f"{img.shape[1]}x{img.shape[0]} px but the {name} "
+                                     f"calibration is for {w}x{h}; record the reference with "
+                                     "the calibrated camera (same size and cropping)")
+                stack.append(img.astype(np.float32))
+            ref = np.median(np.stack(stack), axis=0).astype(np.float32)
+            out.append(dewarp_image(ref, mp))
+        return tuple(out)
+    n = int(c.twin_reference_frames)
+    if twin and n > 0 and all(hasattr(s, "reference") for s in sources):
+        return tuple(dewarp_image(s.reference(n), mp) for s, mp in zip(sources, maps))
+    return (None, None)
 
 
 def _foil_mask(proj: SurfaceProjection, grid_shape) -> np.ndarray:
@@ -225,15 +292,26 @@ def _read(src, i, maps, cam_name):
     return img, truth
 
 
-def _segment_filter(img, setup: _Setup, seed):
-    """Segment + filter one corrected image: (all labels, kept, flagged, raw margin).
+def _segment_filter(img, setup: _Setup, seed, cam: int | None = None):
+    """Segment + filter one corrected image of camera ``cam`` (0, 1): (all labels, kept, flagged,
+    raw margin).
+
+    The classical segmenter gets the camera's corrected reference background when there is one
+    (:func:`reference_images`); ``cam=None`` takes the camera from the stage's seed convention
+    ``[seed, frame, camera]``.
 
     ``kept``: the single-cavity population (sorted by label); ``flagged``: the objects the
     z-score / RANSAC / shape / border tests flag (with ``reason``), candidates for the rescue of
     :func:`_rescue`. ``margin`` (classical segmenter) is the raw sub-pixel edge margin or None.
     """
     p = setup.job.params.cavities
-    out = segment(img, **setup.seg_kw)
+    kw = setup.seg_kw
+    refs = setup.extra.get("reference", (None, None))
+    if cam is None:
+        cam = int(np.ravel(seed)[-1]) if np.size(seed) >= 3 else 0
+    if refs[cam] is not None:
+        kw = dict(kw, background=refs[cam])
+    out = segment(img, **kw)
     lab, margin = out if isinstance(out, tuple) else (out, None)
     props = regionprops_table(lab, image=img)
     kept, removed = filter_objects(props, z_max=p.filter.z_max, ransac=p.filter.ransac,
@@ -362,7 +440,7 @@ def process_frame(job: FrameJob, i: int, *, detail: bool = False) -> dict:
     for k, (src, maps, name) in enumerate(zip(st.src, st.maps, ("cam1", "cam2"))):
         img, truth = _read(src, i, maps, name)
         c = dewarp_image(img, maps)
-        lab_all, kept, flagged, margin = _segment_filter(c, st, seed=[p.seed, i, k])
+        lab_all, kept, flagged, margin = _segment_filter(c, st, seed=[p.seed, i, k], cam=k)
         imgs.append(c)
         segs.append([lab_all, None, kept, flagged])
         margins.append(margin)
@@ -401,10 +479,13 @@ def process_frame(job: FrameJob, i: int, *, detail: bool = False) -> dict:
     surf = job.surface
     lab1, lab2 = segs[0][1], segs[1][1]
     if p.cavities.subpixel_edges and margins[0] is not None:
-        # each surface point against the sub-pixel edge of both views (segment.sample_labels)
-        pl = [sample_labels(lab, mg, pr.px)[None, :].astype(np.int32)
-              for lab, mg, pr in zip((lab1, lab2), margins, st.proj)]
-        args = (pl[0], pl[1], pairs, st.extra["point_proj"], st.extra["point_proj"])
+        # each surface point against ONE sub-pixel edge placed from both views' margins
+        # (cavities.edge_join; silhouette.joint_edge_labels explains the bias it removes)
+        (c1, m1), (c2, m2) = (sample_margin(lab, mg, pr.px)
+                              for lab, mg, pr in zip((lab1, lab2), margins, st.proj))
+        pl1, pl2 = joint_edge_labels(c1, m1, c2, m2, rule=p.cavities.edge_join)
+        args = (pl1[None, :].astype(np.int32), pl2[None, :].astype(np.int32), pairs,
+                st.extra["point_proj"], st.extra["point_proj"])
     else:
         args = (lab1, lab2, pairs, st.proj[0], st.proj[1])
     cav = cavity_areas(*args, surf["area_mm2"], surf["x_c"], surf["points_mm"])
@@ -829,12 +910,11 @@ def check_facts(result: CavitiesRun) -> dict:
         facts["extent_starts_before_10pct"] = s["extent_x_c"][0] < 0.10
     if "twin_truth" in s:
         ae = s["twin_truth"]["area_error"]
-        # issue 6 target: median |error| <= 5 %, |bias| <= 2 %; achieved at ci size ~3.5 % and
-        # about -2.5 % (checked with margin; last digits vary with the platform)
-        facts["area_median_abs_error_below_6pct"] = bool(ae["median_abs_pct"] is not None
-                                                         and ae["median_abs_pct"] < 6)
-        facts["area_bias_within_5pct"] = bool(ae["bias_pct"] is not None
-                                              and abs(ae["bias_pct"]) < 5)
+        # issue 6 targets: median |error| <= 5 %, |bias| <= 2 %; at ci size 2.7 % and +0.9 %
+        facts["area_median_abs_error_within_5pct"] = bool(ae["median_abs_pct"] is not None
+                                                          and ae["median_abs_pct"] <= 5)
+        facts["area_bias_within_2pct"] = bool(ae["bias_pct"] is not None
+                                              and abs(ae["bias_pct"]) <= 2)
         facts["segmentation_iou_above_0.7"] = bool((s["twin_truth"]["segmentation_iou"] or 0) > 0.7)
     return facts
 

@@ -50,7 +50,10 @@ bubbles as small bright blobs; the sensor model of :func:`imaging.sensor_image` 
 
 The videos are lazy, deterministic frame sources (:class:`BubbleVideo`, :func:`stereo_video`):
 frame ``i`` of camera index ``c`` is rendered on demand with ``default_rng([seed, tag, c, i])``.
-Only the small tables (bubbles, paths) are written to ``twin/bubbles/``.
+Only the small tables (bubbles, paths) are written to ``twin/bubbles/``. Reference (background)
+frames: :func:`render_reference` / :meth:`BubbleVideo.reference` render the same foil, optics,
+light (with its frame-to-frame flicker) and sensor with no bubbles, each with its own noise; the
+median of a few is what stage 04's classical segmenter subtracts (``cavities.twin_reference_frames``).
 """
 from __future__ import annotations
 
@@ -73,7 +76,7 @@ from .imaging import _key as _ray_key
 from .imaging import lighting_field, ray_table, sensor_image
 
 __all__ = ["BubbleWorld", "FoilView", "BubbleVideo", "bubble_world", "states_at", "foil_view",
-           "render_frame", "truth_footprints", "footprint_index_sy", "true_cavities",
+           "render_frame", "render_reference", "truth_footprints", "footprint_index_sy", "true_cavities",
            "surface_sy", "surface_true_sy", "stereo_video", "fast_video", "ensure_bubbles", "default_rate_per_s",
            "arc_length_mm", "x_c_of_arc", "PATH_DT_S", "BUBBLE_COLUMNS", "PATH_COLUMNS",
            "STATE_COLUMNS", "KIND_SINGLE", "KIND_FREE", "KIND_AGGLOMERATE"]
@@ -916,9 +919,28 @@ def render_frame(world: BubbleWorld, t_s: float, camera: Camera, window: Window 
     free = st[st["kind"] == KIND_FREE]
     if len(free):
         _render_free(world, free, view, rad, lab)
-    img = sensor_image(rad, ss, rng=rng, lighting=view.lighting * rng.normal(1.0, 0.015),
-                       blur_px=0.6, **(noise or {}))
-    return img, _downsample_labels(lab, ss)
+    return _expose(view, rad, rng, noise), _downsample_labels(lab, ss)
+
+
+def _expose(view: FoilView, rad: np.ndarray, rng: np.random.Generator, noise: dict | None):
+    """The sensor image of a supersampled radiance: the strobes' light with its frame-to-frame
+    flicker (a global gain ``N(1, 0.015)``), blur, shot and read noise."""
+    return sensor_image(rad, view.ss, rng=rng, lighting=view.lighting * rng.normal(1.0, 0.015),
+                        blur_px=0.6, **(noise or {}))
+
+
+def render_reference(camera: Camera, window: Window | None, pose: FoilPose, *,
+                     rng: np.random.Generator, ss: int = 2, foil: FoilView | None = None,
+                     noise: dict | None = None) -> np.ndarray:
+    """One frame of the foil WITHOUT bubbles (a reference / background frame).
+
+    The same optics, foil, light (with its flicker) and sensor as :func:`render_frame`, so the
+    median of a few of them is what an experimenter records before the run with the flow
+    below inception at the run's tunnel pressure (same window bulge, same strobes). Returns the
+    (rows, cols) uint8 image.
+    """
+    view = foil if foil is not None else foil_view(camera, window, pose, ss)
+    return _expose(view, view.background.copy(), rng, noise)
 
 
 def _render_free(world, free, view, rad, lab):
@@ -1025,6 +1047,22 @@ class BubbleVideo:
         """Yield (first index, (n, rows, cols) stack) blocks of consecutive frames."""
         from ..io import frame_chunks
         return frame_chunks(self, size, start=start, stop=stop)
+
+    def reference_frame(self, j: int) -> np.ndarray:
+        """Bubble-free reference frame j of this camera (:func:`render_reference`), rendered with
+        ``default_rng([seed, tag('<part>-reference'), cam_index, j])``: its own noise and flicker."""
+        rng = np.random.default_rng([self.params.seed, _tag(f"{self.part}-reference"),
+                                     self.cam_index, int(j)])
+        return render_reference(self.camera, self.window, self.world.pose, rng=rng, ss=self.ss)
+
+    def reference(self, n_frames: int = 8) -> np.ndarray:
+        """The twin's reference background: the per-pixel median of ``n_frames`` bubble-free
+        frames (:meth:`reference_frame`) as float32 [counts] (it keeps the residual noise of
+        the median, ~1.25 / sqrt(n) of a frame's, and the same optics)."""
+        if int(n_frames) < 1:
+            raise ValueError(f"n_frames = {n_frames}; need >= 1")
+        stack = np.stack([self.reference_frame(j) for j in range(int(n_frames))])
+        return np.median(stack, axis=0).astype(np.float32)
 
 
 def stereo_video(params, world: BubbleWorld | None = None, *, twin_dir=None):
