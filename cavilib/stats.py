@@ -29,7 +29,7 @@ from .errors import InputError, ParamsError
 __all__ = ["Occupancy", "chordwise_distribution", "total_extent", "occupancy_init",
            "occupancy_update", "occupancy_merge", "occupancy", "occupancy_extent",
            "instantaneous_area", "total_cavitation_area", "area_ratio", "ica_tca",
-           "collapse_region", "DISTRIBUTION_COLUMNS"]
+           "collapse_region", "occupancy_profile", "DISTRIBUTION_COLUMNS"]
 
 log = logging.getLogger(__name__)
 
@@ -358,12 +358,61 @@ def ica_tca(occ: Occupancy) -> float:
 # collapse region
 # --------------------------------------------------------------------------------------------
 
-def collapse_region(cavities: pd.DataFrame, *, bins=np.linspace(0.0, 1.0, 51),
-                    column: str = "area_mm2", min_count: int = 5, low_fraction: float = 0.1,
-                    distribution: pd.DataFrame | None = None) -> tuple[float, float]:
-    """Chordwise band where cavities collapse: the median area's drop after its maximum.
+def occupancy_profile(occ: Occupancy, x_c, *, bins=np.linspace(0.0, 1.0, 51)) -> pd.DataFrame:
+    """Chordwise profile of the cavitation occupancy: the share of the foil surface at each x/c
+    that is inside a cavity, averaged over the frames.
 
-    Rule (on the binned median m(x) of :func:`chordwise_distribution`):
+    Per x/c bin: ``sum(area_i * fraction_i) / sum(area_i)`` over the surface points i in the
+    bin (area elements from ``occ``). Unlike the per-cavity median of
+    :func:`chordwise_distribution`, it follows the vapour itself, so a sheet or agglomerate that
+    is one cavity spanning half the chord counts at every x/c it covers, not at its centroid.
+
+    Parameters
+    ----------
+    occ : Occupancy
+        Accumulated occupancy (:func:`occupancy_update`).
+    x_c : (N,) ndarray
+        Chordwise coordinate of each surface point [chord fraction].
+    bins : array_like
+        Bin edges in x/c.
+
+    Returns
+    -------
+    DataFrame with columns ``x_c_lo, x_c_hi, x_c_mid, occupancy`` [-] (NaN for bins without
+    surface points) and ``count`` (surface points in the bin).
+    """
+    if not isinstance(occ, Occupancy):
+        raise InputError("`occ` must be a stats.Occupancy (occupancy_init / occupancy_update)")
+    x = np.asarray(x_c, dtype=float).reshape(-1)
+    if x.shape != occ.count.shape:
+        raise InputError(f"`x_c` has {x.size} entries but the occupancy has {occ.count.size} "
+                         "points; pass the x/c of the same surface grid")
+    edges = _bins(bins)
+    idx = np.digitize(x, edges) - 1
+    ok = np.isfinite(x) & (idx >= 0) & (idx < len(edges) - 1)
+    nb = len(edges) - 1
+    w = np.bincount(idx[ok], weights=occ.area_mm2[ok], minlength=nb)
+    cov = np.bincount(idx[ok], weights=occ.area_mm2[ok] * occ.fraction[ok], minlength=nb)
+    n = np.bincount(idx[ok], minlength=nb)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        share = np.where(w > 0, cov / w, np.nan)
+    return pd.DataFrame({"x_c_lo": edges[:-1], "x_c_hi": edges[1:],
+                         "x_c_mid": 0.5 * (edges[:-1] + edges[1:]), "occupancy": share,
+                         "count": n.astype(np.int64)})
+
+
+def collapse_region(cavities: pd.DataFrame | None = None, *, bins=np.linspace(0.0, 1.0, 51),
+                    column: str = "area_mm2", min_count: int = 5, low_fraction: float = 0.1,
+                    distribution: pd.DataFrame | None = None,
+                    value_column: str = "median") -> tuple[float, float]:
+    """Chordwise band where cavities collapse: the drop of a chordwise profile after its maximum.
+
+    The profile m(x) is the binned median cavity area of :func:`chordwise_distribution` (the
+    paper's Figs. 9-11; default), or any profile passed as ``distribution`` with its
+    ``value_column``, e.g. the occupancy of :func:`occupancy_profile` (follows the vapour of an
+    agglomerate or sheet, which the per-cavity median places at its centroid).
+
+    Rule (on m(x)):
 
     1. x_peak is the bin centre of the largest median, m_peak its value. Bins downstream of
        x_peak with fewer than ``min_count`` cavities count as m = 0 (no cavitation there).
@@ -384,7 +433,9 @@ def collapse_region(cavities: pd.DataFrame, *, bins=np.linspace(0.0, 1.0, 51),
     low_fraction : float
         Fraction of the peak median that marks the downstream end, in (0, 1).
     distribution : DataFrame, optional
-        A precomputed :func:`chordwise_distribution`.
+        A precomputed :func:`chordwise_distribution` or :func:`occupancy_profile`.
+    value_column : str
+        Column of ``distribution`` holding the profile (``"median"``; ``"occupancy"``).
 
     Returns
     -------
@@ -392,14 +443,16 @@ def collapse_region(cavities: pd.DataFrame, *, bins=np.linspace(0.0, 1.0, 51),
     """
     if not 0.0 < float(low_fraction) < 1.0:
         raise ParamsError(f"`low_fraction` must be in (0, 1); got {low_fraction}")
+    if distribution is None and cavities is None:
+        raise InputError("collapse_region needs `cavities` or a precomputed `distribution`")
     dist = (chordwise_distribution(cavities, bins=bins, column=column, min_count=min_count)
             if distribution is None else distribution)
-    missing = [c for c in ("x_c_mid", "median") if c not in dist.columns]
+    missing = [c for c in ("x_c_mid", value_column) if c not in dist.columns]
     if missing:
         raise InputError(f"`distribution` lacks column(s) {missing}; pass the output of "
-                         "chordwise_distribution()")
+                         "chordwise_distribution() or occupancy_profile()")
     x = dist["x_c_mid"].to_numpy(float)
-    m = dist["median"].to_numpy(float)
+    m = dist[value_column].to_numpy(float)
     valid = np.isfinite(m)
     if valid.sum() < 2:
         raise InputError(f"fewer than 2 x/c bins hold >= {min_count} cavities; use wider `bins` "

@@ -17,8 +17,12 @@
 # notebook 02 applied, with remap maps computed once — so that the plain pinhole model holds
 # (§3.5.1: "these corrections were applied to the images"). The cavities are then segmented
 # (the classical front-lit segmenter by default; SAM through onnxruntime with
-# `cavities.segment.method: sam`), the foil edge, reflections and other outliers are removed by
-# the z-score + RANSAC object filter, and the cavities are paired between the cameras by their
+# `cavities.segment.method: sam`). The classical segmenter compares each frame with a reference
+# image of the non-cavitating foil (`cavities.reference`, the median of frames recorded below
+# inception; the twin renders such bubble-free frames), scaled by a per-frame gain for the strobe
+# flicker; without a reference it falls back to a running median of `cavities.background_px`,
+# which absorbs any structure larger than half its window, such as condition C's sheet. The
+# foil edge, reflections and other outliers are removed by the z-score + RANSAC object filter, and the cavities are paired between the cameras by their
 # centroids with the epipolar constraint and the camera-to-camera homography (§3.4). The
 # **modified shape-by-silhouette** gives each cavity's area on the foil: the surface of
 # notebook 03 is projected once into each camera; a surface point belongs to a cavity when it
@@ -109,8 +113,12 @@ stage.summary_table(result)
 # %% [markdown]
 # ## Fig. 12 analogue: global characteristics against the cavitation number
 # The total cavitation extent T_ce (from the per-point occupancy), the mean ratio of the
-# instantaneous to the total cavitation area I_ca/T_ca, and the collapse region (the steepest
-# drop of the median area after its maximum). Conditions named in `compare` appear once their
+# instantaneous to the total cavitation area I_ca/T_ca, and the collapse region: the steepest
+# drop, after its maximum, of the chordwise occupancy profile (the share of the foil covered by
+# vapour at each x/c, averaged over the frames). The per-cavity median of Figs. 9–11 would put
+# condition C's sheet, one cavity from 22 to 70 % of the chord, at its centroid; the occupancy
+# follows the vapour to where it disappears. The median-area version is kept in the summary as
+# `collapse_region_median_area`. Conditions named in `compare` appear once their
 # runs exist.
 
 # %%
@@ -134,7 +142,11 @@ scrubber
 # Measured cavities are matched to the true cavities (connected groups of true footprints) by
 # their overlap on the surface points; the area error is taken over cavities larger than
 # `cavities.min_area_mm2` that lie entirely inside the measured surface. The segmentation IoU
-# compares the kept segments with the true visible bubbles, per image.
+# compares the kept segments with the true visible bubbles, per image. `area_error.by_size` shows
+# the segmenter's resolution: a front-lit bubble less than about 4 px in radius (50 px in area)
+# has a bright rim thinner than the blur, and its half-contrast edge lies outside the footprint,
+# so the smallest cavities read 10–20 % large at ci size (half the paper's pixels); above that
+# size the areas are unbiased within about 1.5 %.
 
 # %%
 s.get("twin_truth", "no ground truth: user data")

@@ -160,3 +160,37 @@ def test_error_paths():
         chordwise_distribution(pd.DataFrame({"x_c": [0.1], "area_mm2": [1.0]}), bins=[0.5, 0.1])
     with pytest.raises(ParamsError, match="quantiles"):
         total_extent(pd.DataFrame({"x_c": [0.1]}), quantiles=(0.9, 0.1))
+
+
+def test_occupancy_profile_and_collapse_of_a_sheet():
+    """A sheet from x/c 0.22 to 0.70 in every frame plus growing bubbles upstream: the per-cavity
+    median puts the sheet at its centroid (0.46); the occupancy profile collapses at its end."""
+    from cavilib.stats import occupancy_profile
+    x = np.repeat(np.linspace(0.0, 0.85, 341), 20)          # 20 span points per chord station
+    area = np.full(x.size, 0.05)
+    rng = np.random.default_rng(3)
+    occ = occupancy_init(area)
+    rows = []
+    for f in range(40):
+        member = (x > 0.22) & (x < 0.70 + rng.normal(0, 0.005))
+        xb = rng.uniform(0.05, 0.22, 6)                      # single bubbles upstream
+        for xc in xb:
+            member |= (np.abs(x - xc) < 0.004) & (rng.random(x.size) < 0.3)
+        occ = occupancy_update(occ, member)
+        rows += [{"x_c": xc, "area_mm2": 1 + 10 * xc} for xc in xb]
+        rows.append({"x_c": 0.46, "area_mm2": float(area[member & (x > 0.2)].sum())})
+    prof = occupancy_profile(occ, x, bins=np.linspace(0, 1, 51))
+    assert list(prof.columns) == ["x_c_lo", "x_c_hi", "x_c_mid", "occupancy", "count"]
+    inside = (prof.x_c_mid > 0.24) & (prof.x_c_mid < 0.68)
+    np.testing.assert_allclose(prof.loc[inside, "occupancy"], 1.0)
+    assert prof.loc[prof.x_c_mid > 0.86, "occupancy"].isna().all()   # no surface there
+    s, e = collapse_region(distribution=prof, value_column="occupancy")
+    assert 0.66 <= s < e <= 0.74
+    s_med, _ = collapse_region(pd.DataFrame(rows), min_count=1)
+    assert s_med < 0.5                                        # the centroid artefact
+    with pytest.raises(InputError, match="same surface grid"):
+        occupancy_profile(occ, x[:-1])
+    with pytest.raises(InputError, match="Occupancy"):
+        occupancy_profile(np.zeros(3), x[:3])
+    with pytest.raises(InputError, match="lacks column"):
+        collapse_region(distribution=prof)

@@ -1114,8 +1114,9 @@ def check_facts(result: BubblesRun) -> dict:
         single = s.get("tracking_single") or {}
         facts["completeness_isolated_at_least_0.95"] = s["tracking"]["completeness"] >= 0.95
         facts["completeness_single_at_least_0.95"] = single.get("completeness", 0.0) >= 0.95
-        facts["id_switches_at_most_5pct_of_tracks"] = (
-            s["tracking"]["id_switch_pct"] <= 5.0 and single.get("id_switch_pct", 100.0) <= 5.0)
+        # issue 7 target: ID switches <= 2 % of tracks (ci: 0 of 77 isolated, 0 of 57 single)
+        facts["id_switches_at_most_2pct_of_tracks"] = (
+            s["tracking"]["id_switch_pct"] <= 2.0 and single.get("id_switch_pct", 100.0) <= 2.0)
         facts["scale_within_10pct_of_truth"] = abs(s["scale_fit"]["truth_median_error_pct"]) < 10
         facts["median_feature_error_below_10pct"] = bool(
             np.isfinite(s["feature_error_median_pct"]) and s["feature_error_median_pct"] < 10.0)
