@@ -180,6 +180,8 @@ pd.DataFrame({
 truth = result.truth["R0_mm"] if result.truth else None
 ax = plots.r0_histogram(1e3 * result.per_bubble["R0_m"], truth_mm=truth, fit_mm=s["R0_fit_mm"])
 ctx.save(ax.figure, "06_sensitivity_r0_per_bubble")
+ax = plots.r0_vs_truth(stage.tracked_r0(result))
+ctx.save(ax.figure, "06_sensitivity_r0_vs_truth")
 {"per_bubble_R0_mm": s["per_bubble_R0_mm"], "twin_truth": s.get("twin_truth", "no ground truth: user data")}
 
 # %% [markdown]

@@ -10,7 +10,7 @@ import pandas as pd
 
 from ._style import PAPER_GREY, new_axes
 
-__all__ = ["rp_area", "rp_normalised", "r0_histogram", "rp_sensitivity", 
+__all__ = ["rp_area", "rp_normalised", "r0_histogram", "r0_vs_truth", "rp_sensitivity",
            "rp_widget"]
 
 MODEL_COLOUR = "tab:red"
@@ -139,6 +139,36 @@ def r0_histogram(R0_mm, *, truth_mm=None, fit_mm=None, paper_mm=0.3, ax=None, bi
     ax.set_ylabel("probability density [1/mm]")
     ax.set_title("Nucleus radius fitted per bubble")
     ax.legend(fontsize=7)
+    return ax
+
+
+def r0_vs_truth(pairs: pd.DataFrame | None, *, ax=None):
+    """Each tracked bubble's fitted R0 against its own true nucleus [mm] (twin only).
+
+    ``pairs``: :func:`cavilib.stages.rp_compare.tracked_r0` (columns ``R0_fit_mm``,
+    ``R0_true_mm``), or None for user data (the axes then say so).
+    """
+    fig, ax = new_axes(ax, figsize=(4.6, 4.2))
+    if pairs is None or not len(pairs):
+        ax.text(0.5, 0.5, "no ground truth (user data)", ha="center", va="center",
+                transform=ax.transAxes)
+        ax.set_axis_off()
+        return ax
+    t = pairs["R0_true_mm"].to_numpy(float)
+    f = pairs["R0_fit_mm"].to_numpy(float)
+    e = 100 * (f / t - 1)
+    lim = [0.0, 1.08 * float(np.nanmax(np.r_[t, f]))]
+    ax.plot(lim, lim, color="0.4", lw=1, ls="--", label="fitted = true")
+    ax.scatter(t, f, s=14, color="tab:blue", alpha=0.8,
+               label=f"{len(t)} bubbles: bias {np.median(e):+.1f} %, median |error| "
+                     f"{np.median(np.abs(e)):.0f} %")
+    ax.set_xlim(lim)
+    ax.set_ylim(lim)
+    ax.set_aspect("equal")
+    ax.set_xlabel("true nucleus radius R0 [mm]")
+    ax.set_ylabel("fitted R0 [mm]")
+    ax.set_title("Per-bubble fit against its own nucleus")
+    ax.legend(fontsize=7, loc="upper left")
     return ax
 
 

@@ -63,6 +63,7 @@ __all__ = ["ModelSetup", "RPComparison", "setup_from_params", "pressure_coeffici
            "validate_tracks", "measured_events", "measured_speeds", "median_curve",
            "normalise", "select_complete", "model_solution", "fit_population", "fit_per_bubble", "sensitivity",
            "compare", "run", "model_for", "load_tracks", "twin_truth", "synthetic_tracks",
+           "tracked_r0",
            "summary_table", "check_facts", "SPEED_COLUMNS"]
 
 log = logging.getLogger(__name__)
@@ -879,6 +880,18 @@ def compare(tracks, setup: ModelSetup, *, features: pd.DataFrame | None = None,
                                          "bias": _nanmed(e)} if len(common) else None}
     return RPComparison(setup, t, ev, speeds, fit, model, per, med, norm, med_n, model_n, sens,
                         truth, summary)
+
+
+def tracked_r0(result: RPComparison) -> pd.DataFrame | None:
+    """Twin only: ``bubble, R0_fit_mm, R0_true_mm`` for every per-bubble fit whose track is
+    linked to a true bubble (``data/bubble_truth.csv`` of notebook 05); None otherwise."""
+    tr = (result.truth or {}).get("tracked")
+    if result.per_bubble is None or tr is None or not len(tr):
+        return None
+    pb = result.per_bubble.set_index("bubble")["R0_m"] * 1e3
+    common = pb.index.intersection(tr.index)
+    return pd.DataFrame({"bubble": common.to_numpy(), "R0_fit_mm": pb.loc[common].to_numpy(),
+                         "R0_true_mm": tr.loc[common].to_numpy()})
 
 
 def model_for(result: RPComparison, R0_mm: float, sigma_mode: str | None = None,
