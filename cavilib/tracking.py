@@ -123,19 +123,23 @@ def _seed_velocity(new_pos, est_pos, est_vel, v0):
 
 
 def _link_sorted(frames, pos, search, memory, predict, v0, radius=None, gate_min=None,
-                 gate_factor=1.0, max_area_ratio=None, radius_slack=0.0, velocity_jump=None):
+                 gate_factor=1.0, max_area_ratio=None, radius_slack=0.0, velocity_jump=None,
+                 rebound_share=None):
     """Core linker on rows sorted by frame. Returns labels and gap records.
 
     With ``radius`` (per row [px]) a track's gate is
     ``min(search, (gate_min + gate_factor * r_last) * sqrt(frames elapsed))`` and candidate
     costs are squared distances normalised by the squared gate; else the gate is ``search``.
-    The area check admits radii up to ``sqrt(max_area_ratio) * r_last + radius_slack``; with
+    The area check admits radii up to ``sqrt(max_area_ratio) * r_last + radius_slack``, or,
+    with ``rebound_share``, up to ``sqrt(rebound_share) * r_max`` (the track's largest radius so
+    far: a rebound regrows from a collapse minimum but stays below the bubble's maximum); with
     ``velocity_jump`` a link whose relative area change exceeds it keeps the velocity of a
     track that has measured one.
     """
     n_rows, dim = pos.shape
     sized = radius is not None
     a_rad = np.empty(0)
+    a_rmax = np.empty(0)
     labels = np.empty(n_rows, dtype=np.int64)
     uf, starts = np.unique(frames, return_index=True)
     ends = np.r_[starts[1:], n_rows]
@@ -153,7 +157,7 @@ def _link_sorted(frames, pos, search, memory, predict, v0, radius=None, gate_min
         a_id, a_pos, a_vel, a_has, a_last, a_row = (v[alive] for v in
                                                     (a_id, a_pos, a_vel, a_has, a_last, a_row))
         if sized:
-            a_rad = a_rad[alive]
+            a_rad, a_rmax = a_rad[alive], a_rmax[alive]
         det = pos[s:e]
         n_t, n_d = a_id.size, det.shape[0]
         if n_t:
@@ -168,7 +172,11 @@ def _link_sorted(frames, pos, search, memory, predict, v0, radius=None, gate_min
                 gate = np.minimum(search, (gate_min + gate_factor * a_rad) * np.sqrt(dt))
                 inside = sdm["v"] <= gate[ti]
                 if max_area_ratio is not None:      # radii ratio = sqrt(area ratio)
-                    inside &= radius[s + dj] <= max_area_ratio ** 0.5 * a_rad[ti] + radius_slack
+                    r_new = radius[s + dj]
+                    ok = r_new <= max_area_ratio ** 0.5 * a_rad[ti] + radius_slack
+                    if rebound_share is not None:
+                        ok |= r_new <= rebound_share ** 0.5 * a_rmax[ti]
+                    inside &= ok
                 ti, dj = ti[inside], dj[inside]
                 d2 = d2[inside] / gate[ti] ** 2
                 mt, md = _assign(ti, dj, d2, n_t, n_d, 1.0)
@@ -198,6 +206,7 @@ def _link_sorted(frames, pos, search, memory, predict, v0, radius=None, gate_min
             a_row[mt] = s + md
             if sized:
                 a_rad[mt] = radius[s + md]
+                a_rmax[mt] = np.maximum(a_rmax[mt], radius[s + md])
             labels[s + md] = a_id[mt]
         # newborn tracks, ids in order of (sorted) appearance
         new = np.ones(n_d, bool)
@@ -220,6 +229,7 @@ def _link_sorted(frames, pos, search, memory, predict, v0, radius=None, gate_min
             a_row = np.r_[a_row, s + nj]
             if sized:
                 a_rad = np.r_[a_rad, radius[s + nj]]
+                a_rmax = np.r_[a_rmax, radius[s + nj]]
     gaps = np.vstack(gaps) if gaps else np.empty((0, 5), np.int64)
     return labels, gaps
 
@@ -258,7 +268,7 @@ def _gap_rows(sorted_df, gaps, t_column, id_column):
 def link(detections, *, search_range_px, memory=3, predictor="last_displacement",
          pos_columns=("x", "y"), t_column="frame", id_column="bubble", fill_gaps=True,
          initial_velocity_px=None, area_column=None, gate_min_px=3.0, gate_radius_factor=1.0,
-         max_area_ratio=None, radius_slack_px=0.0, velocity_area_jump=None):
+         max_area_ratio=None, radius_slack_px=0.0, velocity_area_jump=None, rebound_area_share=None):
     """Link per-frame detections into tracks, in the manner of ``trackpy.link``.
 
     Parameters
@@ -316,6 +326,12 @@ def link(detections, *, search_range_px, memory=3, predictor="last_displacement"
         uncertain by about a pixel, so a pure ratio wrongly rejects the first frames of a
         rebound from a few-pixel collapse minimum (7 px -> 29 px is a radius change of only
         1.5 px). Default 0.
+    rebound_area_share : float, optional
+        With ``max_area_ratio``: a detection is also admitted when its area is at most this
+        share (> 0) of the track's largest area so far. A rebound regrows from a collapse
+        minimum of a few pixels by far more than ``max_area_ratio`` in one frame, but stays
+        below the bubble's maximum (the paper's rebounds: about a third of it); a blob of
+        merged bubbles is usually larger. Default None: the ratio check alone.
     velocity_area_jump : float, optional
         With ``area_column``: a link whose relative area change
         ``|A_new - A_last| / min(A_new, A_last)`` exceeds this (> 0) does not update the
@@ -393,6 +409,9 @@ def link(detections, *, search_range_px, memory=3, predictor="last_displacement"
         if velocity_area_jump is not None and not (np.isfinite(velocity_area_jump)
                                                    and velocity_area_jump > 0):
             raise InputError(f"`velocity_area_jump` must be > 0, got {velocity_area_jump!r}")
+        if rebound_area_share is not None and not (np.isfinite(rebound_area_share)
+                                                   and rebound_area_share > 0):
+            raise InputError(f"`rebound_area_share` must be > 0, got {rebound_area_share!r}")
         radius = np.sqrt(area / np.pi)
     frames = _frames_column(detections, t_column, "detections")
     pos = np.column_stack([_finite_column(detections, c, "detections") for c in pos_columns])
@@ -403,7 +422,8 @@ def link(detections, *, search_range_px, memory=3, predictor="last_displacement"
                                 float(gate_min_px), float(gate_radius_factor),
                                 None if max_area_ratio is None else float(max_area_ratio),
                                 float(radius_slack_px),
-                                None if velocity_area_jump is None else float(velocity_area_jump))
+                                None if velocity_area_jump is None else float(velocity_area_jump),
+                                None if rebound_area_share is None else float(rebound_area_share))
     sorted_df = detections.iloc[order].copy()
     sorted_df[id_column] = labels
     sorted_df["interpolated"] = False

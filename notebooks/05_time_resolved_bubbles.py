@@ -48,7 +48,9 @@
 # `gate_radius_factor`): a large bubble's centroid jumps when it changes shape or fragments at
 # collapse, a small one's hardly leaves the prediction; a track never continues on a blob four
 # times its area (`max_area_ratio`, with a pixel of slack on the radius, `radius_slack_px`, so
-# that a 7 px collapse minimum still links to its rebound), and `memory` bridges the flicker and
+# that a 7 px collapse minimum still links to its rebound, and any detection below 0.8 of the
+# bubble's own maximum so far, `rebound_area_share`: a rebound regrows from a few-pixel minimum
+# but stays below the bubble's maximum), and `memory` bridges the flicker and
 # the dip between collapse and rebound. A link across a large area change (a merge, a collapse,
 # a rebound: `velocity_area_jump`) keeps the track's previous velocity, because there the
 # centroid moves with the shape rather than with the flow.

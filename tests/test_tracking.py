@@ -260,6 +260,27 @@ def test_rebound_from_collapse_minimum_keeps_its_id():
     assert slack.id_switches == 0 and slack.n_tracks == 1 and slack.completeness == 1.0
 
 
+def test_rebound_from_a_deep_collapse_is_admitted_below_the_bubble_maximum():
+    """Paper scale: 6 px minimum -> 59 px rebound (radius 1.4 -> 4.3 px, beyond ratio + slack);
+    admitted because 59 px is below 0.8 x the bubble's 240 px maximum. A blob larger than the
+    bubble's maximum is still refused."""
+    df = _rebound_after_collapse()
+    df.loc[df["area_px"] == 7.0, "area_px"] = 6.0
+    df.loc[df["area_px"] == 29.0, "area_px"] = 59.0
+    opts = dict(search_range_px=25.0, memory=3, initial_velocity_px=(2.5, 0.0),
+                area_column="area_px", gate_min_px=4.0, gate_radius_factor=1.5,
+                max_area_ratio=4.0, radius_slack_px=1.0)
+    assert tracking_scores(link(df, **opts), "truth").id_switches == 1
+    s = tracking_scores(link(df, rebound_area_share=0.8, **opts), "truth")
+    assert s.id_switches == 0 and s.n_tracks == 1
+    big = df.copy()
+    big.loc[big["area_px"] == 59.0, "area_px"] = 400.0          # no rebound: a blob
+    t = link(big, rebound_area_share=0.8, **opts)
+    assert t.loc[t["area_px"] == 400.0, "bubble"].iloc[0] != t.loc[t["frame"] == 0, "bubble"].iloc[0]
+    with pytest.raises(InputError, match="rebound_area_share"):
+        link(df, rebound_area_share=0.0, **opts)
+
+
 def _merge_blob_then_newborn():
     """Bubble A (truth 0) merges into a blob whose centroid jumps 9.5 px spanwise, the blob is
     lost, and 9 frames later a newborn bubble B (truth 1) appears where A's prediction lands
