@@ -297,6 +297,7 @@ class TrackingParams:
     gate_radius_factor: float = F(1.5, lo=0.0, doc="size-scaled gate: share of the bubble's equivalent radius [-]")
     radius_slack_px: float = F(1.0, lo=0.0, doc="the area-ratio check admits an equivalent radius up to sqrt(max_area_ratio) x the last one + this [px] (a region's edge is uncertain by ~1 px: a rebound from a few-pixel collapse minimum is no blob)")
     rebound_area_share: float | None = F(0.8, lo=0.0, lo_open=True, doc="the area-ratio check also admits a detection up to this share of the track's largest area so far (a rebound regrows from a few-pixel collapse minimum by far more than max_area_ratio, but stays below the bubble's maximum); null: ratio check only")
+    fragment_margin_px: float | None = F(2.0, lo=0.0, doc="a detection no track takes, within half the track's previous major axis + its own radius + this of the track's detection, is a fragment of the same bubble (a collapsing bubble segmented into two lobes): merged into the track's row, no new track [px]; null: every unmatched detection starts a track")
     velocity_area_jump: float | None = F(0.5, lo=0.0, lo_open=True, doc="a link whose relative area change exceeds this keeps the track's velocity (the centroid of a merging, collapsing or rebounding bubble jumps with its shape, not with the flow); null: every link updates it")
     min_length: int = F(8, lo=2, doc="shortest single-bubble life kept [frames]")
     max_area_jump: float = F(0.6, lo=0.0, lo_open=True, doc="relative area jump that flags a merge/split")

@@ -122,9 +122,15 @@ def _seed_velocity(new_pos, est_pos, est_vel, v0):
     return np.median(est_vel[idx], axis=1)
 
 
+#: fragments of one bubble: area ratio of the two lobes at most this, and together at most
+#: FRAGMENT_AREA_GROWTH x the bubble's previous area
+FRAGMENT_AREA_RATIO = 3.0
+FRAGMENT_AREA_GROWTH = 1.5
+
+
 def _link_sorted(frames, pos, search, memory, predict, v0, radius=None, gate_min=None,
                  gate_factor=1.0, max_area_ratio=None, radius_slack=0.0, velocity_jump=None,
-                 rebound_share=None):
+                 rebound_share=None, extent=None, frag_margin=None):
     """Core linker on rows sorted by frame. Returns labels and gap records.
 
     With ``radius`` (per row [px]) a track's gate is
@@ -134,12 +140,19 @@ def _link_sorted(frames, pos, search, memory, predict, v0, radius=None, gate_min
     with ``rebound_share``, up to ``sqrt(rebound_share) * r_max`` (the track's largest radius so
     far: a rebound regrows from a collapse minimum but stays below the bubble's maximum); with
     ``velocity_jump`` a link whose relative area change exceeds it keeps the velocity of a
-    track that has measured one.
+    track that has measured one. With ``extent`` (per-row half length [px]) and
+    ``frag_margin``, an unmatched detection within ``extent_prev + r + frag_margin`` of a
+    matched detection (``extent_prev``: the track's previous half length) is a fragment of that
+    track's bubble: it gets the track's id and starts no track. Returns labels, gap records and
+    the fragment flags.
     """
     n_rows, dim = pos.shape
     sized = radius is not None
     a_rad = np.empty(0)
     a_rmax = np.empty(0)
+    a_ext = np.empty(0)
+    frags = extent is not None and frag_margin is not None and sized
+    fragment = np.zeros(n_rows, bool)
     labels = np.empty(n_rows, dtype=np.int64)
     uf, starts = np.unique(frames, return_index=True)
     ends = np.r_[starts[1:], n_rows]
@@ -158,6 +171,8 @@ def _link_sorted(frames, pos, search, memory, predict, v0, radius=None, gate_min
                                                     (a_id, a_pos, a_vel, a_has, a_last, a_row))
         if sized:
             a_rad, a_rmax = a_rad[alive], a_rmax[alive]
+        if frags:
+            a_ext = a_ext[alive]
         det = pos[s:e]
         n_t, n_d = a_id.size, det.shape[0]
         if n_t:
@@ -184,6 +199,43 @@ def _link_sorted(frames, pos, search, memory, predict, v0, radius=None, gate_min
                 mt, md = _assign(ti, dj, d2, n_t, n_d, big)
         else:
             mt = md = np.empty(0, np.int64)
+        new = np.ones(n_d, bool)
+        new[md] = False
+        eff_pos = det[md]                     # the matched bubble: its detection, or its pieces
+        eff_rad = radius[s + md] if sized else None
+        has = np.zeros(mt.size, bool)
+        if frags and mt.size and new.any():
+            # fragments: a collapsing, spanwise-stretched bubble often segments into two lobes;
+            # the lobe the track did not take lies within the bubble's previous extent
+            uj = np.flatnonzero(new)
+            r_u = radius[s + uj]
+            ext_prev = a_ext[mt]
+            reach = float(ext_prev.max() + r_u.max() + frag_margin)
+            sd = cKDTree(det[md]).sparse_distance_matrix(cKDTree(det[uj]), reach,
+                                                         output_type="ndarray")
+            ok = sd["v"] <= ext_prev[sd["i"]] + r_u[sd["j"]] + frag_margin
+            # lobes of one bubble are of comparable size and together no larger than the
+            # bubble was (a small bubble passing a large region is no fragment of it)
+            a_main = radius[s + md[sd["i"]]] ** 2
+            a_frag = r_u[sd["j"]] ** 2
+            ok &= (a_frag <= FRAGMENT_AREA_RATIO * a_main) & (a_main <= FRAGMENT_AREA_RATIO * a_frag)
+            ok &= a_main + a_frag <= FRAGMENT_AREA_GROWTH * a_rad[mt[sd["i"]]] ** 2
+            if ok.any():
+                ii, jj, vv = sd["i"][ok], sd["j"][ok], sd["v"][ok]
+                o = np.lexsort((vv, jj))                    # nearest matched lobe per fragment
+                first = np.r_[True, jj[o][1:] != jj[o][:-1]]
+                ii, jj = ii[o][first].astype(np.int64), jj[o][first].astype(np.int64)
+                labels[s + uj[jj]] = a_id[mt[ii]]
+                fragment[s + uj[jj]] = True
+                new[uj[jj]] = False
+                # the bubble is all its pieces: total area, area-weighted centroid
+                w = radius[s + md] ** 2
+                num = det[md] * w[:, None]
+                np.add.at(w, ii, r_u[jj] ** 2)
+                np.add.at(num, ii, det[uj[jj]] * (r_u[jj] ** 2)[:, None])
+                eff_pos = num / w[:, None]
+                eff_rad = np.sqrt(w)
+                has[ii] = True
         # update matched tracks
         if mt.size:
             gap = f - a_last[mt]
@@ -197,20 +249,21 @@ def _link_sorted(frames, pos, search, memory, predict, v0, radius=None, gate_min
                 # displacement is the shape change, not the bubble's motion: keep the velocity
                 # of a track that has measured one (a newborn's seed is only a prior)
                 a0 = np.maximum(a_rad[mt], 1e-9) ** 2
-                a1 = np.maximum(radius[s + md], 1e-9) ** 2
+                a1 = np.maximum(eff_rad, 1e-9) ** 2
                 moved = (np.abs(a1 - a0) / np.minimum(a0, a1) <= velocity_jump) | ~a_has[mt]
-            a_vel[mt[moved]] = (det[md[moved]] - a_pos[mt[moved]]) / gap[moved, None]
+            a_vel[mt[moved]] = (eff_pos[moved] - a_pos[mt[moved]]) / gap[moved, None]
             a_has[mt[moved]] = True
-            a_pos[mt] = det[md]
+            a_pos[mt] = eff_pos
             a_last[mt] = f
             a_row[mt] = s + md
             if sized:
-                a_rad[mt] = radius[s + md]
-                a_rmax[mt] = np.maximum(a_rmax[mt], radius[s + md])
+                a_rad[mt] = eff_rad
+                a_rmax[mt] = np.maximum(a_rmax[mt], eff_rad)
+            if frags:
+                # the extent does not shrink while the bubble is in pieces
+                a_ext[mt] = np.where(has, np.maximum(a_ext[mt], extent[s + md]), extent[s + md])
             labels[s + md] = a_id[mt]
         # newborn tracks, ids in order of (sorted) appearance
-        new = np.ones(n_d, bool)
-        new[md] = False
         nj = np.flatnonzero(new)
         if nj.size:
             nid = next_id + np.arange(nj.size)
@@ -230,8 +283,10 @@ def _link_sorted(frames, pos, search, memory, predict, v0, radius=None, gate_min
             if sized:
                 a_rad = np.r_[a_rad, radius[s + nj]]
                 a_rmax = np.r_[a_rmax, radius[s + nj]]
+            if frags:
+                a_ext = np.r_[a_ext, extent[s + nj]]
     gaps = np.vstack(gaps) if gaps else np.empty((0, 5), np.int64)
-    return labels, gaps
+    return labels, gaps, fragment
 
 
 def _gap_rows(sorted_df, gaps, t_column, id_column):
@@ -268,7 +323,8 @@ def _gap_rows(sorted_df, gaps, t_column, id_column):
 def link(detections, *, search_range_px, memory=3, predictor="last_displacement",
          pos_columns=("x", "y"), t_column="frame", id_column="bubble", fill_gaps=True,
          initial_velocity_px=None, area_column=None, gate_min_px=3.0, gate_radius_factor=1.0,
-         max_area_ratio=None, radius_slack_px=0.0, velocity_area_jump=None, rebound_area_share=None):
+         max_area_ratio=None, radius_slack_px=0.0, velocity_area_jump=None, rebound_area_share=None,
+         extent_column=None, fragment_margin_px=None):
     """Link per-frame detections into tracks, in the manner of ``trackpy.link``.
 
     Parameters
@@ -332,6 +388,18 @@ def link(detections, *, search_range_px, memory=3, predictor="last_displacement"
         minimum of a few pixels by far more than ``max_area_ratio`` in one frame, but stays
         below the bubble's maximum (the paper's rebounds: about a third of it); a blob of
         merged bubbles is usually larger. Default None: the ratio check alone.
+    extent_column : str, optional
+        With ``area_column`` and ``fragment_margin_px``: the detections' major-axis length
+        [px] (e.g. ``major_axis_px``), which sets a track's extent for the fragment test.
+    fragment_margin_px : float, optional
+        With ``extent_column``: a detection that no track takes and that lies within
+        ``L/2 + r + fragment_margin_px`` of a detection a track did take (L: that track's
+        previous major axis, r: the detection's equivalent radius) is a fragment of the same
+        bubble (a collapsing, spanwise-stretched bubble often segments into two lobes), if the
+        two pieces are within a factor 3 in area and together at most 1.5 x the track's
+        previous area (a small bubble passing a large region is no fragment). It starts no track: its area is added to the track's row of that frame and the centroid
+        becomes the area-weighted one of the pieces; ``out.attrs['n_fragments']`` counts them.
+        Default None: every unmatched detection starts a track.
     velocity_area_jump : float, optional
         With ``area_column``: a link whose relative area change
         ``|A_new - A_last| / min(A_new, A_last)`` exceeds this (> 0) does not update the
@@ -413,20 +481,33 @@ def link(detections, *, search_range_px, memory=3, predictor="last_displacement"
                                                    and rebound_area_share > 0):
             raise InputError(f"`rebound_area_share` must be > 0, got {rebound_area_share!r}")
         radius = np.sqrt(area / np.pi)
+    extent = None
+    if fragment_margin_px is not None:
+        if area_column is None or extent_column is None:
+            raise InputError("`fragment_margin_px` needs `area_column` and `extent_column` (the "
+                             "detections' major-axis length [px])")
+        if not (np.isfinite(fragment_margin_px) and fragment_margin_px >= 0):
+            raise InputError(f"`fragment_margin_px` must be >= 0 and finite, got "
+                             f"{fragment_margin_px!r}")
+        _check_columns(detections, [extent_column], "detections")
+        extent = 0.5 * _finite_column(detections, extent_column, "detections")
     frames = _frames_column(detections, t_column, "detections")
     pos = np.column_stack([_finite_column(detections, c, "detections") for c in pos_columns])
     order = np.lexsort(tuple(pos[:, k] for k in range(pos.shape[1] - 1, -1, -1)) + (frames,))
-    labels, gaps = _link_sorted(frames[order], pos[order], search, int(memory),
+    labels, gaps, frag = _link_sorted(frames[order], pos[order], search, int(memory),
                                 predictor == "last_displacement", v0,
                                 None if radius is None else radius[order],
                                 float(gate_min_px), float(gate_radius_factor),
                                 None if max_area_ratio is None else float(max_area_ratio),
                                 float(radius_slack_px),
                                 None if velocity_area_jump is None else float(velocity_area_jump),
-                                None if rebound_area_share is None else float(rebound_area_share))
+                                None if rebound_area_share is None else float(rebound_area_share),
+                                None if extent is None else extent[order],
+                                None if fragment_margin_px is None else float(fragment_margin_px))
     sorted_df = detections.iloc[order].copy()
     sorted_df[id_column] = labels
     sorted_df["interpolated"] = False
+    n_frag = int(frag.sum())
     if fill_gaps and gaps.shape[0]:
         gdf = _gap_rows(sorted_df.drop(columns="interpolated"), gaps, t_column, id_column)
         gdf["interpolated"] = True
@@ -442,9 +523,37 @@ def link(detections, *, search_range_px, memory=3, predictor="last_displacement"
         out["interpolated"] = out["interpolated"].astype(bool)
     else:
         out = sorted_df
+    if n_frag:
+        out = _absorb_fragments(out, np.r_[frag, np.zeros(len(out) - len(frag), bool)],
+                                area_column, list(pos_columns), t_column, id_column)
     key_t = out[t_column].to_numpy()
     key_id = out[id_column].to_numpy()
-    return out.iloc[np.lexsort((key_id, key_t))]
+    out = out.iloc[np.lexsort((key_id, key_t))]
+    out.attrs["n_fragments"] = n_frag
+    return out
+
+
+def _absorb_fragments(df, frag, area_column, pos_columns, t_column, id_column):
+    """Add each fragment row's area to its track's row of the same frame, with the area-weighted
+    centroid of the pieces, and drop the fragment rows."""
+    ids = df[id_column].to_numpy(np.int64)
+    fr = df[t_column].to_numpy(np.int64)
+    main = np.flatnonzero(~frag)
+    code = ids * (int(fr.max()) + 1) + fr
+    o = np.argsort(code[main], kind="stable")
+    sm = code[main][o]
+    fj = np.flatnonzero(frag)
+    at = main[o][np.minimum(np.searchsorted(sm, code[fj]), len(sm) - 1)]
+    a = df[area_column].to_numpy(float).copy()
+    num = {c: df[c].to_numpy(float) * a for c in pos_columns}
+    np.add.at(a, at, a[fj])
+    out = df.copy()
+    for c in pos_columns:
+        np.add.at(num[c], at, num[c][fj])
+        out[c] = num[c] / np.where(a > 0, a, 1.0)
+    out[area_column] = a.astype(df[area_column].dtype, copy=False) \
+        if df[area_column].dtype.kind == "f" else a
+    return out.iloc[np.flatnonzero(~frag)]
 
 
 # ----------------------------------------------------------------------------- classification

@@ -53,7 +53,10 @@
 # but stays below the bubble's maximum), and `memory` bridges the flicker and
 # the dip between collapse and rebound. A link across a large area change (a merge, a collapse,
 # a rebound: `velocity_area_jump`) keeps the track's previous velocity, because there the
-# centroid moves with the shape rather than with the flow.
+# centroid moves with the shape rather than with the flow. A collapsing bubble stretched
+# spanwise often segments into two lobes: a detection no track takes, within the bubble's
+# previous extent and of comparable size to the lobe the track took, is a fragment of the same
+# bubble (`fragment_margin_px`); its area is added to the bubble's and no new track starts.
 
 # %% tags=["parameters"]
 params_path: str = "../params/ci.yaml"  # the condition's params file

@@ -281,6 +281,51 @@ def test_rebound_from_a_deep_collapse_is_admitted_below_the_bubble_maximum():
         link(df, rebound_area_share=0.0, **opts)
 
 
+def _collapse_in_two_lobes():
+    """Bubble 0 (2.5 px/frame, major axis 20 px) collapses as two spanwise lobes 10 px apart
+    for 4 frames; the upper lobe then survives alone (the paper-scale twin's fragmentation).
+    A small bubble 1 passes 12 px from a large 900 px region 2 (no fragment of it)."""
+    rows = []
+    for k in range(20):
+        rows.append((k, 10.0 + 2.5 * k, 50.0, 150.0, 20.0, 0))
+    for k in range(20, 24):
+        x = 10.0 + 2.5 * k
+        rows.append((k, x, 45.0, 40.0, 8.0, 0))
+        rows.append((k, x, 55.0, 38.0, 8.0, 0))
+    for k in range(24, 30):
+        rows.append((k, 10.0 + 2.5 * k, 55.0, 30.0 + 5 * (k - 24), 8.0, 0))
+    for k in range(30):
+        rows.append((k, 10.0 + 2.5 * k, 150.0, 900.0, 60.0, 2))
+        if k >= 10:
+            rows.append((k, 10.0 + 2.5 * k, 178.0, 40.0, 7.0, 1))
+    return pd.DataFrame(rows, columns=["frame", "x", "y", "area_px", "major_px", "truth"])
+
+
+def test_lobes_of_a_collapsing_bubble_are_one_track():
+    df = _collapse_in_two_lobes()
+    opts = dict(search_range_px=25.0, memory=3, initial_velocity_px=(2.5, 0.0),
+                area_column="area_px", gate_min_px=4.0, gate_radius_factor=1.5,
+                max_area_ratio=4.0, radius_slack_px=1.0)
+    plain = link(df, **opts)
+    assert plain.loc[plain.truth == 0, "bubble"].nunique() == 2      # a lobe starts a track
+    tr = link(df, extent_column="major_px", fragment_margin_px=2.0, **opts)
+    assert tr.attrs["n_fragments"] == 4
+    b0 = tr[tr.truth == 0]
+    assert b0["bubble"].nunique() == 1
+    assert not tr.duplicated(["bubble", "frame"]).any()
+    lobes = b0[b0.frame.between(20, 23)]
+    np.testing.assert_allclose(lobes["area_px"], 78.0)               # both lobes' area
+    np.testing.assert_allclose(lobes["y"], (45 * 40 + 55 * 38) / 78.0)  # area-weighted centroid
+    # the small bubble beside the large region keeps its own track and rows
+    assert tr.loc[tr.truth == 1, "bubble"].nunique() == 1 and (tr.truth == 1).sum() == 20
+    assert tr.loc[tr.truth == 2, "area_px"].eq(900.0).all()
+    assert len(df) - len(tr) == 4 and df.equals(_collapse_in_two_lobes())   # input untouched
+    with pytest.raises(InputError, match="extent_column"):
+        link(df, fragment_margin_px=2.0, **opts)
+    with pytest.raises(InputError, match="fragment_margin_px"):
+        link(df, extent_column="major_px", fragment_margin_px=-1.0, **opts)
+
+
 def _merge_blob_then_newborn():
     """Bubble A (truth 0) merges into a blob whose centroid jumps 9.5 px spanwise, the blob is
     lost, and 9 frames later a newborn bubble B (truth 1) appears where A's prediction lands

@@ -310,7 +310,9 @@ def track(det: pd.DataFrame, params) -> tuple[pd.DataFrame, pd.DataFrame, np.nda
               gate_radius_factor=float(tp.gate_radius_factor),
               max_area_ratio=tp.max_area_ratio, radius_slack_px=float(tp.radius_slack_px),
               velocity_area_jump=tp.velocity_area_jump,
-              rebound_area_share=tp.rebound_area_share)
+              rebound_area_share=tp.rebound_area_share,
+              extent_column="major_axis_px" if tp.fragment_margin_px is not None else None,
+              fragment_margin_px=tp.fragment_margin_px)
     tr["t_s"] = tr["frame"].to_numpy(float) / float(params.bubbles.fps)
     cls = classify_tracks(tr, min_length=int(tp.min_length), max_area_jump=tp.max_area_jump,
                           neighbour_px=tp.neighbour_px, event_frames=int(tp.event_frames),
