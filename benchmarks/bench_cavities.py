@@ -22,7 +22,8 @@ from cavilib.dewarp import dewarp_image  # noqa: E402
 from cavilib.foil import surface_grid  # noqa: E402
 from cavilib.matching import match_points  # noqa: E402
 from cavilib.params import load  # noqa: E402
-from cavilib.silhouette import cavity_areas, project_surface  # noqa: E402
+from cavilib.segment import consistent_margin, sample_margin  # noqa: E402
+from cavilib.silhouette import cavity_areas, joint_edge_labels, project_surface  # noqa: E402
 from cavilib.stages import cavities as S  # noqa: E402
 from cavilib.stages._common import context  # noqa: E402
 from cavilib.synth.campaign import twin_rig  # noqa: E402
@@ -59,13 +60,25 @@ def main(n=8):
         t0 = time.perf_counter()
         ca, cb = dewarp_image(a, st.maps[0]), dewarp_image(b, st.maps[1])
         t1 = time.perf_counter()
-        _, la, ka, _ = S._segment_filter(ca, st, seed=[0, i, 0])
-        _, lb, kb, _ = S._segment_filter(cb, st, seed=[0, i, 1])
+        labs, margins, kept = [], [], []
+        for k, c in enumerate((ca, cb)):
+            lab_all, kp, _, mg = S._segment_filter(c, st, seed=[0, i, k], cam=k)
+            lab = S._lut_relabel(lab_all, kp["label"].to_numpy(np.int64))   # kept: 1..n
+            labs.append(lab)
+            margins.append(consistent_margin(lab, mg))
+            kept.append(kp)
         t2 = time.perf_counter()
-        idx, _ = match_points(ka[["x_px", "y_px"]].to_numpy(), kb[["x_px", "y_px"]].to_numpy(),
-                              F=st.F, H=job.H12)
+        idx, _ = match_points(kept[0][["x_px", "y_px"]].to_numpy(),
+                              kept[1][["x_px", "y_px"]].to_numpy(), F=st.F, H=job.H12)
+        idx = np.asarray(idx, np.int64).reshape(-1, 2)
         t3 = time.perf_counter()
-        cavity_areas(la, lb, idx + 1, st.proj[0], st.proj[1], g["area_mm2"], g["x_c"], g["points_mm"])
+        # as the stage: sub-pixel margins sampled at the projected points, one joint edge
+        (c1, m1), (c2, m2) = (sample_margin(lab, mg, pr.px)
+                              for lab, mg, pr in zip(labs, margins, st.proj))
+        pl1, pl2 = joint_edge_labels(c1, m1, c2, m2)
+        pp = st.extra["point_proj"]
+        cavity_areas(pl1[None, :].astype(np.int32), pl2[None, :].astype(np.int32), idx + 1, pp, pp,
+                     g["area_mm2"], g["x_c"], g["points_mm"])
         t4 = time.perf_counter()
         for k, dt in zip(t, (t1 - t0, t2 - t1, t3 - t2, t4 - t3)):
             t[k] += dt
