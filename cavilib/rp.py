@@ -837,12 +837,6 @@ def population_median_curve(measured, *, step=0.0025, min_coverage=0.9):
                          "n_below": n_below[ok], "n_absent": (nb - n_acc)[ok]})
 
 
-def _model_on_grid(R0, x, kw):
-    """Model area [mm2] of one nucleus R0 [m] at positions x [-]."""
-    tab = travelling_population(np.array([R0]), **kw).table
-    return np.interp(x, tab["x_c"].to_numpy(), tab["area_mm2"].to_numpy())
-
-
 def fit_R0(measured, *, per_bubble=False, objective="median_curve", bounds=(0.02e-3, 2.0e-3),
            sigma, xatol=1e-3, step=0.0025, min_coverage=0.9, **model):
     """Fit the nucleus radius R0 to measured area-vs-x/c curves.
@@ -939,9 +933,11 @@ def fit_R0(measured, *, per_bubble=False, objective="median_curve", bounds=(0.02
                              "observed ranges hardly overlap; lower min_coverage, use more "
                              "bubbles, or objective='relative_points'")
         xg, ag = med["x_c"].to_numpy(), med["area_mm2"].to_numpy()
+        one = np.zeros(xg.size, np.int64)                   # every grid point: one nucleus
 
         def J(lnr):
-            return float(np.sqrt(np.mean((_model_on_grid(np.exp(lnr), xg, kw) - ag) ** 2)))
+            return float(np.sqrt(np.mean((_model_areas(np.array([np.exp(lnr)]), one, xg, kw)
+                                          - ag) ** 2)))
         res = minimize_scalar(J, bounds=bnd, method="bounded", options={"xatol": xatol})
         return {"R0_m": float(np.exp(res.x)), "rms": float(res.fun), "rms_unit": "mm2",
                 "rms_rel": float(res.fun / ag.max()), "objective": objective,
@@ -960,7 +956,8 @@ def fit_R0(measured, *, per_bubble=False, objective="median_curve", bounds=(0.02
 
     nb = ids.size
     cnt = np.bincount(bidx, None, nb)
-    bmax = pd.Series(a).groupby(bidx).max().to_numpy()       # [mm2], one per bubble
+    bmax = np.empty(nb)
+    bmax[bidx] = amax                                         # [mm2], one per bubble
 
     def Jv(lnr):            # RMS relative to each bubble's maximum (same minimiser as absolute)
         mod = _model_areas(np.exp(lnr), bidx, x, kw)

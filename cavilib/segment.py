@@ -17,6 +17,7 @@ fit of the size-shape relation of the bulk population, reporting what it removed
 from __future__ import annotations
 
 import logging
+from dataclasses import dataclass
 from typing import Any
 
 import cv2
@@ -27,6 +28,7 @@ from scipy import ndimage
 from .errors import InputError, ParamsError
 
 __all__ = ["as_gray", "estimate_background", "contrast_map", "reference_gain",
+           "Reference", "prepare_reference",
            "detect_polarity", "segment",
            "masks_to_labels", "regionprops_table", "filter_objects", "relabel",
            "deconvolve_gaussian", "consistent_margin", "sample_labels", "sample_margin"]
@@ -211,8 +213,8 @@ def contrast_map(gray: np.ndarray, *, background_px: float = 64.0, clip: float =
     return (z, sigma, 1.0) if return_gain else (z, sigma)
 
 
-def _check_reference(reference, shape) -> np.ndarray:
-    """The reference image as float32, checked against the frame's shape."""
+def _check_reference(reference, shape=None) -> np.ndarray:
+    """The reference image as float32, checked (against the frame's shape, if given)."""
     if not isinstance(reference, np.ndarray):
         raise InputError(f"`background` (reference image) must be a numpy array of shape "
                          f"{tuple(shape)}, got {type(reference).__name__}")
@@ -221,7 +223,10 @@ def _check_reference(reference, shape) -> np.ndarray:
         raise InputError(f"`background` (reference image) has dtype {reference.dtype}; use "
                          "uint8, uint16 or float grey levels [counts]")
     ref = reference[..., 0] if reference.ndim == 3 and reference.shape[2] == 1 else reference
-    if ref.shape != tuple(shape):
+    if shape is None and ref.ndim != 2:
+        raise InputError(f"`background` (reference image) must be a grey (rows, cols) image; "
+                         f"got shape {ref.shape}")
+    if shape is not None and ref.shape != tuple(shape):
         raise InputError(f"`background` (reference image) is {ref.shape[:2]} "
                          f"{'(colour)' if ref.ndim == 3 else ''} but the frame is "
                          f"{tuple(shape)}; give a grey reference of the same (corrected) size")
@@ -232,6 +237,82 @@ def _check_reference(reference, shape) -> np.ndarray:
         raise InputError("`background` (reference image) is black (max <= 0); use an image "
                          "of the lit, non-cavitating foil")
     return ref
+
+
+@dataclass(frozen=True)
+class Reference:
+    """A reference background prepared once for a whole video (:func:`prepare_reference`):
+    the image and the two filtered copies the classical segmenter compares frames with.
+
+    Attributes
+    ----------
+    image : (rows, cols) float32 ndarray
+        The reference [counts].
+    smoothed : (rows, cols) float32 ndarray
+        With the detection's pre-smoothing (``smooth_px``).
+    deconvolved : (rows, cols) float32 ndarray
+        Through the edge placement's Wiener deconvolution (``psf_sigma_px``; the image when 0).
+    smooth_px, psf_sigma_px, psf_regularisation : float
+        The options the copies were made with; :func:`segment` checks they match its own.
+    """
+
+    image: np.ndarray
+    smoothed: np.ndarray
+    deconvolved: np.ndarray
+    smooth_px: float
+    psf_sigma_px: float
+    psf_regularisation: float
+
+    @property
+    def options(self) -> tuple:
+        return (self.smooth_px, self.psf_sigma_px, self.psf_regularisation)
+
+
+def prepare_reference(reference: np.ndarray, *, smooth_px: float = 0.7, psf_sigma_px: float = 0.0,
+                      psf_regularisation: float = 0.01) -> Reference:
+    """Filter a reference background once for many frames (pass it as ``segment(background=)``).
+
+    Each frame is compared with ``gain x reference`` twice: smoothed like the frame for the
+    detection, and deconvolved like the frame for the edge placement. Passing the raw image
+    to :func:`segment` repeats both filters on every frame (a deconvolution of a 1280x800 image
+    takes ~0.1 s); this does them once. The options must be those given to :func:`segment`.
+
+    Parameters
+    ----------
+    reference : (rows, cols) ndarray
+        Grey reference of the non-cavitating foil [counts].
+    smooth_px, psf_sigma_px, psf_regularisation : float
+        As in :func:`segment` (its defaults).
+
+    Returns
+    -------
+    Reference
+    """
+    ref = _check_reference(reference)
+    sm = ref if smooth_px <= 0 else cv2.GaussianBlur(ref, (0, 0), sigmaX=smooth_px)
+    dc = ref if psf_sigma_px <= 0 else deconvolve_gaussian(ref, psf_sigma_px,
+                                                           regularisation=psf_regularisation)
+    for a in (ref, sm, dc):
+        a.setflags(write=False)
+    return Reference(ref, sm, dc, float(smooth_px), float(psf_sigma_px), float(psf_regularisation))
+
+
+def _as_reference(background, shape, smooth_px, psf_sigma_px, psf_regularisation) -> Reference:
+    """``background`` (an image or a :class:`Reference`) as a Reference for these options."""
+    opts = (float(smooth_px), float(psf_sigma_px), float(psf_regularisation))
+    if not isinstance(background, Reference):
+        _check_reference(background, shape)
+        return prepare_reference(background, smooth_px=smooth_px, psf_sigma_px=psf_sigma_px,
+                                 psf_regularisation=psf_regularisation)
+    if background.options != opts:
+        raise ParamsError(f"the prepared reference was filtered with (smooth_px, psf_sigma_px, "
+                          f"psf_regularisation) = {background.options} but segment() got "
+                          f"{opts}; prepare it with the same options")
+    if background.image.shape != tuple(shape):
+        raise InputError(f"`background` (prepared reference) is {background.image.shape} but "
+                         f"the frame is {tuple(shape)}; give a reference of the same (corrected) "
+                         "size")
+    return background
 
 
 def _densest(values: np.ndarray, frac: float) -> float:
@@ -532,16 +613,16 @@ def _segment_classical(gray: np.ndarray, *, polarity: str, min_area_px: int,
                        background_passes: int = 2, edge_mode: str = "object",
                        edge_window_px: float = 2.0, psf_sigma_px: float = 0.0,
                        psf_regularisation: float = 0.01, return_margin: bool = False,
-                       background: np.ndarray | None = None, fit_gain: bool = True):
+                       background=None, fit_gain: bool = True):
     if not (0 < low <= high):
         raise ParamsError(f"hysteresis thresholds `low`={low}, `high`={high} [noise sigma]; need "
                           f"0 < low <= high (e.g. low=3, high=6)")
-    ref = None if background is None else _check_reference(background, gray.shape)
+    ref = None if background is None else _as_reference(background, gray.shape, smooth_px,
+                                                        psf_sigma_px, psf_regularisation)
     g = gray if smooth_px <= 0 else cv2.GaussianBlur(gray, (0, 0), sigmaX=smooth_px)
-    gref = ref if ref is None or smooth_px <= 0 else cv2.GaussianBlur(ref, (0, 0),
-                                                                       sigmaX=smooth_px)
     z, sigma, gain = contrast_map(g, background_px=background_px, passes=background_passes,
-                                  reference=gref, fit_gain=fit_gain, return_gain=True)
+                                  reference=None if ref is None else ref.smoothed,
+                                  fit_gain=fit_gain, return_gain=True)
     if polarity == "auto":
         polarity = detect_polarity(z, high=high)
         log.info("segment: auto polarity -> %s (noise sigma %.3g counts)", polarity, sigma)
@@ -563,9 +644,7 @@ def _segment_classical(gray: np.ndarray, *, polarity: str, min_area_px: int,
             ze, se_ = contrast_map(e, background_px=background_px, passes=background_passes)
             ze = ze * (se_ / sigma)                      # in the detection's noise units
         else:   # the same reference through the same (linear) deconvolution, the same gain
-            eref = ref if psf_sigma_px <= 0 else deconvolve_gaussian(
-                ref, psf_sigma_px, regularisation=psf_regularisation)
-            ze = ((e - np.float32(gain) * eref) / sigma).astype(np.float32)
+            ze = ((e - np.float32(gain) * ref.deconvolved) / sigma).astype(np.float32)
         strength_e = {"bright": ze, "dark": -ze, "both": np.abs(ze)}[polarity]
         mask, margin = _local_edge(strength_e, mask, edge_fraction, edge_window_px)
     elif edge_fraction > 0:
@@ -632,6 +711,18 @@ def _interp_cubic(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     return out
 
 
+def _nearest_pixels(px, shape):
+    """(points, inside, rows, cols) of sub-pixel points (x, y): the nearest pixel
+    ``floor(x + 0.5)`` of each point inside an image of ``shape`` (rows, cols)."""
+    p = np.asarray(px, dtype=np.float64).reshape(-1, 2)
+    rows, cols = shape
+    ok = np.all(np.isfinite(p), axis=1)
+    c = np.where(ok, np.floor(p[:, 0] + 0.5), -1)
+    r = np.where(ok, np.floor(p[:, 1] + 0.5), -1)
+    inside = ok & (c >= 0) & (c < cols) & (r >= 0) & (r < rows)
+    return p, inside, r[inside].astype(np.int64), c[inside].astype(np.int64)
+
+
 def sample_margin(labels: np.ndarray, margin: np.ndarray, px: np.ndarray):
     """Candidate label and interpolated edge margin under sub-pixel points ``px`` (x, y).
 
@@ -651,13 +742,7 @@ def sample_margin(labels: np.ndarray, margin: np.ndarray, px: np.ndarray):
     m = np.asarray(margin, dtype=np.float32)
     if m.shape != lab.shape:
         raise InputError(f"`margin` is {m.shape}, `labels` is {lab.shape}; they must match")
-    p = np.asarray(px, dtype=np.float64).reshape(-1, 2)
-    rows, cols = lab.shape
-    ok = np.all(np.isfinite(p), axis=1)
-    c = np.where(ok, np.floor(p[:, 0] + 0.5), -1)
-    r = np.where(ok, np.floor(p[:, 1] + 0.5), -1)
-    inside = ok & (c >= 0) & (c < cols) & (r >= 0) & (r < rows)
-    ci, ri = c[inside].astype(np.int64), r[inside].astype(np.int64)
+    p, inside, ri, ci = _nearest_pixels(px, lab.shape)
     grown = cv2.dilate(lab.astype(np.float32), np.ones((3, 3), np.uint8)).astype(np.int64)
     grown = np.where(lab > 0, lab, grown)            # a pixel keeps its own label
     out_lab = np.zeros(len(p), np.int64)
@@ -692,14 +777,9 @@ def sample_labels(labels: np.ndarray, margin: np.ndarray | None, px: np.ndarray)
     """
     lab = np.asarray(labels)
     if margin is None:
-        p = np.asarray(px, dtype=np.float64).reshape(-1, 2)
-        rows, cols = lab.shape
-        ok = np.all(np.isfinite(p), axis=1)
-        c = np.where(ok, np.floor(p[:, 0] + 0.5), -1)
-        r = np.where(ok, np.floor(p[:, 1] + 0.5), -1)
-        inside = ok & (c >= 0) & (c < cols) & (r >= 0) & (r < rows)
+        p, inside, ri, ci = _nearest_pixels(px, lab.shape)
         out = np.zeros(len(p), np.int64)
-        out[inside] = lab[r[inside].astype(np.int64), c[inside].astype(np.int64)]
+        out[inside] = lab[ri, ci]
         return out
     cand, val = sample_margin(lab, margin, px)
     return np.where(val > 0, cand, 0)
@@ -738,7 +818,8 @@ def segment(image: np.ndarray, *, method: str = "classical", polarity: str = "au
         fitted robustly with the objects masked out (:func:`reference_gain`; ``fit_gain``
         True, False = gain 1), instead of the running median, which absorbs any structure
         larger than about half of ``background_px`` (a sheet cavity). Both images get the
-        same pre-smoothing and deconvolution.
+        same pre-smoothing and deconvolution; for a video, pass a :class:`Reference`
+        (:func:`prepare_reference`) so that the reference is filtered once, not per frame.
         Edge placement: ``edge_mode="object"`` (default; the cut above) or ``"local"``: each
         detected region is cut at ``edge_fraction`` of the LOCAL inside plateau (the largest
         edge strength within ``edge_window_px`` [px], 2), measured on the unsmoothed image,

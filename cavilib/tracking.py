@@ -131,7 +131,7 @@ FRAGMENT_AREA_GROWTH = 1.5
 def _link_sorted(frames, pos, search, memory, predict, v0, radius=None, gate_min=None,
                  gate_factor=1.0, max_area_ratio=None, radius_slack=0.0, velocity_jump=None,
                  rebound_share=None, extent=None, frag_margin=None):
-    """Core linker on rows sorted by frame. Returns labels and gap records.
+    """Core linker on rows sorted by frame.
 
     With ``radius`` (per row [px]) a track's gate is
     ``min(search, (gate_min + gate_factor * r_last) * sqrt(frames elapsed))`` and candidate

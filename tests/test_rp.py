@@ -169,7 +169,9 @@ def test_population_fit_recovers_the_median_of_a_lognormal_population(seed, s_ln
     assert new["rms_rel"] < 0.05 and new["n_grid"] > 50
     # the target is the median curve; the model of the median nucleus lies on it
     tgt = new["target"]
-    m = rp._model_on_grid(med, tgt.x_c.to_numpy(), dict(kw, sigma=sigma, rtol=1e-6, atol=1e-8))
+    xg = tgt.x_c.to_numpy()
+    m = rp._model_areas(np.array([med]), np.zeros(xg.size, np.int64), xg,
+                        dict(kw, sigma=sigma, rtol=1e-6, atol=1e-8))
     assert np.sqrt(np.mean((m - tgt.area_mm2) ** 2)) < 0.05 * tgt.area_mm2.max()
 
 

@@ -529,3 +529,24 @@ def test_reference_errors():
     a = segment(frame, background=ref)
     b = segment(frame, background=np.round(ref).astype(np.uint16))
     assert _iou(a > 0, b > 0) > 0.98
+
+
+def test_prepared_reference_gives_the_same_labels_and_checks_its_options():
+    """A video's reference is filtered once (prepare_reference), with the same result as the raw
+    image filtered per frame; a reference prepared with other options or for another size is
+    refused."""
+    from cavilib.segment import prepare_reference
+    frame, _, _, ref = _sheet_scene(shape=(96, 128))
+    opts = dict(edge_mode="local", psf_sigma_px=0.8, closing_px=2, return_margin=True)
+    lab_raw, m_raw = segment(frame, background=ref, **opts)
+    prep = prepare_reference(ref, psf_sigma_px=0.8)
+    lab_prep, m_prep = segment(frame, background=prep, **opts)
+    np.testing.assert_array_equal(lab_raw, lab_prep)
+    np.testing.assert_array_equal(m_raw, m_prep)
+    assert not prep.smoothed.flags.writeable
+    with pytest.raises(ParamsError, match="same options"):
+        segment(frame, background=prepare_reference(ref), **opts)     # psf 0 vs 0.8
+    with pytest.raises(InputError, match="same"):
+        segment(frame[:, :-1], background=prep, **opts)
+    with pytest.raises(InputError, match="grey"):
+        prepare_reference(np.dstack([ref] * 3))

@@ -237,6 +237,11 @@ def test_classify_collapse_next_to_newborn_is_no_split():
     assert kind(aware) == {0: "single", 1: "single", 2: "split", 3: "split"}
 
 
+#: the stage's size-scaled gate and area-ratio check (the options the tests below vary on top)
+_STAGE_LIKE = dict(search_range_px=25.0, memory=3, area_column="area_px", gate_min_px=4.0,
+                   gate_radius_factor=1.5, max_area_ratio=4.0)
+
+
 def _rebound_after_collapse():
     """A bubble convected at 2.5 px/frame grows to 240 px, collapses to a 7 px minimum and
     rebounds to 29 px in the next frame (the ci twin's bubble 198); its centroid jitters at the
@@ -251,9 +256,7 @@ def _rebound_after_collapse():
 
 def test_rebound_from_collapse_minimum_keeps_its_id():
     df = _rebound_after_collapse()
-    opts = dict(search_range_px=25.0, memory=3, initial_velocity_px=(2.5, 0.0),
-                area_column="area_px", gate_min_px=4.0, gate_radius_factor=1.5,
-                max_area_ratio=4.0)
+    opts = dict(_STAGE_LIKE, initial_velocity_px=(2.5, 0.0))
     pure = tracking_scores(link(df, **opts), "truth")
     assert pure.id_switches == 1 and pure.n_tracks == 2        # the rebound starts a new id
     slack = tracking_scores(link(df, radius_slack_px=1.0, **opts), "truth")
@@ -267,9 +270,7 @@ def test_rebound_from_a_deep_collapse_is_admitted_below_the_bubble_maximum():
     df = _rebound_after_collapse()
     df.loc[df["area_px"] == 7.0, "area_px"] = 6.0
     df.loc[df["area_px"] == 29.0, "area_px"] = 59.0
-    opts = dict(search_range_px=25.0, memory=3, initial_velocity_px=(2.5, 0.0),
-                area_column="area_px", gate_min_px=4.0, gate_radius_factor=1.5,
-                max_area_ratio=4.0, radius_slack_px=1.0)
+    opts = dict(_STAGE_LIKE, initial_velocity_px=(2.5, 0.0), radius_slack_px=1.0)
     assert tracking_scores(link(df, **opts), "truth").id_switches == 1
     s = tracking_scores(link(df, rebound_area_share=0.8, **opts), "truth")
     assert s.id_switches == 0 and s.n_tracks == 1
@@ -303,9 +304,7 @@ def _collapse_in_two_lobes():
 
 def test_lobes_of_a_collapsing_bubble_are_one_track():
     df = _collapse_in_two_lobes()
-    opts = dict(search_range_px=25.0, memory=3, initial_velocity_px=(2.5, 0.0),
-                area_column="area_px", gate_min_px=4.0, gate_radius_factor=1.5,
-                max_area_ratio=4.0, radius_slack_px=1.0)
+    opts = dict(_STAGE_LIKE, initial_velocity_px=(2.5, 0.0), radius_slack_px=1.0)
     plain = link(df, **opts)
     assert plain.loc[plain.truth == 0, "bubble"].nunique() == 2      # a lobe starts a track
     tr = link(df, extent_column="major_px", fragment_margin_px=2.0, **opts)
@@ -344,9 +343,7 @@ def _merge_blob_then_newborn():
 
 def test_centroid_jump_of_an_area_jump_is_not_taken_as_velocity():
     df = _merge_blob_then_newborn()
-    opts = dict(search_range_px=25.0, memory=12, initial_velocity_px=(2.6, 0.0),
-                area_column="area_px", gate_min_px=4.0, gate_radius_factor=1.5,
-                max_area_ratio=4.0, radius_slack_px=1.0)
+    opts = dict(_STAGE_LIKE, memory=12, initial_velocity_px=(2.6, 0.0), radius_slack_px=1.0)
     naive = link(df, **opts)
     a_track = naive.loc[naive["truth"] == 0, "bubble"].unique()
     assert set(naive.loc[naive["truth"] == 1, "bubble"]) & set(a_track)   # wrong continuation

@@ -66,8 +66,8 @@ from ..executor import run_frames
 from ..io import open_frames, write_json, write_table
 from ..matching import match_points
 from ..optics import fundamental_matrix
-from ..segment import (consistent_margin, filter_objects, regionprops_table, relabel,
-                       sample_margin, segment)
+from ..segment import (consistent_margin, filter_objects, prepare_reference, regionprops_table,
+                       relabel, sample_margin, segment)
 from ..silhouette import (SurfaceProjection, cavity_areas, joint_edge_labels, point_cavity_index,
                           surface_projection)
 from ._common import Context
@@ -188,8 +188,12 @@ def _setup(job: FrameJob) -> _Setup:
     world = getattr(s1, "world", None)
     setup = _Setup(job, maps, proj, (s1, s2), fundamental_matrix(cam1, cam2), _seg_kwargs(p),
                    world)
-    setup.extra["reference"] = reference_images(p, (s1, s2), maps,
-                                                twin=job.video is None)
+    # filtered once here, not per frame (segment.prepare_reference)
+    opts = {k: setup.seg_kw[k] for k in ("smooth_px", "psf_sigma_px", "psf_regularisation")
+            if k in setup.seg_kw}
+    setup.extra["reference"] = tuple(
+        None if r is None else prepare_reference(r, **opts)
+        for r in reference_images(p, (s1, s2), maps, twin=job.video is None))
     # the points as a 1 x N "image": per-point labels sampled at sub-pixel positions go through
     # the silhouette functions unchanged (identity projection)
     n_pts = len(pts)
@@ -292,13 +296,12 @@ def _read(src, i, maps, cam_name):
     return img, truth
 
 
-def _segment_filter(img, setup: _Setup, seed, cam: int | None = None):
+def _segment_filter(img, setup: _Setup, seed, cam: int):
     """Segment + filter one corrected image of camera ``cam`` (0, 1): (all labels, kept, flagged,
     raw margin).
 
     The classical segmenter gets the camera's corrected reference background when there is one
-    (:func:`reference_images`); ``cam=None`` takes the camera from the stage's seed convention
-    ``[seed, frame, camera]``.
+    (:func:`reference_images`, prepared once in :func:`_setup`).
 
     ``kept``: the single-cavity population (sorted by label); ``flagged``: the objects the
     z-score / RANSAC / shape / border tests flag (with ``reason``), candidates for the rescue of
@@ -307,8 +310,6 @@ def _segment_filter(img, setup: _Setup, seed, cam: int | None = None):
     p = setup.job.params.cavities
     kw = setup.seg_kw
     refs = setup.extra.get("reference", (None, None))
-    if cam is None:
-        cam = int(np.ravel(seed)[-1]) if np.size(seed) >= 3 else 0
     if refs[cam] is not None:
         kw = dict(kw, background=refs[cam])
     out = segment(img, **kw)
@@ -899,7 +900,8 @@ def summary_table(result: CavitiesRun, *, digits: int = 3) -> pd.DataFrame:
         rows.update({"area error median |%|": t["area_error"]["median_abs_pct"],
                      "area error bias %": t["area_error"]["bias_pct"],
                      "cavities compared": t["area_error"]["n"],
-                     "resolved (>= 50 px in both views): bias %": t["area_error"].get("bias_pct_resolved"),
+                     f"resolved (>= {RESOLVED_PX} px in both views): bias %":
+                         t["area_error"].get("bias_pct_resolved"),
                      "isolated: median |%|": t["area_error"].get("median_abs_pct_single"),
                      "isolated: bias %": t["area_error"].get("bias_pct_single"),
                      "agglomerates: median |%|": t["area_error"].get("median_abs_pct_merged"),

@@ -868,30 +868,32 @@ def compare(tracks, setup: ModelSetup, *, features: pd.DataFrame | None = None,
                                  "median_error_pct": (100 * (per_q["median"] / tq["median"] - 1)
                                                       if per_q and per_q["median"] and tq["median"] else None),
                                  "note": truth.get("note", "")}
-        tr_r0 = truth.get("tracked")
-        if per is not None and tr_r0 is not None and len(tr_r0):
-            pb = per.set_index("bubble")["R0_m"] * 1e3
-            common = pb.index.intersection(tr_r0.index)
-            e = 100 * (pb.loc[common].to_numpy() / tr_r0.loc[common].to_numpy() - 1)
+        pairs = _tracked_pairs(per, truth.get("tracked"))
+        if pairs is not None:
+            e = 100 * (pairs["R0_fit_mm"].to_numpy() / pairs["R0_true_mm"].to_numpy() - 1)
             summary["twin_truth"]["tracked"] = {
-                "R0_true_mm": _q(tr_r0.loc[common].to_numpy()),
-                "n": int(len(common)),
+                "R0_true_mm": _q(pairs["R0_true_mm"].to_numpy()),
+                "n": int(len(pairs)),
                 "per_bubble_error_pct": {"median_abs": _nanmed(np.abs(e)),
-                                         "bias": _nanmed(e)} if len(common) else None}
+                                         "bias": _nanmed(e)} if len(pairs) else None}
     return RPComparison(setup, t, ev, speeds, fit, model, per, med, norm, med_n, model_n, sens,
                         truth, summary)
+
+
+def _tracked_pairs(per_bubble, tracked) -> pd.DataFrame | None:
+    """``bubble, R0_fit_mm, R0_true_mm`` of the per-bubble fits with a true nucleus."""
+    if per_bubble is None or tracked is None or not len(tracked):
+        return None
+    pb = per_bubble.set_index("bubble")["R0_m"] * 1e3
+    common = pb.index.intersection(tracked.index)
+    return pd.DataFrame({"bubble": common.to_numpy(), "R0_fit_mm": pb.loc[common].to_numpy(),
+                         "R0_true_mm": tracked.loc[common].to_numpy()})
 
 
 def tracked_r0(result: RPComparison) -> pd.DataFrame | None:
     """Twin only: ``bubble, R0_fit_mm, R0_true_mm`` for every per-bubble fit whose track is
     linked to a true bubble (``data/bubble_truth.csv`` of notebook 05); None otherwise."""
-    tr = (result.truth or {}).get("tracked")
-    if result.per_bubble is None or tr is None or not len(tr):
-        return None
-    pb = result.per_bubble.set_index("bubble")["R0_m"] * 1e3
-    common = pb.index.intersection(tr.index)
-    return pd.DataFrame({"bubble": common.to_numpy(), "R0_fit_mm": pb.loc[common].to_numpy(),
-                         "R0_true_mm": tr.loc[common].to_numpy()})
+    return _tracked_pairs(result.per_bubble, (result.truth or {}).get("tracked"))
 
 
 def model_for(result: RPComparison, R0_mm: float, sigma_mode: str | None = None,
