@@ -8,12 +8,12 @@ STAMP := $(VENV)/.installed
 
 .PHONY: install reproduce test pytest nbval lab notebooks bench clean-runs
 
-$(STAMP): pyproject.toml constraints.txt
+$(STAMP): pyproject.toml constraints.txt cavilib/simd.py
 	@command -v $(PY) >/dev/null 2>&1 || { echo "need $(PY) (set PY=/path/to/python3.11)"; exit 1; }
 	test -x $(BIN)/python || $(PY) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade "pip>=24"
 	$(BIN)/python -m pip install --quiet -c constraints.txt -e ".[test,dask,bench]"
-	$(BIN)/python -m ipykernel install --sys-prefix --name python3 --display-name "Python 3 (cavilib)" >/dev/null
+	$(BIN)/python -m ipykernel install --sys-prefix --name python3 --display-name "Python 3 (cavilib)" $$($(BIN)/python -m cavilib.simd) >/dev/null
 	touch $(STAMP)
 
 install: $(STAMP)

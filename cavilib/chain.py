@@ -10,6 +10,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
+from . import simd
 from .errors import ChainError, ParamsError
 from .params import load
 
@@ -100,6 +101,7 @@ def run_chain(params_path: str | Path, *, only: str | None = None, out: str | Pa
 
     params_path = Path(params_path).resolve()
     params = load(params_path)  # validate before starting any kernel
+    simd.apply()  # the kernels compute with the same SIMD level on every machine
     run_dir = params.run_dir(out).resolve()
     dirs = stage_dirs(run_dir)
     steps = select_steps(only, condition=params.condition.name)
