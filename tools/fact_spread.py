@@ -11,6 +11,7 @@ margin written beside it in ``check_facts``.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import tempfile
 from pathlib import Path
@@ -20,7 +21,9 @@ sys.path.insert(0, str(ROOT))
 
 from cavilib import simd  # noqa: E402
 
-simd.apply()  # children only; this process may already have numpy
+if simd.pinned_env() and any(os.environ.get(k) != v for k, v in simd.pinned_env().items()):
+    # the pin must be in place before numpy loads: start again with it
+    os.execve(sys.executable, [sys.executable, *sys.argv], {**os.environ, **simd.pinned_env()})
 
 import pandas as pd  # noqa: E402
 
