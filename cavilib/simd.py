@@ -28,27 +28,38 @@ __all__ = ["PINNED", "pinned_env", "applies", "apply"]
 
 # numpy >= 2.0 feature groups above x86-64-v3; disabling one the CPU lacks is a no-op
 _NUMPY_OFF = "X86_V4,AVX512_ICL,AVX512_SPR,AVX512F,AVX512_SKX,AVX512_CLX,AVX512_CNL"
-# OpenCV's own names (cv2.getCPUFeaturesLine spells them with a hyphen)
-_OPENCV_OFF = "AVX512-SKX,AVX512-CLX,AVX512-ICL,AVX512-CNL,AVX512-KNL,AVX512-KNM,AVX512-COMMON"
+# OpenCV's own names (cv2.getCPUFeaturesLine spells them with a hyphen) and the CPU flags each
+# needs: OpenCV warns on stderr about disabling a feature the CPU lacks, so only those it has
+_OPENCV_GROUPS = {
+    "AVX512-COMMON": {"avx512f", "avx512cd"},
+    "AVX512-SKX": {"avx512f", "avx512cd", "avx512bw", "avx512dq", "avx512vl"},
+    "AVX512-CLX": {"avx512f", "avx512bw", "avx512_vnni"},
+    "AVX512-CNL": {"avx512f", "avx512ifma", "avx512vbmi"},
+    "AVX512-ICL": {"avx512f", "avx512_vbmi2", "avx512_bitalg", "avx512_vpopcntdq"},
+}
 
 PINNED = {
     "NPY_DISABLE_CPU_FEATURES": _NUMPY_OFF,
-    "OPENCV_CPU_DISABLE": _OPENCV_OFF,
-    "OPENCV_IPP": "avx2",          # IPP's own dispatch, capped at AVX2
+    "OPENCV_CPU_DISABLE": "",        # filled from the CPU's flags by pinned_env
+    "OPENCV_IPP": "avx2",            # IPP's own dispatch, capped at AVX2
     "OPENBLAS_CORETYPE": "Haswell",  # the AVX2/FMA kernels, on Intel and AMD alike
 }
 
 
-def _cpu_has_avx2() -> bool:
+def _cpu_flags() -> set:
     try:
         with open("/proc/cpuinfo", encoding="ascii", errors="ignore") as fh:
             for line in fh:
                 if line.startswith("flags"):
-                    flags = line.split(":", 1)[1].split()
-                    return "avx2" in flags and "fma" in flags
+                    return set(line.split(":", 1)[1].split())
     except OSError:
-        return False
-    return False
+        pass
+    return set()
+
+
+def _cpu_has_avx2() -> bool:
+    flags = _cpu_flags()
+    return "avx2" in flags and "fma" in flags
 
 
 def applies(environ: dict | None = None) -> bool:
@@ -61,7 +72,16 @@ def applies(environ: dict | None = None) -> bool:
 
 def pinned_env(environ: dict | None = None) -> dict:
     """The variables to add to a child process's environment (empty where they do not apply)."""
-    return dict(PINNED) if applies(environ) else {}
+    if not applies(environ):
+        return {}
+    flags = _cpu_flags()
+    env = dict(PINNED)
+    off = [name for name, need in _OPENCV_GROUPS.items() if need <= flags]
+    if off:
+        env["OPENCV_CPU_DISABLE"] = ",".join(off)
+    else:
+        del env["OPENCV_CPU_DISABLE"]
+    return env
 
 
 def apply(environ: dict | None = None) -> dict:
