@@ -209,7 +209,7 @@ class FoilParams:
 class AeroParams:
     source: str = F("panel", choices=["panel", "table"], doc="Cp from the panel method or a table")
     table: Glob | None = F(None, doc="CSV with columns x_c, cp (e.g. Abbott & von Doenhoff)")
-    n_panels: int = F(240, lo=20, doc="panels of the panel method")
+    n_panels: int = F(800, lo=20, doc="panels of the panel method (800: Cp within 0.005 of the converged one at the leading edge, see aero.cp_convergence)")
 
 
 @dataclass(frozen=True)

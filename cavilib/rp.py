@@ -31,6 +31,7 @@ import numpy as np
 import pandas as pd
 
 from .errors import InputError, PhysicsError
+from .fluid import Fluid, effective_sigma  # noqa: F401  (shared with the twin; re-exported)
 
 log = logging.getLogger(__name__)
 
@@ -40,39 +41,6 @@ __all__ = ["Fluid", "RPResult", "TravelResult", "Population", "solve", "effectiv
            "FIT_OBJECTIVES"]
 
 RAYLEIGH_FACTOR = 0.914681
-
-
-@dataclass(frozen=True)
-class Fluid:
-    """Liquid properties (SI). Defaults: water at 20 degC.
-
-    Attributes
-    ----------
-    rho : float
-        Density [kg/m3].
-    p_vapour : float
-        Vapour pressure [Pa].
-    surface_tension : float
-        Surface tension S [N/m].
-    nu : float
-        Kinematic viscosity [m2/s].
-    """
-
-    rho: float = 998.2
-    p_vapour: float = 2339.0
-    surface_tension: float = 0.0728
-    nu: float = 1.0e-6
-
-    def __post_init__(self):
-        for name in ("rho", "p_vapour", "surface_tension", "nu"):
-            v = getattr(self, name)
-            if not isinstance(v, (int, float, np.floating, np.integer)) or not np.isfinite(v):
-                raise PhysicsError(f"Fluid.{name}={v!r} must be a finite number")
-        if self.rho <= 0:
-            raise PhysicsError(f"Fluid.rho={self.rho!r} [kg/m3] must be > 0 (water: 998.2)")
-        for name in ("p_vapour", "surface_tension", "nu"):
-            if getattr(self, name) < 0:
-                raise PhysicsError(f"Fluid.{name}={getattr(self, name)!r} must be >= 0")
 
 
 def rayleigh_collapse_time(R0, delta_p, *, rho=998.2):
@@ -512,48 +480,8 @@ def solve(R0, p_inf, t_end, *, fluid=Fluid(), gas=True, rtol=1e-8, atol=1e-10, m
 
 
 # ----------------------------------------------------------------------------------------------
-def effective_sigma(sigma_ratio, sigma_vi, cp_min, *, mode="inception_scaled"):
-    """Cavitation number that drives the model bubble.
-
-    The paper's conditions are given as sigma_v / sigma_vi with the measured inception index
-    sigma_vi = 0.66. The inviscid -Cp,min of NACA 0015 at alpha = 0 is only about 0.52, so with
-    the nominal sigma_v = ratio * 0.66 (about 0.64 for condition A) the pressure on the foil
-    never falls below the vapour pressure and the model bubble never grows explosively (only
-    its gas expands, about 2x in radius for R0 = 0.3 mm at condition A; the paper notes the
-    same discrepancy with Abbott's data, attributing it to nuclei / water quality). The
-    ``inception_scaled`` choice keeps the distance from inception instead:
-    ``sigma_eff = (sigma_v / sigma_vi) * (-Cp,min)``, i.e. the model incepts at ratio 1 exactly
-    as the experiment did.
-
-    Parameters
-    ----------
-    sigma_ratio : float
-        sigma_v / sigma_vi [-] (0.97, 0.93, 0.89 for conditions A, B, C).
-    sigma_vi : float
-        Measured inception cavitation number [-] (0.66).
-    cp_min : float
-        Minimum pressure coefficient of the foil [-] (negative, about -0.52).
-    mode : {'inception_scaled', 'nominal'}, optional
-        ``nominal`` returns sigma_v = sigma_ratio * sigma_vi.
-
-    Returns
-    -------
-    float
-        The cavitation number sigma = (p_inf - pv) / (0.5 rho V**2) to use [-].
-    """
-    if not (sigma_ratio > 0 and sigma_vi > 0):
-        raise PhysicsError("effective_sigma: sigma_ratio and sigma_vi must be > 0")
-    if mode == "inception_scaled":
-        if not cp_min < 0:
-            raise PhysicsError(f"effective_sigma: cp_min={cp_min!r} must be negative")
-        return float(sigma_ratio * (-cp_min))
-    if mode == "nominal":
-        return float(sigma_ratio * sigma_vi)
-    raise InputError(f"effective_sigma: mode={mode!r}; use 'inception_scaled' or 'nominal'")
-
-
 @functools.lru_cache(maxsize=4)
-def _default_cp(naca="0015", alpha_deg=0.0, n_panels=400):
+def _default_cp(naca="0015", alpha_deg=0.0, n_panels=800):
     from .aero import cp_function, pressure_distribution
     return cp_function(pressure_distribution(naca, alpha_deg, n_panels=n_panels), side="upper")
 

@@ -8,21 +8,23 @@ Physics
 -------
 * Nuclei are released by a Poisson process over the imaged span (the surface grid's spanwise range
   plus a margin) near the leading edge, ``x0_c ~ U(0.02, 0.05)``, with log-normal radii
-  (``twin.bubbles.R0_mm``, ``R0_spread``). Each one is grown by
-  :func:`cavilib.rp.travelling_population` along ``Cp(x)`` of :mod:`cavilib.aero` at the
-  condition's cavitation number (:func:`cavilib.rp.effective_sigma` with ``rp.sigma_mode``) plus a
-  turbulent pressure fluctuation ``N(0, 0.007)`` per bubble (clipped at 2.5 sigma).
-* Convection: the local surface speed times a per-bubble factor ``N(1, 0.05)``. ``rp`` takes the
-  speed *law* per population, not a per-bubble factor on the local speed, so the factor is applied
-  as a reparametrisation of time along the bubble's computed path, ``t -> t / f``: the radius
-  history as a function of chordwise position is the model's, the bubble only travels it faster
-  or slower (this neglects the second-order change of the bubble's response to a faster pressure
-  drop; documented choice).
-* Rebounds: the model bubble rebounds many times after its first collapse; the paper observes
-  usually one rebound (§4.1.1: "the collapse phase is followed by rebounds ... up to 43 %"). The
-  twin keeps only the first rebound, with its radius damped by ``_REBOUND_DAMPING`` (0.6: the
-  model's inviscid rebound reaches ~80 % of the maximum area, the paper's are brief), and ends the
-  bubble's life at the second collapse (documented choice).
+  (``twin.bubbles.R0_mm``, ``R0_spread``). Each one lives by the twin's own bubble physics,
+  :func:`cavilib.synth.bubble_physics.travelling_lives` (Keller–Miksis with liquid
+  compressibility, a gas whose polytropic exponent moves from isothermal to adiabatic with the
+  thermal Péclet number plus Prosperetti's thermal damping, the image-bubble correction of the
+  wall, slip against the local flow): *not* the Rayleigh–Plesset model of :mod:`cavilib.rp` that
+  notebook 06 fits (this package does not import it). The pressure is ``Cp(x)`` of
+  :mod:`cavilib.aero` at the condition's cavitation number (:func:`cavilib.fluid.effective_sigma`
+  with ``rp.sigma_mode``) plus a turbulent pressure fluctuation ``N(0, 0.007)`` per bubble
+  (clipped at 2.5 sigma).
+* Convection: the local surface speed times ``1 - SLIP`` (the bubble lags the flow) times a
+  per-bubble factor ``N(1, 0.05)``, inside the integration (the bubble feels the faster or slower
+  pressure drop).
+* Rebounds: after its first collapse the bubble rebounds as a *cloud* of fragments (§4.1.1,
+  Franc & Michel 2004): its footprint covers ``_CLOUD_SPREAD`` times the projected area of the
+  sphere with the rebound's vapour volume, stretched spanwise, and its life ends at the collapse
+  that ends this first rebound (the cloud disintegrates): at most one rebound per bubble, the
+  truth against which notebook 06 counts them.
 * Footprints on the wall are not circles: an ellipse in the surface's intrinsic coordinates
   (arc length ``s`` from the leading edge, span ``y``; the extruded surface is developable, so
   areas there are true surface areas) with small boundary harmonics, slightly flattened
@@ -67,7 +69,9 @@ import cv2
 import numpy as np
 import pandas as pd
 
-from .. import aero, rp
+from .. import aero
+from ..fluid import Fluid, effective_sigma, fluid_from_params
+from . import bubble_physics
 from ..foil import FoilPose, naca_section
 from ..io import read_table, write_table
 from ..optics import Camera, Window
@@ -101,14 +105,14 @@ _SIGMA_TURB = 0.007        # turbulent spread of the local cavitation number [-]
 _SPEED_SPREAD = 0.05       # spread of the convection speed factor [-]
 _X0_RANGE_C = (0.02, 0.05)
 _X_END_C = 0.62
-_REBOUND_DAMPING = 0.6     # radius factor of the (only) rebound: the paper's rebounds are brief
+_CLOUD_SPREAD = 1.5        # footprint of the rebound cloud / the sphere's of its vapour volume
 _SPAN_MARGIN_MM = 8.0
 _ALBEDO = 0.34             # diffuse foil
 _TUNNEL_DARK = 0.05
 _CELL_MM = 2.0             # cells of the (s, y) -> pixel bounding-box lookup
 _CHORD_MM = 200.0
 _THICK = 0.15
-_MODEL_VERSION = 3         # bump when the world's model changes: invalidates cached twin tables
+_MODEL_VERSION = 4         # bump when the world's model changes: invalidates cached twin tables
 
 
 def _tag(name: str) -> int:
@@ -311,14 +315,12 @@ def _cp_and_sigma(params):
     cp = aero.cp_function(table, side="upper")
     cpm, _ = aero.cp_min(table)
     c = params.condition
-    sig = rp.effective_sigma(c.sigma_ratio, c.sigma_vi, cpm, mode=params.rp.sigma_mode)
+    sig = effective_sigma(c.sigma_ratio, c.sigma_vi, cpm, mode=params.rp.sigma_mode)
     return cp, sig
 
 
-def _fluid(params) -> rp.Fluid:
-    f = params.fluid
-    return rp.Fluid(rho=f.rho_kg_m3, p_vapour=f.p_vapour_pa, surface_tension=f.surface_tension_n_m,
-                    nu=f.nu_m2_s)
+def _fluid(params) -> Fluid:
+    return fluid_from_params(params)
 
 
 _WORLD_CACHE: dict = {}
@@ -434,28 +436,27 @@ def _make_world(params) -> BubbleWorld:
     phis = rng.uniform(0, 2 * np.pi, (n, 3))
     sheet = _sheet_for(params)
 
-    # -- wall bubbles: Rayleigh-Plesset, all at once. The model bubble starts at the stagnation
-    # point (its gas content in equilibrium there, as the nuclei that reach the wall pass it) and
-    # its life on the wall starts when it reaches its release position x0_c.
+    # -- wall bubbles: the twin's Keller-Miksis wall bubbles, all at once. The nucleus is in
+    # equilibrium at the stagnation point (its gas content, as the nuclei that reach the wall pass
+    # it) and its life on the wall starts when it reaches its release position x0_c.
     wall = np.flatnonzero(~free)
     tabs = {}
     ev = {}
     if wall.size:
-        pop = rp.travelling_population(R0[wall] * 1e-3, sigma=sig_b[wall], velocity=V, cp=cp,
-                                       chord=chord_m, x0_c=0.0, x_end_c=_X_END_C,
-                                       speed=params.rp.speed if params.rp.speed != "measured"
-                                       else "local", fluid=fluid)
-        tab = pop.table
+        tab = bubble_physics.travelling_lives(
+            R0[wall] * 1e-3, sigma=sig_b[wall], velocity=V, cp=cp, chord=chord_m, x0_c=0.0,
+            x_end_c=_X_END_C, speed_factor=f_speed[wall], fluid=fluid, dt_max_s=0.5 * PATH_DT_S)
+        evs = bubble_physics.life_events(tab)
         bcol = tab["bubble"].to_numpy()
         starts = np.searchsorted(bcol, np.arange(wall.size), side="left")
         stops = np.searchsorted(bcol, np.arange(wall.size), side="right")
         tt, xx, RR = (tab[k].to_numpy() for k in ("t_s", "x_c", "R_m"))
-        t_max_all = pop.events["t_max_s"].to_numpy()
-        t_col_all = pop.events["t_collapse_s"].to_numpy()
+        t_max_all = evs["t_max_s"].to_numpy()
+        t_col_all = evs["t_collapse_s"].to_numpy()
         for j, i in enumerate(wall):
             sl = slice(starts[j], stops[j])
             t_on = float(np.interp(x0[i], xx[sl], tt[sl]))
-            keep = tt[sl] >= t_on
+            keep = tt[sl] > t_on
             tabs[i] = (np.r_[0.0, tt[sl][keep] - t_on], np.r_[x0[i], xx[sl][keep]],
                        np.r_[np.interp(t_on, tt[sl], RR[sl]), RR[sl][keep]] * 1e3)
             ev[i] = (t_max_all[j] - t_on, t_col_all[j] - t_on)
@@ -476,17 +477,15 @@ def _make_world(params) -> BubbleWorld:
             Rk = R0[i] * (1.0 + 0.6 * np.clip(tk / 0.002, 0, 1)) * 1.5
             t_max = t_col = np.nan
         else:
-            t_rp, x_rp, R_rp = tabs[i]
-            t_rp = t_rp / f_speed[i]                     # speed factor: time reparametrisation
-            t_max, t_col = (v / f_speed[i] for v in ev[i])
-            t_end = _end_of_first_rebound(t_rp, R_rp, t_col)
-            tk = np.arange(0.0, t_end, dt)
+            t_km, x_km, R_km = tabs[i]
+            t_max, t_col = ev[i]
+            tk = np.arange(0.0, t_km[-1], dt)            # the life ends with the first rebound
             if tk.size < 2:
                 tk = np.array([0.0, dt])
-            xk = np.interp(tk, t_rp, x_rp)
-            Rk = np.interp(tk, t_rp, R_rp)
-            if np.isfinite(t_col):
-                Rk = np.where(tk > t_col, _REBOUND_DAMPING * Rk, Rk)
+            xk = np.interp(tk, t_km, x_km)
+            Rk = np.interp(tk, t_km, R_km)
+            if np.isfinite(t_col):                       # the rebound is a cloud of fragments
+                Rk = np.where(tk > t_col, np.sqrt(_CLOUD_SPREAD) * Rk, Rk)
             if sheet is not None:
                 # absorbed by the agglomerate when the bubble's front reaches its upstream edge
                 up, _ = _sheet_edges(sheet, np.full(tk.size, y[i]), t_rel[i] + tk)
@@ -538,26 +537,6 @@ def _make_world(params) -> BubbleWorld:
     log.info("bubble world: %d bubbles (%d free), %d path rows, sigma_eff %.4f", len(bubbles),
              int(free.sum()), len(path), sig)
     return _assemble(params, bubbles, path, sig)
-
-
-def _end_of_first_rebound(t, R, t_col) -> float:
-    """Time of the collapse that ends the first rebound (or the end of the model's path)."""
-    if not np.isfinite(t_col):
-        return float(t[-1])
-    after = t > t_col
-    if after.sum() < 3:
-        return float(t[-1])
-    ta, Ra = t[after], R[after]
-    # first local maximum after the collapse (the rebound), then the next local minimum
-    d = np.diff(Ra)
-    up = np.flatnonzero((d[:-1] > 0) & (d[1:] <= 0))
-    if not up.size:
-        return float(t[-1])
-    k = up[0] + 1
-    down = np.flatnonzero((d[k:-1] < 0) & (d[k + 1:] >= 0))
-    if not down.size:
-        return float(ta[-1])
-    return float(ta[k + down[0] + 1])
 
 
 # --------------------------------------------------------------------------------------------
