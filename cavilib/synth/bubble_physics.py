@@ -245,7 +245,7 @@ def _check_common(R0, fluid):
 
 def solve_bubble(R0, p_inf, t_end, *, fluid=Fluid(), gas=True, polytropic=None, thermal=True,
                  standoff=np.inf, sound_speed=None, rtol=1e-8, atol=1e-10, r_stop=1e-3,
-                 n_out=None):
+                 max_step=None, n_out=None):
     """One bubble at rest in a liquid with a far-field pressure history (Keller–Miksis).
 
     Parameters
@@ -272,6 +272,8 @@ def solve_bubble(R0, p_inf, t_end, *, fluid=Fluid(), gas=True, polytropic=None, 
         Integrator tolerances (on ``ln R/R0`` and ``R'/U``).
     r_stop : float, optional
         Empty cavity: stop at R/R0 = r_stop [-].
+    max_step : float, optional
+        Largest time step [s].
     n_out : int, optional
         Resample on ``n_out`` equal time steps (linear); default: the accepted steps.
 
@@ -320,7 +322,8 @@ def solve_bubble(R0, p_inf, t_end, *, fluid=Fluid(), gas=True, polytropic=None, 
         return (y[0] <= s_stop) if not gas else np.zeros(t.size, bool)
 
     y0 = np.zeros((3, 1))
-    _, tt, yy = _integrate(rhs, y0, t_end / T0, rtol=rtol, atol=atol, h_max=np.inf,
+    h_max = np.inf if max_step is None else float(max_step) / T0
+    _, tt, yy = _integrate(rhs, y0, t_end / T0, rtol=rtol, atol=atol, h_max=h_max,
                            on_step=on_step)
     t_s = tt * T0
     R = R0 * np.exp(yy[0])
