@@ -27,7 +27,7 @@ from .errors import InputError
 
 log = logging.getLogger(__name__)
 
-__all__ = ["KeyEvents", "key_events", "speed_curve", "bubble_features", "correlations",
+__all__ = ["KeyEvents", "key_events", "area_noise", "rebound_count", "speed_curve", "bubble_features", "correlations",
            "correlation_matrix", "distribution_summary", "FEATURE_COLUMNS"]
 
 FEATURE_COLUMNS = ("max_area_mm2", "max_rebound_area_mm2", "growth_time_s", "collapse_time_s",
@@ -61,6 +61,102 @@ def _smooth(a, n):
     pad = n // 2
     ap = np.pad(a, pad, mode="edge")
     return np.convolve(ap, k, mode="valid")[: a.size]
+
+
+def area_noise(area_mm2):
+    """Robust noise of a track's area from its own second differences [mm2].
+
+    For a smooth curve plus white noise of deviation s, the second difference has the deviation
+    ``s sqrt(6)``; its median absolute deviation (times 1.4826) is insensitive to the few large
+    second differences at the maximum and the collapse. Non-finite and non-positive samples
+    (gaps, frames where the bubble was not detected) are dropped first.
+
+    Parameters
+    ----------
+    area_mm2 : array_like
+        Areas in frame order [mm2].
+
+    Returns
+    -------
+    float
+        Estimated deviation of the area noise [mm2] (0 for fewer than 5 detected samples).
+    """
+    a = np.asarray(area_mm2, float)
+    a = a[np.isfinite(a) & (a > 0)]
+    if a.size < 5:
+        return 0.0
+    d2 = np.diff(a, 2)
+    return float(1.4826 * np.median(np.abs(d2 - np.median(d2))) / np.sqrt(6.0))
+
+
+def rebound_count(area_mm2, *, k_noise=4.0, min_share=0.05):
+    """Rebounds of one track counted from measured regrowth above its own noise.
+
+    A rebound is a minimum after the maximum followed by a *regrowth*: the area rises above that
+    minimum by more than ``thr = max(k_noise * noise, min_share * max area)`` (``noise`` from
+    :func:`area_noise`), after it had fallen by more than ``thr`` from the previous peak. Gaps,
+    NaN and zero areas (undetected frames) are dropped before: a bubble that is not seen is not a
+    minimum, so detection gaps cannot invent rebounds.
+
+    Parameters
+    ----------
+    area_mm2 : array_like
+        Areas in frame order [mm2] (NaN / 0 where not detected).
+    k_noise : float, optional
+        Regrowth threshold in units of the track's area noise [-].
+    min_share : float, optional
+        Smallest regrowth as a share of the track's maximum area [-].
+
+    Returns
+    -------
+    dict
+        ``n_rebounds`` (int), ``i_collapse`` (index into ``area_mm2`` of the first collapse
+        minimum, None without a rebound), ``i_rebounds`` (indices of the rebound maxima),
+        ``threshold_mm2`` and ``noise_mm2``.
+    """
+    a_all = np.asarray(area_mm2, float)
+    idx = np.flatnonzero(np.isfinite(a_all) & (a_all > 0))
+    out = {"n_rebounds": 0, "i_collapse": None, "i_rebounds": [], "threshold_mm2": np.nan,
+           "noise_mm2": np.nan}
+    if idx.size < 3:
+        return out
+    a = a_all[idx]
+    noise = area_noise(a)
+    thr = max(k_noise * noise, min_share * float(a.max()))
+    out["threshold_mm2"], out["noise_mm2"] = float(thr), float(noise)
+    i_max = int(np.argmax(a))
+    # hysteresis walk over the track's samples after its maximum (tens of samples per track)
+    peak, i_peak = a[i_max], i_max
+    low, i_low = np.inf, None
+    falling_seen = False
+    rebounds, first_col = [], None
+    for i in range(i_max + 1, a.size):
+        v = a[i]
+        if not falling_seen:
+            if v <= peak - thr:
+                falling_seen, low, i_low = True, v, i
+            elif v > peak:
+                peak, i_peak = v, i
+            continue
+        if v < low:
+            low, i_low = v, i
+        elif v >= low + thr:                       # regrowth above the noise: a rebound
+            if first_col is None:
+                first_col = i_low
+            rebounds.append(i)
+            falling_seen, peak, i_peak = False, v, i
+    # each rebound's maximum: the largest sample before the next fall (or the end)
+    peaks = []
+    for k, i0 in enumerate(rebounds):
+        i1 = rebounds[k + 1] if k + 1 < len(rebounds) else a.size
+        seg = a[i0:i1]
+        stop = np.flatnonzero(seg <= np.maximum.accumulate(seg) - thr)
+        seg_end = i0 + (stop[0] if stop.size else seg.size)
+        peaks.append(i0 + int(np.argmax(a[i0:seg_end])))
+    out["n_rebounds"] = len(rebounds)
+    out["i_collapse"] = int(idx[first_col]) if first_col is not None else None
+    out["i_rebounds"] = [int(idx[p]) for p in peaks]
+    return out
 
 
 def _refine(t, a, i):

@@ -3,6 +3,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from cavilib import features
 from cavilib.errors import InputError
 from cavilib.features import (bubble_features, correlation_matrix, correlations,
                               distribution_summary, key_events, speed_curve)
@@ -138,3 +139,37 @@ def test_bad_inputs():
         key_events([0.0, 1.0, 2.0], [1.0, np.nan, 1.0])
     with pytest.raises(InputError, match="'nope'"):
         correlations(pd.DataFrame({"a": [1.0, 2.0]}), columns=["a", "nope"])
+
+
+def _noisy_life(rng, *, n_rebounds, gaps=(), noise=0.15):
+    """A growth, a collapse and n damped rebounds sampled at 11 kHz, with white area noise."""
+    t = np.arange(0, 0.004 + 0.0012 * n_rebounds, 1 / 11000)
+    a = 20 * np.sin(np.pi * np.clip(t / 0.004, 0, 1)) ** 2
+    for k in range(n_rebounds):
+        t0 = 0.004 + 0.0012 * k
+        a = a + 8 * 0.6**k * np.sin(np.pi * np.clip((t - t0) / 0.0012, 0, 1)) ** 2
+    a = a + noise * rng.standard_normal(t.size)
+    for g in gaps:
+        a[g] = np.nan
+    return a
+
+
+def test_rebounds_counted_from_regrowth_above_the_noise():
+    rng = np.random.default_rng(3)
+    for n in (0, 1, 2):
+        a = _noisy_life(rng, n_rebounds=n)
+        assert features.rebound_count(a)["n_rebounds"] == n
+    # the noise estimate recovers the white noise added
+    a = _noisy_life(rng, n_rebounds=1, noise=0.3)
+    assert features.area_noise(a) == pytest.approx(0.3, rel=0.25)
+
+
+def test_gaps_and_zeros_are_not_minima():
+    rng = np.random.default_rng(4)
+    a = _noisy_life(rng, n_rebounds=0, gaps=(12, 13, 20, 30, 31, 32))
+    a[25] = 0.0                                     # an undetected frame reported as zero
+    assert features.rebound_count(a)["n_rebounds"] == 0
+    a1 = _noisy_life(rng, n_rebounds=1, gaps=(10, 11, 40))
+    r = features.rebound_count(a1)
+    assert r["n_rebounds"] == 1 and r["i_collapse"] is not None
+    assert np.nanargmax(a1) < r["i_collapse"] < r["i_rebounds"][0]

@@ -56,6 +56,7 @@ import pandas as pd
 
 from .. import aero, rp
 from ..errors import ChainError, InputError, ParamsError
+from ..features import rebound_count
 from ..io import read_table, write_json
 from ._common import Context
 
@@ -304,12 +305,14 @@ def _curve_events(x, a, t, rebound_ratio):
         ic = None
     if ic is not None:
         out["x_collapse"] = float(seq_x[ic])
-        ri = ev["x_rebounds"].astype(int)
-        out["n_rebounds"] = int(ri.size)
-        if ri.size:
-            rr = seq_a[ri] / amax
+        # rebounds: measured regrowth above the track's own noise, never detection gaps
+        rc = rebound_count(a)
+        ri = [i for i in rc["i_rebounds"] if a[i] >= rebound_ratio * amax]
+        out["n_rebounds"] = int(len(ri))
+        if ri:
+            rr = a[ri] / amax
             out["rebound1_ratio"], out["rebound_max_ratio"] = float(rr[0]), float(rr.max())
-            out["x_rebound1"] = float(seq_x[ri[0]])
+            out["x_rebound1"] = float(x[ri[0]])
         last = int(orig[: ic + 1][orig[: ic + 1] >= 0].max())
     else:
         last = n - 1
