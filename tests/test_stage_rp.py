@@ -171,3 +171,32 @@ def test_cp_from_a_user_table(tmp_path):
     s = st.setup_from_params(p)
     assert s.cp_source.startswith("table") and s.cp_min == pytest.approx(-0.5)
     assert s.sigma() == pytest.approx(0.97 * 0.5)
+
+
+def test_statements_on_model_made_tracks(result):
+    """Tracks made by the model itself: maximum and collapse agree; the model is not larger."""
+    tab = st.statements(result)
+    assert {"paper", "model", "this run", "criterion", "holds"} <= set(tab.columns)
+    assert tab.loc["maximum size agrees [mm2]", "holds"]
+    assert tab.loc["collapse position agrees [x/c]", "holds"]
+    assert not tab.loc["model larger near 10 % chord [mm2]", "holds"]
+    assert tab["holds"].dtype == bool
+
+
+def test_sigma_sensitivity_is_monotone(setup):
+    s0 = setup.sigma()
+    tab = st.sigma_sensitivity(setup, R0_mm=(0.25, 0.3), sigma=[s0 - 0.005, s0, s0 + 0.005])
+    assert len(tab) == 6
+    for _, g in tab.groupby("R0_mm"):
+        assert np.all(np.diff(g.sort_values("sigma")["area_max_mm2"]) < 0)   # lower sigma: larger
+    g = tab[tab.sigma == s0].sort_values("R0_mm")
+    assert np.all(np.diff(g["area_max_mm2"]) > 0)
+
+
+def test_joint_uncertainty_contains_the_truth(result):
+    ju = st.joint_uncertainty(result, n_boot=30, seed=1)
+    # six bubbles of R0 = 0.3 mm at the model's own sigma: the joint fit finds both
+    assert ju["R0_ci95_mm"][0] - 0.02 <= 0.3 <= ju["R0_ci95_mm"][1] + 0.02
+    assert abs(ju["sigma"] - result.setup.sigma()) < 3 * ju["sigma_std"] + 1e-3
+    assert ju["R0_std_mm"] > 0 and ju["sigma_std"] > 0
+    assert len(ju["grid"]) == 81 and ju["profile"]["rms_mm2"].min() >= 0

@@ -829,6 +829,17 @@ def compare(tracks, setup: ModelSetup, *, features: pd.DataFrame | None = None,
                      "count_histogram": {int(k): int(v) for k, v in ev.loc[has_col, "n_rebounds"].value_counts().sort_index().items()},
                      "first_size_share_of_max": _q(ev["rebound1_ratio"]),
                      "x_rebound1": _nanmed(ev["x_rebound1"]), "x_end_c": x_end_meas}}
+    tr_reb = (truth or {}).get("tracked_rebounds")
+    if tr_reb is not None and len(tr_reb):
+        m = ev.loc[has_col, ["bubble", "n_rebounds"]].set_index("bubble")["n_rebounds"]
+        common = m.index.intersection(tr_reb.index)
+        if len(common):
+            meas, true = m.loc[common].to_numpy(int), tr_reb.loc[common].to_numpy(int)
+            rebounds["per_bubble_vs_truth"] = {
+                "n": int(common.size), "share_equal": float(np.mean(meas == true)),
+                "measured_mean": float(meas.mean()), "true_mean": float(true.mean()),
+                "n_more_than_truth": int(np.sum(meas > true)),
+                "n_fewer_than_truth": int(np.sum(meas < true))}
     per_q = _q(per["R0_m"] * 1e3) if per is not None else None
     if per_q is not None:
         per_q["n_at_bound"] = int(per["at_bound"].sum())
@@ -955,7 +966,7 @@ def twin_truth(params, twin_dir=None, data_dir=None) -> dict | None:
     if "kind" in b.columns:
         b = b[b["kind"].astype(str) == "single"]
     x0 = float(np.median(b["x0_c"])) if "x0_c" in b.columns else None
-    tracked = None
+    tracked = tracked_rebounds = None
     if data_dir is not None and (Path(data_dir) / "bubble_truth.csv").is_file():
         # notebook 05's link of each single track to its true bubble
         link = pd.read_csv(Path(data_dir) / "bubble_truth.csv")
@@ -963,7 +974,15 @@ def twin_truth(params, twin_dir=None, data_dir=None) -> dict | None:
         link = link[link["truth_id"].isin(r0.index)]
         tracked = pd.Series(r0.loc[link["truth_id"]].to_numpy(float),
                             index=link["bubble"].to_numpy(), name="R0_true_mm")
+        if {"t_collapse_s", "t_end_s"} <= set(b.columns):
+            # the twin's truth: a rebound (at most one) when the life goes on after the collapse
+            bi = b.set_index("bubble_id")
+            life_after = (bi["t_end_s"] - bi["t_collapse_s"]).loc[link["truth_id"]].to_numpy(float)
+            tracked_rebounds = pd.Series(np.where(np.isfinite(life_after) & (life_after > 2.5e-4),
+                                                  1, 0), index=link["bubble"].to_numpy(),
+                                         name="n_rebounds_true")
     return {"R0_mm": b["R0_mm"].to_numpy(float), "x0_c_median": x0, "tracked": tracked,
+            "tracked_rebounds": tracked_rebounds,
             "note": "single bubbles of the twin's bubble world; its nuclei start in equilibrium at "
                     f"x/c ~ {x0:.3f} (model: rp.x0_c)" if x0 is not None else
                     "single bubbles of the twin's bubble world"}
@@ -1088,3 +1107,200 @@ def check_facts(result: RPComparison) -> dict:
     if "twin_truth" in s and s["twin_truth"].get("fit_error_pct") is not None:
         facts["R0_fit_vs_true_median_within_10pct"] = abs(s["twin_truth"]["fit_error_pct"]) < 10
     return facts
+
+
+# ----------------------------------------------------------------------------------------------
+# the paper's statements (§4.2) as computed rows, the sigma sensitivity, the joint uncertainty
+#: tolerances of "agrees" in :func:`statements` (positions [-], sizes as a share [-])
+AGREE_X_C = 0.03
+AGREE_REBOUND_X_C = 0.04
+AGREE_AREA_SHARE = 0.20
+LARGER_SHARE = 0.05
+
+
+def statements(result: RPComparison) -> pd.DataFrame:
+    """Each statement of the paper's §4.2 on model against measurements, computed on this run.
+
+    Rows: maximum size, collapse position, extent (position) of the rebound, the model larger
+    near 10 % chord, the measured growth more linear than the model's (which changes concavity
+    near 17 %), one rebound in most measured bubbles and more in the model, and (twin only) the
+    measured rebound count against the twin's truth per bubble. ``holds`` is decided by the
+    tolerances :data:`AGREE_X_C`, :data:`AGREE_REBOUND_X_C`, :data:`AGREE_AREA_SHARE`,
+    :data:`LARGER_SHARE`.
+
+    Returns
+    -------
+    DataFrame
+        Index ``statement``; columns ``paper`` (the paper's wording and numbers), ``model``,
+        ``this run`` (measured median), ``criterion``, ``holds`` (bool, NaN-free; False where a
+        quantity is missing).
+    """
+    s = result.summary
+    g, r = s["growth"], s["rebounds"]
+    f = lambda v: float(v) if v is not None and np.isfinite(v) else np.nan   # noqa: E731
+    rows = []
+
+    def add(name, paper, model, meas, crit, ok):
+        rows.append({"statement": name, "paper": paper, "model": f(model), "this run": f(meas),
+                     "criterion": crit, "holds": bool(ok) if ok is not None else False})
+
+    am, ae = s["area_max_model_mm2"], s["area_max_measured_mm2"]["median"]
+    add("maximum size agrees [mm2]", "good agreement of the maximum bubble size (R0 = 0.3 mm)", am,
+        ae, f"|model/measured - 1| <= {AGREE_AREA_SHARE:g}",
+        None if am is None or ae is None else abs(am / ae - 1) <= AGREE_AREA_SHARE)
+    xm, xe = s["x_c_collapse_model"], s["x_c_collapse_measured"]
+    add("collapse position agrees [x/c]", "good agreement of the collapse position (~0.35)", xm,
+        xe, f"|difference| <= {AGREE_X_C:g}",
+        None if xm is None or xe is None else abs(xm - xe) <= AGREE_X_C)
+    xrm = (r["model"]["x_c"] or [None])[0]
+    xre = r["measured"]["x_rebound1"]
+    add("extent of the rebound agrees [x/c]", "good agreement of the extent of rebound (to ~0.43)",
+        xrm, xre, f"|difference| <= {AGREE_REBOUND_X_C:g}",
+        None if xrm is None or xre is None else abs(xrm - xre) <= AGREE_REBOUND_X_C)
+    a10m, a10e = g["area_at_x010_model_mm2"], g["area_at_x010_measured_median_mm2"]
+    add("model larger near 10 % chord [mm2]", "the model is larger than the measurements around "
+        "10 % of the chord", a10m, a10e, f"model > (1 + {LARGER_SHARE:g}) measured",
+        None if a10m is None or a10e is None else a10m > (1 + LARGER_SHARE) * a10e)
+    r2m, r2e = g["r2_linear_model"], g["r2_linear_measured_median"]
+    xi = g["x_inflection_model"]
+    add("measured growth more linear [R2]", "measured growth almost linear; the model's is more "
+        "than linear at first and changes concavity near 17 % chord", r2m, r2e,
+        "R2 measured > R2 model and a model inflection within 0.10-0.25",
+        None if r2m is None or r2e is None else (r2e > r2m and xi is not None
+                                                 and 0.10 <= xi <= 0.25))
+    add("model inflection [x/c]", "change of concavity around 17 % of the chord", xi, np.nan,
+        "within 0.10-0.25", None if xi is None else 0.10 <= xi <= 0.25)
+    hist = r["measured"]["count_histogram"] or {}
+    n_tot = sum(hist.values())
+    share1 = hist.get(1, 0) / n_tot if n_tot else np.nan
+    nm = r["model"]["count_within_measured_range"]
+    add("one rebound measured, more in the model [count]", "only one rebound in most experiments, "
+        "more rebounds predicted by the model", nm, r["measured"]["mean_count"],
+        "model count >= 2 and most measured bubbles with a rebound have exactly one",
+        n_tot > 0 and nm >= 2 and share1 >= 0.5 * (1 - hist.get(0, 0) / n_tot))
+    tr = r.get("per_bubble_vs_truth")
+    if tr:
+        add("measured rebound count = twin truth [share]", "(twin only)", np.nan,
+            tr["share_equal"], ">= 0.8 of the tracked bubbles", tr["share_equal"] >= 0.8)
+    return pd.DataFrame(rows).set_index("statement")
+
+
+def sigma_sensitivity(setup: ModelSetup, *, R0_mm=(0.2, 0.25, 0.3, 0.35, 0.4), sigma=None,
+                      speed: str | None = None) -> pd.DataFrame:
+    """The model's maximum area and collapse position against sigma_eff and R0.
+
+    All (R0, sigma) pairs are one vectorised :func:`cavilib.rp.travelling_population` call.
+
+    Parameters
+    ----------
+    setup : ModelSetup
+    R0_mm : sequence of float, optional
+        Nucleus radii [mm].
+    sigma : array_like, optional
+        Cavitation numbers [-]; default: 13 values within +-0.015 of ``setup.sigma()``.
+    speed : str, optional
+        Convection speed model (default ``setup.speed``; 'measured' falls back to 'local').
+
+    Returns
+    -------
+    DataFrame
+        ``R0_mm, sigma, area_max_mm2, x_max_c, x_collapse_c`` (NaN where the model does not
+        collapse before ``setup.x_end_c``).
+    """
+    s0 = setup.sigma()
+    sig = np.asarray(np.linspace(s0 - 0.015, s0 + 0.015, 13) if sigma is None else sigma, float)
+    R = np.asarray(R0_mm, float)
+    RR, SS = np.meshgrid(R, sig, indexing="ij")
+    sp = speed or setup.speed
+    sp = "local" if sp == "measured" else sp
+    pop = rp.travelling_population(RR.ravel() * 1e-3, sigma=SS.ravel(), x_end_c=setup.x_end_c,
+                                   rtol=max(setup.rtol, 1e-6), atol=1e-8, **setup.model_kw(sp))
+    ev = pop.events
+    return pd.DataFrame({"R0_mm": RR.ravel(), "sigma": SS.ravel(),
+                         "area_max_mm2": ev["area_max_mm2"].to_numpy(),
+                         "x_max_c": ev["x_max_c"].to_numpy(),
+                         "x_collapse_c": ev["x_collapse_c"].to_numpy()})
+
+
+def joint_uncertainty(result: RPComparison, *, n_boot: int = 200, seed: int = 0,
+                      lnR_span: float = 0.35, sigma_span: float = 0.012, n_grid: int = 9) -> dict:
+    """Joint (R0, sigma_eff) fit of the median curve and its uncertainty by a bootstrap over bubbles.
+
+    The model curves are computed once on a ``n_grid x n_grid`` grid of (ln R0, sigma) around the
+    population fit (one vectorised solve). For the run's bubbles and for each of ``n_boot``
+    resamples of them (with replacement) the population's median curve
+    (:func:`cavilib.rp.population_median_curve`) is the target; the objective (RMS [mm2]) is
+    evaluated on the grid and its minimum refined by a quadratic fit of the grid's 3 x 3
+    neighbourhood. The spread of the resampled minima is the joint uncertainty (the two are
+    correlated: a larger nucleus and a higher sigma give similar bubbles).
+
+    Returns
+    -------
+    dict
+        ``R0_mm, sigma`` (joint best fit), ``R0_std_mm, sigma_std`` (bootstrap deviations),
+        ``corr`` (their correlation), ``R0_ci95_mm`` / ``sigma_ci95``, ``n_boot``, ``grid``
+        (DataFrame ``R0_mm, sigma, rms_mm2`` of the run's objective, for a contour figure),
+        ``profile`` (DataFrame ``R0_mm, rms_mm2``: the objective minimised over sigma).
+    """
+    setup = result.setup
+    pts = _fit_points(result.tracks, result.tracks["before_collapse"], setup.fit_range)
+    R0c, s0 = float(result.fit["R0_m"]), float(result.fit["sigma"])
+    lnR = np.log(R0c) + np.linspace(-lnR_span, lnR_span, n_grid)
+    sig = s0 + np.linspace(-sigma_span, sigma_span, n_grid)
+    LL, SS = np.meshgrid(lnR, sig, indexing="ij")
+    sp = "local" if setup.speed == "measured" else setup.speed
+    x_end = float(min(1.0, pts["x_c"].max() + 1e-3))
+    pop = rp.travelling_population(np.exp(LL.ravel()), sigma=SS.ravel(), x_end_c=x_end,
+                                   rtol=max(setup.rtol, 1e-6), atol=1e-8, **setup.model_kw(sp))
+    tab = pop.table
+    step = 0.0025
+    xg = np.arange(np.floor(pts["x_c"].min() / step) * step, x_end + 1e-9, step)
+    model = np.empty((LL.size, xg.size))
+    for j, gj in tab.groupby("bubble", sort=True):          # a loop over grid models
+        xs = np.maximum.accumulate(gj["x_c"].to_numpy())
+        model[j] = np.interp(xg, xs, gj["area_mm2"].to_numpy())
+
+    def best(med):
+        if len(med) < 3:
+            return np.nan, np.nan, None
+        k = np.clip(np.round((med["x_c"].to_numpy() - xg[0]) / step).astype(int), 0, xg.size - 1)
+        J = np.sqrt(np.mean((model[:, k] - med["area_mm2"].to_numpy()) ** 2, axis=1))
+        J = J.reshape(LL.shape)
+        i, j = np.unravel_index(np.argmin(J), J.shape)
+        i, j = int(np.clip(i, 1, n_grid - 2)), int(np.clip(j, 1, n_grid - 2))
+        sub = J[i - 1:i + 2, j - 1:j + 2] ** 2
+        u, v = np.meshgrid([-1.0, 0.0, 1.0], [-1.0, 0.0, 1.0], indexing="ij")
+        A = np.column_stack([np.ones(9), u.ravel(), v.ravel(), u.ravel()**2, v.ravel()**2,
+                             (u * v).ravel()])
+        c = np.linalg.lstsq(A, sub.ravel(), rcond=None)[0]
+        H = np.array([[2 * c[3], c[5]], [c[5], 2 * c[4]]])
+        if np.all(np.linalg.eigvalsh(H) > 0):
+            du, dv = np.clip(np.linalg.solve(H, -c[1:3]), -1.5, 1.5)
+        else:
+            du = dv = 0.0
+        dl, ds = lnR[1] - lnR[0], sig[1] - sig[0]
+        return float(np.exp(lnR[i] + du * dl) * 1e3), float(sig[j] + dv * ds), J
+
+    R_best, s_best, J0 = best(rp.population_median_curve(pts, step=step))
+    rng = np.random.default_rng(seed)
+    ids = np.unique(pts["bubble"].to_numpy())
+    groups = {b: g for b, g in pts.groupby("bubble")}
+    boot = []
+    for k in range(int(n_boot)):                              # a loop over resamples
+        pick = rng.choice(ids, ids.size, replace=True)
+        res = pd.concat([groups[b].assign(bubble=n) for n, b in enumerate(pick)], ignore_index=True)
+        rb, sb, _ = best(rp.population_median_curve(res, step=step))
+        if np.isfinite(rb):
+            boot.append((rb, sb))
+    B = np.array(boot) if boot else np.full((1, 2), np.nan)
+    grid = pd.DataFrame({"R0_mm": np.exp(LL.ravel()) * 1e3, "sigma": SS.ravel(),
+                         "rms_mm2": J0.ravel() if J0 is not None else np.nan})
+    prof = grid.groupby("R0_mm", as_index=False)["rms_mm2"].min()
+    return {"R0_mm": R_best, "sigma": s_best,
+            "R0_std_mm": float(np.std(B[:, 0], ddof=1)) if len(B) > 1 else np.nan,
+            "sigma_std": float(np.std(B[:, 1], ddof=1)) if len(B) > 1 else np.nan,
+            "corr": float(np.corrcoef(B.T)[0, 1]) if len(B) > 2 else np.nan,
+            "R0_ci95_mm": [float(v) for v in np.percentile(B[:, 0], [2.5, 97.5])],
+            "sigma_ci95": [float(v) for v in np.percentile(B[:, 1], [2.5, 97.5])],
+            "n_boot": int(len(B)), "grid": grid, "profile": prof,
+            "sigma_fixed": s0, "R0_fixed_mm": R0c * 1e3}
