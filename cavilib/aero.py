@@ -22,7 +22,7 @@ import pandas as pd
 from .errors import InputError, PhysicsError
 
 __all__ = ["naca4_thickness", "naca4_coordinates", "panel_solve", "pressure_distribution",
-           "load_cp_table", "cp_function", "cp_min"]
+           "load_cp_table", "cp_function", "cp_min", "cp_convergence"]
 
 #: Coefficient of x**4 in the NACA thickness polynomial: the original (open, blunt) trailing edge
 A4_OPEN_TE = -0.1015
@@ -336,3 +336,51 @@ def cp_function(table, *, side="upper"):
     cp.x_c = xs
     cp.cp = cs
     return cp
+
+
+def cp_convergence(naca="0015", alpha_deg=0.0, *, n_panels=(200, 400, 800), n_reference=3200,
+                   x_range_c=(0.005, 0.025), side="upper"):
+    """Convergence of the panel Cp at the leading edge, where bubbles incept.
+
+    Each ``n_panels`` solution is compared with the same method at ``n_reference`` panels
+    (cosine spacing, which clusters the panels at the leading edge): the largest Cp difference
+    over ``x_range_c`` (the reference interpolated at the coarse solution's panel midpoints),
+    Cp,min and its position.
+
+    Parameters
+    ----------
+    naca : str, optional
+    alpha_deg : float, optional
+        Angle of attack [deg].
+    n_panels : sequence of int, optional
+        Panel counts to check (even).
+    n_reference : int, optional
+        Panels of the reference (several times the largest of ``n_panels``).
+    x_range_c : (float, float), optional
+        Chordwise window of the comparison [-].
+    side : {'upper', 'lower'}, optional
+
+    Returns
+    -------
+    DataFrame
+        One row per panel count and one for the reference: ``n_panels``, ``max_abs_dcp`` [-]
+        (0 for the reference), ``cp_min`` [-], ``x_cp_min`` [-], ``dcp_min`` (Cp,min minus the
+        reference's) [-].
+    """
+    lo, hi = x_range_c
+    if not 0 <= lo < hi <= 1:
+        raise InputError(f"cp_convergence: x_range_c={x_range_c!r} must satisfy 0 <= lo < hi <= 1")
+    ref = pressure_distribution(naca, alpha_deg, n_panels=n_reference)
+    fref = cp_function(ref, side=side)
+    cref, xref = cp_min(ref, side=side)
+    rows = []
+    for n in list(n_panels) + [n_reference]:
+        d = ref if n == n_reference else pressure_distribution(naca, alpha_deg, n_panels=n)
+        t = d[d["side"] == side]
+        sel = (t["x_c"] >= lo) & (t["x_c"] <= hi)
+        x, c = t.loc[sel, "x_c"].to_numpy(), t.loc[sel, "cp"].to_numpy()
+        cm, xm = cp_min(d, side=side)
+        rows.append({"n_panels": int(n),
+                     "max_abs_dcp": float(np.max(np.abs(c - fref(x)))) if x.size else np.nan,
+                     "cp_min": cm, "x_cp_min": xm, "dcp_min": cm - cref})
+    return pd.DataFrame(rows)

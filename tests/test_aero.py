@@ -110,3 +110,14 @@ def test_cp_table_errors(tmp_path):
         aero.load_cp_table(tmp_path / "none.csv")
     with pytest.raises(InputError):
         aero.naca4_coordinates("00a5")
+
+
+def test_leading_edge_cp_converged_at_the_default_panel_count():
+    """The run's default (params aero.n_panels) within 0.005 of 4x the panels at x/c 0.005-0.025."""
+    from cavilib.params import AeroParams
+    n = AeroParams().n_panels
+    tab = aero.cp_convergence("0015", 0.0, n_panels=(200, n), n_reference=4 * n)
+    coarse, default = tab.iloc[0], tab.iloc[1]
+    assert coarse["max_abs_dcp"] > 0.01                 # 200 panels were not converged
+    assert default["max_abs_dcp"] < 0.005
+    assert abs(default["dcp_min"]) < 0.002 and abs(default["x_cp_min"] - 0.13) < 0.01
