@@ -124,6 +124,26 @@ pd.set_option("display.width", 160)
 stage.summary_table(result)
 
 # %% [markdown]
+# ## The paper's statements, measured
+# Each statement of §4.2 as a row: the paper's wording, the model's value, this run's measured
+# value (median over the compared bubbles), the criterion and whether it holds here. On the twin
+# the bubbles do **not** live by the model under test: they are Keller–Miksis wall bubbles with a
+# thermally damped gas, an image-bubble wall, slip and a cloudy rebound
+# (`cavilib.synth.bubble_physics`), so the statements can fail, and the fitted R0 carries the
+# model-form error (its bias against the twin's true nuclei is printed below the table).
+
+# %%
+stage.statements(result)
+
+# %%
+tt = s.get("twin_truth")
+if tt and tt.get("fit_error_pct") is not None:
+    print(f"R0 under model mismatch: fitted {tt['R0_fit_mm']:.3f} mm against the twin's true median "
+          f"nucleus {tt['R0_true_mm']['median']:.3f} mm: bias {tt['fit_error_pct']:+.1f} %")
+print("rebounds per bubble, measured against the twin's truth:",
+      s["rebounds"].get("per_bubble_vs_truth", "no truth (user data)"))
+
+# %% [markdown]
 # ## Fig. 13(b): shifted and normalised
 # As in the paper, the area is divided by each bubble's maximum and the position is shifted and
 # scaled by the first collapse (rebounds excluded):
@@ -144,9 +164,11 @@ print(f"model detected at A >= {g['model_start_ratio']:.3f} A_max (x/c = {g['x_s
 # %% [markdown]
 # ## Rebounds
 # The paper: "only one rebound is observed in most of the experiments while more rebounds are
-# predicted by the model". A rebound here is a peak after the first collapse above
-# `rp.rebound_ratio` of the maximum area; for the measurements, frames in which the bubble was not
-# detected between two detections count as area 0 (below the detection limit).
+# predicted by the model". A measured rebound is a minimum after the maximum followed by a
+# **regrowth** larger than four times the track's own area noise (estimated from its second
+# differences, `cavilib.features.rebound_count`) and larger than `rp.rebound_ratio` of the maximum;
+# frames in which the bubble was not detected are dropped, never counted as area 0, so detection
+# gaps cannot invent rebounds.
 
 # %%
 reb = s["rebounds"]
@@ -195,6 +217,25 @@ ctx.save(ax.figure, "06_sensitivity_r0_vs_truth")
 axes = plots.rp_sensitivity(result.sensitivity)
 ctx.save(axes[0].figure, "06_sensitivity")
 result.sensitivity.round(3)
+
+# %% [markdown]
+# ## How sensitive is the model to σ_eff?
+# The model's maximum area and first-collapse position against the cavitation number, for a few
+# nuclei: near inception a change of σ_eff by 0.01 changes the maximum area by a factor of
+# several. The fitted R0 therefore cannot be separated from σ_eff: the joint fit below fits both
+# to the median curve and gives their uncertainty by a bootstrap over the bubbles.
+
+# %%
+sens_sigma = stage.sigma_sensitivity(result.setup)
+axes = plots.rp_sigma_sensitivity(sens_sigma, sigma_eff=s["sigma"])
+ctx.save(axes[0].figure, "06_sensitivity_sigma")
+
+# %%
+joint = stage.joint_uncertainty(result, n_boot=100, seed=ctx.params.seed)
+axes = plots.rp_joint_fit(joint)
+ctx.save(axes[0].figure, "06_sensitivity_joint")
+{k: joint[k] for k in ("R0_mm", "R0_std_mm", "R0_ci95_mm", "sigma", "sigma_std", "sigma_ci95",
+                       "corr", "n_boot")}
 
 # %% [markdown]
 # ## Try it yourself

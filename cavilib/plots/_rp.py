@@ -11,7 +11,7 @@ import pandas as pd
 from ._style import PAPER_GREY, new_axes
 
 __all__ = ["rp_area", "rp_normalised", "r0_histogram", "r0_vs_truth", "rp_sensitivity",
-           "rp_widget"]
+           "rp_sigma_sensitivity", "rp_joint_fit", "rp_widget"]
 
 MODEL_COLOUR = "tab:red"
 
@@ -209,6 +209,68 @@ def rp_sensitivity(table: pd.DataFrame, *, ax=None):
     ax[0].legend(fontsize=7, loc="upper left")
     ax[1].set_title("hatched: the model does not cavitate (σ ≥ −Cp,min)", fontsize=8)
     fig.suptitle("Sensitivity of the R0 fit to σ and to the convection speed")
+    return ax
+
+
+def rp_sigma_sensitivity(table: pd.DataFrame, *, sigma_eff=None, ax=None):
+    """The model's maximum area and first-collapse x/c against sigma, one line per R0.
+
+    ``table``: :func:`cavilib.stages.rp_compare.sigma_sensitivity`; ``sigma_eff`` [-] (the
+    run's model sigma) is marked.
+    """
+    fig, ax = new_axes(ax, ncols=2, figsize=(10, 3.8))
+    cmap = plt.get_cmap("viridis")
+    r0s = sorted(table["R0_mm"].unique())
+    for k, r0 in enumerate(r0s):
+        g = table[table["R0_mm"] == r0].sort_values("sigma")
+        c = cmap(k / max(len(r0s) - 1, 1))
+        ax[0].plot(g["sigma"], g["area_max_mm2"], "o-", ms=3, color=c, label=f"R0 = {r0:.2f} mm")
+        ax[1].plot(g["sigma"], g["x_collapse_c"], "o-", ms=3, color=c)
+    for a, lab in zip(ax, ("model maximum area [mm²]", "model first collapse x/c [-]")):
+        a.set_xlabel("σ_eff [-]")
+        a.set_ylabel(lab)
+        if sigma_eff is not None:
+            a.axvline(sigma_eff, color="0.3", ls="--", lw=1)
+    ax[0].set_yscale("log")
+    ax[0].legend(fontsize=7)
+    fig.suptitle("Sensitivity of the R–P model to σ_eff and R0 (dashed: this run's σ_eff)")
+    return ax
+
+
+def rp_joint_fit(joint: dict, *, ax=None):
+    """Objective of the joint (R0, sigma) fit, its bootstrap best fit and the fixed-sigma fit.
+
+    ``joint``: :func:`cavilib.stages.rp_compare.joint_uncertainty`. Left: the RMS [mm²] over the
+    (R0, sigma) grid (contours) with the joint best fit and its bootstrap 1-sigma ellipse; right:
+    the profile (RMS minimised over sigma) against R0.
+    """
+    fig, ax = new_axes(ax, ncols=2, figsize=(10, 3.8))
+    g = joint["grid"]
+    R = np.sort(g["R0_mm"].unique())
+    S = np.sort(g["sigma"].unique())
+    Z = g.pivot_table(index="R0_mm", columns="sigma", values="rms_mm2").reindex(index=R, columns=S)
+    cs = ax[0].contourf(S, R, Z.to_numpy(), levels=15, cmap="magma_r")
+    fig.colorbar(cs, ax=ax[0], label="RMS [mm²]")
+    ax[0].plot(joint["sigma"], joint["R0_mm"], "c*", ms=12, label="joint best fit")
+    ax[0].plot(joint["sigma_fixed"], joint["R0_fixed_mm"], "wo", mec="k",
+               label="fit at the model's σ_eff")
+    sr, ss, rho = joint["R0_std_mm"], joint["sigma_std"], joint["corr"]
+    if np.all(np.isfinite([sr, ss, rho])):
+        th = np.linspace(0, 2 * np.pi, 100)
+        cov = np.array([[ss**2, rho * ss * sr], [rho * ss * sr, sr**2]])
+        w, v = np.linalg.eigh(cov)
+        e = v @ (np.sqrt(np.maximum(w, 0))[:, None] * np.stack([np.cos(th), np.sin(th)]))
+        ax[0].plot(joint["sigma"] + e[0], joint["R0_mm"] + e[1], "c-", lw=1.2,
+                   label="bootstrap 1σ")
+    ax[0].set_xlabel("σ_eff [-]")
+    ax[0].set_ylabel("R0 [mm]")
+    ax[0].legend(fontsize=7)
+    p = joint["profile"]
+    ax[1].plot(p["R0_mm"], p["rms_mm2"], "o-")
+    ax[1].set_xlabel("R0 [mm]")
+    ax[1].set_ylabel("RMS minimised over σ [mm²]")
+    fig.suptitle(f"Joint fit: R0 = {joint['R0_mm']:.3f} ± {sr:.3f} mm, σ = {joint['sigma']:.4f} "
+                 f"± {ss:.4f}, correlation {rho:+.2f}")
     return ax
 
 
