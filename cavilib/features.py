@@ -64,12 +64,14 @@ def _smooth(a, n):
 
 
 def area_noise(area_mm2):
-    """Robust noise of a track's area from its own second differences [mm2].
+    """Robust noise model of a track's area from its own second differences [mm2].
 
     For a smooth curve plus white noise of deviation s, the second difference has the deviation
     ``s sqrt(6)``; its median absolute deviation (times 1.4826) is insensitive to the few large
-    second differences at the maximum and the collapse. Non-finite and non-positive samples
-    (gaps, frames where the bubble was not detected) are dropped first.
+    second differences at the maximum and the collapse. Segmentation noise grows with the size of
+    the bubble (its perimeter), so the model is ``s(A) = s_abs + s_rel A``: ``s_abs`` from the
+    smaller half of the samples, ``s_rel`` from the relative second differences of the larger
+    half. Non-finite and non-positive samples (gaps, undetected frames) are dropped first.
 
     Parameters
     ----------
@@ -78,23 +80,31 @@ def area_noise(area_mm2):
 
     Returns
     -------
-    float
-        Estimated deviation of the area noise [mm2] (0 for fewer than 5 detected samples).
+    (float, float)
+        ``(s_abs, s_rel)``: absolute [mm2] and relative [-] noise (0, 0 for fewer than 8
+        detected samples).
     """
     a = np.asarray(area_mm2, float)
     a = a[np.isfinite(a) & (a > 0)]
-    if a.size < 5:
-        return 0.0
+    if a.size < 8:
+        return 0.0, 0.0
     d2 = np.diff(a, 2)
-    return float(1.4826 * np.median(np.abs(d2 - np.median(d2))) / np.sqrt(6.0))
+    mid = a[1:-1]
+    k = 1.4826 / np.sqrt(6.0)
+    small = mid <= np.median(mid)
+    mad = lambda v: float(np.median(np.abs(v - np.median(v))))   # noqa: E731
+    s_abs = k * mad(d2[small])
+    s_rel = k * mad(d2[~small] / mid[~small]) if (~small).sum() >= 3 else 0.0
+    return s_abs, s_rel
 
 
 def rebound_count(area_mm2, *, k_noise=4.0, min_share=0.05):
     """Rebounds of one track counted from measured regrowth above its own noise.
 
     A rebound is a minimum after the maximum followed by a *regrowth*: the area rises above that
-    minimum by more than ``thr = max(k_noise * noise, min_share * max area)`` (``noise`` from
-    :func:`area_noise`), after it had fallen by more than ``thr`` from the previous peak. Gaps,
+    minimum by more than ``max(k_noise * hypot(s(A_min), s(A)), min_share * max area)`` (the noise
+    model ``s(A)`` of :func:`area_noise`), after it had fallen by more than the same threshold
+    from the previous peak. Gaps,
     NaN and zero areas (undetected frames) are dropped before: a bubble that is not seen is not a
     minimum, so detection gaps cannot invent rebounds.
 
@@ -112,7 +122,7 @@ def rebound_count(area_mm2, *, k_noise=4.0, min_share=0.05):
     dict
         ``n_rebounds`` (int), ``i_collapse`` (index into ``area_mm2`` of the first collapse
         minimum, None without a rebound), ``i_rebounds`` (indices of the rebound maxima),
-        ``threshold_mm2`` and ``noise_mm2``.
+        ``threshold_mm2`` (at the maximum) and ``noise_mm2`` (noise at the maximum area).
     """
     a_all = np.asarray(area_mm2, float)
     idx = np.flatnonzero(np.isfinite(a_all) & (a_all > 0))
@@ -121,9 +131,13 @@ def rebound_count(area_mm2, *, k_noise=4.0, min_share=0.05):
     if idx.size < 3:
         return out
     a = a_all[idx]
-    noise = area_noise(a)
-    thr = max(k_noise * noise, min_share * float(a.max()))
-    out["threshold_mm2"], out["noise_mm2"] = float(thr), float(noise)
+    s_abs, s_rel = area_noise(a)
+    floor = min_share * float(a.max())
+
+    def thr_of(u, v):            # a change from level u to level v is real above this [mm2]
+        return max(k_noise * np.hypot(s_abs + s_rel * u, s_abs + s_rel * v), floor)
+    out["threshold_mm2"] = float(thr_of(a.max(), a.max()))
+    out["noise_mm2"] = float(s_abs + s_rel * a.max())
     i_max = int(np.argmax(a))
     # hysteresis walk over the track's samples after its maximum (tens of samples per track)
     peak, i_peak = a[i_max], i_max
@@ -133,14 +147,14 @@ def rebound_count(area_mm2, *, k_noise=4.0, min_share=0.05):
     for i in range(i_max + 1, a.size):
         v = a[i]
         if not falling_seen:
-            if v <= peak - thr:
+            if v <= peak - thr_of(peak, v):
                 falling_seen, low, i_low = True, v, i
             elif v > peak:
                 peak, i_peak = v, i
             continue
         if v < low:
             low, i_low = v, i
-        elif v >= low + thr:                       # regrowth above the noise: a rebound
+        elif v >= low + thr_of(low, v):            # regrowth above the noise: a rebound
             if first_col is None:
                 first_col = i_low
             rebounds.append(i)
@@ -150,7 +164,8 @@ def rebound_count(area_mm2, *, k_noise=4.0, min_share=0.05):
     for k, i0 in enumerate(rebounds):
         i1 = rebounds[k + 1] if k + 1 < len(rebounds) else a.size
         seg = a[i0:i1]
-        stop = np.flatnonzero(seg <= np.maximum.accumulate(seg) - thr)
+        run = np.maximum.accumulate(seg)
+        stop = np.flatnonzero(seg <= run - k_noise * np.sqrt(2) * (s_abs + s_rel * run))
         seg_end = i0 + (stop[0] if stop.size else seg.size)
         peaks.append(i0 + int(np.argmax(a[i0:seg_end])))
     out["n_rebounds"] = len(rebounds)

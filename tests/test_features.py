@@ -161,7 +161,13 @@ def test_rebounds_counted_from_regrowth_above_the_noise():
         assert features.rebound_count(a)["n_rebounds"] == n
     # the noise estimate recovers the white noise added
     a = _noisy_life(rng, n_rebounds=1, noise=0.3)
-    assert features.area_noise(a) == pytest.approx(0.3, rel=0.25)
+    s_abs, s_rel = features.area_noise(a)
+    assert s_abs == pytest.approx(0.3, rel=0.3) and s_rel < 0.03
+    # multiplicative noise (3 %) is a relative noise: large bubbles wobble more, not rebound
+    b = np.abs(_noisy_life(rng, n_rebounds=1, noise=0.0)) * (1 + 0.03 * rng.standard_normal(a.size))
+    s_abs, s_rel = features.area_noise(b)
+    assert s_rel == pytest.approx(0.03, rel=0.35)
+    assert features.rebound_count(b)["n_rebounds"] == 1
 
 
 def test_gaps_and_zeros_are_not_minima():
