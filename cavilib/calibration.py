@@ -189,6 +189,106 @@ def _normalise_order(c: np.ndarray, reference_direction) -> np.ndarray:
     return c
 
 
+def board_is_symmetric(inner_corners) -> bool:
+    """True when a 180 degree turn maps the chessboard onto itself, colours included.
+
+    A board of ``(n_cols, n_rows)`` inner corners has ``(n_cols + 1) x (n_rows + 1)`` squares; the
+    turn swaps the colours of the squares when ``n_cols + n_rows`` is odd (e.g. 9 x 6), so the
+    colours tell the two orders apart. When it is even (e.g. 8 x 6) they do not, and a stereo pair
+    must be oriented from the other view (:func:`orient_pairs`).
+    """
+    nc, nr = _check_inner(inner_corners)
+    return (nc + nr) % 2 == 0
+
+
+def subpix_window_px(corners: np.ndarray, inner_corners) -> int:
+    """Half-size of the ``cornerSubPix`` window sized to the board in this image [px].
+
+    A quarter of the 10th percentile of the adjacent-corner spacing (the smaller spacing where
+    the board is foreshortened), clipped to [3, 11] px. On OpenCV's real sample pairs (squares of
+    25-45 px, JPEG) a quarter gives the lowest reprojection error (0.18-0.19 px); windows of half
+    a square pick up the blur of the neighbouring edges (0.4-1.3 px).
+    """
+    nc, nr = _check_inner(inner_corners)
+    g = np.asarray(corners, float).reshape(nr, nc, 2)
+    d = np.concatenate([np.linalg.norm(np.diff(g, axis=1), axis=2).ravel(),
+                        np.linalg.norm(np.diff(g, axis=0), axis=2).ravel()])
+    return int(np.clip(np.rint(0.25 * np.percentile(d, 10)), 3, 11))
+
+
+def _board_order(gray: np.ndarray, c: np.ndarray, nc: int, nr: int, reference_direction):
+    """Label the corners as the physical board: right-handed grid, dark square at the origin.
+
+    1. Handedness: a board seen from its front has (corner 1 - corner 0) x (corner n_cols -
+       corner 0) > 0 in image coordinates (y down); a mirrored list is flipped row-wise.
+    2. The 180 degree ambiguity: the squares whose first corner has an even (row + col) are dark
+       in the board's own order (the convention of ``cavilib.synth``); when they are brighter than
+       the others the list is reversed. Symmetric boards (:func:`board_is_symmetric`) fall back to
+       ``reference_direction``.
+    """
+    g = c.reshape(nr, nc, 2)
+    a, b = g[0, 1] - g[0, 0], g[1, 0] - g[0, 0]
+    if a[0] * b[1] - a[1] * b[0] < 0:
+        g = g[::-1]
+    c = g.reshape(-1, 2)
+    if (nc + nr) % 2 == 0:
+        return _normalise_order(c, reference_direction)
+    centres = 0.25 * (g[:-1, :-1] + g[:-1, 1:] + g[1:, :-1] + g[1:, 1:])
+    spacing = max(2.0, 0.25 * float(np.median(np.linalg.norm(np.diff(g, axis=1), axis=2))))
+    k = int(np.clip(2 * np.floor(spacing / 2) + 1, 3, 15))
+    smooth = cv2.blur(gray, (k, k))
+    cx = np.clip(np.rint(centres[..., 0]).astype(int), 0, gray.shape[1] - 1)
+    cy = np.clip(np.rint(centres[..., 1]).astype(int), 0, gray.shape[0] - 1)
+    val = smooth[cy, cx].astype(float)
+    rr, cc = np.meshgrid(np.arange(nr - 1), np.arange(nc - 1), indexing="ij")
+    even = (rr + cc) % 2 == 0
+    if val[even].mean() > val[~even].mean():
+        return c[::-1].copy()
+    return c.copy()
+
+
+def corner_model_residuals(corners, inner_corners) -> np.ndarray:
+    """Distance of each corner from a smooth model of the board's image [px].
+
+    The model maps board coordinates to the image by a homography (the plane in perspective)
+    followed by a cubic polynomial correction (lens distortion over the board), both fitted by least
+    squares with two rounds that leave out the corners beyond 3 robust sigmas. A corner that
+    ``cornerSubPix`` pulled onto a wrong feature stands out by several pixels; a sound corner
+    lies within a few tenths.
+
+    Parameters
+    ----------
+    corners : (N, 2) ndarray
+        Corners [px], in :func:`board_object_points` order.
+    inner_corners : (int, int)
+
+    Returns
+    -------
+    (N,) ndarray
+        Residual of each corner [px].
+    """
+    nc, nr = _check_inner(inner_corners)
+    c = np.asarray(corners, float)
+    obj = board_object_points((nc, nr), 1.0)[:, :2]
+    keep = np.ones(len(c), bool)
+    res = np.zeros(len(c))
+    for _ in range(3):
+        H, _ = cv2.findHomography(obj[keep], c[keep], 0)
+        if H is None:
+            return np.full(len(c), np.inf)
+        pred = cv2.perspectiveTransform(obj.reshape(-1, 1, 2), H).reshape(-1, 2)
+        u, v = (obj[:, 0] - obj[:, 0].mean()) / nc, (obj[:, 1] - obj[:, 1].mean()) / nr
+        A = np.column_stack([u ** i * v ** j for i in range(4) for j in range(4 - i)])
+        coef, *_ = np.linalg.lstsq(A[keep], (c - pred)[keep], rcond=None)
+        res = np.linalg.norm(c - pred - A @ coef, axis=1)
+        sig = 1.4826 * np.median(res[keep]) + 1e-3
+        new = res < max(3.0 * sig, 0.05)
+        if np.array_equal(new, keep) or new.sum() < 12:
+            break
+        keep = new
+    return res
+
+
 def detect_corners(image, *, inner_corners=(9, 6), method: str = "classic",
                    subpix_window=None, fallback: bool = True,
                    reference_direction=(1.0, 0.0)) -> np.ndarray | None:
@@ -206,19 +306,19 @@ def detect_corners(image, *, inner_corners=(9, 6), method: str = "classic",
         detector ``findChessboardCornersSB`` (``CALIB_CB_ACCURACY``) and its own sub-pixel
         estimate only (see ``benchmarks/bench_calibration.py`` for the accuracy of both).
     subpix_window : int or None
-        Half-size of the ``cornerSubPix`` window [px]; None picks 0.35 of the smallest
-        corner spacing, clipped to [2, 11] px.
+        Half-size of the ``cornerSubPix`` window [px]; None sizes it to the board's squares in
+        this image (:func:`subpix_window_px`).
     fallback : bool
         Try the SB detector when the classic one fails.
     reference_direction : (float, float)
-        Image direction (x, y) [px] along which the list of corners must run (first -> last);
-        the order is reversed otherwise. See the module notes.
+        Only for boards whose colours do not fix the order (:func:`board_is_symmetric`): image
+        direction (x, y) [px] along which the list of corners must run (first -> last).
 
     Returns
     -------
     (N, 2) ndarray or None
-        Corners (x, y) = (col, row) [px], in :func:`board_object_points` order; None when no board
-        is found.
+        Corners (x, y) = (col, row) [px], in :func:`board_object_points` order of the physical
+        board (see :func:`_board_order`); None when no board is found.
     """
     nc, nr = _check_inner(inner_corners)
     if nc == nr:
@@ -233,27 +333,21 @@ def detect_corners(image, *, inner_corners=(9, 6), method: str = "classic",
     corners = None
     if method == "sb":
         ok, c = cv2.findChessboardCornersSB(gray, size, flags=sb_flags)
-        return _normalise_order(c.reshape(-1, 2).astype(float), reference_direction) if ok \
-            else None
+        return _board_order(gray, c.reshape(-1, 2).astype(float), nc, nr,
+                            reference_direction) if ok else None
     ok, c = cv2.findChessboardCorners(
         gray, size, flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE)
     if not ok and fallback:
         ok, c = cv2.findChessboardCornersSB(gray, size, flags=sb_flags)
     if ok:
         c = c.reshape(-1, 2).astype(np.float32)
-        if subpix_window is None:
-            grid = c.reshape(nr, nc, 2)
-            dx = np.linalg.norm(np.diff(grid, axis=1), axis=2).min()
-            dy = np.linalg.norm(np.diff(grid, axis=0), axis=2).min()
-            win = int(np.clip(np.floor(0.35 * min(dx, dy)), 2, 11))
-        else:
-            win = int(subpix_window)
+        win = subpix_window_px(c, (nc, nr)) if subpix_window is None else int(subpix_window)
         crit = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 100, 1e-4)
         c = cv2.cornerSubPix(gray, c.reshape(-1, 1, 2), (win, win), (-1, -1), crit)
         corners = c.reshape(-1, 2).astype(float)
     if corners is None:
         return None
-    return _normalise_order(corners, reference_direction)
+    return _board_order(gray, corners, nc, nr, reference_direction)
 
 
 def _list_images(source, label: str) -> tuple[list[Path], str]:

@@ -326,17 +326,52 @@ def test_detect_corners_subpixel(method, k):
     assert np.abs(c - _truth(H)).max() < (0.1 if method == "classic" else 0.2)
 
 
-def test_detect_corners_order_normalised():
-    """A board turned by 180 deg in the image is listed from its image-left end."""
-    H = _homography([0, 0, np.pi], [0, 0, 220])
-    c = cal.detect_corners(_render(H), inner_corners=INNER)
-    t = _truth(H)
+@pytest.mark.parametrize("turn_deg", [0, 85, 95, 180, 270])
+def test_detect_corners_label_the_physical_board(turn_deg):
+    """Whatever the board's turn in the image, corner k is the board's corner k (the colours of a
+    9 x 6 board fix its order); a turn near 90 deg, where an image-direction rule flips, too."""
+    H = _homography([0, 0, np.deg2rad(turn_deg)], [0, 0, 220])
+    img = _render(H)
+    c = cal.detect_corners(img, inner_corners=INNER)
+    assert np.abs(c - _truth(H)).max() < 0.1
+    # a mirrored list (as a detector may return it) is relabelled as well
+    gray = cal._to_gray8(img)
+    mirrored = _truth(H).reshape(6, 9, 2)[:, ::-1].reshape(-1, 2)
+    assert np.abs(cal._board_order(gray, mirrored, 9, 6, (1, 0)) - _truth(H)).max() < 1e-9
+    assert np.abs(cal._board_order(gray, _truth(H)[::-1], 9, 6, (1, 0)) - _truth(H)).max() < 1e-9
+
+
+def test_detect_corners_symmetric_board_and_errors():
+    """An 8 x 6 board is the same after a half turn: the image direction rule orders it."""
+    assert cal.board_is_symmetric((8, 6)) and not cal.board_is_symmetric((9, 6))
+    from cavilib.synth.analytic import analytic_board
+    K = np.array([[1200.0, 0, 319.5], [0, 1200.0, 239.5], [0, 0, 1]])
+    c0 = cal.board_object_points((8, 6), SQUARE).mean(0)
+    R = _rot([0, 0, np.pi])
+    H = K @ np.column_stack([R[:, 0], R[:, 1], np.array([0, 0, 220.0]) - R @ c0])
+    img = analytic_board(H, size=(640, 480), inner_corners=(8, 6), square_mm=SQUARE,
+                         rng=np.random.default_rng(0))
+    t = cv2.perspectiveTransform(cal.board_object_points((8, 6), SQUARE)[:, :2].reshape(-1, 1, 2),
+                                 H).reshape(-1, 2)
+    c = cal.detect_corners(img, inner_corners=(8, 6))
     assert np.abs(c - t[::-1]).max() < 0.1
-    c2 = cal.detect_corners(_render(H), inner_corners=INNER, reference_direction=(-1, 0))
+    c2 = cal.detect_corners(img, inner_corners=(8, 6), reference_direction=(-1, 0))
     assert np.abs(c2 - t).max() < 0.1
     assert cal.detect_corners(np.full((480, 640), 200, np.uint8), inner_corners=INNER) is None
     with pytest.raises(ParamsError, match="square board"):
-        cal.detect_corners(_render(H), inner_corners=(6, 6))
+        cal.detect_corners(img, inner_corners=(6, 6))
+
+
+def test_corner_model_flags_a_misplaced_corner():
+    H = _homography(*POSES[1])
+    t = _truth(H)
+    r = cal.corner_model_residuals(t, INNER)
+    assert r.max() < 1e-6  # a plane in perspective is the model exactly
+    bad = t.copy()
+    bad[20] += [4.0, -3.0]
+    r = cal.corner_model_residuals(bad, INNER)
+    assert r[20] > 4.0 and np.delete(r, 20).max() < 0.3
+    assert int(np.argmax(r)) == 20
 
 
 def _write_pairs(root, n, *, blank_cam2=()):
