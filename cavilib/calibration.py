@@ -42,6 +42,10 @@ __all__ = [
     "detect_corners", "detect_in_files", "calibrate_stereo", "heldout_errors",
     "heldout_statistics", "rank_models", "select_model", "save_calibration", "load_calibration",
     "export_opencv_yaml", "MIN_PAIRS", "BIMODALITY_THRESHOLD", "OUTLIER_MAD_FACTOR",
+    "board_is_symmetric", "subpix_window_px", "corner_model_residuals", "orient_pairs",
+    "reject_outlier_pairs", "model_spread_pct", "calibration_verdict", "VERDICT_LIMITS",
+    "CORNER_TOL_SQUARES", "EPIPOLAR_TOL_PX", "OUTLIER_PAIR_K", "OUTLIER_PAIR_FLOOR_PX",
+    "detect_charuco", "charuco_object_points",
 ]
 
 log = logging.getLogger(__name__)
@@ -55,6 +59,18 @@ MIN_PAIRS = 4
 BIMODALITY_THRESHOLD = 5.0 / 9.0
 #: Robust outlier rule: |e - median| > OUTLIER_MAD_FACTOR * 1.4826 * MAD (5 robust sigmas).
 OUTLIER_MAD_FACTOR = 5.0
+#: Outlier pairs (:func:`reject_outlier_pairs`): rejected above k x the median pair error, never
+#: below the floor [px].
+OUTLIER_PAIR_K = 3.0
+OUTLIER_PAIR_FLOOR_PX = 0.5
+#: Per-corner check: a corner further than this many local square spacings from the board model
+#: (:func:`corner_model_residuals`) drops its pair. Sound corners lie within ~0.05 squares on
+#: OpenCV's real sample set; a corner caught on a neighbouring edge is 0.3-0.5 squares off.
+CORNER_TOL_SQUARES = 0.1
+#: Epipolar check (:func:`orient_pairs`): floor of the refusal threshold [px] and the multiple of
+#: the median pair distance above which a pair is refused.
+EPIPOLAR_TOL_PX = 3.0
+EPIPOLAR_K = 5.0
 _IMAGE_EXT = {".png", ".tif", ".tiff", ".bmp", ".jpg", ".jpeg", ".pgm", ".ppm"}
 _FORMAT = "cavilib.calibration/1"
 
@@ -247,7 +263,7 @@ def _board_order(gray: np.ndarray, c: np.ndarray, nc: int, nr: int, reference_di
     return c.copy()
 
 
-def corner_model_residuals(corners, inner_corners) -> np.ndarray:
+def corner_model_residuals(corners, inner_corners, *, ids=None) -> np.ndarray:
     """Distance of each corner from a smooth model of the board's image [px].
 
     The model maps board coordinates to the image by a homography (the plane in perspective)
@@ -261,6 +277,8 @@ def corner_model_residuals(corners, inner_corners) -> np.ndarray:
     corners : (N, 2) ndarray
         Corners [px], in :func:`board_object_points` order.
     inner_corners : (int, int)
+    ids : (N,) int, optional
+        Board corner numbers of ``corners`` when they are a subset (ChArUco); default all.
 
     Returns
     -------
@@ -270,6 +288,8 @@ def corner_model_residuals(corners, inner_corners) -> np.ndarray:
     nc, nr = _check_inner(inner_corners)
     c = np.asarray(corners, float)
     obj = board_object_points((nc, nr), 1.0)[:, :2]
+    if ids is not None:
+        obj = obj[np.asarray(ids, int)]
     keep = np.ones(len(c), bool)
     res = np.zeros(len(c))
     for _ in range(3):
@@ -283,7 +303,7 @@ def corner_model_residuals(corners, inner_corners) -> np.ndarray:
         res = np.linalg.norm(c - pred - A @ coef, axis=1)
         sig = 1.4826 * np.median(res[keep]) + 1e-3
         new = res < max(3.0 * sig, 0.05)
-        if np.array_equal(new, keep) or new.sum() < 12:
+        if np.array_equal(new, keep) or new.sum() < min(12, len(c)):
             break
         keep = new
     return res
@@ -350,6 +370,63 @@ def detect_corners(image, *, inner_corners=(9, 6), method: str = "classic",
     return _board_order(gray, corners, nc, nr, reference_direction)
 
 
+def _charuco_board(inner_corners, square_mm: float, marker_mm: float, dictionary: str):
+    nc, nr = _check_inner(inner_corners)
+    if not hasattr(cv2, "aruco") or not hasattr(cv2.aruco, "CharucoDetector"):
+        raise ParamsError("`calibration.board.type: charuco` needs OpenCV >= 4.7 with the aruco "
+                          "module (opencv-contrib or opencv >= 4.7)")
+    code = getattr(cv2.aruco, str(dictionary), None)
+    if not isinstance(code, int):
+        raise ParamsError(f"calibration.board.dictionary={dictionary!r} is not an ArUco "
+                          "dictionary of OpenCV (e.g. DICT_4X4_50, DICT_5X5_100)")
+    if not 0 < marker_mm < square_mm:
+        raise ParamsError(f"calibration.board.marker_mm={marker_mm!r} must be between 0 and the "
+                          f"square ({square_mm} mm)")
+    return cv2.aruco.CharucoBoard((nc + 1, nr + 1), float(square_mm), float(marker_mm),
+                                  cv2.aruco.getPredefinedDictionary(code))
+
+
+def charuco_object_points(inner_corners, square_mm: float, ids) -> np.ndarray:
+    """Board points [mm] of ChArUco corner ``ids`` (id k is inner corner k of
+    :func:`board_object_points`, row-major), shape (len(ids), 3)."""
+    return board_object_points(inner_corners, square_mm)[np.asarray(ids, int)]
+
+
+def detect_charuco(image, *, inner_corners=(9, 6), square_mm: float = 5.0,
+                   marker_mm: float = 3.5, dictionary: str = "DICT_4X4_50",
+                   min_corners: int = 8) -> tuple[np.ndarray, np.ndarray] | None:
+    """Find the chessboard corners of a ChArUco board by their ArUco markers.
+
+    Each corner is identified by the markers around it, so the order is unambiguous in every view
+    and a partly hidden board still gives labelled corners.
+
+    Parameters
+    ----------
+    image : 2-D or colour ndarray
+    inner_corners : (int, int)
+        Inner chessboard corners (columns, rows): the board has one square more each way.
+    square_mm, marker_mm : float
+        Sides of a square and of a marker [mm].
+    dictionary : str
+        OpenCV ArUco dictionary name, e.g. ``"DICT_4X4_50"``.
+    min_corners : int
+        Fewest corners accepted [-].
+
+    Returns
+    -------
+    (ids, corners) or None
+        ``ids`` (k,) int: inner-corner numbers (row-major, :func:`board_object_points` order);
+        ``corners`` (k, 2) [px]; None when fewer than ``min_corners`` corners are found.
+    """
+    board = _charuco_board(inner_corners, square_mm, marker_mm, dictionary)
+    cc, ci, _, _ = cv2.aruco.CharucoDetector(board).detectBoard(_to_gray8(image))
+    if ci is None or len(ci) < min_corners:
+        return None
+    ids = ci.ravel().astype(int)
+    order = np.argsort(ids)
+    return ids[order], cc.reshape(-1, 2).astype(float)[order]
+
+
 def _list_images(source, label: str) -> tuple[list[Path], str]:
     if isinstance(source, (str, os.PathLike)) and Path(source).is_dir():
         files = sorted(p for p in Path(source).iterdir() if p.suffix.lower() in _IMAGE_EXT)
@@ -376,13 +453,91 @@ def _read_gray(path: Path) -> np.ndarray:
     return img
 
 
+def _pair_epipolar_px(F: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+    """Median symmetric distance of corresponding corners to each other's epipolar lines [px]."""
+    x1 = np.column_stack([a, np.ones(len(a))])
+    x2 = np.column_stack([b, np.ones(len(b))])
+    l2, l1 = x1 @ F.T, x2 @ F
+    num = np.abs(np.sum(x2 * l2, axis=1))
+    d = 0.5 * num * (1.0 / np.maximum(np.hypot(l2[:, 0], l2[:, 1]), 1e-12)
+                     + 1.0 / np.maximum(np.hypot(l1[:, 0], l1[:, 1]), 1e-12))
+    return float(np.median(d))
+
+
+def orient_pairs(px1_list, px2_list, *, tol_px: float = EPIPOLAR_TOL_PX,
+                 k_median: float = EPIPOLAR_K, allow_flip: bool = True) -> dict:
+    """Check each stereo pair against the epipolar geometry of all pairs; re-orient or refuse.
+
+    One fundamental matrix is fitted to the corners of all pairs together (least median of
+    squares, so that a minority of wrong pairs does not bias it). For each pair the median
+    epipolar distance of its corners is computed as given and with the second view's list
+    reversed (the 180 degree ambiguity of a chessboard): the second view is re-oriented when the
+    reversed list fits clearly better (half the distance or less), and the pair is refused when
+    neither order fits (above ``max(tol_px, k_median x the median over pairs)``): its images are
+    not two views of one board pose.
+
+    Parameters
+    ----------
+    px1_list, px2_list : list of (N, 2) ndarray
+        Corners of each pair in camera 1 and camera 2 [px], board order.
+    tol_px : float
+        Floor of the refusal threshold [px] (lens distortion bends epipolar lines by a few px).
+    k_median : float
+        Multiple of the median pair distance above which a pair is refused [-].
+    allow_flip : bool
+        Consider the reversed second view (False for ChArUco corners, labelled by their ids).
+
+    Returns
+    -------
+    dict
+        ``px2``: the second views, re-oriented where needed (new arrays; inputs untouched);
+        ``epipolar_px`` (n,): median epipolar distance of each pair after orientation [px];
+        ``reoriented`` (n,) bool; ``ok`` (n,) bool; ``threshold_px``; ``F`` (3, 3) or None
+        (fewer than 3 pairs: no check, every pair ok).
+    """
+    n = len(px1_list)
+    px2 = [np.asarray(q, float).copy() for q in px2_list]
+    if n < 3:
+        return {"px2": px2, "epipolar_px": np.full(n, np.nan), "reoriented": np.zeros(n, bool),
+                "ok": np.ones(n, bool), "threshold_px": float("nan"), "F": None}
+    a = np.vstack([np.asarray(p, float) for p in px1_list])
+    b = np.vstack(px2)
+    F, _ = cv2.findFundamentalMat(a, b, cv2.FM_LMEDS, 3.0, 0.999)
+    if F is None or F.shape[0] < 3:
+        raise InputError("the stereo pairs admit no epipolar geometry (degenerate corner sets); "
+                         "check that the two folders hold views of the same board poses")
+    F = F[:3]
+    d = np.array([_pair_epipolar_px(F, np.asarray(p, float), q) for p, q in zip(px1_list, px2)])
+    d_rev = np.array([_pair_epipolar_px(F, np.asarray(p, float), q[::-1])
+                      for p, q in zip(px1_list, px2)])
+    best = np.minimum(d, d_rev) if allow_flip else d
+    thr = float(max(tol_px, k_median * np.median(best)))
+    flip = (d_rev <= 0.5 * d) & (d_rev <= thr) & allow_flip
+    for k in np.nonzero(flip)[0]:
+        px2[k] = px2[k][::-1].copy()
+    dist = np.where(flip, d_rev, d)
+    return {"px2": px2, "epipolar_px": dist, "reoriented": flip, "ok": dist <= thr,
+            "threshold_px": thr, "F": F}
+
+
 def detect_in_files(sources, *, inner_corners=(9, 6), method: str = "classic",
                     subpix_window=None, fallback: bool = True, reference_direction=(1.0, 0.0),
-                    names=("cam1", "cam2"), min_pairs: int = MIN_PAIRS) -> dict:
-    """Detect the chessboard in the stereo image sets of both cameras.
+                    names=("cam1", "cam2"), min_pairs: int = MIN_PAIRS,
+                    corner_tol: float = CORNER_TOL_SQUARES,
+                    epipolar_tol_px: float = EPIPOLAR_TOL_PX, board_type: str = "chessboard",
+                    charuco: dict | None = None) -> dict:
+    """Detect the chessboard in the stereo image sets of both cameras and check every pair.
 
-    Images are paired by sorted filename (the k-th image of camera 1 with the k-th of camera 2).
-    A pair is usable when the board is found in both images.
+    1. Pairing: by the frame number in the file names (:func:`cavilib.io.pair_stereo_files`;
+       ``000.jpg`` with ``img0.jpg``), or by sorted name when the names carry no common numbers.
+    2. Corners of each image (:func:`detect_corners`: labelled as the physical board), then the
+       per-corner check: an image whose worst corner lies more than ``corner_tol`` squares from
+       the board model (:func:`corner_model_residuals`) drops its pair.
+    3. Symmetric boards (:func:`board_is_symmetric`) are oriented per pair: the second view runs
+       the same way as the first. Then the epipolar check of all pairs (:func:`orient_pairs`)
+       re-orients a second view that is reversed and refuses pairs whose views do not belong
+       together. When more than half of the pairs are refused the pairing itself is wrong and an
+       error names them.
 
     Parameters
     ----------
@@ -394,44 +549,75 @@ def detect_in_files(sources, *, inner_corners=(9, 6), method: str = "classic",
         Camera labels used in the messages.
     min_pairs : int
         Fewest usable pairs accepted (default :data:`MIN_PAIRS`).
+    corner_tol : float
+        Per-corner check: largest distance from the board model, in local square spacings [-].
+    epipolar_tol_px : float
+        Floor of the epipolar refusal threshold [px] (:func:`orient_pairs`).
+    board_type : {"chessboard", "charuco"}
+        A ChArUco board (:func:`detect_charuco`) labels its corners by their markers; a pair
+        uses the corners seen in both views (at least 8).
+    charuco : dict, optional
+        ``square_mm``, ``marker_mm``, ``dictionary`` of a ChArUco board.
 
     Returns
     -------
     dict
-        ``px1``, ``px2``: lists of (N, 2) corner arrays [px] of the usable pairs; ``table``: a
-        DataFrame with one row per pair (``pair``, ``file1``, ``file2``, ``found1``, ``found2``,
-        ``used``); ``missing``: {name: [files where the board was not found]}; ``n_missing``:
-        {name: count}; ``image_size``: (width, height) [px]; ``pairs``: indices of the usable
-        pairs.
+        ``px1``, ``px2``: lists of (N, 2) corner arrays [px] of the usable pairs; ``ids``: list
+        of the board corner numbers of each pair (all corners of a chessboard); ``table``: a
+        DataFrame with one row per pair (``pair``, ``key``, ``file1``, ``file2``, ``found1``,
+        ``found2``, ``corner_residual1_sq``, ``corner_residual2_sq`` (worst corner's distance from the board
+        model [squares]), ``epipolar_px``,
+        ``reoriented``, ``used``, ``reason``); ``dropped``: [{file1, file2, reason}] of the pairs
+        not used; ``missing``: {name: [files where the board was not found]}; ``n_missing``:
+        {name: count}; ``unpaired``: {name: [files without a partner]}; ``pairing``: how the
+        files were paired; ``image_size``: (width, height) [px]; ``pairs``: indices of the usable
+        pairs (rows of ``table``).
 
     Raises
     ------
     InputError
-        Unreadable file; different image counts or sizes; no board in any image of a camera;
-        fewer than ``min_pairs`` usable pairs.
+        Unreadable file; unpairable image sets or sizes; no board in any image of a camera;
+        most pairs refused by the epipolar check; fewer than ``min_pairs`` usable pairs.
     """
+    from .io import pair_stereo_files
     if len(sources) != 2:
         raise InputError(f"sources must hold the images of 2 cameras, got {len(sources)}")
-    _check_inner(inner_corners)
+    nc, nr = _check_inner(inner_corners)
     (f1, w1), (f2, w2) = (_list_images(s, n) for s, n in zip(sources, names))
-    if len(f1) != len(f2):
-        raise InputError(f"stereo pairing by sorted filename needs as many images in each camera: "
-                         f"{len(f1)} in {w1} ({names[0]}) but {len(f2)} in {w2} ({names[1]}); "
-                         "remove the unpaired images")
-    found = {}
+    paired = pair_stereo_files(f1, f2, names=names)
+    f1, f2 = paired["files1"], paired["files2"]
+    for nm in names:
+        if paired["unpaired"][nm]:
+            log.warning("%s: %d images without a partner in the other camera (first %s)", nm,
+                        len(paired["unpaired"][nm]), paired["unpaired"][nm][0])
+    found, resid = {}, {}
     sizes = set()
     for name, files, where in ((names[0], f1, w1), (names[1], f2, w2)):
-        res = []
+        res, rr = [], []
         for p in files:
             img = _read_gray(p)
             sizes.add((img.shape[1], img.shape[0]))
-            res.append(detect_corners(img, inner_corners=inner_corners, method=method,
-                                      subpix_window=subpix_window, fallback=fallback,
-                                      reference_direction=reference_direction))
-        found[name] = res
+            if board_type == "charuco":
+                got = detect_charuco(img, inner_corners=inner_corners, **(charuco or {}))
+                ids, c = (None, None) if got is None else got
+            else:
+                c = detect_corners(img, inner_corners=inner_corners, method=method,
+                                   subpix_window=subpix_window, fallback=fallback,
+                                   reference_direction=reference_direction)
+                ids = np.arange(nc * nr)
+            res.append(None if c is None else (ids, c))
+            if c is None:
+                rr.append(np.nan)
+            else:
+                sq = np.linalg.norm(np.diff(board_object_points(inner_corners, 1.0)[ids, :2],
+                                            axis=0), axis=1)
+                step = np.linalg.norm(np.diff(c, axis=0), axis=1)[np.abs(sq - 1) < 1e-9]
+                spacing = float(np.median(step)) if len(step) else 1.0
+                rr.append(float(corner_model_residuals(c, inner_corners, ids=ids).max())
+                          / spacing)
+        found[name], resid[name] = res, np.array(rr)
         miss = [p for p, c in zip(files, res) if c is None]
         if len(miss) == len(files):
-            nc, nr = _check_inner(inner_corners)
             raise InputError(f"no chessboard of {nc}x{nr} inner corners found in {len(miss)} of "
                              f"{len(files)} images of {name} ({where}): first {miss[0]}; check "
                              "`calibration.board.inner_corners`")
@@ -441,21 +627,84 @@ def detect_in_files(sources, *, inner_corners=(9, 6), method: str = "classic",
     if len(sizes) != 1:
         raise InputError(f"calibration images have different sizes {sorted(sizes)}; all images "
                          "of both cameras must have the same size")
-    r1, r2 = found[names[0]], found[names[1]]
-    table = pd.DataFrame({"pair": np.arange(len(f1)), "file1": [str(p) for p in f1],
-                          "file2": [str(p) for p in f2],
+    n = len(f1)
+    r1, r2, pair_ids = [None] * n, [None] * n, [None] * n
+    few = np.zeros(n, bool)
+    for k, (a, b) in enumerate(zip(found[names[0]], found[names[1]])):
+        if a is None or b is None:
+            r1[k] = None if a is None else a[1]
+            r2[k] = None if b is None else b[1]
+            continue
+        common, ia, ib = np.intersect1d(a[0], b[0], return_indices=True)
+        r1[k], r2[k], pair_ids[k] = a[1][ia], b[1][ib], common
+        few[k] = len(common) < 8
+    table = pd.DataFrame({"pair": np.arange(n), "key": paired["keys"],
+                          "file1": [str(p) for p in f1], "file2": [str(p) for p in f2],
                           "found1": [c is not None for c in r1],
                           "found2": [c is not None for c in r2]})
-    table["used"] = table["found1"] & table["found2"]
+    table["corner_residual1_sq"] = resid[names[0]]
+    table["corner_residual2_sq"] = resid[names[1]]
+    reason = np.array([""] * n, dtype=object)
+    for k in range(n):
+        if r1[k] is None or r2[k] is None:
+            reason[k] = "board not found in " + " and ".join(
+                nm for nm, c in zip(names, (r1[k], r2[k])) if c is None)
+        elif few[k]:
+            reason[k] = f"only {len(pair_ids[k])} ChArUco corners seen in both views (< 8)"
+        elif max(resid[names[0]][k], resid[names[1]][k]) > corner_tol:
+            bad = [nm for nm in names if resid[nm][k] > corner_tol]
+            reason[k] = (f"a corner of {' and '.join(bad)} lies "
+                         f"{max(resid[names[0]][k], resid[names[1]][k]):.2f} squares from the "
+                         f"board model (> {corner_tol})")
+    cand = np.nonzero(reason == "")[0]
+    if board_type != "charuco" and board_is_symmetric(inner_corners):
+        for k in cand:
+            if float(np.dot(r1[k][-1] - r1[k][0], r2[k][-1] - r2[k][0])) < 0:
+                r2[k] = r2[k][::-1].copy()
+    table["epipolar_px"] = np.nan
+    table["reoriented"] = False
+    chk = orient_pairs([r1[k] for k in cand], [r2[k] for k in cand], tol_px=epipolar_tol_px,
+                       allow_flip=board_type != "charuco")
+    for j, k in enumerate(cand):
+        r2[k] = chk["px2"][j]
+        table.loc[k, "epipolar_px"] = chk["epipolar_px"][j]
+        table.loc[k, "reoriented"] = bool(chk["reoriented"][j])
+        if not chk["ok"][j]:
+            reason[k] = (f"epipolar check: corners {chk['epipolar_px'][j]:.1f} px from the "
+                         f"epipolar lines of the other pairs (> {chk['threshold_px']:.1f} px); "
+                         "the two images do not show the same board pose")
+        elif chk["reoriented"][j]:
+            log.warning("%s / %s: second view re-oriented (its corner list ran the other way)",
+                        f1[k], f2[k])
+    refused = [k for j, k in enumerate(cand) if not chk["ok"][j]]
+    if len(cand) >= 3 and len(refused) > len(cand) / 2:
+        listed = "; ".join(f"{f1[k].name} + {f2[k].name}" for k in refused[:6])
+        raise InputError(f"{len(refused)} of {len(cand)} stereo pairs fail the epipolar check "
+                         f"(their two images do not show the same board pose): {listed}"
+                         f"{' ...' if len(refused) > 6 else ''}. The images are paired by "
+                         f"{paired['by']} ({w1}, {w2}); name the two images of a pair with the "
+                         "same frame number, or give file lists in pair order")
+    table["used"] = reason == ""
+    table["reason"] = reason
     pairs = np.nonzero(table["used"].to_numpy())[0]
+    dropped = [{"file1": table.loc[k, "file1"], "file2": table.loc[k, "file2"],
+                "reason": table.loc[k, "reason"]} for k in np.nonzero(~table["used"].to_numpy())[0]]
+    for d in dropped:
+        if not d["reason"].startswith("board not found"):
+            log.warning("pair %s / %s dropped: %s", d["file1"], d["file2"], d["reason"])
     if len(pairs) < min_pairs:
-        raise InputError(f"only {len(pairs)} stereo pairs with the board found in both cameras "
-                         f"({w1}, {w2}); at least {min_pairs} are needed (>= 20 advised)")
-    return {"px1": [r1[i] for i in pairs], "px2": [r2[i] for i in pairs], "table": table,
+        raise InputError(f"only {len(pairs)} stereo pairs with the board found and checked in "
+                         f"both cameras ({w1}, {w2}); at least {min_pairs} are needed (>= 20 "
+                         "advised)" + (f"; dropped: {dropped[0]['file1']}: {dropped[0]['reason']}"
+                                       if dropped else ""))
+    return {"px1": [r1[i] for i in pairs], "px2": [r2[i] for i in pairs],
+            "ids": [pair_ids[i] for i in pairs], "table": table,
+            "dropped": dropped,
             "missing": {names[0]: [str(p) for p, c in zip(f1, r1) if c is None],
                         names[1]: [str(p) for p, c in zip(f2, r2) if c is None]},
             "n_missing": {names[0]: int(sum(c is None for c in r1)),
                           names[1]: int(sum(c is None for c in r2))},
+            "unpaired": paired["unpaired"], "pairing": paired["by"],
             "image_size": next(iter(sizes)), "pairs": pairs}
 
 
@@ -487,6 +736,8 @@ class StereoCalibration:
         Essential and fundamental matrices of ``stereoCalibrate`` (F for undistorted pixels).
     stereo_intrinsics : str
         ``"refine"`` or ``"fix"``.
+    per_pair_rms_px : (n_pairs, 2) ndarray or None
+        RMS reprojection error of each pair in each camera after the stereo calibration [px].
     """
 
     cam1: Camera
@@ -500,6 +751,7 @@ class StereoCalibration:
     E: np.ndarray
     F: np.ndarray
     stereo_intrinsics: str = "refine"
+    per_pair_rms_px: np.ndarray | None = None
 
     @property
     def model_name(self) -> str:
@@ -517,7 +769,9 @@ class StereoCalibration:
                 "stereo_rms_px": float(self.stereo_rms_px), "model": int(self.model),
                 "model_name": self.model_name, "flags": int(self.flags),
                 "n_pairs": int(self.n_pairs), "E": np.asarray(self.E).tolist(),
-                "F": np.asarray(self.F).tolist(), "stereo_intrinsics": self.stereo_intrinsics}
+                "F": np.asarray(self.F).tolist(), "stereo_intrinsics": self.stereo_intrinsics,
+                "per_pair_rms_px": None if self.per_pair_rms_px is None
+                else np.asarray(self.per_pair_rms_px).tolist()}
 
     @classmethod
     def from_dict(cls, d: dict) -> "StereoCalibration":
@@ -527,7 +781,9 @@ class StereoCalibration:
                    stereo_rms_px=float(d["stereo_rms_px"]), model=int(d["model"]),
                    flags=int(d["flags"]), n_pairs=int(d["n_pairs"]),
                    E=np.asarray(d["E"], float), F=np.asarray(d["F"], float),
-                   stereo_intrinsics=d.get("stereo_intrinsics", "refine"))
+                   stereo_intrinsics=d.get("stereo_intrinsics", "refine"),
+                   per_pair_rms_px=None if d.get("per_pair_rms_px") is None
+                   else np.asarray(d["per_pair_rms_px"], float).reshape(-1, 2))
 
 
 @contextlib.contextmanager
@@ -624,9 +880,9 @@ def calibrate_stereo(obj_points_list, px1_list, px2_list, image_size, *, model=1
         sflags = m.flags | (cv2.CALIB_USE_INTRINSIC_GUESS if stereo_intrinsics == "refine"
                             else cv2.CALIB_FIX_INTRINSIC)
         try:
-            srms, K1, D1, K2, D2, R, T, E, F = cv2.stereoCalibrate(
+            srms, K1, D1, K2, D2, R, T, E, F, _, _, per_pair = cv2.stereoCalibrateExtended(
                 objs, p1, p2, mono[0][1].copy(), mono[0][2].copy(), mono[1][1].copy(),
-                mono[1][2].copy(), (w, h), flags=sflags, criteria=crit)
+                mono[1][2].copy(), (w, h), None, None, flags=sflags, criteria=crit)
         except cv2.error as exc:
             raise InputError(f"stereo calibration failed ({exc.err}); check that the corners of "
                              "each pair are in the same order in both cameras") from None
@@ -636,7 +892,66 @@ def calibrate_stereo(obj_points_list, px1_list, px2_list, image_size, *, model=1
                              per_image_rms_px=np.column_stack([mono[0][3], mono[1][3]]),
                              stereo_rms_px=float(srms), model=m.id, flags=int(sflags),
                              n_pairs=len(objs), E=np.asarray(E, float), F=np.asarray(F, float),
+                             stereo_intrinsics=stereo_intrinsics,
+                             per_pair_rms_px=np.asarray(per_pair, float).reshape(-1, 2))
+
+
+def reject_outlier_pairs(obj_points_list, px1_list, px2_list, image_size, *,
+                         k_median: float = OUTLIER_PAIR_K, floor_px: float = OUTLIER_PAIR_FLOOR_PX,
+                         max_rounds: int = 3, model=1,
+                         stereo_intrinsics: str = "refine") -> dict:
+    """Reject the stereo pairs whose reprojection error stands out, and recalibrate.
+
+    The pairs are calibrated together (:func:`calibrate_stereo`); a pair whose RMS reprojection
+    error (both cameras, ``sqrt((e1^2 + e2^2) / 2)``) exceeds ``max(floor_px, k_median x median)``
+    is rejected and the rest recalibrated, for at most ``max_rounds`` rounds and never below
+    :data:`MIN_PAIRS` pairs (MATLAB's calibrator leaves this to the eye of the user on its bar
+    chart; here it is a rule, and the pairs it rejects are listed).
+
+    Parameters
+    ----------
+    obj_points_list : list of (N, 3) ndarray, or one (N, 3) ndarray
+        Board points per pair [mm].
+    px1_list, px2_list : list of (N, 2) ndarray
+        Corners [px].
+    image_size : (int, int)
+        (width, height) [px].
+    k_median : float
+        Rejection threshold as a multiple of the median pair error [-]; 0 disables rejection.
+    floor_px : float
+        Pairs below this error are never rejected [px].
+    max_rounds : int
+        Rounds of rejection and recalibration.
+    model, stereo_intrinsics
+        As in :func:`calibrate_stereo`.
+
+    Returns
+    -------
+    dict
+        ``keep`` (n,) bool; ``error_px`` (n,): each pair's error in the last calibration that
+        contained it [px]; ``threshold_px``: the last threshold [px]; ``calibration``: the
+        calibration of the kept pairs; ``rounds``: rounds that rejected something.
+    """
+    n = len(px1_list)
+    objs = [obj_points_list] * n if isinstance(obj_points_list, np.ndarray) and \
+        obj_points_list.ndim == 2 else list(obj_points_list)
+    keep = np.ones(n, bool)
+    err = np.full(n, np.nan)
+    rounds, thr = 0, float("nan")
+    while True:
+        idx = np.nonzero(keep)[0]
+        c = calibrate_stereo([objs[i] for i in idx], [px1_list[i] for i in idx],
+                             [px2_list[i] for i in idx], image_size, model=model,
                              stereo_intrinsics=stereo_intrinsics)
+        e = np.sqrt(np.mean(np.asarray(c.per_pair_rms_px) ** 2, axis=1))
+        err[idx] = e
+        thr = float(max(floor_px, k_median * np.median(e)))
+        bad = (e > thr) if k_median > 0 else np.zeros(len(e), bool)
+        if not bad.any() or rounds >= max_rounds or len(idx) - bad.sum() < MIN_PAIRS:
+            return {"keep": keep, "error_px": err, "threshold_px": thr, "calibration": c,
+                    "rounds": rounds}
+        keep[idx[bad]] = False
+        rounds += 1
 
 
 # --------------------------------------------------------------------------------------------
@@ -772,6 +1087,7 @@ def heldout_statistics(errors, *, square_mm: float | None = None) -> dict:
     return {"n": int(n), "mean_mm": float(e.mean()), "std_mm": float(e.std(ddof=1)),
             "max_mm": float(np.abs(e).max()), "mean_abs_mm": float(np.abs(e).mean()),
             "mean_pct": float(pct.mean()), "max_pct": float(np.abs(pct).max()),
+            "mean_abs_pct": float(np.abs(pct).mean()),
             "skewness": g, "kurtosis": k, "outlier_share": out_share,
             "outlier_threshold_mm": float(thr), "bimodality": float(bc)}
 
@@ -782,25 +1098,34 @@ def heldout_statistics(errors, *, square_mm: float | None = None) -> dict:
 
 def rank_models(stats_by_model: dict, *, max_outlier_share: float = 0.05,
                 bimodality_threshold: float = BIMODALITY_THRESHOLD,
-                rel_tol: float = 0.05) -> pd.DataFrame:
-    """Rank distortion models by their held-out error distributions (§3.2).
+                rel_tol: float = 0.05, shape_floor_pct: float = 2.0,
+                max_mean_abs_pct: float = 5.0, max_error_pct: float = 50.0,
+                size_factor: float = 3.0) -> pd.DataFrame:
+    """Rank distortion models by the size and the shape of their held-out errors (§3.2).
 
-    Rule (the mean alone is not enough):
+    Rule (the mean alone is not enough, and neither is the shape):
 
-    1. A model is *disqualified* when its distribution is bimodal (Sarle's coefficient
-       > ``bimodality_threshold``, 5/9 by default) or outlier-heavy (``outlier_share`` >
-       ``max_outlier_share``, 5 % by default). Triangulation errors are heteroscedastic (pairs
-       aligned with the viewing depth, far and tilted boards err more), so even a sound
-       calibration has a heavy-tailed distribution: on the digital twin 1-3 % of the errors lie
-       beyond 5 robust sigmas for every model; a share above 5 % marks a defective tail.
-    2. Qualified models are ranked by the RMS error ``score_mm = sqrt(mean^2 + std^2)``, which
-       charges a bias and a spread alike.
-    3. Among the qualified models whose score is within ``rel_tol`` (5 %) of the best, the one with
-       the fewest distortion coefficients is *selected* (parsimony: extra terms that do not
-       improve held-out accuracy only fit noise); ties on coefficients go to the better score.
+    1. *Size.* A model is disqualified as ``too_large`` when its mean |error| exceeds
+       ``max_mean_abs_pct`` (5 %) of the square, when its largest error exceeds ``max_error_pct``
+       (50 %: an adjacent-corner distance off by half a square is a broken calibration), or when
+       its RMS error is more than ``size_factor`` (3) times the best model's.
+    2. *Shape.* A model is disqualified when its distribution is bimodal (Sarle's coefficient
+       > ``bimodality_threshold``, 5/9) or outlier-heavy (``outlier_share`` > ``max_outlier_share``,
+       5 %) -- but only when its errors are large enough for the shape to matter (largest error
+       above ``shape_floor_pct``, 2 % of the square): a distribution that stays within a few
+       hundredths of the square is not refused for its tail. Triangulation errors are
+       heteroscedastic (pairs aligned with the viewing depth, far and tilted boards err more), so
+       even a sound calibration has a heavy-tailed distribution: on the digital twin 1-3 % of the
+       errors lie beyond 5 robust sigmas for every model; a share above 5 % marks a defective tail.
+    3. Qualified models are scored by the RMS error ``score_mm = sqrt(mean^2 + std^2)``, which
+       charges a bias and a spread alike; among those within ``rel_tol`` (5 %) of the best, the
+       one with the fewest distortion coefficients is *selected* (parsimony: extra terms that do
+       not improve held-out accuracy only fit noise); ties on coefficients go to the better score.
 
-    If no model qualifies, all are ranked by score and the selection is made among all of them,
-    with a warning logged.
+    ``rank`` follows the rule: the selected model is rank 1, then the other qualified models by
+    score, then the disqualified ones by score. If no model qualifies, all are ranked by score and
+    the selection is made among all of them (``qualified`` stays False for all: the verdict of
+    :func:`calibration_verdict` reports it).
 
     Parameters
     ----------
@@ -810,8 +1135,9 @@ def rank_models(stats_by_model: dict, *, max_outlier_share: float = 0.05,
     Returns
     -------
     DataFrame
-        Sorted by ``rank`` (1 best): ``model``, ``name``, ``n_coeffs``, ``mean_mm``, ``std_mm``,
-        ``score_mm``, ``bimodality``, ``outlier_share``, ``bimodal``, ``outlier_heavy``,
+        Sorted by ``rank`` (1 = selected): ``model``, ``name``, ``n_coeffs``, ``mean_mm``,
+        ``std_mm``, ``mean_abs_mm``, ``max_mm``, ``mean_abs_pct``, ``max_pct``, ``score_mm``,
+        ``bimodality``, ``outlier_share``, ``too_large``, ``bimodal``, ``outlier_heavy``,
         ``qualified``, ``rank``, ``selected``.
     """
     if not stats_by_model:
@@ -822,24 +1148,106 @@ def rank_models(stats_by_model: dict, *, max_outlier_share: float = 0.05,
         rows.append({"model": m.id, "name": m.name, "n_coeffs": m.n_coeffs,
                      "mean_mm": s["mean_mm"], "std_mm": s["std_mm"],
                      "mean_abs_mm": s["mean_abs_mm"], "max_mm": s["max_mm"],
+                     "mean_abs_pct": s.get("mean_abs_pct", np.nan),
+                     "max_pct": s.get("max_pct", np.nan),
                      "score_mm": float(np.hypot(s["mean_mm"], s["std_mm"])),
                      "bimodality": s["bimodality"], "outlier_share": s["outlier_share"]})
     df = pd.DataFrame(rows)
+    best_all = df["score_mm"].min()
+    df["too_large"] = ((df["mean_abs_pct"] > max_mean_abs_pct) | (df["max_pct"] > max_error_pct)
+                       | (df["score_mm"] > size_factor * best_all))
+    matters = ~(df["max_pct"] <= shape_floor_pct)  # unknown size (nan): the shape counts
     df["bimodal"] = df["bimodality"] > bimodality_threshold
     df["outlier_heavy"] = df["outlier_share"] > max_outlier_share
-    df["qualified"] = ~(df["bimodal"] | df["outlier_heavy"])
-    df = df.sort_values(["qualified", "score_mm", "n_coeffs"], ascending=[False, True, True])
-    df["rank"] = np.arange(1, len(df) + 1)
+    df["qualified"] = ~(df["too_large"] | ((df["bimodal"] | df["outlier_heavy"]) & matters))
     pool = df[df["qualified"]]
     if pool.empty:
-        log.warning("rank_models: no model passes the bimodality/outlier checks; selecting by "
-                    "score among all models")
+        log.warning("rank_models: no model passes the size/bimodality/outlier checks; selecting "
+                    "by score among all models")
         pool = df
     best = pool["score_mm"].min()
     near = pool[pool["score_mm"] <= best * (1.0 + rel_tol)]
     chosen = near.sort_values(["n_coeffs", "score_mm"]).iloc[0]["model"]
     df["selected"] = df["model"] == chosen
+    df = df.sort_values(["selected", "qualified", "score_mm", "n_coeffs"],
+                        ascending=[False, False, True, True])
+    df["rank"] = np.arange(1, len(df) + 1)
     return df.reset_index(drop=True)
+
+
+#: Limits of :func:`calibration_verdict`: (ok up to, poor up to); beyond the second: failed.
+VERDICT_LIMITS = {"stereo_rms_px": (1.0, 3.0), "heldout_mean_abs_pct": (2.0, 5.0),
+                  "heldout_max_pct": (15.0, 50.0), "model_spread_pct": (1.0, 5.0),
+                  "dropped_share": (0.25, 0.5)}
+
+
+def model_spread_pct(calibrations: dict, ranking: pd.DataFrame) -> float:
+    """How far the qualified models' cameras stray from the selected model's [%].
+
+    The largest relative difference, over the qualified models (all models when none qualifies),
+    of the baseline and of each camera's focal length ``sqrt(fx fy)`` with respect to the selected
+    model (the tilted-sensor terms trade fx against fy: their product is what the images fix). Models that
+    fit the same images equally well but disagree on the cameras mean the images do not pin the
+    cameras down.
+    """
+    sel = int(ranking.loc[ranking["selected"], "model"].iloc[0])
+    q = ranking.loc[ranking["qualified"], "model"] if ranking["qualified"].any() \
+        else ranking["model"]
+    ref = calibrations[sel]
+
+    def params(c):
+        return np.array([c.baseline_mm, np.sqrt(c.cam1.K[0, 0] * c.cam1.K[1, 1]),
+                         np.sqrt(c.cam2.K[0, 0] * c.cam2.K[1, 1])])
+    p0 = params(ref)
+    d = [np.max(np.abs(params(calibrations[int(m)]) / p0 - 1.0)) for m in q if int(m) in calibrations]
+    return float(100.0 * max(d)) if d else 0.0
+
+
+def calibration_verdict(*, stereo_rms_px: float, heldout: dict, ranking: pd.DataFrame,
+                        model_spread: float, n_pairs: int, n_dropped: int,
+                        limits: dict | None = None) -> dict:
+    """ok / poor / failed: the one-word answer to "can I use this calibration?".
+
+    Each measure is graded against :data:`VERDICT_LIMITS` (ok up to the first limit, poor up to
+    the second, failed beyond); the verdict is the worst grade, and ``poor`` at least when no
+    distortion model passes the ranking rule. Measures: the stereo RMS reprojection error [px];
+    the held-out mean |error| and largest |error| of the selected model [% of the square]; the
+    spread of the qualified models' cameras (:func:`model_spread_pct`) [%]; the share of the
+    detected pairs that had to be dropped or rejected [-].
+
+    Returns
+    -------
+    dict
+        ``verdict``; ``reasons``: one line per measure that is not ok; ``measures``: the values.
+    """
+    lim = {**VERDICT_LIMITS, **(limits or {})}
+    total = n_pairs + n_dropped
+    measures = {"stereo_rms_px": float(stereo_rms_px),
+                "heldout_mean_abs_pct": float(heldout["mean_abs_pct"]),
+                "heldout_max_pct": float(heldout["max_pct"]),
+                "model_spread_pct": float(model_spread),
+                "dropped_share": float(n_dropped / total) if total else 0.0}
+    text = {"stereo_rms_px": "stereo reprojection error {v:.3g} px",
+            "heldout_mean_abs_pct": "held-out mean |error| {v:.3g} % of the square",
+            "heldout_max_pct": "largest held-out error {v:.3g} % of the square",
+            "model_spread_pct": "the distortion models disagree on the cameras by {v:.3g} %",
+            "dropped_share": "{v:.0%} of the detected pairs dropped or rejected"}
+    grade = {"ok": 0, "poor": 1, "failed": 2}
+    worst, reasons = 0, []
+    for k, v in measures.items():
+        lo, hi = lim[k]
+        g = 0 if v <= lo else 1 if v <= hi else 2
+        if not np.isfinite(v):
+            g = 2
+        if g:
+            reasons.append(text[k].format(v=v) + f" ({'poor' if g == 1 else 'failed'}: ok up to "
+                           f"{lo:g}, poor up to {hi:g})")
+        worst = max(worst, g)
+    if not ranking["qualified"].any():
+        worst = max(worst, 1)
+        reasons.append("no distortion model passes the ranking rule (size, bimodality, outliers)")
+    verdict = [k for k, g in grade.items() if g == worst][0]
+    return {"verdict": verdict, "reasons": reasons, "measures": measures}
 
 
 def select_model(ranking: pd.DataFrame, override=None) -> int:

@@ -26,3 +26,11 @@ class ChainError(CavilibError):
 
 class PhysicsError(CavilibError, ValueError):
     """A physical argument is out of its domain (R0 <= 0, negative density, ...)."""
+
+
+class CalibrationError(CavilibError):
+    """A calibration ran but its verdict is ``failed``: its numbers must not be used.
+
+    The message gives the verdict's reasons and the fix (look at the pairs listed in
+    ``01_summary.json``, retake or remove them, or set ``calibration.accept_poor: true``).
+    """

@@ -27,7 +27,7 @@ from .errors import InputError
 __all__ = ["atomic_path", "write_json", "read_json", "write_npz", "read_npz", "write_table",
            "read_table", "write_png", "save_figure", "provenance", "file_sha256", "read_image",
            "list_frames", "FrameSource", "frame_chunks", "open_frames", "write_frames",
-           "package_versions", "git_commit"]
+           "package_versions", "git_commit", "frame_key", "pair_stereo_files"]
 
 
 @contextlib.contextmanager
@@ -285,6 +285,73 @@ def list_frames(pattern: str, *, what: str = "frames") -> list[Path]:
     if not hits:
         raise InputError(f"{pattern}: no {what} match this path or glob")
     return hits
+
+
+def frame_key(path) -> int | None:
+    """The frame number in a file name: the last run of digits of its stem (``left07`` -> 7,
+    ``img12`` -> 12, ``C001H001S0001000003`` -> 1000003); None when the stem has no digit."""
+    import re
+    runs = re.findall(r"\d+", Path(path).stem)
+    return int(runs[-1]) if runs else None
+
+
+def pair_stereo_files(files1, files2, *, names=("cam1", "cam2")) -> dict:
+    """Pair the images of two cameras by the frame number in their names.
+
+    When every file of each camera has a distinct frame number (:func:`frame_key`) and the two
+    cameras share at least one, the images are paired by that number: ``000.jpg`` goes with
+    ``img0.jpg`` and ``left07.jpg`` with ``right07.jpg``, whatever the prefixes, the zero padding
+    or the sort order of the names. Files whose number the other camera lacks are returned as
+    unpaired. Otherwise (no numbers, repeated numbers, or no common number) the k-th file of each
+    camera in sorted order are paired, which needs as many files in both.
+
+    Parameters
+    ----------
+    files1, files2 : list of path
+        The images of camera 1 and camera 2.
+    names : (str, str)
+        Camera labels for the messages.
+
+    Returns
+    -------
+    dict
+        ``files1``, ``files2``: the paired files (same length, pair order); ``keys``: the frame
+        number of each pair (or its sorted index); ``by``: ``"frame number"`` or
+        ``"sorted name"``; ``unpaired``: {name: [files without a partner]}.
+
+    Raises
+    ------
+    InputError
+        Pairing by sorted name with different numbers of files, or no pair at all.
+    """
+    f1 = sorted(Path(p) for p in files1)
+    f2 = sorted(Path(p) for p in files2)
+    k1 = [frame_key(p) for p in f1]
+    k2 = [frame_key(p) for p in f2]
+    usable = (None not in k1 and None not in k2 and len(set(k1)) == len(k1)
+              and len(set(k2)) == len(k2) and set(k1) & set(k2))
+    if usable:
+        common = sorted(set(k1) & set(k2))
+        m1, m2 = dict(zip(k1, f1)), dict(zip(k2, f2))
+        out = {"files1": [m1[k] for k in common], "files2": [m2[k] for k in common],
+               "keys": common, "by": "frame number",
+               "unpaired": {names[0]: [str(m1[k]) for k in sorted(set(k1) - set(common))],
+                            names[1]: [str(m2[k]) for k in sorted(set(k2) - set(common))]}}
+    else:
+        if len(f1) != len(f2):
+            where = lambda f: str(f[0].parent) if f else "(none)"
+            raise InputError(
+                f"stereo images cannot be paired: the file names carry no distinct frame "
+                f"numbers common to both cameras, and pairing by sorted name needs as many images "
+                f"in each camera: {len(f1)} in {where(f1)} ({names[0]}) but {len(f2)} in "
+                f"{where(f2)} ({names[1]}); name the images of a pair with the same number "
+                "(e.g. left07.png / right07.png) or remove the unpaired ones")
+        out = {"files1": f1, "files2": f2, "keys": list(range(len(f1))), "by": "sorted name",
+               "unpaired": {names[0]: [], names[1]: []}}
+    if not out["files1"]:
+        raise InputError(f"no stereo pair: the frame numbers of {names[0]} and {names[1]} have "
+                         "nothing in common")
+    return out
 
 
 class FrameSource:

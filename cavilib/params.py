@@ -144,6 +144,19 @@ class Split:
 
 
 @dataclass(frozen=True)
+class Corners:
+    subpix_window_px: int = F(0, lo=0, hi=50, doc="half-size of the cornerSubPix window [px]; 0 = a quarter of the square's size in the image")
+    max_model_squares: float = F(0.1, lo=0.0, lo_open=True, doc="per-corner check: a pair is dropped when a corner lies further than this from the board model [squares]")
+
+
+@dataclass(frozen=True)
+class PairChecks:
+    epipolar_tol_px: float = F(3.0, lo=0.0, lo_open=True, doc="floor of the epipolar check that refuses pairs whose two images do not belong together [px]")
+    reject_k_median: float = F(3.0, lo=0.0, doc="reject pairs whose reprojection error exceeds k x the median, then recalibrate; 0 = keep all")
+    reject_floor_px: float = F(0.5, lo=0.0, doc="pairs below this reprojection error are never rejected [px]")
+
+
+@dataclass(frozen=True)
 class CalibrationParams:
     board: Board = F(factory=Board)
     images: dict[str, Glob] | None = F(None, doc="{cam1: glob, cam2: glob}; omit for the twin")
@@ -152,6 +165,10 @@ class CalibrationParams:
     models: tuple[int, ...] = F((1, 2, 3, 4, 5, 6, 7, 8), doc="Table 2 models to compare")
     select: int | None = F(None, lo=1, hi=8, doc="force this model instead of the ranking rule")
     stereo_intrinsics: str = F("refine", choices=["refine", "fix"], doc="stereoCalibrate refines or fixes intrinsics")
+    corners: Corners = F(factory=Corners)
+    pairs: PairChecks = F(factory=PairChecks)
+    final: str = F("all", choices=["all", "calibration_set"], doc="the delivered calibration: the selected model refitted on all checked pairs (independent of the split), or the one fitted on the calibration set only")
+    accept_poor: bool = F(False, doc="go on when the calibration verdict is `failed` (the chain stops otherwise)")
 
 
 @dataclass(frozen=True)

@@ -1,8 +1,26 @@
 """Stage 01: stereo calibration statistics (paper §3.2, Table 2, Figs. 4-5, Table 3).
 
-Maps the params onto library calls: pattern pairs (the twin's or the user's), corner detection,
-the eight Table 2 models, held-out triangulation statistics, the ranking rule, and the files
-``data/calibration.json``, ``data/calibration_model<N>.yml`` and ``data/01_summary.json``.
+Maps the params onto library calls:
+
+1. pattern pairs (the twin's or the user's), paired by the frame number in the file names
+   (:func:`cavilib.io.pair_stereo_files`);
+2. corners labelled as the physical board (chessboard colours, or ChArUco ids with
+   ``board.type: charuco``), each image checked corner by corner against the board model and
+   each pair against the epipolar geometry of all pairs (re-oriented or dropped, by name);
+3. outlier pairs (reprojection error above ``calibration.pairs.reject_k_median`` x the median)
+   rejected and the rest recalibrated;
+4. the eight Table 2 models fitted on the calibration pairs and tested on the held-out pairs
+   (triangulated adjacent-corner distances), the ranking rule, and the selected model refitted on
+   all checked pairs (``calibration.final: all``: the delivered calibration does not depend on
+   the split);
+5. a verdict (ok / poor / failed, :func:`cavilib.calibration.calibration_verdict`) first in
+   ``data/01_summary.json``; ``failed`` stops the chain (:class:`cavilib.errors.CalibrationError`)
+   unless ``calibration.accept_poor: true``.
+
+Files: ``data/calibration.json`` and ``data/calibration.yml`` (the delivered calibration; not
+written when the verdict is failed and not accepted), ``data/calibration_model<N>.yml`` (each
+model fitted on the calibration pairs), ``data/01_pairs.csv`` (one row per pair: files, checks,
+reprojection error, why it was dropped) and ``data/01_summary.json``.
 """
 from __future__ import annotations
 
@@ -14,13 +32,13 @@ import numpy as np
 import pandas as pd
 
 from .. import calibration as cal
-from ..errors import ParamsError
-from ..io import list_frames, read_json, write_json
+from ..errors import CalibrationError, InputError, ParamsError
+from ..io import list_frames, pair_stereo_files, read_json, write_json, write_table
 from ..synth.campaign import ensure_calibration
 from ._common import Context
 
 __all__ = ["CalibrationRun", "run", "image_sources", "summary_table", "twin_truth_errors",
-           "load_selected"]
+           "load_selected", "enforce_verdict", "verdict_markdown", "pair_table"]
 
 log = logging.getLogger(__name__)
 
@@ -29,36 +47,35 @@ log = logging.getLogger(__name__)
 class CalibrationRun:
     """Everything notebook 01 shows: per-model calibrations, held-out errors and the choice."""
 
-    calibrations: dict          # {model: StereoCalibration}
+    calibrations: dict          # {model: StereoCalibration fitted on the calibration pairs}
     errors: dict                # {model: DataFrame of held-out adjacent-corner errors}
     statistics: dict            # {model: heldout_statistics dict}
     ranking: pd.DataFrame
     selected: int
-    detections: dict            # {"calib": detect_in_files result, "test": ...}
+    detections: dict            # {"calib": {px1, px2, obj, files1, files2}, "test": ...}
     summary: dict
     files: dict
+    delivered: object = None    # StereoCalibration written to calibration.json
+    pairs: pd.DataFrame | None = None  # one row per pair (01_pairs.csv)
+    accept_poor: bool = False
 
     @property
     def selected_calibration(self):
+        """The selected model fitted on the calibration pairs (the one the held-out errors test)."""
         return self.calibrations[self.selected]
 
-
-def _split(files1, files2, fraction, seed):
-    n = len(files1)
-    order = np.random.default_rng(seed).permutation(n)
-    k = max(1, int(round(fraction * n)))
-    cal_idx, test_idx = np.sort(order[:k]), np.sort(order[k:])
-    pick = lambda f, idx: [f[i] for i in idx]
-    return (pick(files1, cal_idx), pick(files2, cal_idx)), (pick(files1, test_idx), pick(files2, test_idx))
+    @property
+    def verdict(self) -> str:
+        return self.summary["verdict"]
 
 
-def image_sources(ctx: Context) -> tuple[tuple[list, list], tuple[list, list]]:
-    """Calibration and held-out image lists ((cam1, cam2), (cam1, cam2)) for the run."""
+def _image_sets(ctx: Context) -> dict:
+    """{"calib": (files1, files2), "test": (files1, files2) or None (split after detection)}."""
     p = ctx.params
     if p.is_twin:
         imgs = ensure_calibration(p, ctx.twin)["images"]
-        return ((imgs["calib"]["cam1"], imgs["calib"]["cam2"]),
-                (imgs["test"]["cam1"], imgs["test"]["cam2"]))
+        return {"calib": (imgs["calib"]["cam1"], imgs["calib"]["cam2"]),
+                "test": (imgs["test"]["cam1"], imgs["test"]["cam2"])}
     c = p.calibration
     if not c.images or not {"cam1", "cam2"} <= set(c.images):
         raise ParamsError(f"{p.path}: `calibration.images` needs globs for cam1 and cam2 when "
@@ -66,17 +83,33 @@ def image_sources(ctx: Context) -> tuple[tuple[list, list], tuple[list, list]]:
     f1 = list_frames(c.images["cam1"], what="calibration images of cam1")
     f2 = list_frames(c.images["cam2"], what="calibration images of cam2")
     if c.test_images:
+        if not {"cam1", "cam2"} <= set(c.test_images):
+            raise ParamsError(f"{p.path}: `calibration.test_images` needs globs for cam1 and "
+                              "cam2")
         t1 = list_frames(c.test_images["cam1"], what="held-out images of cam1")
         t2 = list_frames(c.test_images["cam2"], what="held-out images of cam2")
-        return (f1, f2), (t1, t2)
-    if len(f1) != len(f2):
-        raise ParamsError(f"{p.path}: `calibration.images`: {len(f1)} images for cam1 "
-                          f"({c.images['cam1']}) but {len(f2)} for cam2 ({c.images['cam2']}); "
-                          "pairs are matched by sorted file name")
-    if c.split.calibration_fraction >= 1.0 or len(f1) < 2:
+        return {"calib": (f1, f2), "test": (t1, t2)}
+    if c.split.calibration_fraction >= 1.0:
         raise ParamsError(f"{p.path}: `calibration.split.calibration_fraction` must leave "
                           "held-out pairs, or give `calibration.test_images`")
-    return _split(f1, f2, c.split.calibration_fraction, c.split.seed)
+    return {"calib": (f1, f2), "test": None}
+
+
+def image_sources(ctx: Context) -> tuple[tuple[list, list], tuple[list, list] | None]:
+    """Calibration and held-out image lists, paired ((cam1, cam2), (cam1, cam2) or None).
+
+    None for the held-out set means it is drawn from the checked pairs by
+    ``calibration.split`` (see :func:`run`).
+    """
+    sets = _image_sets(ctx)
+    out = []
+    for key in ("calib", "test"):
+        if sets[key] is None:
+            out.append(None)
+            continue
+        pr = pair_stereo_files(*sets[key])
+        out.append((pr["files1"], pr["files2"]))
+    return out[0], out[1]
 
 
 def _kabsch_rms(a, b) -> float:
@@ -128,32 +161,146 @@ def twin_truth_errors(calib, ctx: Context, det_test) -> dict:
             "corner_3d_rms_mm": rms}
 
 
-def run(ctx: Context) -> CalibrationRun:
-    """Run stage 01 and write its files (see module docstring)."""
+def _detect(ctx: Context, files, *, min_pairs: int) -> dict:
+    c = ctx.params.calibration
+    b = c.board
+    charuco = {"square_mm": b.square_mm, "marker_mm": b.marker_mm, "dictionary": b.dictionary} \
+        if b.type == "charuco" else None
+    return cal.detect_in_files(files, inner_corners=b.inner_corners,
+                               subpix_window=c.corners.subpix_window_px or None,
+                               corner_tol=c.corners.max_model_squares,
+                               epipolar_tol_px=c.pairs.epipolar_tol_px, board_type=b.type,
+                               charuco=charuco, min_pairs=min_pairs)
+
+
+def _split_indices(n: int, fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    order = np.random.default_rng(seed).permutation(n)
+    k = min(max(1, int(round(fraction * n))), n - 1)
+    return np.sort(order[:k]), np.sort(order[k:])
+
+
+def _set(det: dict, idx, obj_of) -> dict:
+    t = det["table"]
+    rows = det["pairs"][idx]
+    return {"px1": [det["px1"][i] for i in idx], "px2": [det["px2"][i] for i in idx],
+            "obj": [obj_of(det["ids"][i]) for i in idx],
+            "files1": list(t.loc[rows, "file1"]), "files2": list(t.loc[rows, "file2"]),
+            "pairs": rows, "table": t}
+
+
+def run(ctx: Context, *, enforce: bool = True) -> CalibrationRun:
+    """Run stage 01 and write its files (see module docstring).
+
+    Parameters
+    ----------
+    ctx : Context
+    enforce : bool
+        Raise :class:`CalibrationError` when the verdict is ``failed`` and
+        ``calibration.accept_poor`` is false (after writing the summary). The notebook passes
+        False, shows the figures that explain the verdict, then calls :func:`enforce_verdict`.
+    """
     p = ctx.params
-    board = p.calibration.board
-    if board.type != "chessboard":
-        raise ParamsError(f"{p.path}: `calibration.board.type`: the chain calibrates from "
-                          "chessboards; use cavilib.calibration.detect_charuco for ChArUco boards")
-    (c1, c2), (t1, t2) = image_sources(ctx)
-    det_cal = cal.detect_in_files((c1, c2), inner_corners=board.inner_corners)
-    det_test = cal.detect_in_files((t1, t2), inner_corners=board.inner_corners, min_pairs=1)
-    obj = cal.board_object_points(board.inner_corners, board.square_mm)
+    c = p.calibration
+    board = c.board
+    if board.type == "charuco" and p.is_twin:
+        raise ParamsError(f"{p.path}: `calibration.board.type: charuco`: the digital twin renders "
+                          "chessboards; use `source: files` with ChArUco images, or "
+                          "`type: chessboard`")
+    obj_of = lambda ids: cal.charuco_object_points(board.inner_corners, board.square_mm, ids)
+    sets = _image_sets(ctx)
+    dets = {"calib": _detect(ctx, sets["calib"], min_pairs=cal.MIN_PAIRS if sets["test"]
+                             else cal.MIN_PAIRS + 1)}
+    if sets["test"] is not None:
+        dets["test"] = _detect(ctx, sets["test"], min_pairs=1)
+    # one table of every pair of every set
+    tables = []
+    for name, d in dets.items():
+        t = d["table"].copy()
+        t.insert(0, "set", name if sets["test"] is not None else "")
+        tables.append(t)
+    # outlier pairs, on all checked pairs together (model 1: the shared core of all models)
+    members = [(name, j) for name, d in dets.items() for j in range(len(d["px1"]))]
+    all1 = [dets[n]["px1"][j] for n, j in members]
+    all2 = [dets[n]["px2"][j] for n, j in members]
+    allobj = [obj_of(dets[n]["ids"][j]) for n, j in members]
+    size = dets["calib"]["image_size"]
+    if "test" in dets and dets["test"]["image_size"] != size:
+        raise InputError(f"the held-out images are {dets['test']['image_size']} px but the "
+                         f"calibration images {size} px (width, height); both sets must come "
+                         "from the same cameras")
+    scr = cal.reject_outlier_pairs(allobj, all1, all2, size, k_median=c.pairs.reject_k_median,
+                                   floor_px=c.pairs.reject_floor_px,
+                                   stereo_intrinsics=c.stereo_intrinsics)
+    kept = {name: [] for name in dets}
+    for (name, j), keep, e in zip(members, scr["keep"], scr["error_px"]):
+        row = dets[name]["pairs"][j]
+        tables[list(dets).index(name)].loc[row, "reprojection_px"] = e
+        if keep:
+            kept[name].append(j)
+        else:
+            tables[list(dets).index(name)].loc[row, ["used", "reason"]] = (
+                False, f"reprojection error {e:.2f} px > {scr['threshold_px']:.2f} px "
+                       f"({c.pairs.reject_k_median:g} x the median pair); rejected")
+    if sets["test"] is None:
+        idx = np.asarray(kept["calib"], int)
+        if len(idx) < cal.MIN_PAIRS + 1:
+            raise InputError(f"only {len(idx)} checked stereo pairs; the split needs at least "
+                             f"{cal.MIN_PAIRS + 1} ({cal.MIN_PAIRS} to calibrate, 1 held out)")
+        ci, ti = _split_indices(len(idx), c.split.calibration_fraction, c.split.seed)
+        if len(ci) < cal.MIN_PAIRS:
+            order = np.random.default_rng(c.split.seed).permutation(len(idx))
+            ci, ti = np.sort(order[:cal.MIN_PAIRS]), np.sort(order[cal.MIN_PAIRS:])
+        det_cal, det_test = _set(dets["calib"], idx[ci], obj_of), _set(dets["calib"], idx[ti], obj_of)
+        tables[0].loc[det_cal["pairs"], "set"] = "calib"
+        tables[0].loc[det_test["pairs"], "set"] = "test"
+    else:
+        det_cal = _set(dets["calib"], np.asarray(kept["calib"], int), obj_of)
+        det_test = _set(dets["test"], np.asarray(kept["test"], int), obj_of)
+        if len(det_cal["px1"]) < cal.MIN_PAIRS or not det_test["px1"]:
+            raise InputError(f"after the pair checks {len(det_cal['px1'])} calibration and "
+                             f"{len(det_test['px1'])} held-out pairs remain; at least "
+                             f"{cal.MIN_PAIRS} and 1 are needed (see the dropped pairs: "
+                             f"{[r for t in tables for r in t.loc[~t['used'], 'file1']][:4]})")
+    pairs = pd.concat(tables, ignore_index=True)
     calibs, errors, stats = {}, {}, {}
-    for model in p.calibration.models:
-        c = cal.calibrate_stereo(obj, det_cal["px1"], det_cal["px2"], det_cal["image_size"],
-                                 model=model, stereo_intrinsics=p.calibration.stereo_intrinsics)
-        e = cal.heldout_errors(c, obj, det_test["px1"], det_test["px2"], square_mm=board.square_mm)
-        calibs[model], errors[model] = c, e
+    for model in c.models:
+        cm = cal.calibrate_stereo(det_cal["obj"], det_cal["px1"], det_cal["px2"], size,
+                                  model=model, stereo_intrinsics=c.stereo_intrinsics)
+        e = cal.heldout_errors(cm, det_test["obj"], det_test["px1"], det_test["px2"],
+                               square_mm=board.square_mm)
+        calibs[model], errors[model] = cm, e
         stats[model] = cal.heldout_statistics(e)
     ranking = cal.rank_models(stats)
-    selected = cal.select_model(ranking, p.calibration.select)
-    inputs = [Path(f) for f in list(c1) + list(c2) + list(t1) + list(t2)]
-    prov = ctx.provenance("01_calibration_statistics", inputs=inputs, selected_model=selected)
-    files = {"calibration": ctx.data / "calibration.json"}
-    cal.save_calibration(calibs[selected], files["calibration"], provenance=prov)
-    for model, c in calibs.items():
-        files[f"yml_{model}"] = cal.export_opencv_yaml(c, ctx.data / f"calibration_model{model}.yml")
+    selected = cal.select_model(ranking, c.select)
+    if c.final == "all":
+        delivered = cal.calibrate_stereo(det_cal["obj"] + det_test["obj"],
+                                         det_cal["px1"] + det_test["px1"],
+                                         det_cal["px2"] + det_test["px2"], size, model=selected,
+                                         stereo_intrinsics=c.stereo_intrinsics)
+    else:
+        delivered = calibs[selected]
+    n_checked = int((pairs["found1"] & pairs["found2"]).sum())
+    n_used = len(det_cal["px1"]) + len(det_test["px1"])
+    verdict = cal.calibration_verdict(
+        stereo_rms_px=delivered.stereo_rms_px, heldout=stats[selected], ranking=ranking,
+        model_spread=cal.model_spread_pct(calibs, ranking), n_pairs=n_used,
+        n_dropped=n_checked - n_used)
+    failed = verdict["verdict"] == "failed" and not c.accept_poor
+    inputs = [Path(f) for t in pairs.itertuples() for f in (t.file1, t.file2)]
+    prov = ctx.provenance("01_calibration_statistics", inputs=inputs, selected_model=selected,
+                          verdict=verdict["verdict"])
+    files = {}
+    if failed:
+        for stale in ("calibration.json", "calibration.yml"):
+            if (ctx.data / stale).exists():
+                (ctx.data / stale).unlink()
+    else:
+        files["calibration"] = ctx.data / "calibration.json"
+        cal.save_calibration(delivered, files["calibration"], provenance=prov)
+        files["yml"] = cal.export_opencv_yaml(delivered, ctx.data / "calibration.yml")
+    for model, cm in calibs.items():
+        files[f"yml_{model}"] = cal.export_opencv_yaml(cm, ctx.data / f"calibration_model{model}.yml")
+    files["pairs"] = write_table(ctx.data / "01_pairs.csv", pairs, provenance=prov)
     per_model = {}
     for model in calibs:
         s = stats[model]
@@ -161,23 +308,95 @@ def run(ctx: Context) -> CalibrationRun:
             "name": cal.DISTORTION_MODELS[model].name,
             "rms_px": {"cam1": calibs[model].rms_px[0], "cam2": calibs[model].rms_px[1]},
             "stereo_rms_px": calibs[model].stereo_rms_px,
+            "baseline_mm": calibs[model].baseline_mm,
             "heldout": {k: s[k] for k in ("mean_mm", "std_mm", "max_mm", "mean_abs_mm",
-                                          "mean_pct", "max_pct", "skewness", "kurtosis",
-                                          "outlier_share", "bimodality", "n")},
+                                          "mean_pct", "mean_abs_pct", "max_pct", "skewness",
+                                          "kurtosis", "outlier_share", "bimodality", "n")},
             "rank": int(ranking.loc[ranking.model == model, "rank"].iloc[0]),
+            "qualified": bool(ranking.loc[ranking.model == model, "qualified"].iloc[0]),
         }
-    summary = {"condition": p.condition.name, "models": per_model, "selected_model": selected,
-               "selection": "override" if p.calibration.select else "ranking rule",
-               "n_pairs_used": int(len(det_cal["pairs"])),
-               "n_test_pairs_used": int(len(det_test["pairs"])),
-               "n_board_not_found": {"calib": det_cal["n_missing"], "test": det_test["n_missing"]},
-               "image_size": list(det_cal["image_size"]),
+    d = delivered
+    dropped = [{"file1": r.file1, "file2": r.file2, "reason": r.reason}
+               for r in pairs.itertuples() if not r.used]
+    summary = {"verdict": verdict["verdict"], "verdict_reasons": verdict["reasons"],
+               "verdict_measures": verdict["measures"],
+               "accepted": not failed,
+               "condition": p.condition.name,
+               "delivered": {"fitted_on": "all checked pairs" if c.final == "all"
+                             else "calibration pairs", "model": int(d.model),
+                             "n_pairs": int(d.n_pairs),
+                             "rms_px": {"cam1": d.rms_px[0], "cam2": d.rms_px[1]},
+                             "stereo_rms_px": d.stereo_rms_px, "baseline_mm": d.baseline_mm,
+                             "baseline_squares": d.baseline_mm / board.square_mm,
+                             "focal_px": {"cam1": [d.cam1.K[0, 0], d.cam1.K[1, 1]],
+                                          "cam2": [d.cam2.K[0, 0], d.cam2.K[1, 1]]}},
+               "models": per_model, "selected_model": selected,
+               "selection": "override" if c.select else "ranking rule",
+               "n_pairs_used": int(len(det_cal["px1"])),
+               "n_test_pairs_used": int(len(det_test["px1"])),
+               "n_board_not_found": {k: v["n_missing"] for k, v in dets.items()},
+               "dropped_pairs": dropped,
+               "reoriented_pairs": [{"file1": r.file1, "file2": r.file2}
+                                    for r in pairs.itertuples() if r.reoriented],
+               "pairing": {k: v["pairing"] for k, v in dets.items()},
+               "unpaired": {k: v["unpaired"] for k, v in dets.items()},
+               "reject_threshold_px": scr["threshold_px"],
+               "image_size": list(size), "board_type": board.type,
                "square_mm": board.square_mm}
     if p.is_twin:
         summary["twin_truth"] = twin_truth_errors(calibs[selected], ctx, det_test)
     files["summary"] = write_json(ctx.data / "01_summary.json", summary, provenance=prov)
-    return CalibrationRun(calibs, errors, stats, ranking, selected,
-                          {"calib": det_cal, "test": det_test}, summary, files)
+    result = CalibrationRun(calibs, errors, stats, ranking, selected,
+                            {"calib": det_cal, "test": det_test}, summary, files,
+                            delivered=delivered, pairs=pairs, accept_poor=c.accept_poor)
+    if enforce:
+        enforce_verdict(result)
+    return result
+
+
+def enforce_verdict(result: CalibrationRun) -> None:
+    """Raise :class:`CalibrationError` when the verdict is ``failed`` and not accepted."""
+    s = result.summary
+    if s["verdict"] != "failed" or result.accept_poor:
+        return
+    raise CalibrationError(
+        "calibration verdict: failed (" + "; ".join(s["verdict_reasons"]) + "). "
+        f"calibration.json was not written. See the pairs in {result.files['pairs']} and "
+        f"{result.files['summary']}: retake or remove the pairs that stand out, check "
+        "`calibration.board` (inner_corners, square_mm), or set `calibration.accept_poor: true` "
+        "to go on with this calibration")
+
+
+def verdict_markdown(result: CalibrationRun) -> str:
+    """The verdict as one bold Markdown line, with its reasons (what the notebook shows first)."""
+    s = result.summary
+    d = s["delivered"]
+    line = (f"**Calibration verdict: {s['verdict'].upper()}** (model {d['model']}, "
+            f"{d['n_pairs']} pairs, stereo RMS {d['stereo_rms_px']:.3f} px, baseline "
+            f"{d['baseline_squares']:.3f} squares = {d['baseline_mm']:.2f} mm)")
+    out = [line]
+    out += [f"- {r}" for r in s["verdict_reasons"]]
+    if s["dropped_pairs"]:
+        out.append(f"- {len(s['dropped_pairs'])} pairs dropped: " + "; ".join(
+            f"`{Path(x['file1']).name}` + `{Path(x['file2']).name}` ({x['reason']})"
+            for x in s["dropped_pairs"][:8]) + (" ..." if len(s["dropped_pairs"]) > 8 else ""))
+    if s["reoriented_pairs"]:
+        out.append("- re-oriented (second view reversed): " + ", ".join(
+            f"`{Path(x['file2']).name}`" for x in s["reoriented_pairs"]))
+    if s["verdict"] == "failed" and not result.accept_poor:
+        out.append("- **calibration.json was not written**; the chain stops here (set "
+                   "`calibration.accept_poor: true` to go on)")
+    return "\n".join(out)
+
+
+def pair_table(result: CalibrationRun) -> pd.DataFrame:
+    """The pairs and their checks, for the notebook: file names, set, errors, used, reason."""
+    t = result.pairs.copy()
+    t["file1"] = [Path(f).name for f in t["file1"]]
+    t["file2"] = [Path(f).name for f in t["file2"]]
+    cols = ["set", "file1", "file2", "corner_residual1_sq", "corner_residual2_sq",
+            "epipolar_px", "reprojection_px", "reoriented", "used", "reason"]
+    return t[[k for k in cols if k in t]].round(3)
 
 
 def summary_table(result: CalibrationRun, *, digits: int = 3) -> pd.DataFrame:
@@ -209,9 +428,8 @@ def example_pair(result: CalibrationRun, *, which: str = "test"):
     """The first usable pair of a set: (image1, image2, corners1, corners2) for Fig. 4."""
     from ..io import read_image
     det = result.detections[which]
-    row = det["table"][det["table"]["used"]].iloc[0]
-    k = int(np.nonzero(det["pairs"] == row["pair"])[0][0])
-    return read_image(row["file1"]), read_image(row["file2"]), det["px1"][k], det["px2"][k]
+    return (read_image(det["files1"][0]), read_image(det["files2"][0]), det["px1"][0],
+            det["px2"][0])
 
 
 def check_facts(result: CalibrationRun) -> dict:
