@@ -230,14 +230,57 @@ def test_rank_rule_documented_choices():
     assert cal.select_model(r) == 1
     assert not r.set_index("model").loc[7, "qualified"]
     assert not r.set_index("model").loc[8, "qualified"]
-    assert list(r["model"][:3]) == [5, 1, 2]  # qualified by score, then disqualified
+    # rank follows the rule: the selected model first, then qualified by score, then the rest
+    assert list(r["model"]) == [1, 5, 2, 7, 8]
+    assert list(r.loc[r["selected"], "rank"]) == [1]
     r2 = cal.rank_models(stats, rel_tol=0.0)
-    assert cal.select_model(r2) == 5
+    assert cal.select_model(r2) == 5 and list(r2["model"][:3]) == [5, 1, 2]
     assert cal.select_model(r, override=2) == 2
     with pytest.raises(ParamsError, match="calibration.model"):
         cal.select_model(r, override=3)
     with pytest.raises(ParamsError, match="calibration.model"):
         cal.select_model(r, override=9)
+
+
+def test_rank_rule_weighs_the_size_of_the_errors():
+    """A nicely shaped but large error is refused; a heavy tail of tiny errors is not."""
+    base = {"mean_mm": 0.0, "std_mm": 0.02, "mean_abs_mm": 0.016, "max_mm": 0.08,
+            "bimodality": 0.33, "outlier_share": 0.0, "mean_abs_pct": 0.32, "max_pct": 1.6}
+    stats = {1: {**base, "outlier_share": 0.08},                     # tail, but max 1.6 %
+             2: {**base, "std_mm": 0.07},                            # > 3 x the best score
+             3: {**base, "mean_abs_pct": 7.0, "max_pct": 30.0},      # 7 % of the square
+             4: {**base, "std_mm": 0.021, "max_pct": 80.0}}          # one error of 0.8 square
+    r = cal.rank_models(stats).set_index("model")
+    assert r.loc[1, "qualified"] and r.loc[1, "outlier_heavy"]
+    assert not r.loc[2, "qualified"] and r.loc[2, "too_large"]
+    assert not r.loc[3, "qualified"] and not r.loc[4, "qualified"]
+    assert r.loc[1, "selected"] and r.loc[1, "rank"] == 1
+    # the same tail with errors of 3 % of the square is refused
+    stats[1] = {**stats[1], "max_pct": 3.0}
+    r = cal.rank_models(stats).set_index("model")
+    assert not r.loc[1, "qualified"] and not r["qualified"].any()
+    assert r.loc[r["selected"]].index[0] == 1 and r.loc[1, "rank"] == 1  # best score of all
+
+
+def test_verdict_grades():
+    stats = {1: {"mean_mm": 0.0, "std_mm": 0.02, "mean_abs_mm": 0.016, "max_mm": 0.08,
+                 "bimodality": 0.33, "outlier_share": 0.0, "mean_abs_pct": 0.32, "max_pct": 1.9}}
+    r = cal.rank_models(stats)
+    ok = dict(stereo_rms_px=0.2, heldout=stats[1], ranking=r, model_spread=0.3, n_pairs=20,
+              n_dropped=1)
+    v = cal.calibration_verdict(**ok)
+    assert v["verdict"] == "ok" and v["reasons"] == []
+    v = cal.calibration_verdict(**{**ok, "stereo_rms_px": 1.5})
+    assert v["verdict"] == "poor" and "stereo reprojection error 1.5 px" in v["reasons"][0]
+    v = cal.calibration_verdict(**{**ok, "stereo_rms_px": 15.2})
+    assert v["verdict"] == "failed"
+    big = {**stats[1], "max_pct": 1.0e5, "mean_abs_pct": 0.5}
+    assert cal.calibration_verdict(**{**ok, "heldout": big})["verdict"] == "failed"
+    assert cal.calibration_verdict(**{**ok, "n_dropped": 12})["verdict"] == "poor"
+    assert cal.calibration_verdict(**{**ok, "n_dropped": 25})["verdict"] == "failed"
+    bad = cal.rank_models({1: {**stats[1], "mean_abs_pct": 9.0}})
+    v = cal.calibration_verdict(**{**ok, "ranking": bad})
+    assert v["verdict"] == "poor" and "no distortion model" in v["reasons"][-1]
 
 
 def test_statistics_closed_forms():
