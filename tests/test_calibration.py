@@ -230,14 +230,57 @@ def test_rank_rule_documented_choices():
     assert cal.select_model(r) == 1
     assert not r.set_index("model").loc[7, "qualified"]
     assert not r.set_index("model").loc[8, "qualified"]
-    assert list(r["model"][:3]) == [5, 1, 2]  # qualified by score, then disqualified
+    # rank follows the rule: the selected model first, then qualified by score, then the rest
+    assert list(r["model"]) == [1, 5, 2, 7, 8]
+    assert list(r.loc[r["selected"], "rank"]) == [1]
     r2 = cal.rank_models(stats, rel_tol=0.0)
-    assert cal.select_model(r2) == 5
+    assert cal.select_model(r2) == 5 and list(r2["model"][:3]) == [5, 1, 2]
     assert cal.select_model(r, override=2) == 2
     with pytest.raises(ParamsError, match="calibration.model"):
         cal.select_model(r, override=3)
     with pytest.raises(ParamsError, match="calibration.model"):
         cal.select_model(r, override=9)
+
+
+def test_rank_rule_weighs_the_size_of_the_errors():
+    """A nicely shaped but large error is refused; a heavy tail of tiny errors is not."""
+    base = {"mean_mm": 0.0, "std_mm": 0.02, "mean_abs_mm": 0.016, "max_mm": 0.08,
+            "bimodality": 0.33, "outlier_share": 0.0, "mean_abs_pct": 0.32, "max_pct": 1.6}
+    stats = {1: {**base, "outlier_share": 0.08},                     # tail, but max 1.6 %
+             2: {**base, "std_mm": 0.07},                            # > 3 x the best score
+             3: {**base, "mean_abs_pct": 7.0, "max_pct": 30.0},      # 7 % of the square
+             4: {**base, "std_mm": 0.021, "max_pct": 80.0}}          # one error of 0.8 square
+    r = cal.rank_models(stats).set_index("model")
+    assert r.loc[1, "qualified"] and r.loc[1, "outlier_heavy"]
+    assert not r.loc[2, "qualified"] and r.loc[2, "too_large"]
+    assert not r.loc[3, "qualified"] and not r.loc[4, "qualified"]
+    assert r.loc[1, "selected"] and r.loc[1, "rank"] == 1
+    # the same tail with errors of 3 % of the square is refused
+    stats[1] = {**stats[1], "max_pct": 3.0}
+    r = cal.rank_models(stats).set_index("model")
+    assert not r.loc[1, "qualified"] and not r["qualified"].any()
+    assert r.loc[r["selected"]].index[0] == 1 and r.loc[1, "rank"] == 1  # best score of all
+
+
+def test_verdict_grades():
+    stats = {1: {"mean_mm": 0.0, "std_mm": 0.02, "mean_abs_mm": 0.016, "max_mm": 0.08,
+                 "bimodality": 0.33, "outlier_share": 0.0, "mean_abs_pct": 0.32, "max_pct": 1.9}}
+    r = cal.rank_models(stats)
+    ok = dict(stereo_rms_px=0.2, heldout=stats[1], ranking=r, model_spread=0.3, n_pairs=20,
+              n_dropped=1)
+    v = cal.calibration_verdict(**ok)
+    assert v["verdict"] == "ok" and v["reasons"] == []
+    v = cal.calibration_verdict(**{**ok, "stereo_rms_px": 1.5})
+    assert v["verdict"] == "poor" and "stereo reprojection error 1.5 px" in v["reasons"][0]
+    v = cal.calibration_verdict(**{**ok, "stereo_rms_px": 15.2})
+    assert v["verdict"] == "failed"
+    big = {**stats[1], "max_pct": 1.0e5, "mean_abs_pct": 0.5}
+    assert cal.calibration_verdict(**{**ok, "heldout": big})["verdict"] == "failed"
+    assert cal.calibration_verdict(**{**ok, "n_dropped": 12})["verdict"] == "poor"
+    assert cal.calibration_verdict(**{**ok, "n_dropped": 25})["verdict"] == "failed"
+    bad = cal.rank_models({1: {**stats[1], "mean_abs_pct": 9.0}})
+    v = cal.calibration_verdict(**{**ok, "ranking": bad})
+    assert v["verdict"] == "poor" and "no distortion model" in v["reasons"][-1]
 
 
 def test_statistics_closed_forms():
@@ -326,17 +369,52 @@ def test_detect_corners_subpixel(method, k):
     assert np.abs(c - _truth(H)).max() < (0.1 if method == "classic" else 0.2)
 
 
-def test_detect_corners_order_normalised():
-    """A board turned by 180 deg in the image is listed from its image-left end."""
-    H = _homography([0, 0, np.pi], [0, 0, 220])
-    c = cal.detect_corners(_render(H), inner_corners=INNER)
-    t = _truth(H)
+@pytest.mark.parametrize("turn_deg", [0, 85, 95, 180, 270])
+def test_detect_corners_label_the_physical_board(turn_deg):
+    """Whatever the board's turn in the image, corner k is the board's corner k (the colours of a
+    9 x 6 board fix its order); a turn near 90 deg, where an image-direction rule flips, too."""
+    H = _homography([0, 0, np.deg2rad(turn_deg)], [0, 0, 220])
+    img = _render(H)
+    c = cal.detect_corners(img, inner_corners=INNER)
+    assert np.abs(c - _truth(H)).max() < 0.1
+    # a mirrored list (as a detector may return it) is relabelled as well
+    gray = cal._to_gray8(img)
+    mirrored = _truth(H).reshape(6, 9, 2)[:, ::-1].reshape(-1, 2)
+    assert np.abs(cal._board_order(gray, mirrored, 9, 6, (1, 0)) - _truth(H)).max() < 1e-9
+    assert np.abs(cal._board_order(gray, _truth(H)[::-1], 9, 6, (1, 0)) - _truth(H)).max() < 1e-9
+
+
+def test_detect_corners_symmetric_board_and_errors():
+    """An 8 x 6 board is the same after a half turn: the image direction rule orders it."""
+    assert cal.board_is_symmetric((8, 6)) and not cal.board_is_symmetric((9, 6))
+    from cavilib.synth.analytic import analytic_board
+    K = np.array([[1200.0, 0, 319.5], [0, 1200.0, 239.5], [0, 0, 1]])
+    c0 = cal.board_object_points((8, 6), SQUARE).mean(0)
+    R = _rot([0, 0, np.pi])
+    H = K @ np.column_stack([R[:, 0], R[:, 1], np.array([0, 0, 220.0]) - R @ c0])
+    img = analytic_board(H, size=(640, 480), inner_corners=(8, 6), square_mm=SQUARE,
+                         rng=np.random.default_rng(0))
+    t = cv2.perspectiveTransform(cal.board_object_points((8, 6), SQUARE)[:, :2].reshape(-1, 1, 2),
+                                 H).reshape(-1, 2)
+    c = cal.detect_corners(img, inner_corners=(8, 6))
     assert np.abs(c - t[::-1]).max() < 0.1
-    c2 = cal.detect_corners(_render(H), inner_corners=INNER, reference_direction=(-1, 0))
+    c2 = cal.detect_corners(img, inner_corners=(8, 6), reference_direction=(-1, 0))
     assert np.abs(c2 - t).max() < 0.1
     assert cal.detect_corners(np.full((480, 640), 200, np.uint8), inner_corners=INNER) is None
     with pytest.raises(ParamsError, match="square board"):
-        cal.detect_corners(_render(H), inner_corners=(6, 6))
+        cal.detect_corners(img, inner_corners=(6, 6))
+
+
+def test_corner_model_flags_a_misplaced_corner():
+    H = _homography(*POSES[1])
+    t = _truth(H)
+    r = cal.corner_model_residuals(t, INNER)
+    assert r.max() < 1e-6  # a plane in perspective is the model exactly
+    bad = t.copy()
+    bad[20] += [4.0, -3.0]
+    r = cal.corner_model_residuals(bad, INNER)
+    assert r[20] > 4.0 and np.delete(r, 20).max() < 0.3
+    assert int(np.argmax(r)) == 20
 
 
 def _write_pairs(root, n, *, blank_cam2=()):
