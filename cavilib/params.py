@@ -24,7 +24,7 @@ import yaml
 
 from .errors import ParamsError
 
-__all__ = ["Params", "load", "loads", "keys_table", "Glob", "params_hash"]
+__all__ = ["Params", "SegmentParams", "ORIENTATIONS", "SEGMENT_METHODS", "load", "loads", "keys_table", "Glob", "params_hash"]
 
 
 class Glob(str):
@@ -244,12 +244,48 @@ class SamParams:
     min_region_px: int = F(10, lo=0, doc="remove small disconnected regions and holes [px]")
 
 
+#: segmenters a params file may name (``cavilib.segment.segment(method=...)``)
+SEGMENT_METHODS = ["classical", "sam", "unet"]
+
+
 @dataclass(frozen=True)
 class SegmentParams:
-    method: str = F("classical", choices=["classical", "sam"], doc="segmenter")
-    polarity: str = F("auto", choices=["auto", "bright", "dark", "both"], doc="front-lit (bright) or backlit (dark)")
+    """One shape for ``cavities.segment`` and ``bubbles.segment`` (translated to
+    :func:`cavilib.segment.segment` keywords by :func:`cavilib.stages._segment.segment_kwargs`).
+    The two stages only differ in a few defaults and in ``reference`` (per camera for stereo)."""
+
+    method: str = F("classical", choices=SEGMENT_METHODS, doc="segmenter: classical (background residual + hysteresis), sam (ONNX SAM, needs `sam.encoder`/`sam.decoder`) or unet (the learned segmenter for real front-lit footage)")
+    polarity: str = F("auto", choices=["auto", "bright", "dark", "both"], doc="classical: front-lit (bright), backlit (dark), both, or auto")
     min_area_px: int = F(6, lo=1, doc="smallest region kept [px]")
+    roi: tuple[int, int, int, int] | None = F(None, doc="region of interest [x0, y0, x1, y1] of the (oriented / corrected) image [px], x1 and y1 exclusive; only it is segmented and an object cut by its edge counts as touching the border; null: the whole image")
+    background_px: float = F(64.0, lo=3.0, doc="classical: background median window [px] (2-3 bubble diameters); used when there is no reference image")
+    low: float = F(3.0, lo=0.0, lo_open=True, doc="classical: hysteresis low threshold [noise sigma]")
+    high: float = F(6.0, lo=0.0, lo_open=True, doc="classical: hysteresis high threshold [noise sigma]")
+    closing_px: int = F(2, lo=0, doc="classical: closing radius [px] before hole filling (closes rims broken by a highlight, rejoins the bright caps of a collapsing ring; larger values bridge neighbours, which merge in the image closer than ~2 x closing_px)")
+    split_touching: bool = F(False, doc="classical: watershed split of touching objects (the paper keeps agglomerates whole, §4.1.1; over-splits elongated collapsing bubbles)")
+    split_min_distance_px: float = F(4.0, lo=0.0, lo_open=True, doc="classical: smallest seed radius of the split [px]")
+    edge_mode: str = F("object", choices=["local", "object"], doc="classical: edge at half the local inside plateau ('local') or at half each object's contrast quantile ('object')")
+    psf_sigma_px: float = F(0.0, lo=0.0, doc="classical: Gaussian PSF width of the images [px] (lens + sensor + pixel + remap; measure it, e.g. slanted edge of a board image); edges are placed on the Wiener-deconvolved image; 0 = off")
+    reference: Glob | None = F(None, doc="classical: reference (background) frames of the non-cavitating foil, same camera, light and tunnel pressure (flow below inception); their per-pixel median is the background (x a per-frame gain); null: running median of background_px (absorbs a sheet cavity larger than ~background_px / 2)")
+    reference_percentile: float = F(50.0, lo=0.0, hi=100.0, doc="classical: the reference is this per-pixel percentile of the reference files [%]: 50 = median of bubble-free frames; without such a recording, a low percentile (e.g. 5) of the video itself is its darkest state per pixel, the bare foil under bright front-lit cavitation")
+    reference_gain: bool = F(True, doc="classical, with a reference: fit each frame's gain against it (strobe flicker), robustly with the objects masked out; false: gain 1")
     sam: SamParams = F(factory=SamParams)
+
+
+@dataclass(frozen=True)
+class CavitiesSegment(SegmentParams):
+    """``cavities.segment``: sub-pixel edges on the corrected stereo images, a reference per camera."""
+
+    edge_mode: str = F("local", choices=["local", "object"], doc="classical: edge at half the local inside plateau ('local') or at half each object's contrast quantile ('object', the fast stage's default)")
+    psf_sigma_px: float = F(0.8, lo=0.0, doc="classical: Gaussian PSF width of the corrected images [px] (lens + sensor + pixel + bilinear remap; measure it, e.g. slanted edge of a board image); edges are placed on the Wiener-deconvolved image; 0 = off")
+    reference: dict[str, Glob] | None = F(None, doc="classical: {cam1: glob, cam2: glob} reference (background) frames of the non-cavitating foil, same cameras, light and tunnel pressure (flow below inception); the per-pixel median of each camera's files, undistorted + dewarped like the frames, is the background (x a per-frame gain); null: running median of background_px (absorbs a sheet cavity larger than ~background_px / 2)")
+
+
+@dataclass(frozen=True)
+class BubblesSegment(SegmentParams):
+    """``bubbles.segment``: the fast camera's frames as recorded (after ``bubbles.orientation``)."""
+
+    split_min_distance_px: float = F(3.0, lo=0.0, lo_open=True, doc="classical: smallest seed radius of the split [px]")
 
 
 @dataclass(frozen=True)
@@ -268,22 +304,15 @@ class FilterParams:
 @dataclass(frozen=True)
 class CavitiesParams:
     video: dict[str, Glob] | None = F(None, doc="{cam1: glob, cam2: glob} stereo frames; omit for the twin")
-    segment: SegmentParams = F(factory=SegmentParams)
+    segment: CavitiesSegment = F(factory=CavitiesSegment)
     filter: FilterParams = F(factory=FilterParams)
     matching: MatchingParams = F(factory=MatchingParams)
     n_bins: int = F(50, lo=2, doc="chordwise bins of the distribution")
     min_area_mm2: float = F(1.0, lo=0.0, doc="smallest cavity counted in the area error [mm2]")
     max_frames: int | None = F(None, lo=1, doc="analyse at most this many frames")
-    background_px: float = F(64.0, lo=3.0, doc="classical segmenter: background median window [px] (2-3 bubble diameters); used when there is no reference image")
-    reference: dict[str, Glob] | None = F(None, doc="{cam1: glob, cam2: glob} reference (background) frames of the non-cavitating foil, same cameras, light and tunnel pressure (flow below inception); the per-pixel median of each camera's files, undistorted + dewarped like the frames, is the classical segmenter's background (x a per-frame gain); null: running median of background_px (absorbs a sheet cavity larger than ~background_px / 2)")
     twin_reference_frames: int = F(8, lo=0, doc="twin without cavities.video: bubble-free frames rendered (same rig, light, foil, own noise) whose median is the reference background; 0 = no reference (running median of background_px)")
-    reference_gain: bool = F(True, doc="with a reference: fit each frame's gain against it (strobe flicker), robustly with the objects masked out; false: gain 1")
     chunk_frames: int = F(8, lo=1, doc="frames per task sent to the executor")
     extent_min_fraction: float = F(0.005, lo=0.0, hi=0.99, doc="T_ce: points covered in at most this share of frames are ignored [-]")
-    edge_mode: str = F("local", choices=["local", "object"], doc="classical segmenter: edge at half the local inside plateau ('local') or at half each object's contrast quantile ('object', the fast stage's default)")
-    psf_sigma_px: float = F(0.8, lo=0.0, doc="Gaussian PSF width of the corrected images [px] (lens + sensor + pixel + bilinear remap; measure it, e.g. slanted edge of a board image); edges are placed on the Wiener-deconvolved image; 0 = off")
-    closing_px: int = F(2, lo=0, doc="classical segmenter: closing radius [px] before hole filling (closes rims broken by a highlight; larger values bridge neighbours into agglomerates)")
-    split_touching: bool = F(False, doc="watershed split of touching cavities (the paper keeps agglomerates whole, §4.1.1)")
     subpixel_edges: bool = F(True, doc="shape-by-silhouette tests each surface point against the sub-pixel edge (bilinear edge margin) instead of its nearest pixel")
     edge_join: str = F("mean", choices=["mean", "intersection"], doc="sub-pixel silhouette: one edge placed from both views' margins ('mean', unbiased) or the intersection of the two views' edges ('intersection', the paper's rule; keeps the inner of two noisy edges, about -2.5 % area on the twin)")
 
@@ -309,16 +338,28 @@ class TrackingParams:
     partner_area_ratio: float | None = F(3.0, lo=1.0, lo_open=True, doc="merge/split partner's area within [1/ratio, ratio] x the area jump (a collapse shrinks fast without a partner); null: no check")
 
 
+#: ``bubbles.orientation``: how a raw fast frame is turned so that the flow runs left to right
+ORIENTATIONS = ("none", "rot180", "fliplr", "flipud", "rot90cw", "rot90ccw")
+
+
+@dataclass(frozen=True)
+class BubblesScale:
+    """A single camera's scale without the stereo rig (``source: files`` without notebook 04)."""
+
+    mm_per_px: float | None = F(None, lo=0.0, lo_open=True, doc="image scale on the foil [mm/px] (e.g. from a ruler or a target in the focal plane); with it, areas are in mm2 and positions in mm")
+    leading_edge_px: float | None = F(None, doc="column of the foil's leading edge in the (oriented) fast image [px], e.g. from the dataset's edges.csv; with trailing_edge_px: x/c = (x_px - leading) / (trailing - leading) and, unless mm_per_px is given, mm_per_px = foil.chord_mm / (trailing - leading)")
+    trailing_edge_px: float | None = F(None, doc="column of the foil's trailing edge in the (oriented) fast image [px]; must be > leading_edge_px (flow left to right: see bubbles.orientation)")
+
+
 @dataclass(frozen=True)
 class BubblesParams:
     video: Glob | None = F(None, doc="fast-camera frames (glob); omit for the twin")
     stereo_every: int = F(10, lo=1, doc="fast frames per stereo frame (§2: 10)")
     fps: float = F(11000.0, lo=0.0, lo_open=True, doc="fast camera frame rate [1/s]")
     tracking: TrackingParams = F(factory=TrackingParams)
-    segment: SegmentParams = F(factory=SegmentParams)
-    closing_px: int = F(2, lo=0, doc="closing radius of the classical segmenter [px]: 2 rejoins the bright caps of a collapsing ring; bubbles closer than ~2 x closing_px merge in the image")
-    split_touching: bool = F(False, doc="watershed split of touching bubbles in the fast frames (over-splits elongated collapsing bubbles)")
-    split_min_distance_px: float = F(3.0, lo=0.0, lo_open=True, doc="smallest seed radius of the split [px]")
+    segment: BubblesSegment = F(factory=BubblesSegment)
+    orientation: str = F("none", choices=list(ORIENTATIONS), doc="turn every fast frame so that the flow runs left to right (leading edge on the left) before anything else: none, rot180, fliplr, flipud, rot90cw, rot90ccw; positions, roi and edges are in the turned frame")
+    scale: BubblesScale = F(factory=BubblesScale)
     max_end_area_fraction: float = F(0.35, lo=0.0, lo_open=True, hi=1.0, doc="single bubbles start and end small: a track whose first or last area exceeds this share of its largest was cut (incomplete life) [-]")
     max_start_x_c: float = F(0.15, lo=0.0, doc="a single bubble's life starts at inception near the leading edge: a track first seen downstream of this x/c continues a lost one (incomplete) [-]")
     min_max_area_mm2: float = F(3.0, lo=0.0, doc="tracks whose largest area stays below this are free bubbles / clutter, not a life cycle [mm2]")
@@ -466,6 +507,13 @@ def _coerce(tp, value, key, file, meta, base_dir):
     return value
 
 
+#: keys that moved into the shared segmentation section (an old file names the new key)
+_MOVED = {f"{stage}.{k}": f"{stage}.segment.{k}" for stage, keys in {
+    "cavities": ("background_px", "reference", "reference_gain", "edge_mode", "psf_sigma_px",
+                 "closing_px", "split_touching"),
+    "bubbles": ("closing_px", "split_touching", "split_min_distance_px")}.items() for k in keys}
+
+
 def _build(cls, data: dict, prefix: str, file: str, base_dir: str):
     hints = typing.get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls) if f.name not in ("path", "sha256")}
@@ -475,6 +523,8 @@ def _build(cls, data: dict, prefix: str, file: str, base_dir: str):
         if k not in fields:
             close = difflib.get_close_matches(str(k), list(fields), n=1)
             hint = f"; did you mean `{(prefix + '.' if prefix else '') + close[0]}`?" if close else ""
+            if key in _MOVED:
+                hint = f"; it moved to `{_MOVED[key]}` (one segmentation section for stages 04 and 05)"
             _err(file, key, f"unknown key{hint} (`cavilib keys` lists every key)")
         kwargs[k] = _coerce(hints[k], v, key, file, dict(fields[k].metadata), base_dir)
     return cls(**kwargs)

@@ -240,7 +240,7 @@ def _maps(p):
 
 
 def _ref_params(tmp_path, ref_text):
-    text = (ROOT / "params/ci.yaml").read_text() + f"\ncavities:\n  reference: {ref_text}\n"
+    text = (ROOT / "params/ci.yaml").read_text() + f"\ncavities:\n  segment: {{reference: {ref_text}}}\n"
     f = tmp_path / "ref.yaml"
     f.write_text(text.replace("twin:\n", "twin:\n  refraction: false\n", 1))
     return load(f)
@@ -264,11 +264,11 @@ def test_user_reference_is_the_corrected_median(tmp_path):
         assert inside.mean() > 0.5 and np.allclose(r[inside], 80.0, atol=1e-3)
     # one file of the wrong size
     cv2.imwrite(str(tmp_path / "ref_cam2" / "001.png"), np.full((200, 320), 80, np.uint8))
-    with pytest.raises(InputError, match=r"cavities\.reference\.cam2.*001\.png.*320x200"):
+    with pytest.raises(InputError, match=r"cavities\.segment\.reference\.cam2.*001\.png.*320x200"):
         S.reference_images(p, (None, None), maps, twin=False)
     # an unreadable file
     (tmp_path / "ref_cam2" / "001.png").write_bytes(b"not a png")
-    with pytest.raises(InputError, match=r"cavities\.reference\.cam2"):
+    with pytest.raises(InputError, match=r"cavities\.segment\.reference\.cam2"):
         S.reference_images(p, (None, None), maps, twin=False)
     # a glob matching nothing fails at load, naming the key
     from cavilib.errors import ParamsError

@@ -43,11 +43,14 @@ from .. import features as feat
 from ..errors import ChainError, InputError, ParamsError
 from ..executor import run_frames
 from ..io import open_frames, read_table, write_json, write_table
-from ..segment import regionprops_table, segment
+from ..segment import prepare_reference, regionprops_table
 from ..tracking import classify_tracks, link, tracking_scores
 from ._common import Context
+from ._segment import check_roi, mark_roi_border, segment_kwargs, segment_roi
 
-__all__ = ["BubblesRun", "ScaleFit", "PositionFit", "run", "fast_source", "detect_frames",
+__all__ = ["BubblesRun", "ScaleFit", "PositionFit", "ImageScale", "run", "fast_source",
+           "detect_frames", "orient", "OrientedFrames", "requirements", "user_scale",
+           "calibration_mode", "fast_reference", "PX_FEATURES",
            "track", "pair_with_stereo", "fit_scale", "fit_position", "apply_calibration",
            "twin_scores", "summary_table", "check_facts", "lifecycle_frames", "pick_bubble",
            "read_cavities"]
@@ -126,8 +129,93 @@ class PositionFit:
 
 
 @dataclass(frozen=True)
+class ImageScale:
+    """A single camera's user-given scale (``bubbles.scale``), without the stereo rig.
+
+    ``mm_per_px`` [mm/px] (None: pixels only); ``leading_edge_px`` / ``trailing_edge_px`` the
+    foil's edge columns in the oriented image [px] (None: no x/c); ``chord_mm`` the chord that
+    gave ``mm_per_px`` from the edges [mm] (None when ``mm_per_px`` was given); ``source`` one
+    of ``"mm_per_px"``, ``"edges"``, ``"none"``.
+    """
+
+    mm_per_px: float | None
+    leading_edge_px: float | None
+    trailing_edge_px: float | None
+    chord_mm: float | None
+    source: str
+
+    @property
+    def units(self) -> dict:
+        """The units of the run's areas, positions and features."""
+        mm = self.mm_per_px is not None
+        return {"area": "mm2" if mm else "px2", "position": "mm" if mm else "px",
+                "x_c": self.leading_edge_px is not None, "speed": "m/s" if mm else "px/s",
+                "scale": self.source}
+
+    def apply(self, rows: pd.DataFrame) -> pd.DataFrame:
+        """Add ``area_mm2``, ``x_mm``, ``y_mm`` (with a mm scale; x from the leading edge when
+        it is given, else from the image's left column; y from the top row) and ``x_c`` (with
+        the edges) to fast-camera rows (a copy)."""
+        out = rows.copy()
+        x = rows["x_px"].to_numpy(float)
+        if self.leading_edge_px is not None:
+            out["x_c"] = (x - self.leading_edge_px) / (self.trailing_edge_px
+                                                       - self.leading_edge_px)
+        if self.mm_per_px is not None:
+            k = float(self.mm_per_px)
+            out["area_mm2"] = rows["area_px"].to_numpy(float) * k * k
+            out["x_mm"] = (x - (self.leading_edge_px or 0.0)) * k
+            out["y_mm"] = rows["y_px"].to_numpy(float) * k
+        return out
+
+    def as_dict(self) -> dict:
+        return {"source": self.source, "mm_per_px": self.mm_per_px,
+                "leading_edge_px": self.leading_edge_px,
+                "trailing_edge_px": self.trailing_edge_px, "chord_mm": self.chord_mm}
+
+
+def user_scale(params) -> ImageScale:
+    """``bubbles.scale`` as an :class:`ImageScale`.
+
+    ``mm_per_px`` is taken as given; otherwise the edges give ``foil.chord_mm / (trailing -
+    leading)``. Positions and edges are in the frame turned by ``bubbles.orientation``.
+
+    Raises
+    ------
+    ParamsError
+        Only one of the two edges, or ``trailing_edge_px <= leading_edge_px`` (the flow must run
+        left to right: set ``bubbles.orientation``).
+    """
+    sc = params.bubbles.scale
+    le, te = sc.leading_edge_px, sc.trailing_edge_px
+    if (le is None) != (te is None):
+        raise ParamsError(f"{params.path}: `bubbles.scale`: give both `leading_edge_px` and "
+                          f"`trailing_edge_px` (got {le}, {te})")
+    if le is not None and not te > le:
+        raise ParamsError(f"{params.path}: `bubbles.scale.trailing_edge_px` ({te}) must exceed "
+                          f"`leading_edge_px` ({le}): the flow runs left to right in the turned "
+                          "frame; set `bubbles.orientation` (e.g. rot180) and give the edges "
+                          "in the turned frame")
+    if sc.mm_per_px is not None:
+        return ImageScale(float(sc.mm_per_px), le, te, None, "mm_per_px")
+    if le is not None:
+        chord = float(params.foil.chord_mm)
+        return ImageScale(chord / (te - le), float(le), float(te), chord, "edges")
+    return ImageScale(None, None, None, None, "none")
+
+
+#: Table 4 feature columns of a pixel-only run (same features, pixel units)
+PX_FEATURES = {"max_area_mm2": "max_area_px2", "max_rebound_area_mm2": "max_rebound_area_px2",
+               "growth_slope_mm2_s": "growth_slope_px2_s", "speed_m_s": "speed_px_s"}
+
+
+@dataclass(frozen=True)
 class BubblesRun:
-    """Everything notebook 05 shows."""
+    """Everything notebook 05 shows.
+
+    ``scale`` / ``position`` are the stereo fits (None for a single-camera run, whose scale is
+    ``image_scale``); ``units`` says the units of the areas, positions and features.
+    """
 
     detections: pd.DataFrame
     tracks: pd.DataFrame          # every track row, calibrated, with `kind`
@@ -144,6 +232,18 @@ class BubblesRun:
     truth: pd.DataFrame | None    # twin only
     true_features: pd.DataFrame | None
     comparison: pd.DataFrame | None = None   # twin: per single bubble, estimated and true
+    image_scale: ImageScale | None = None    # single camera: the user-given scale
+    units: dict = dataclasses.field(default_factory=lambda: {
+        "area": "mm2", "position": "mm", "x_c": True, "speed": "m/s", "scale": "stereo"})
+
+    @property
+    def area_column(self) -> str:
+        """``area_mm2`` or ``area_px`` (a pixel count, px2) in tracks and detections."""
+        return "area_mm2" if self.units["area"] == "mm2" else "area_px"
+
+    @property
+    def max_area_feature(self) -> str:
+        return "max_area_mm2" if self.units["area"] == "mm2" else "max_area_px2"
 
 
 # ----------------------------------------------------------------------------- helpers
@@ -188,8 +288,76 @@ def _l1_lstsq(M, y, *, iterations=30, eps=1e-4):
     return coef, np.abs(r) <= 3.0 * s if s > 0 else np.ones(y.size, bool)
 
 
+def orient(image: np.ndarray, orientation: str) -> np.ndarray:
+    """A frame turned by ``bubbles.orientation`` (a copy unless ``"none"``).
+
+    ``rot180`` (flow right to left -> left to right), ``fliplr`` (mirror columns), ``flipud``
+    (mirror rows), ``rot90cw`` / ``rot90ccw`` (a quarter turn clockwise / counter-clockwise as
+    the image is displayed, row 0 on top), ``none``.
+    """
+    img = np.asarray(image)
+    if orientation == "none":
+        return img
+    if orientation == "rot180":
+        out = img[::-1, ::-1]
+    elif orientation == "fliplr":
+        out = img[:, ::-1]
+    elif orientation == "flipud":
+        out = img[::-1, :]
+    elif orientation == "rot90cw":
+        out = np.rot90(img, k=-1)
+    elif orientation == "rot90ccw":
+        out = np.rot90(img, k=1)
+    else:
+        raise ParamsError(f"`bubbles.orientation`: {orientation!r} is not one of "
+                          "none, rot180, fliplr, flipud, rot90cw, rot90ccw")
+    return np.ascontiguousarray(out)
+
+
+class OrientedFrames:
+    """A frame source whose frames are turned by ``bubbles.orientation`` as they are read
+    (``len``, ``[i]``, ``name(i)``, ``chunks``; picklable for the process executor)."""
+
+    def __init__(self, source, orientation: str):
+        self.source = source
+        self.orientation = orientation
+
+    def __len__(self) -> int:
+        return len(self.source)
+
+    def __getitem__(self, i: int) -> np.ndarray:
+        return orient(self.source[i], self.orientation)
+
+    def name(self, i: int) -> str:
+        return self.source.name(i)
+
+    def chunks(self, size: int = 64, *, start: int = 0, stop: int | None = None):
+        from ..io import frame_chunks
+        return frame_chunks(self, size, start=start, stop=stop)
+
+
+def requirements(params) -> list[str]:
+    """What stage 05 (notebook 05) lacks to run with these params: one line per missing input,
+    naming the key that provides it (empty: it can run). For ``cavilib check``.
+
+    The twin needs nothing. ``source: files`` needs ``bubbles.video``; without
+    ``bubbles.scale`` the run is in pixels unless notebook 04's ``cavities.parquet`` exists
+    (checked when the stage runs, not here).
+    """
+    if params.is_twin:
+        return []
+    missing = []
+    if params.bubbles.video is None:
+        missing.append("`bubbles.video`: a glob (or TIFF stack / video) of the fast-camera frames")
+    sc = params.bubbles.scale
+    if (sc.leading_edge_px is None) != (sc.trailing_edge_px is None):
+        missing.append("`bubbles.scale`: give both `leading_edge_px` and `trailing_edge_px`")
+    return missing
+
+
 def fast_source(ctx: Context):
-    """The fast-camera frames and, on the twin, the truth table (None for user files).
+    """The fast-camera frames (turned by ``bubbles.orientation``) and, on the twin, the truth
+    table (None for user files).
 
     Returns
     -------
@@ -197,40 +365,53 @@ def fast_source(ctx: Context):
     truth DataFrame or None, and the :class:`cavilib.synth.fastcam.FastTwin` or None.
     """
     p = ctx.params
+    o = p.bubbles.orientation
     if p.is_twin:
         from ..synth.fastcam import ensure_fast
         twin = ensure_fast(p, ctx.twin)
+        if o != "none":
+            raise ParamsError(f"{p.path}: `bubbles.orientation: {o}` applies to your own video "
+                              "(`source: files`); the twin's flow already runs left to right")
         return twin.video, twin.truth, twin
     if p.bubbles.video is None:
         raise ParamsError(f"{p.path}: `bubbles.video` needs a glob of the fast-camera frames "
                           "(or a TIFF stack / video) when `source: files`")
-    return open_frames(p.bubbles.video), None, None
+    src = open_frames(p.bubbles.video)
+    return (src if o == "none" else OrientedFrames(src, o)), None, None
 
 
 def _segment_options(params) -> dict:
-    s = params.bubbles.segment
-    b = params.bubbles
-    opts = {"method": s.method, "polarity": s.polarity, "min_area_px": int(s.min_area_px)}
-    if s.method == "classical":
-        opts.update(closing_px=int(b.closing_px), split_touching=bool(b.split_touching),
-                    split_min_distance_px=float(b.split_min_distance_px))
-    if s.method == "sam":
-        from .. import sam as _sam
-        if s.sam.encoder is None or s.sam.decoder is None:
-            raise ParamsError(f"{params.path}: `bubbles.segment.sam.encoder` and `.decoder` are "
-                              "needed for `bubbles.segment.method: sam`")
-        opts["model"] = _sam.load_sam(s.sam.encoder, s.sam.decoder)
-    return opts
+    """``bubbles.segment`` as segmenter keywords (the translation shared with stage 04)."""
+    return segment_kwargs(params.bubbles.segment, key="bubbles.segment", path=params.path)
 
 
-def _detect_chunk(source, seg_opts, fps, chunk):
+def fast_reference(params):
+    """The classical segmenter's background for the fast frames: the per-pixel
+    ``bubbles.segment.reference_percentile`` (50: median) of ``bubbles.segment.reference``'s
+    files, turned like the frames (None without it or for another method)."""
+    sp = params.bubbles.segment
+    if sp.method != "classical" or not sp.reference:
+        return None
+    key = "bubbles.segment.reference"
+    try:
+        src = open_frames(sp.reference)
+        stack = np.stack([orient(src[i], params.bubbles.orientation).astype(np.float32)
+                          for i in range(len(src))])
+    except (InputError, ValueError) as exc:
+        raise InputError(f"{params.path}: `{key}`: {exc}; give frames of the same camera and "
+                         "size as `bubbles.video`") from None
+    ref = np.percentile(stack, float(sp.reference_percentile), axis=0).astype(np.float32)
+    return prepare_reference(ref, psf_sigma_px=float(sp.psf_sigma_px))
+
+
+def _detect_chunk(source, seg_opts, fps, chunk, roi=None):
     """Detections of fast frames ``chunk = (start, stop)`` (a top-level, picklable function)."""
     a, b = chunk
     out = []
     for i in range(a, b):
         img = source[i]
-        lab = segment(img, **seg_opts)
-        props = regionprops_table(lab, image=img)
+        lab = segment_roi(img, roi, **seg_opts)
+        props = mark_roi_border(regionprops_table(lab, image=img), roi)
         props.insert(0, "frame", i)
         out.append(props)
     df = pd.concat(out, ignore_index=True) if out else pd.DataFrame()
@@ -262,8 +443,18 @@ def detect_frames(source, params, *, n_frames: int | None = None, chunk: int = 5
     if n < 3:
         raise InputError(f"the fast video has {n} frame(s); tracking needs at least 3")
     opts = _segment_options(params)
+    ref = fast_reference(params)
+    if ref is not None:
+        if ref.image.shape != np.shape(source[0])[:2]:
+            raise InputError(f"{params.path}: `bubbles.segment.reference` is "
+                             f"{ref.image.shape[1]}x{ref.image.shape[0]} px, the fast frames "
+                             f"{np.shape(source[0])[1]}x{np.shape(source[0])[0]}; record it with "
+                             "the same camera and window")
+        opts["background"] = ref
+    roi = check_roi(params.bubbles.segment.roi, np.shape(source[0]), key="bubbles.segment",
+                    path=params.path)
     chunks = [(a, min(a + chunk, n)) for a in range(0, n, chunk)]
-    func = functools.partial(_detect_chunk, source, opts, float(params.bubbles.fps))
+    func = functools.partial(_detect_chunk, source, opts, float(params.bubbles.fps), roi=roi)
     parts = run_frames(func, chunks, executor=executor, progress=progress)
     parts = [p for p in parts if len(p)]
     if not parts:
@@ -383,6 +574,19 @@ def _mark_incomplete(classes, tracks, max_end_fraction, max_start_x_c, margin_fr
     tr = tracks.copy()
     tr["kind"] = tr["bubble"].map(dict(zip(cls["bubble"], cls["kind"]))).astype(str)
     return cls, tr
+
+
+def calibration_mode(ctx: Context) -> str:
+    """How stage 05 scales the fast camera: ``"stereo"`` (the twin, or user files with notebook
+    04's ``data/cavities.parquet`` and no ``bubbles.scale``: the fast-stereo fit) or
+    ``"single"`` (one camera: ``bubbles.scale`` if given, else pixels)."""
+    p = ctx.params
+    if p.is_twin:
+        return "stereo"
+    sc = p.bubbles.scale
+    given = sc.mm_per_px is not None or sc.leading_edge_px is not None \
+        or sc.trailing_edge_px is not None
+    return "stereo" if not given and (ctx.data / "cavities.parquet").is_file() else "single"
 
 
 def read_cavities(ctx: Context) -> pd.DataFrame:
@@ -812,7 +1016,7 @@ def twin_scores(tracks, classes, features, truth, params) -> tuple[dict, pd.Data
 
     Populations: ``tracking`` scores the true bubbles that never touch another in the segmented
     image (:func:`_isolated_bubbles` with a margin of the gap the segmenter bridges,
-    ``2 x bubbles.closing_px + 1`` px), ``tracking_isolated_2px`` the same with a 2 px margin,
+    ``2 x bubbles.segment.closing_px + 1`` px), ``tracking_isolated_2px`` the same with a 2 px margin,
     ``tracking_single`` the tracks kept as single bubbles, ``tracking_all`` every detection.
     ``id_switch_pct`` is the number of identity switches over the number of tracks [%].
 
@@ -840,7 +1044,7 @@ def twin_scores(tracks, classes, features, truth, params) -> tuple[dict, pd.Data
     tr["truth_id"] = -1
     tr.loc[real, "truth_id"] = _truth_ids(tr[real], truth)
     b = params.bubbles
-    margin = 2.0 * float(b.closing_px) + 1.0
+    margin = 2.0 * float(b.segment.closing_px) + 1.0
     rr = tr[real]
 
     def _score(rows, population):
@@ -916,30 +1120,45 @@ def run(ctx: Context, *, progress: bool = False) -> BubblesRun:
     p = ctx.params
     b = p.bubbles
     source, truth, twin = fast_source(ctx)
-    cav = read_cavities(ctx)
+    mode = calibration_mode(ctx)
+    cav = read_cavities(ctx) if mode == "stereo" else None
     ex = dataclasses.asdict(p.executor)
     if ex.get("address") is None:
         ex.pop("address", None)
     det = detect_frames(source, p, n_frames=b.max_frames, executor=ex, progress=progress)
     tracks, classes, v0 = track(det, p)
-    pairs, pair_report = pair_with_stereo(det, cav, p)
-    centre = (0.5 * float(det["x_px"].max() + det["x_px"].min()),
-              0.5 * float(det["y_px"].max() + det["y_px"].min()))
-    scale = fit_scale(pairs, degree=int(b.scale_degree), centre_px=centre,
-                      fit_edge=bool(b.scale_fit_edge))
-    position = fit_position(pairs, degree=int(b.position_degree))
-    tracks = apply_calibration(tracks, scale, position)
-    det = apply_calibration(det, scale, position)
-    classes, tracks = _mark_free(classes, tracks, float(b.min_max_area_mm2))
+    scale = position = image_scale = None
+    if mode == "stereo":
+        pairs, pair_report = pair_with_stereo(det, cav, p)
+        centre = (0.5 * float(det["x_px"].max() + det["x_px"].min()),
+                  0.5 * float(det["y_px"].max() + det["y_px"].min()))
+        scale = fit_scale(pairs, degree=int(b.scale_degree), centre_px=centre,
+                          fit_edge=bool(b.scale_fit_edge))
+        position = fit_position(pairs, degree=int(b.position_degree))
+        tracks = apply_calibration(tracks, scale, position)
+        det = apply_calibration(det, scale, position)
+        units = BubblesRun.__dataclass_fields__["units"].default_factory()
+    else:
+        pairs, pair_report = pd.DataFrame(), None
+        image_scale = user_scale(p)
+        tracks, det = image_scale.apply(tracks), image_scale.apply(det)
+        units = image_scale.units
+    mm = units["area"] == "mm2"
+    if mm:      # pixels only: the free-bubble size threshold [mm2] does not apply
+        classes, tracks = _mark_free(classes, tracks, float(b.min_max_area_mm2))
     classes, tracks = _mark_incomplete(classes, tracks, float(b.max_end_area_fraction),
                                        float(b.max_start_x_c), int(b.tracking.memory) + 1)
     single = tracks[tracks["kind"] == "single"]
-    fopts = dict(id_column="bubble", t_column="t_s", area_column="area_mm2",
-                 pos_columns=["x_mm", "y_mm"], chord_mm=p.foil.chord_mm,
+    fopts = dict(id_column="bubble", t_column="t_s", area_column="area_mm2" if mm else "area_px",
+                 pos_columns=["x_mm", "y_mm"] if mm else ["x_px", "y_px"],
+                 chord_mm=p.foil.chord_mm,
                  min_samples=int(b.min_samples), smooth=int(b.smooth),
                  rebound_prominence=b.rebound_prominence,
                  max_rel_area_rate_1_s=b.max_rel_area_rate_1_s)
     features = feat.bubble_features(single, **fopts)
+    if not mm:          # the same features in pixels: px2, px2/s, px/s (positions taken as mm)
+        features = features.assign(speed_m_s=1e3 * features["speed_m_s"]).rename(
+            columns=PX_FEATURES)
     if len(features) >= 3:
         corr = feat.correlations(features, seed=p.seed)
         dist = feat.distribution_summary(features)
@@ -958,8 +1177,13 @@ def run(ctx: Context, *, progress: bool = False) -> BubblesRun:
         "pairing": pair_report,
         "options": {k: fopts[k] for k in ("min_samples", "smooth", "rebound_prominence",
                                           "max_rel_area_rate_1_s")},
-        "scale_fit": scale.as_dict(), "position_fit": position.as_dict(),
+        "scale_fit": scale.as_dict() if scale is not None else None,
+        "position_fit": position.as_dict() if position is not None else None,
         "features": {c: {k: float(v) for k, v in dist.loc[c].items()} for c in dist.index},
+        "units": units, "image_scale": image_scale.as_dict() if image_scale else None,
+        "orientation": b.orientation,
+        "segment": {"method": b.segment.method, "roi": b.segment.roi,
+                    "reference": bool(b.segment.reference)},
     }
     true_features = comp = None
     if truth is not None:
@@ -973,7 +1197,7 @@ def run(ctx: Context, *, progress: bool = False) -> BubblesRun:
         key = pd.MultiIndex.from_arrays([real["frame"].to_numpy(), tid])
         ok = (tid >= 0) & key.isin(tt.index)
         m = tt.loc[key[ok]]
-        iso = np.isin(tid[ok], _isolated_bubbles(truth, margin_px=2.0 * b.closing_px + 1.0)) & (m["kind"].to_numpy() == "single") \
+        iso = np.isin(tid[ok], _isolated_bubbles(truth, margin_px=2.0 * b.segment.closing_px + 1.0)) & (m["kind"].to_numpy() == "single") \
             & (m["area_px"].to_numpy(float) >= 4 * b.segment.min_area_px)
         r_ok = real[ok][iso]
         true_ratio = m["area_mm2"].to_numpy(float)[iso] / r_ok["area_px"].to_numpy(float)
@@ -989,7 +1213,7 @@ def run(ctx: Context, *, progress: bool = False) -> BubblesRun:
         pt = position(t["x_px"].to_numpy(float), t["y_px"].to_numpy(float))
         summary["position_fit"]["truth_rms_x_c"] = float(np.sqrt(np.mean(
             (pt["x_c"] - t["x_c"].to_numpy(float)) ** 2)))
-    inputs = [ctx.data / "cavities.parquet"]
+    inputs = [ctx.data / "cavities.parquet"] if mode == "stereo" else []
     if not p.is_twin:
         inputs += [Path(source.name(i)) for i in range(min(len(source), 3))]
     prov = ctx.provenance("05_time_resolved_bubbles", inputs=inputs)
@@ -1012,7 +1236,7 @@ def run(ctx: Context, *, progress: bool = False) -> BubblesRun:
                                      provenance=prov)
     files["summary"] = write_json(ctx.data / "05_summary.json", summary, provenance=prov)
     return BubblesRun(det, tracks, classes, features, pairs, scale, position, corr, dist,
-                      summary, files, source, truth, true_features, comp)
+                      summary, files, source, truth, true_features, comp, image_scale, units)
 
 
 # ----------------------------------------------------------------------------- notebook helpers
@@ -1022,8 +1246,9 @@ def pick_bubble(result: BubblesRun) -> int:
     f = result.features
     if len(f) == 0:
         raise InputError("no single bubble was tracked; nothing to show")
-    lo, hi = f["max_area_mm2"].quantile([0.25, 0.9])
-    cand = f[(f["max_area_mm2"] >= lo) & (f["max_area_mm2"] <= hi)]
+    col = result.max_area_feature
+    lo, hi = f[col].quantile([0.25, 0.9])
+    cand = f[(f[col] >= lo) & (f[col] <= hi)]
     if cand["has_rebound"].any():
         cand = cand[cand["has_rebound"]]
     cand = cand if len(cand) else f
@@ -1036,15 +1261,17 @@ def lifecycle_frames(result: BubblesRun, bubble: int, *, size_px: int | None = N
 
     Returns
     -------
-    list of dict with ``label``, ``frame``, ``t_ms`` (since the first detection), ``area_mm2``
-    and ``image`` (a square crop centred on the bubble, uint8).
+    list of dict with ``label``, ``frame``, ``t_ms`` (since the first detection), ``area``
+    and ``area_unit`` (``area_mm2`` too in a mm2 run) and ``image`` (a square crop centred on
+    the bubble, uint8).
     """
+    acol = result.area_column
     life = result.tracks[(result.tracks["bubble"] == bubble) & ~result.tracks["interpolated"]]
     if len(life) < 3:
         raise InputError(f"track {bubble} has {len(life)} detections; pick a single bubble")
     life = life.sort_values("frame")
     b = result.summary
-    ev = feat.key_events(life["t_s"].to_numpy(), life["area_mm2"].to_numpy(),
+    ev = feat.key_events(life["t_s"].to_numpy(), life[acol].to_numpy(float),
                          smooth=3, refine=False,
                          rebound_prominence=0.08)
     t = life["t_s"].to_numpy()
@@ -1064,10 +1291,13 @@ def lifecycle_frames(result: BubblesRun, bubble: int, *, size_px: int | None = N
         img = result.source[int(row["frame"])]
         pad = np.pad(img, h, mode="edge")
         cx, cy = int(round(row["x_px"])) + h, int(round(row["y_px"])) + h
-        out.append({"label": label, "frame": int(row["frame"]),
-                    "t_ms": 1e3 * (float(row["t_s"]) - t[0]),
-                    "area_mm2": float(row["area_mm2"]),
-                    "image": pad[cy - h:cy + h, cx - h:cx + h].copy()})
+        crop = {"label": label, "frame": int(row["frame"]),
+                "t_ms": 1e3 * (float(row["t_s"]) - t[0]), "area": float(row[acol]),
+                "area_unit": "mm²" if acol == "area_mm2" else "px²",
+                "image": pad[cy - h:cy + h, cx - h:cx + h].copy()}
+        if acol == "area_mm2":
+            crop["area_mm2"] = crop["area"]
+        out.append(crop)
     return out
 
 
@@ -1077,10 +1307,15 @@ def bubble_life(result: BubblesRun, bubble: int):
     p = result.summary["options"]
     life = result.tracks[(result.tracks["bubble"] == bubble) & ~result.tracks["interpolated"]]
     life = life.sort_values("t_s")
-    sp = feat.speed_curve(life, pos_columns=["x_mm", "y_mm"],
+    mm = result.units["area"] == "mm2"
+    acol = result.area_column
+    sp = feat.speed_curve(life, pos_columns=["x_mm", "y_mm"] if mm else ["x_px", "y_px"],
+                          area_column=acol,
                           max_rel_area_rate_1_s=p["max_rel_area_rate_1_s"],
                           rebound_prominence=p["rebound_prominence"])
-    ev = feat.key_events(life["t_s"].to_numpy(), life["area_mm2"].to_numpy(), smooth=p["smooth"],
+    if not mm:          # positions in px taken as mm: px/ms -> px/s
+        sp = sp.assign(speed_m_s=1e3 * sp["speed_m_s"]).rename(columns={"speed_m_s": "speed_px_s"})
+    ev = feat.key_events(life["t_s"].to_numpy(), life[acol].to_numpy(float), smooth=p["smooth"],
                          rebound_prominence=p["rebound_prominence"])
     return life, sp, ev
 
@@ -1110,6 +1345,9 @@ def summary_table(result: BubblesRun, *, digits: int = 3) -> pd.DataFrame:
 def check_facts(result: BubblesRun) -> dict:
     """Facts for nbval: counts and tolerance booleans that do not depend on last digits."""
     s = result.summary
+    if s.get("scale_fit") is None:          # single camera: no stereo scale fit
+        return {"n_fast_frames": s["n_fast_frames"], "units": s["units"]["area"],
+                "has_tracks": s["n_tracks"] > 0, "features_columns": len(feat.FEATURE_COLUMNS)}
     facts = {"n_single_bubbles_at_least_20": s["n_single_bubbles"] >= 20,
              "scale_fit_scatter_below_10pct": s["scale_fit"]["scatter_pct"] < 10.0,
              "features_columns": len(feat.FEATURE_COLUMNS)}

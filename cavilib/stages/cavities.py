@@ -7,7 +7,7 @@ process pool or on Dask with identical results):
    (:func:`cavilib.dewarp.undistort_dewarp_map`, calibrated camera and vacuum homography H);
 2. segment (``cavities.segment``: classical or SAM; the classical background is a reference
    image of the non-cavitating foil x a per-frame gain when there is one,
-   ``cavities.reference`` or, on the twin, ``cavities.twin_reference_frames`` bubble-free
+   ``cavities.segment.reference`` or, on the twin, ``cavities.twin_reference_frames`` bubble-free
    renderings, corrected like the frames, :func:`reference_images`), measure (:func:`segment.regionprops_table`)
    and flag the population outliers (z-score + RANSAC + shape + border,
    :func:`segment.filter_objects`);
@@ -18,7 +18,7 @@ process pool or on Dask with identical results):
    pinhole model (the images are already corrected): cavity area = sum of the area elements of
    the surface points inside the cavity in both views, centroid x/c. Edges and points are
    sub-pixel: the classical segmenter places each edge at half the local inside plateau of the
-   PSF-deconvolved image (``cavities.edge_mode``, ``psf_sigma_px``) and every projected point is
+   PSF-deconvolved image (``cavities.segment.edge_mode``, ``psf_sigma_px``) and every projected point is
    tested against that edge (:func:`segment.sample_margin`, ``cavities.subpixel_edges``), not
    against its nearest pixel: intersecting two pixel masks loses ~perimeter/6 px2 per cavity.
    The two views' margins place one joint edge (``cavities.edge_join='mean'``,
@@ -67,9 +67,10 @@ from ..io import open_frames, write_json, write_table
 from ..matching import match_points
 from ..optics import fundamental_matrix
 from ..segment import (consistent_margin, filter_objects, prepare_reference, regionprops_table,
-                       relabel, sample_margin, segment)
+                       relabel, sample_margin)
 from ..silhouette import (SurfaceProjection, cavity_areas, joint_edge_labels, point_cavity_index,
                           surface_projection)
+from ._segment import check_roi, mark_roi_border, segment_kwargs, segment_roi
 from ._common import Context
 
 __all__ = ["CavitiesRun", "FrameJob", "run", "frame_sources", "reference_images", "make_job",
@@ -150,24 +151,9 @@ def _open_pair(v: dict):
 
 
 def _seg_kwargs(params) -> dict:
-    sp = params.cavities.segment
-    kw = {"method": sp.method, "polarity": sp.polarity, "min_area_px": int(sp.min_area_px)}
-    if sp.method == "classical":
-        c = params.cavities
-        kw.update(background_px=float(c.background_px), edge_mode=c.edge_mode,
-                  psf_sigma_px=float(c.psf_sigma_px), closing_px=int(c.closing_px),
-                  split_touching=bool(c.split_touching), return_margin=True,
-                  fit_gain=bool(c.reference_gain))
-    else:
-        from .. import sam as _sam
-        if not (sp.sam.encoder and sp.sam.decoder):
-            raise ParamsError(f"{params.path}: `cavities.segment.method: sam` needs "
-                              "`cavities.segment.sam.encoder` and `.decoder` (ONNX files)")
-        kw.update(model=_sam.load_sam(sp.sam.encoder, sp.sam.decoder),
-                  points_per_side=sp.sam.points_per_side, pred_iou_thresh=sp.sam.pred_iou_thresh,
-                  stability_score_thresh=sp.sam.stability_score_thresh,
-                  box_nms_thresh=sp.sam.nms_thresh, min_mask_region_area=sp.sam.min_region_px)
-    return kw
+    """``cavities.segment`` as segmenter keywords (the translation shared with stage 05)."""
+    return segment_kwargs(params.cavities.segment, key="cavities.segment", path=params.path,
+                          return_margin=True)
 
 
 def _setup(job: FrameJob) -> _Setup:
@@ -212,33 +198,33 @@ def _setup(job: FrameJob) -> _Setup:
 def reference_images(params, sources, maps, *, twin: bool) -> tuple:
     """The classical segmenter's reference backgrounds (cam1, cam2), corrected like the frames.
 
-    ``cavities.reference`` {cam1, cam2} globs: the per-pixel median of each camera's files;
+    ``cavities.segment.reference`` {cam1, cam2} globs: the per-pixel median (``reference_percentile``) of each camera's files;
     the twin (``twin``: frames from :func:`frame_sources`' lazy videos) without it: the median
     of ``cavities.twin_reference_frames`` bubble-free renderings of the same rig, light and
     foil (:meth:`cavilib.synth.bubbles.BubbleVideo.reference`). Each is undistorted + dewarped
     with the frames' maps. ``(None, None)``: no reference (SAM, or none given: the running
-    median of ``cavities.background_px``).
+    median of ``cavities.segment.background_px``).
 
     Raises
     ------
     InputError
         A reference file cannot be read, or its size differs from the calibrated camera's,
-        naming the key ``cavities.reference.<cam>`` and the file.
+        naming the key ``cavities.segment.reference.<cam>`` and the file.
     ParamsError
-        ``cavities.reference`` lacks cam1 or cam2.
+        ``cavities.segment.reference`` lacks cam1 or cam2.
     """
     c = params.cavities
     if c.segment.method != "classical":
         return (None, None)
     out = []
-    if c.reference:
-        if not {"cam1", "cam2"} <= set(c.reference):
-            raise ParamsError(f"{params.path}: `cavities.reference` needs globs for cam1 and "
-                              f"cam2 (got {sorted(c.reference)})")
+    if c.segment.reference:
+        if not {"cam1", "cam2"} <= set(c.segment.reference):
+            raise ParamsError(f"{params.path}: `cavities.segment.reference` needs globs for cam1 "
+                              f"and cam2 (got {sorted(c.segment.reference)})")
         for name, mp in zip(("cam1", "cam2"), maps):
-            key = f"cavities.reference.{name}"
+            key = f"cavities.segment.reference.{name}"
             try:
-                src = open_frames(c.reference[name])
+                src = open_frames(c.segment.reference[name])
             except InputError as exc:
                 raise InputError(f"{params.path}: `{key}`: {exc}") from None
             w, h = mp.src_size
@@ -256,7 +242,8 @@ def reference_images(params, sources, maps, *, twin: bool) -> tuple:
                                      f"calibration is for {w}x{h}; record the reference with "
                                      "the calibrated camera (same size and cropping)")
                 stack.append(img.astype(np.float32))
-            ref = np.median(np.stack(stack), axis=0).astype(np.float32)
+            ref = np.percentile(np.stack(stack), float(c.segment.reference_percentile),
+                                axis=0).astype(np.float32)
             out.append(dewarp_image(ref, mp))
         return tuple(out)
     n = int(c.twin_reference_frames)
@@ -312,9 +299,11 @@ def _segment_filter(img, setup: _Setup, seed, cam: int):
     refs = setup.extra.get("reference", (None, None))
     if refs[cam] is not None:
         kw = dict(kw, background=refs[cam])
-    out = segment(img, **kw)
+    roi = check_roi(p.segment.roi, np.shape(img), key="cavities.segment",
+                    path=setup.job.params.path)
+    out = segment_roi(img, roi, **kw)
     lab, margin = out if isinstance(out, tuple) else (out, None)
-    props = regionprops_table(lab, image=img)
+    props = mark_roi_border(regionprops_table(lab, image=img), roi)
     kept, removed = filter_objects(props, z_max=p.filter.z_max, ransac=p.filter.ransac,
                                    drop_border=p.filter.drop_border,
                                    max_elongation=p.filter.max_elongation,
