@@ -349,6 +349,7 @@ class BubblesScale:
     mm_per_px: float | None = F(None, lo=0.0, lo_open=True, doc="image scale on the foil [mm/px] (e.g. from a ruler or a target in the focal plane); with it, areas are in mm2 and positions in mm")
     leading_edge_px: float | None = F(None, doc="column of the foil's leading edge in the (oriented) fast image [px], e.g. from the dataset's edges.csv; with trailing_edge_px: x/c = (x_px - leading) / (trailing - leading) and, unless mm_per_px is given, mm_per_px = foil.chord_mm / (trailing - leading)")
     trailing_edge_px: float | None = F(None, doc="column of the foil's trailing edge in the (oriented) fast image [px]; must be > leading_edge_px (flow left to right: see bubbles.orientation)")
+    mm_from_chord: bool = F(True, doc="with the edges and no mm_per_px: mm_per_px = foil.chord_mm / (trailing - leading); false: the edges give x/c only and areas stay in px2 (the chord is unknown)")
 
 
 @dataclass(frozen=True)

@@ -40,7 +40,19 @@
 # curvature and refraction). By default the frames come from the digital twin (the rig's fast
 # camera looking at the same bubbles as the stereo pair, through the bulged window, with strobe
 # flicker that drops detections for 1–3 frames); set `source: files` and `bubbles.video` to
-# analyse your own fast video. The twin's fast camera frames the single bubbles' whole life,
+# analyse your own fast video.
+#
+# **One fast camera, no stereo rig.** With `source: files`, `bubbles.video` and no notebook 04
+# (no `data/cavities.parquet`), this notebook runs on its own: every frame is turned by
+# `bubbles.orientation` (e.g. `rot180`) so that the flow runs left to right, and the results
+# stay in **pixels** (areas in px², positions in px; the features are named `max_area_px2`,
+# `speed_px_s`...). `bubbles.scale` gives physical units: `mm_per_px` (areas in mm², positions in
+# mm) and/or the foil's `leading_edge_px` / `trailing_edge_px` columns in the turned image
+# (x/c = (x − leading)/(trailing − leading); with `foil.chord_mm` also the mm scale, unless
+# `mm_from_chord: false`). `bubbles.segment` takes the same options as `cavities.segment`
+# (method — `classical`, `sam` or `unet` —, thresholds, background window, `roi`, `reference`).
+# `params/example_hssa1002.yaml` is a worked example on a real 18 000 fps video of sheet and
+# cloud cavitation. The twin's fast camera frames the single bubbles' whole life,
 # x/c ≈ 0 to 0.55 on a spanwise strip of about ±36 mm, narrower than the stereo field and at a
 # finer scale per mm.
 #
@@ -88,6 +100,29 @@ result = stage.run(ctx)
 s = result.summary
 print(f"{s['n_fast_frames']} fast frames, {s['n_detections']} detections, {s['n_tracks']} tracks, "
       f"{s['n_single_bubbles']} single bubbles; excluded: {s['n_excluded']}")
+print(f"units: areas in {s['units']['area']}, positions in {s['units']['position']}"
+      f"{' and x/c' if s['units']['x_c'] else ''} (scale: {s['units']['scale']})")
+
+# %% [markdown]
+# ## What the segmenter sees, and where the tracks go
+# Three fast frames with the outlines of the segmented regions (`bubbles.segment`; the dashed
+# box is its `roi`), and every track's centroid path on the middle one, coloured by its kind
+# (single bubbles blue; merges, splits, short lives, border-cut and incomplete tracks excluded).
+
+# %%
+n_seen = s["n_fast_frames"]
+detail = stage.segmentation_detail(result, ctx.params, [0, n_seen // 2, n_seen - 1])
+axes = plots.segmentation_overlay(detail["images"], detail["labels"], roi=detail["roi"],
+                                  titles=[f"frame {i}" for i in detail["frames"]])
+ctx.save(axes[0].figure, "05_segmentation")
+
+# %%
+ax = plots.tracks_on_image(detail["images"][1], result.tracks)
+ctx.save(ax.figure, "05_tracks")
+
+# %%
+axes = plots.area_tracks(result.tracks, result.units)
+ctx.save(axes[0].figure, "05_area_tracks")
 
 # %% [markdown]
 # ## From pixels to mm²: the fast-stereo coupling
@@ -99,24 +134,38 @@ print(f"{s['n_fast_frames']} fast frames, {s['n_detections']} detections, {s['n_
 # (`bubbles.scale_fit_edge`: `mm² = k(x, y) (√px − edge)²`). The scatter of the pairs about the
 # fit is the uncertainty of a single scaled area.
 
-# %%
-pd.DataFrame({k: s["pairing"][k] for k in ("n_sync_frames", "n_putative", "n_similarity_pairs",
-                                           "n_ransac_inliers", "n_pairs", "median_residual_mm")},
-             index=["pairing"]).T
+#
+# A single-camera run has no stereo pair: its scale is `bubbles.scale` (or none: pixels).
 
 # %%
-ax = plots.scale_fit_figure(result.pairs, result.scale)
-ctx.save(ax[0].figure, "05_scale_fit")
+if result.scale is not None:
+    table = pd.DataFrame({k: s["pairing"][k] for k in ("n_sync_frames", "n_putative",
+                                                       "n_similarity_pairs", "n_ransac_inliers",
+                                                       "n_pairs", "median_residual_mm")},
+                         index=["pairing"]).T
+else:
+    table = pd.DataFrame({"single camera": s["image_scale"]}).T
+table
+
+# %%
+if result.scale is not None:
+    ax = plots.scale_fit_figure(result.pairs, result.scale)
+    ctx.save(ax[0].figure, "05_scale_fit")
 
 # %% [markdown]
 # ## Fig. 8: the life cycle of one single bubble
 # Crops of the fast frames at six instants: (a) just after inception, (b) growth, (c) maximum,
 # (d) first collapse, (e) rebound, (f) final collapse.
 
+#
+# (Figures 8 and 14–16 need single bubbles; sheet and cloud footage may have none: then the
+# per-structure table below is what there is.)
+
 # %%
-bubble = stage.pick_bubble(result)
-axes = plots.lifecycle_strip(stage.lifecycle_frames(result, bubble))
-ctx.save(axes[0].figure, "05_lifecycle")
+bubble = stage.pick_bubble(result) if len(result.features) else None
+if bubble is not None:
+    axes = plots.lifecycle_strip(stage.lifecycle_frames(result, bubble))
+    ctx.save(axes[0].figure, "05_lifecycle")
 
 # %% [markdown]
 # ## Fig. 14: key events and speed of the same bubble
@@ -125,9 +174,11 @@ ctx.save(axes[0].figure, "05_lifecycle")
 # only while the bubble keeps its shape, i.e. before the collapse (shaded: unreliable).
 
 # %%
-life, speed, events = stage.bubble_life(result, bubble)
-axes = plots.key_events_figure(life, speed, events, truth_life=stage.true_life(result, bubble))
-ctx.save(axes[0].figure, "05_key_events")
+if bubble is not None:
+    life, speed, events = stage.bubble_life(result, bubble)
+    axes = plots.key_events_figure(life, speed, events, units=result.units,
+                                   truth_life=stage.true_life(result, bubble))
+    ctx.save(axes[0].figure, "05_key_events")
 
 # %% [markdown]
 # ## Fig. 15: distributions of the Table 4 features
@@ -135,8 +186,10 @@ ctx.save(axes[0].figure, "05_key_events")
 # paths with the same features function, from the instant each bubble becomes observable).
 
 # %%
-axes = plots.feature_distributions(result.features, truth=stage.matched_true_features(result))
-ctx.save(axes[0].figure, "05_distributions")
+if len(result.features):
+    axes = plots.feature_distributions(result.features,
+                                       truth=stage.matched_true_features(result))
+    ctx.save(axes[0].figure, "05_distributions")
 
 # %%
 stage.summary_table(result)
@@ -148,9 +201,13 @@ stage.summary_table(result)
 # wall) matter more than the bubble's own free oscillation.
 
 # %%
-matrix = feat.correlation_matrix(result.features, ransac=True, seed=ctx.params.seed)
-axes = plots.correlation_figure(result.features, result.correlations, matrix)
-ctx.save(axes[0].figure, "05_correlations")
+if len(result.features) >= 3:
+    amax = result.max_area_feature
+    matrix = feat.correlation_matrix(result.features, ransac=True, seed=ctx.params.seed)
+    axes = plots.correlation_figure(result.features, result.correlations, matrix,
+                                    pairs=[(amax, "collapse_time_s"), (amax, "lifetime_s"),
+                                           (amax, amax.replace("max_area", "max_rebound_area"))])
+    ctx.save(axes[0].figure, "05_correlations")
 
 # %%
 result.correlations.round(2)
@@ -162,8 +219,18 @@ result.correlations.round(2)
 
 # %%
 live = plots.live_kernel()
-browser = plots.track_browser(result) if live else None
-ax = plots.track_overview(result.tracks)
+browser = plots.track_browser(result) if live and result.units["area"] == "mm2" else None
+ax = plots.track_overview(result.tracks) if result.scale is not None else None
+
+# %% [markdown]
+# ## Every structure
+# One row per track of any kind (`data/structures.csv`): its life, largest area, first and last
+# position and mean centroid speed, in the run's units. On sheet and cloud footage these are
+# the attached sheet, the shed clouds and their fragments rather than single bubbles.
+
+# %%
+structures = stage.structure_table(result.tracks, fps=ctx.params.bubbles.fps)
+structures.sort_values("max_area_px", ascending=False).head(15).round(4)
 
 # %% [markdown]
 # ## Against the twin's truth

@@ -9,3 +9,4 @@ from ._bubbles import *  # noqa: F401,F403
 from ._foil import *  # noqa: F401,F403
 from ._rp import *  # noqa: F401,F403
 from ._cavities import *  # noqa: F401,F403
+from ._single_cam import *  # noqa: F401,F403

@@ -22,6 +22,11 @@ FEATURE_LABELS = {
     "lifetime_s": ("total lifetime", "ms", 1e3),
     "growth_slope_mm2_s": ("growth slope", "mm²/ms", 1e-3),
     "speed_m_s": ("cavity speed", "m/s", 1.0),
+    # a single-camera run without a scale (stage 05's PX_FEATURES)
+    "max_area_px2": ("max cavity extension", "px²", 1.0),
+    "max_rebound_area_px2": ("max rebound extension", "px²", 1.0),
+    "growth_slope_px2_s": ("growth slope", "px²/ms", 1e-3),
+    "speed_px_s": ("cavity speed", "px/ms", 1e-3),
 }
 
 
@@ -80,12 +85,13 @@ def lifecycle_strip(crops, ax=None):
     hi = max(float(np.percentile(c["image"], 99.5)) for c in crops)
     for a, c in zip(axes, crops):
         a.imshow(c["image"], cmap="gray", vmin=lo, vmax=hi, interpolation="nearest")
-        a.set_title(f"{c['label']}\n{c['t_ms']:.2f} ms, {c['area_mm2']:.1f} mm²", fontsize=8)
+        area, unit = c.get("area", c.get("area_mm2")), c.get("area_unit", "mm²")
+        a.set_title(f"{c['label']}\n{c['t_ms']:.2f} ms, {area:.1f} {unit}", fontsize=8)
         a.set_xticks([]), a.set_yticks([])
     return axes
 
 
-def key_events_figure(life, speed, events, *, truth_life=None, ax=None):
+def key_events_figure(life, speed, events, *, truth_life=None, units=None, ax=None):
     """Fig. 14: one bubble's area with its key events (top) and its speed (bottom), the
     unreliable part of the speed shaded.
 
@@ -98,13 +104,19 @@ def key_events_figure(life, speed, events, *, truth_life=None, ax=None):
     events : KeyEvents
     truth_life : DataFrame, optional
         The true bubble's ``t_s``, ``area_mm2`` (twin), drawn thin.
+    units : dict, optional
+        Stage 05's ``summary["units"]``; a pixel run (``area: px2``) plots ``area_px`` and
+        ``speed_px_s``. Default: mm2 and m/s.
     """
+    px = units is not None and units.get("area") == "px2"
+    acol, scol = ("area_px", "speed_px_s") if px else ("area_mm2", "speed_m_s")
     fig, axes = new_axes(ax, nrows=2, figsize=(6.4, 5.2), sharex=True)
     a, s = axes
     t0 = float(life["t_s"].min())
     tm = lambda t: 1e3 * (np.asarray(t, float) - t0)
-    a.plot(tm(life["t_s"]), life["area_mm2"], ".-", color="tab:blue", lw=1, ms=3,
-           label="measured (fast camera, scaled by the stereo pair)")
+    a.plot(tm(life["t_s"]), life[acol], ".-", color="tab:blue", lw=1, ms=3,
+           label="measured (fast camera)" if units is not None and units.get("scale") != "stereo"
+           else "measured (fast camera, scaled by the stereo pair)")
     if truth_life is not None and len(truth_life):
         a.plot(tm(truth_life["t_s"]), truth_life["area_mm2"], color="0.4", lw=0.8,
                label="twin truth")
@@ -125,11 +137,11 @@ def key_events_figure(life, speed, events, *, truth_life=None, ax=None):
                arrowprops=dict(arrowstyle="<->", color="tab:purple", lw=0.8))
     a.text(tm(0.5 * (events.t_max_s + events.t_collapse_s)), events.area_max_mm2 * 0.53,
            "collapse time", ha="center", fontsize=8, color="tab:purple")
-    a.set_ylabel("area [mm²]")
+    a.set_ylabel("area [px²]" if px else "area [mm²]")
     a.set_ylim(0, events.area_max_mm2 * 1.2)
     a.legend(fontsize=7, loc="upper right")
     st = tm(speed["t_s"])
-    s.plot(st, speed["speed_m_s"], ".-", color="tab:green", lw=1, ms=3)
+    s.plot(st, speed[scol], ".-", color="tab:green", lw=1, ms=3)
     bad = ~speed["reliable"].to_numpy(bool)
     if bad.any():
         dt = np.median(np.diff(st)) if st.size > 1 else 0.1
@@ -139,11 +151,11 @@ def key_events_figure(life, speed, events, *, truth_life=None, ax=None):
             s.axvspan(st[i0] - dt / 2, st[i1] + dt / 2, color="0.85", zorder=0)
         s.plot([], [], "s", color="0.85", label="unreliable (shape change)")
         s.legend(fontsize=7, loc="upper right")
-    rel = speed["speed_m_s"].to_numpy(float)[~bad]
+    rel = speed[scol].to_numpy(float)[~bad]
     if rel.size:
         s.axhline(rel.mean(), color="tab:green", ls="--", lw=0.8)
         s.set_ylim(0, max(2.0 * rel.mean(), 1.0))
-    s.set_ylabel("speed [m/s]")
+    s.set_ylabel("speed [px/s]" if px else "speed [m/s]")
     s.set_xlabel("time since first detection [ms]")
     return axes
 

@@ -24,6 +24,16 @@ Writes ``data/detections.parquet``, ``data/tracks.parquet``, ``data/bubble_pairs
 ``data/bubble_features.csv`` and ``data/05_summary.json``. On the twin the summary also holds
 the tracking scores against the true identities and the feature errors against the features of
 the true bubble paths (same features function).
+
+**One camera** (``source: files`` with ``bubbles.video`` and no ``data/cavities.parquet``, or a
+``bubbles.scale``; :func:`calibration_mode`): every frame is first turned by
+``bubbles.orientation`` so that the flow runs left to right; there is no stereo fit. Areas stay
+in pixels (``area_px`` [px2]) and positions in pixels (``x_px``, ``y_px``) unless
+``bubbles.scale`` gives ``mm_per_px`` (``area_mm2``, ``x_mm``, ``y_mm``) and/or the foil's
+leading / trailing edge columns (``x_c``; with ``foil.chord_mm`` also the mm scale); the
+features are then named in pixels (:data:`PX_FEATURES`: ``max_area_px2``, ``speed_px_s``...) and
+``summary["units"]`` states the units. ``data/structures.csv`` holds one row per track of any
+kind (:func:`structure_table`), since sheet and cloud footage has few single bubbles.
 """
 from __future__ import annotations
 
@@ -52,7 +62,7 @@ __all__ = ["BubblesRun", "ScaleFit", "PositionFit", "ImageScale", "run", "fast_s
            "detect_frames", "orient", "OrientedFrames", "requirements", "user_scale",
            "calibration_mode", "fast_reference", "PX_FEATURES",
            "track", "pair_with_stereo", "fit_scale", "fit_position", "apply_calibration",
-           "twin_scores", "summary_table", "check_facts", "lifecycle_frames", "pick_bubble",
+           "twin_scores", "summary_table", "structure_table", "segmentation_detail", "check_facts", "lifecycle_frames", "pick_bubble",
            "read_cavities"]
 
 log = logging.getLogger(__name__)
@@ -135,7 +145,7 @@ class ImageScale:
     ``mm_per_px`` [mm/px] (None: pixels only); ``leading_edge_px`` / ``trailing_edge_px`` the
     foil's edge columns in the oriented image [px] (None: no x/c); ``chord_mm`` the chord that
     gave ``mm_per_px`` from the edges [mm] (None when ``mm_per_px`` was given); ``source`` one
-    of ``"mm_per_px"``, ``"edges"``, ``"none"``.
+    of ``"mm_per_px"``, ``"edges"``, ``"edges (x/c only)"``, ``"none"``.
     """
 
     mm_per_px: float | None
@@ -178,7 +188,7 @@ def user_scale(params) -> ImageScale:
     """``bubbles.scale`` as an :class:`ImageScale`.
 
     ``mm_per_px`` is taken as given; otherwise the edges give ``foil.chord_mm / (trailing -
-    leading)``. Positions and edges are in the frame turned by ``bubbles.orientation``.
+    leading)`` (unless ``bubbles.scale.mm_from_chord`` is false: x/c only, areas in px2). Positions and edges are in the frame turned by ``bubbles.orientation``.
 
     Raises
     ------
@@ -198,9 +208,11 @@ def user_scale(params) -> ImageScale:
                           "in the turned frame")
     if sc.mm_per_px is not None:
         return ImageScale(float(sc.mm_per_px), le, te, None, "mm_per_px")
-    if le is not None:
+    if le is not None and sc.mm_from_chord:
         chord = float(params.foil.chord_mm)
         return ImageScale(chord / (te - le), float(le), float(te), chord, "edges")
+    if le is not None:
+        return ImageScale(None, float(le), float(te), None, "edges (x/c only)")
     return ImageScale(None, None, None, None, "none")
 
 
@@ -1228,6 +1240,11 @@ def run(ctx: Context, *, progress: bool = False) -> BubblesRun:
         "features": write_table(ctx.data / "bubble_features.csv", features.reset_index(),
                                 provenance=prov),
     }
+    if mode == "single":
+        # one camera: every structure's numbers, single bubble or not (sheet / cloud footage)
+        files["structures"] = write_table(ctx.data / "structures.csv",
+                                          structure_table(tracks, fps=float(b.fps)).reset_index(),
+                                          provenance=prov)
     if comp is not None:
         # twin only: which true bubble each single track follows (notebook 06 compares each
         # bubble's fitted R0 with its own true nucleus)
@@ -1335,6 +1352,75 @@ def matched_true_features(result: BubblesRun):
         return None
     c = result.comparison
     return pd.DataFrame({k: c[f"true_{k}"] for k in feat.FEATURE_COLUMNS})
+
+
+def segmentation_detail(result: BubblesRun, params, frames) -> dict:
+    """The stage's segmentation of some fast frames, for the overlay figure.
+
+    Returns
+    -------
+    dict with ``frames`` (indices), ``images`` (the oriented frames), ``labels`` and ``roi``
+    ((x0, y0, x1, y1) [px] or None), segmented with exactly the stage's options.
+    """
+    src = result.source
+    opts = _segment_options(params)
+    ref = fast_reference(params)
+    if ref is not None:
+        opts["background"] = ref
+    roi = check_roi(params.bubbles.segment.roi, np.shape(src[0]), key="bubbles.segment",
+                    path=params.path)
+    frames = [int(i) for i in frames]
+    images = [src[i] for i in frames]
+    return {"frames": frames, "images": images, "roi": roi,
+            "labels": [segment_roi(img, roi, **opts) for img in images]}
+
+
+def structure_table(tracks: pd.DataFrame, *, fps: float) -> pd.DataFrame:
+    """One row per track, whatever its kind: the per-structure numbers of a video where few
+    objects are single bubbles (sheet and cloud cavitation), in the run's units.
+
+    Parameters
+    ----------
+    tracks : DataFrame
+        Stage 05's tracks (``bubble``, ``frame``, ``kind``, ``interpolated``, ``area_px``,
+        ``x_px``, ``y_px``, and ``area_mm2`` / ``x_mm`` / ``x_c`` when scaled).
+    fps : float
+        Frame rate [1/s].
+
+    Returns
+    -------
+    DataFrame indexed by ``bubble``: ``kind``, ``first_frame``, ``n_frames`` (detected),
+    ``lifetime_s`` [s], ``max_area_px`` [px2] (and ``max_area_mm2`` [mm2]),
+    ``frame_of_max``, ``x_first_px`` / ``x_last_px`` [px] (and ``x_c_first`` / ``x_c_last``
+    [-]), ``speed_px_s`` [px/s] (and ``speed_m_s`` [m/s]): the mean centroid speed from the
+    first to the last detection.
+    """
+    real = tracks[~tracks["interpolated"].to_numpy(bool)].sort_values(["bubble", "frame"])
+    if not len(real):
+        return pd.DataFrame(columns=["kind", "first_frame", "n_frames", "lifetime_s",
+                                     "max_area_px", "frame_of_max", "x_first_px", "x_last_px",
+                                     "speed_px_s"]).rename_axis("bubble")
+    g = real.groupby("bubble", sort=True)
+    first, last = g.first(), g.last()
+    dt = (last["frame"] - first["frame"]).to_numpy(float) / float(fps)
+    imax = g["area_px"].idxmax()
+    out = pd.DataFrame({
+        "kind": first["kind"], "first_frame": first["frame"].astype(int),
+        "n_frames": g.size(), "lifetime_s": dt,
+        "max_area_px": g["area_px"].max(), "frame_of_max": real.loc[imax.values, "frame"].to_numpy(),
+        "x_first_px": first["x_px"], "x_last_px": last["x_px"]})
+    d_px = np.hypot(last["x_px"] - first["x_px"], last["y_px"] - first["y_px"]).to_numpy(float)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out["speed_px_s"] = np.where(dt > 0, d_px / np.where(dt > 0, dt, 1.0), np.nan)
+    if "area_mm2" in real.columns:
+        out["max_area_mm2"] = g["area_mm2"].max()
+    if "x_c" in real.columns:
+        out["x_c_first"], out["x_c_last"] = first["x_c"], last["x_c"]
+    if "x_mm" in real.columns:
+        d_mm = np.hypot(last["x_mm"] - first["x_mm"], last["y_mm"] - first["y_mm"]).to_numpy(float)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out["speed_m_s"] = np.where(dt > 0, 1e-3 * d_mm / np.where(dt > 0, dt, 1.0), np.nan)
+    return out
 
 
 def summary_table(result: BubblesRun, *, digits: int = 3) -> pd.DataFrame:
