@@ -927,6 +927,14 @@ def load_tracks(ctx: Context) -> tuple[pd.DataFrame, pd.DataFrame | None, list[P
         raise ChainError(f"{path}: not found; run notebook 05 (time-resolved bubbles) for condition "
                          f"{p.condition.name} first, or give your own tracks in `rp.tracks`")
     tr = read_table(path)
+    unscaled = [c for c in ("area_mm2", "x_c") if c not in tr.columns]
+    if unscaled:        # a single-camera run of notebook 05 in pixels
+        raise ChainError(f"{path}: notebook 05 ran without a scale (no {' or '.join(unscaled)}: "
+                         "areas in px2 / positions in px); the R-P comparison needs areas in mm2 "
+                         "and x/c: give `bubbles.scale.mm_per_px` and the foil's "
+                         "`bubbles.scale.leading_edge_px` + `trailing_edge_px` (with "
+                         "`foil.chord_mm`) and re-run notebook 05, or give your own tracks in "
+                         "`rp.tracks`")
     if "kind" not in tr.columns and feats is not None and {"bubble", "kind"} <= set(feats.columns):
         tr = tr.merge(feats[["bubble", "kind"]], on="bubble", how="left")
     return tr, feats, [path] + ([feats_path] if feats is not None else [])
