@@ -19,8 +19,8 @@ from ..optics import Window
 from .pattern import render_board, sample_board_poses, true_corner_pixels
 from .rig import TwinRig, make_rig, window_for_condition
 
-__all__ = ["twin_rig", "condition_window", "twin_key", "ensure_calibration", "part_dir",
-           "is_current", "mark_current", "generate_all", "PARTS"]
+__all__ = ["twin_rig", "condition_window", "twin_key", "TWIN_VERSION", "PART_KEYS",
+           "ensure_calibration", "part_dir", "is_current", "mark_current", "generate_all", "PARTS"]
 
 log = logging.getLogger(__name__)
 
@@ -47,12 +47,40 @@ def condition_window(params, rig: TwinRig | None = None) -> Window | None:
                                 p_atm_pa=f.p_atm_pa)
 
 
+#: Version of the twin's rendering code: bump it whenever a change to cavilib/synth alters what
+#: a part renders, so every cached part made by the old code is rebuilt.
+TWIN_VERSION = 2
+
+# the true rig (cameras, lenses, window at atmospheric pressure) and the rendering resolution
+_RIG = ("twin.image_size", "twin.fast_image_size", "twin.refraction", "twin.lens_seed",
+        "twin.window", "twin.supersample")
+#: The params values that shape each twin part (dotted paths into ``params.to_dict()``); a part
+#: is keyed on exactly these, so e.g. ``twin.bubbles.n_frames`` does not re-render the boards.
+PART_KEYS = {
+    "calibration": _RIG + ("seed", "twin.calibration", "calibration.board.type",
+                           "calibration.board.inner_corners", "calibration.board.square_mm"),
+    "dewarp": _RIG + ("seed", "twin.dewarp", "condition", "fluid"),
+    "laser": _RIG + ("seed", "twin.laser", "condition", "fluid", "foil.chord_mm", "foil.naca"),
+    "bubbles": _RIG + ("seed", "twin.bubbles", "condition", "fluid", "foil"),
+    "fast": _RIG + ("seed", "twin.bubbles", "condition", "fluid", "foil"),
+}
+_DEFAULT_KEYS = ("twin", "seed", "condition", "fluid")
+
+
+def _pick(d: dict, path: str):
+    for k in path.split("."):
+        d = d[k]
+    return d
+
+
 def twin_key(params, part: str, *extra) -> str:
-    """Hash of everything that shapes a twin part."""
-    blob = json.dumps({"part": part, "twin": params.to_dict()["twin"], "seed": params.seed,
-                       "condition": params.to_dict()["condition"],
-                       "fluid": params.to_dict()["fluid"], "extra": [str(e) for e in extra]},
-                      sort_keys=True, default=str)
+    """Hash of everything that shapes a twin part: the params values of ``PART_KEYS[part]``
+    (the whole ``twin`` section, condition, fluid and seed for another part), the ``extra``
+    values the part adds, and :data:`TWIN_VERSION`."""
+    d = params.to_dict()
+    shaped = {k: _pick(d, k) for k in PART_KEYS.get(part, _DEFAULT_KEYS)}
+    blob = json.dumps({"part": part, "version": TWIN_VERSION, "params": shaped,
+                       "extra": [str(e) for e in extra]}, sort_keys=True, default=str)
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 

@@ -1,0 +1,65 @@
+"""The twin's cache keys: each part is keyed on exactly the params values that shape it, plus the
+twin code's version, so nothing stale is reused and nothing is re-rendered needlessly."""
+import json
+
+import numpy as np
+
+from cavilib.params import load
+from cavilib.synth import campaign
+from cavilib.synth.campaign import ensure_calibration, twin_key
+
+
+def _p(**kw):
+    return load("params/ci.yaml", **kw)
+
+
+def test_keys_cover_what_shapes_each_part_only():
+    p = _p()
+    base = {part: twin_key(p, part) for part in campaign.PART_KEYS}
+    # the bubbles' frame count shapes the bubble and fast parts, not the boards or the laser
+    q = _p(twin__bubbles__n_frames=7)
+    assert twin_key(q, "calibration") == base["calibration"]
+    assert twin_key(q, "dewarp") == base["dewarp"]
+    assert twin_key(q, "laser") == base["laser"]
+    assert twin_key(q, "bubbles") != base["bubbles"]
+    # the calibration board shapes the calibration boards only
+    q = _p(calibration__board__square_mm=6.0)
+    assert twin_key(q, "calibration") != base["calibration"]
+    assert twin_key(q, "dewarp") == base["dewarp"] and twin_key(q, "laser") == base["laser"]
+    # the condition (the vacuum bulge of the window) shapes dewarp/laser, not the atmospheric boards
+    q = _p(condition__sigma_ratio=0.9)
+    assert twin_key(q, "calibration") == base["calibration"]
+    assert twin_key(q, "dewarp") != base["dewarp"]
+    # the analysis sections shape no twin part
+    q = _p(cavities__psf_sigma_px=0.5, executor__kind="process")
+    assert {part: twin_key(q, part) for part in base} == base
+    # the rig shapes everything
+    q = _p(twin__lens_seed=8)
+    assert all(twin_key(q, part) != k for part, k in base.items())
+
+
+def test_code_version_is_in_the_key(monkeypatch):
+    p = _p()
+    k = twin_key(p, "calibration")
+    monkeypatch.setattr(campaign, "TWIN_VERSION", campaign.TWIN_VERSION + 1)
+    assert twin_key(p, "calibration") != k
+
+
+def test_changed_board_rerenders_the_boards(tmp_path):
+    """issue 17: changing calibration.board.square_mm and rerunning into the same folder reused
+    the old boards (corner 3-D rms 38 mm)."""
+    kw = dict(twin__calibration__n_calibration=4, twin__calibration__n_test=1,
+              twin__image_size=[320, 200], twin__refraction=False)
+    a = ensure_calibration(_p(**kw), tmp_path)
+    ca = np.load(a["truth"])["calib_cam1_corners_px"].copy()
+    img_a = a["images"]["calib"]["cam1"][0].read_bytes()
+    b = ensure_calibration(_p(calibration__board__square_mm=4.0, **kw), tmp_path)
+    cb = np.load(b["truth"])["calib_cam1_corners_px"]
+    assert json.loads(b["truth_json"].read_text())["square_mm"] == 4.0
+    assert b["images"]["calib"]["cam1"][0].read_bytes() != img_a
+    assert not np.allclose(ca, cb)
+    # and a change that does not shape the boards reuses them (same files, not rewritten)
+    mtime = b["images"]["calib"]["cam1"][0].stat().st_mtime_ns
+    ensure_calibration(_p(calibration__board__square_mm=4.0, twin__bubbles__n_frames=5, **kw),
+                       tmp_path)
+    assert b["images"]["calib"]["cam1"][0].stat().st_mtime_ns == mtime
