@@ -329,22 +329,34 @@ def _densest(values: np.ndarray, frac: float) -> float:
     return float(v[i + h // 2])
 
 
-def _lag_sigma(res: np.ndarray, support: np.ndarray, lag: int = 3) -> float:
+def _lag_sigma(res: np.ndarray, support: np.ndarray, lag: int = 3, step: int = 1) -> float:
     """Noise from differences of pixels ``lag`` apart (rows and columns), robust (MAD).
 
     Extended objects (a sheet covering most of the frame) barely change over a few pixels, so
     this does not depend on how much of the frame they cover (the MAD of the residual itself
     breaks down beyond 50 %). At 3 px the blur of the optics and of the remap no longer
     correlates the noise, so ``MAD / sqrt(2)`` is close to the pixel noise (textured objects
-    only raise it: a safe start for the object mask)."""
-    d = [res[:, lag:] - res[:, :-lag], res[lag:, :] - res[:-lag, :]]
-    m = [support[:, lag:] & support[:, :-lag], support[lag:, :] & support[:-lag, :]]
-    v = np.concatenate([di[mi] for di, mi in zip(d, m)])
-    return _robust_sigma(v, res) / np.sqrt(2.0)
+    only raise it: a safe start for the object mask). ``step`` > 1: only the pairs starting
+    on every ``step``-th row and column (a regular ``1 / step**2`` subsample)."""
+    r, s_ = res[::step, ::step], support[::step, ::step]
+    # pairs (r, c) - (r, c + lag) and (r, c) - (r + lag, c), starting on the subsample grid
+    h = res[::step, lag::step][:, :r.shape[1]]
+    v = res[lag::step, ::step][:r.shape[0]]
+    hs = support[::step, lag::step][:, :r.shape[1]]
+    vs = support[lag::step, ::step][:r.shape[0]]
+    d = [h - r[:, :h.shape[1]], v - r[:v.shape[0]]]
+    m = [hs & s_[:, :h.shape[1]], vs & s_[:vs.shape[0]]]
+    vals = np.concatenate([di[mi] for di, mi in zip(d, m)])
+    return _robust_sigma(vals, res) / np.sqrt(2.0)
+
+
+def _sample_step(shape, max_samples: int) -> int:
+    """Stride of a regular grid subsample holding at most about ``max_samples`` pixels."""
+    return max(1, int(np.ceil(np.sqrt(shape[0] * shape[1] / max(1, max_samples)))))
 
 
 def reference_gain(gray: np.ndarray, reference: np.ndarray, *, clip: float = 3.0,
-                   passes: int = 2, fit: bool = True, max_samples: int = 200_000
+                   passes: int = 2, fit: bool = True, max_samples: int = 65_536
                    ) -> tuple[float, float, np.ndarray]:
     """Gain of a frame against a reference background, with objects masked out.
 
@@ -358,6 +370,11 @@ def reference_gain(gray: np.ndarray, reference: np.ndarray, *, clip: float = 3.0
     MAD`` of the residual there. At least 3 passes, then until the mask changes by < 0.1 % of
     the pixels (at most ``passes + 4``).
 
+    The object mask is made at full resolution; the two scalars (gain, noise) are estimated on
+    a regular grid subsample of about ``max_samples`` pixels (every k-th row and column), whose
+    statistical error (~0.5 % of sigma for 65k pixels) is far below the spread of the noise
+    from frame to frame, at 1/16 of the cost for a 1280 x 800 frame.
+
     Parameters
     ----------
     gray, reference : ndarray, same shape
@@ -369,7 +386,8 @@ def reference_gain(gray: np.ndarray, reference: np.ndarray, *, clip: float = 3.0
     fit : bool
         False: gain fixed at 1 (mask and noise are still estimated).
     max_samples : int
-        Pixels used for the starting mode (a regular subsample).
+        Pixels of the subsample the gain and noise are estimated on (all pixels when the image
+        is smaller).
 
     Returns
     -------
@@ -382,35 +400,36 @@ def reference_gain(gray: np.ndarray, reference: np.ndarray, *, clip: float = 3.0
     """
     g = np.asarray(gray, dtype=np.float32)
     ref = np.asarray(reference, dtype=np.float32)
-    support = ref >= 0.25 * float(np.quantile(ref, 0.95))
-    if support.sum() < 64:
+    k = _sample_step(g.shape, max_samples)
+    gs, rs = g[::k, ::k], ref[::k, ::k]
+    support = ref >= 0.25 * float(np.quantile(rs, 0.95))
+    sup_s = support[::k, ::k]
+    if np.count_nonzero(sup_s) < 64:
         raise InputError("`background` (reference image): fewer than 64 lit pixels; use an "
                          "image of the lit foil")
     gain = 1.0
     if fit:
-        gs, rs = g[support], ref[support]
-        step = max(1, gs.size // max_samples)
-        gain = _densest(gs[::step] / rs[::step], 0.2)
+        gain = _densest(gs[sup_s] / rs[sup_s], 0.2)
     res = g - np.float32(gain) * ref
-    sigma = _lag_sigma(res, support)
+    sigma = _lag_sigma(res, support, step=k)
     mask = np.zeros(g.shape, bool)
     se = np.ones((5, 5), np.uint8)
     n_pass = max(3, int(passes))
-    for k in range(n_pass + 4):
-        new = cv2.dilate((np.abs(res) > clip * sigma).astype(np.uint8), se).astype(bool)
+    for it in range(n_pass + 4):
+        new = cv2.dilate((np.abs(res) > clip * sigma).view(np.uint8), se).view(bool)
         changed = np.count_nonzero(new != mask)
-        use = support & ~new
-        if use.sum() < 64:          # objects everywhere: keep the last estimate
+        use = sup_s & ~new[::k, ::k]
+        if np.count_nonzero(use) < 64:      # objects everywhere: keep the last estimate
             log.warning("reference_gain: fewer than 64 background pixels left; gain %.4f "
                         "and noise %.3g kept from the previous pass", gain, sigma)
             break
         mask = new
         if fit:
-            rr = ref[use].astype(np.float64)
-            gain = float(np.dot(g[use].astype(np.float64), rr) / np.dot(rr, rr))
+            rr = rs[use].astype(np.float64)    # sums, not np.dot: no BLAS threads, same
+            gain = float(np.sum(gs[use] * rr) / np.sum(rr * rr))   # answer on every machine
         res = g - np.float32(gain) * ref
-        sigma = _robust_sigma(res[use], g)
-        if k + 1 >= n_pass and changed < 1e-3 * mask.size:
+        sigma = _robust_sigma(res[::k, ::k][use], g)
+        if it + 1 >= n_pass and changed < 1e-3 * mask.size:
             break
     return float(gain), float(sigma), mask
 
@@ -463,7 +482,8 @@ def _hysteresis(strength: np.ndarray, low: float, high: float) -> np.ndarray:
     """Pixels above ``low`` connected (8-neighbourhood) to at least one pixel above ``high``."""
     weak = (strength > low).astype(np.uint8)
     n, lab = cv2.connectedComponents(weak, connectivity=8, ltype=cv2.CV_32S)
-    has_strong = np.bincount(lab.ravel(), weights=(strength > high).ravel(), minlength=n) > 0
+    has_strong = np.zeros(n, bool)
+    has_strong[lab[strength > high]] = True      # the few strong pixels mark their regions
     has_strong[0] = False
     return has_strong[lab].astype(np.uint8)
 
@@ -532,15 +552,44 @@ def deconvolve_gaussian(gray: np.ndarray, sigma_px: float, *,
                           "images in px (> 0), or 0 to switch deconvolution off")
     if not (np.isfinite(regularisation) and regularisation > 0):
         raise ParamsError(f"`psf_regularisation` = {regularisation}; use k > 0 (e.g. 0.01)")
-    g = np.asarray(gray, dtype=np.float64)
+    g = np.asarray(gray, dtype=np.float32)
     pad = int(np.ceil(4 * sigma_px)) + 8
-    gp = np.pad(g, pad, mode="reflect", reflect_type="odd")
-    h, w = gp.shape
-    fy = np.fft.fftfreq(h)[:, None]
-    fx = np.fft.rfftfreq(w)[None, :]
-    H = np.exp(-2.0 * np.pi ** 2 * sigma_px ** 2 * (fx ** 2 + fy ** 2))
-    out = np.fft.irfft2(np.fft.rfft2(gp) * (H / (H * H + regularisation)), s=gp.shape)
-    return out[pad:pad + g.shape[0], pad:pad + g.shape[1]].astype(np.float32)
+    rows, cols = g.shape
+    # padded to a fast DFT size; the extra rows/cols continue the point-symmetric reflection
+    h = cv2.getOptimalDFTSize(rows + 2 * pad)
+    w = cv2.getOptimalDFTSize(cols + 2 * pad)
+    bt, bl = pad, pad
+    bb, br = h - rows - pad, w - cols - pad
+    if max(bb, br) >= min(rows, cols):   # reflection longer than the image: numpy's padding
+        gp = np.pad(g, ((bt, bb), (bl, br)), mode="reflect", reflect_type="odd")
+    else:   # odd reflection = 2 x edge - even reflection, rows then columns (as np.pad)
+        gp = g
+        for b in ((bt, bb, 0, 0), (0, 0, bl, br)):
+            even = cv2.copyMakeBorder(gp, *b, cv2.BORDER_REFLECT_101)
+            edge = cv2.copyMakeBorder(gp, *b, cv2.BORDER_REPLICATE)
+            gp = cv2.addWeighted(edge, 2.0, even, -1.0, 0.0)
+    spec = cv2.dft(gp)                   # real input: packed (CCS) spectrum, float32
+    spec = cv2.mulSpectrums(spec, _wiener_ccs(h, w, float(sigma_px), float(regularisation)), 0)
+    out = cv2.idft(spec, flags=cv2.DFT_SCALE | cv2.DFT_REAL_OUTPUT)
+    return np.ascontiguousarray(out[bt:bt + rows, bl:bl + cols])
+
+
+_WIENER: dict = {}
+
+
+def _wiener_ccs(h: int, w: int, sigma_px: float, k: float) -> np.ndarray:
+    """The Wiener filter ``H / (H**2 + k)`` of a Gaussian PSF on an h x w DFT grid, in OpenCV's
+    packed (CCS) spectrum layout (cached): the DFT of the filter's real, even kernel."""
+    key = (h, w, sigma_px, k)
+    if key not in _WIENER:
+        fy = np.fft.fftfreq(h)[:, None]
+        fx = np.fft.fftfreq(w)[None, :]
+        H = np.exp(-2.0 * np.pi ** 2 * sigma_px ** 2 * (fx ** 2 + fy ** 2))
+        kernel = np.fft.ifft2(H / (H * H + k)).real.astype(np.float32)
+        if len(_WIENER) > 8:
+            _WIENER.pop(next(iter(_WIENER)))
+        _WIENER[key] = cv2.dft(kernel)
+    return _WIENER[key]
 
 
 def _local_edge(strength_e: np.ndarray, region: np.ndarray, frac: float,
@@ -729,7 +778,8 @@ def sample_margin(labels: np.ndarray, margin: np.ndarray, px: np.ndarray):
     The label is that of the point's nearest pixel in ``labels`` dilated by one pixel (so that
     a point just outside an object's outer pixel centres, but perhaps inside its sub-pixel
     edge, has a candidate); the margin is ``margin`` interpolated bicubically (Keys) with pixel
-    centres at integer coordinates. Points outside the image get label 0 and margin -1.
+    centres at integer coordinates, at the points that have a candidate label (the others,
+    and points outside the image, get label 0 and margin -1: no object is within a pixel).
 
     Returns
     -------
@@ -748,7 +798,9 @@ def sample_margin(labels: np.ndarray, margin: np.ndarray, px: np.ndarray):
     out_lab = np.zeros(len(p), np.int64)
     out_m = np.full(len(p), -1.0)
     out_lab[inside] = grown[ri, ci]
-    out_m[inside] = _interp_cubic(m, p[inside, 0], p[inside, 1])
+    # the margin only matters where there is a candidate label: interpolate only there
+    cand = np.flatnonzero(inside)[out_lab[inside] > 0]
+    out_m[cand] = _interp_cubic(m, p[cand, 0], p[cand, 1])
     return out_lab, out_m
 
 
