@@ -410,15 +410,18 @@ def reference_gain(gray: np.ndarray, reference: np.ndarray, *, clip: float = 3.0
     gain = 1.0
     if fit:
         gain = _densest(gs[sup_s] / rs[sup_s], 0.2)
-    res = g - np.float32(gain) * ref
-    sigma = _lag_sigma(res, support, step=k)
-    mask = np.zeros(g.shape, bool)
+    sigma = _lag_sigma(g - np.float32(gain) * ref, support, step=k)
+    mask = np.full(g.shape, 255, np.uint8)          # background (not objects) = 255
     se = np.ones((5, 5), np.uint8)
     n_pass = max(3, int(passes))
     for it in range(n_pass + 4):
-        new = cv2.dilate((np.abs(res) > clip * sigma).view(np.uint8), se).view(bool)
-        changed = np.count_nonzero(new != mask)
-        use = sup_s & ~new[::k, ::k]
+        # full-resolution object mask |I - gain ref| > clip sigma, dilated by 2 px
+        # (as its complement: the background band |res| <= clip sigma, eroded)
+        res = cv2.scaleAdd(ref, -float(gain), g)
+        new = cv2.erode(cv2.inRange(res, -clip * sigma, clip * sigma), se,
+                        borderType=cv2.BORDER_REPLICATE)
+        changed = cv2.countNonZero(cv2.bitwise_xor(new, mask))
+        use = sup_s & (new[::k, ::k] > 0)
         if np.count_nonzero(use) < 64:      # objects everywhere: keep the last estimate
             log.warning("reference_gain: fewer than 64 background pixels left; gain %.4f "
                         "and noise %.3g kept from the previous pass", gain, sigma)
@@ -427,10 +430,10 @@ def reference_gain(gray: np.ndarray, reference: np.ndarray, *, clip: float = 3.0
         if fit:
             rr = rs[use].astype(np.float64)    # sums, not np.dot: no BLAS threads, same
             gain = float(np.sum(gs[use] * rr) / np.sum(rr * rr))   # answer on every machine
-        res = g - np.float32(gain) * ref
-        sigma = _robust_sigma(res[::k, ::k][use], g)
+        sigma = _robust_sigma(gs[use] - np.float32(gain) * rs[use], g)
         if it + 1 >= n_pass and changed < 1e-3 * mask.size:
             break
+    mask = mask == 0
     return float(gain), float(sigma), mask
 
 
@@ -732,8 +735,9 @@ def consistent_margin(labels: np.ndarray, margin: np.ndarray) -> np.ndarray:
     if m.shape != lab.shape:
         raise InputError(f"`margin` is {m.shape}, `labels` is {lab.shape}; they must match")
     inside = lab > 0
-    return np.where(inside, np.where(m > 0, m, 1.0),
-                    np.where(m < 0, m, -1.0)).astype(np.float32)
+    np.copyto(m, np.float32(1.0), where=inside & (m <= 0))
+    np.copyto(m, np.float32(-1.0), where=~inside & (m >= 0))
+    return m
 
 
 def _keys_weights(t: np.ndarray) -> np.ndarray:
