@@ -209,6 +209,14 @@ def pressure_distribution(naca="0015", alpha_deg=0.0, *, n_panels=200):
         Rows: the upper side from LE to TE, then the lower side from LE to TE. ``attrs['cl']``
         holds the lift coefficient.
     """
+    try:
+        alpha = float(alpha_deg)
+    except (TypeError, ValueError):
+        raise InputError(f"pressure_distribution: alpha_deg={alpha_deg!r} must be a number [deg] "
+                         "(`condition.alpha_deg`)") from None
+    if not np.isfinite(alpha):
+        raise InputError(f"pressure_distribution: alpha_deg={alpha_deg!r} is not finite; give the "
+                         "angle of attack in degrees (`condition.alpha_deg`, e.g. 0.0)")
     n_panels = int(n_panels)
     if n_panels < 20 or n_panels % 2:
         raise InputError(f"pressure_distribution: n_panels={n_panels} must be even and >= 20")

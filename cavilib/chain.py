@@ -4,13 +4,17 @@ Adding a notebook to the chain is one ``Step`` line in ``STEPS``.
 """
 from __future__ import annotations
 
+import contextlib
 import logging
+import os
+import signal
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
-from .errors import ChainError, ParamsError
+from .errors import ChainError, InterruptedRun, ParamsError
 from .params import load
 
 __all__ = ["Step", "STEPS", "NOTEBOOK_DIR", "run_chain", "select_steps", "stage_dirs"]
@@ -43,25 +47,75 @@ STEPS = (
 
 
 def stage_dirs(run_dir: str | Path) -> dict:
-    """The run folder's layout: data/, figures/, twin/ and the executed notebooks."""
+    """The run folder's layout: data/, figures/, twin/ and the executed notebooks.
+
+    Raises
+    ------
+    OutputError
+        A folder cannot be created (read-only file system, a regular file in the way, ...).
+    """
+    from .io import output_error
     run_dir = Path(run_dir)
     out = {"run": run_dir, "data": run_dir / "data", "figures": run_dir / "figures",
            "twin": run_dir / "twin"}
     for p in out.values():
-        p.mkdir(parents=True, exist_ok=True)
+        try:
+            p.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise output_error(p, exc) from None
     return out
+
+
+def _check_writable(folder: Path) -> None:
+    """Refuse a run folder that exists but cannot be written (e.g. a read-only mount)."""
+    from .io import output_error
+    probe = folder / f".cavilib-write-test-{os.getpid()}"
+    try:
+        with open(probe, "wb") as fh:
+            fh.write(b"x")
+    except OSError as exc:
+        raise output_error(folder, exc) from None
+    finally:
+        with contextlib.suppress(OSError):
+            probe.unlink()
+
+
+def _only_error(only, part, why):
+    keys = [s.key for s in STEPS]
+    return ParamsError(f"--only {only}: {part!r} {why}; give notebooks such as "
+                       f"`{keys[0]},{keys[1]}` or a rising range `{keys[2]}-{keys[-1]}` "
+                       f"(notebooks {', '.join(keys)})")
 
 
 def select_steps(only: str | None = None, *, condition: str | None = None,
                  all_conditions: bool = False) -> list[Step]:
-    """Steps named by ``only`` ("01,02" or "03-05"), else all steps that apply to ``condition``."""
+    """Steps named by ``only`` ("01,02" or "03-05"), else all steps that apply to ``condition``.
+
+    Raises
+    ------
+    ParamsError
+        An unknown notebook, a range that is not ``first-last`` with first <= last, or an empty
+        selection, with the fix.
+    """
     keys = [s.key for s in STEPS]
-    if only:
+    if only is not None:
         chosen = []
-        for part in str(only).split(","):
-            part = part.strip()
+        parts = [part.strip() for part in str(only).split(",")]
+        if not any(parts):
+            raise _only_error(only, str(only), "selects no notebook")
+        for part in parts:
+            if not part:
+                raise _only_error(only, part, "is empty (two commas in a row?)")
             if "-" in part:
-                a, b = part.split("-")
+                ends = [e.strip() for e in part.split("-")]
+                if len(ends) != 2:
+                    raise _only_error(only, part, "is not a range `first-last`")
+                a, b = ends
+                for e in (a, b):
+                    if e not in keys:
+                        raise _only_error(only, part, f"names unknown notebook {e!r}")
+                if a > b:
+                    raise _only_error(only, part, f"runs backwards; write `{b}-{a}`")
                 chosen += [k for k in keys if a <= k <= b]
             else:
                 if part not in keys:
@@ -71,9 +125,134 @@ def select_steps(only: str | None = None, *, condition: str | None = None,
     return [s for s in STEPS if all_conditions or not s.conditions or condition in s.conditions]
 
 
+def _rerun_spec(keys: list[str]) -> str:
+    """``--only`` value for these keys: a range if they are consecutive in STEPS, else a list."""
+    all_keys = [s.key for s in STEPS]
+    idx = [all_keys.index(k) for k in keys]
+    if len(keys) == 1:
+        return keys[0]
+    if idx == list(range(idx[0], idx[0] + len(idx))):
+        return f"{keys[0]}-{keys[-1]}"
+    return ",".join(keys)
+
+
+def _one_line(text) -> str:
+    return " ".join(str(text).split())
+
+
+class _KernelRegistry:
+    """The kernel managers papermill creates (so an interrupt can shut the kernel down)."""
+
+    managers: list = []
+
+
+def _kernel_manager_class():
+    from jupyter_client.manager import AsyncKernelManager
+
+    class TrackedKernelManager(AsyncKernelManager):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            _KernelRegistry.managers.append(self)
+
+    return TrackedKernelManager
+
+
+def _kill_kernels(grace_s: float = 3.0) -> None:
+    """Terminate the kernels of this run (their own session: SIGTERM, then SIGKILL)."""
+    procs = []
+    for km in list(_KernelRegistry.managers):
+        proc = getattr(getattr(km, "provisioner", None), "process", None)
+        if proc is not None and proc.poll() is None:
+            procs.append(proc)
+    for proc in procs:
+        with contextlib.suppress(OSError):
+            os.killpg(proc.pid, signal.SIGTERM)
+    t0 = time.monotonic()
+    for proc in procs:
+        with contextlib.suppress(Exception):
+            proc.wait(timeout=max(0.1, grace_s - (time.monotonic() - t0)))
+        if proc.poll() is None:
+            with contextlib.suppress(OSError):
+                os.killpg(proc.pid, signal.SIGKILL)
+            with contextlib.suppress(Exception):
+                proc.wait(timeout=grace_s)
+
+
+def _remove_partial(run_dir: Path, tmp_nb: Path) -> None:
+    """Delete what an interrupted notebook leaves: its temporary notebook and the temporary
+    files of results it was writing (io.atomic_path's ``.<name>.<random>.tmp<suffix>``)."""
+    with contextlib.suppress(FileNotFoundError):
+        tmp_nb.unlink()
+    for sub in ("data", "figures", ""):
+        folder = run_dir / sub if sub else run_dir
+        for f in folder.glob(".*.tmp*"):
+            with contextlib.suppress(OSError):
+                f.unlink()
+
+
+class _Signals:
+    """SIGINT/SIGTERM recorded (not raised) while the chain runs; the previous handlers come back
+    afterwards. Outside the main thread nothing is installed."""
+
+    def __init__(self):
+        self.received = None
+        self._old = {}
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self._old[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, signum, frame):
+        if self.received is None:
+            self.received = signum
+
+    def __exit__(self, *exc):
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+        return False
+
+
+def _execute(pm, src: Path, tmp: Path, *, kernel_name: str, parameters: dict, sigs: _Signals):
+    """papermill in a worker thread (so the kernel and its ZMQ loop never see our signals);
+    returns the exception it raised, or None; on a signal, the kernel is killed first."""
+    box = {}
+    _KernelRegistry.managers.clear()
+
+    def work():
+        try:
+            pm.execute_notebook(str(src), str(tmp), kernel_name=kernel_name, progress_bar=False,
+                                parameters=parameters, cwd=str(NOTEBOOK_DIR),
+                                kernel_manager_class=_kernel_manager_class())
+        except BaseException as exc:  # noqa: BLE001 - handed to the main thread
+            box["exc"] = exc
+
+    worker = threading.Thread(target=work, name=f"cavilib-{src.stem}", daemon=True)
+    worker.start()
+    killed = False
+    pm_log = logging.getLogger("papermill")
+    level = pm_log.level
+    try:
+        while worker.is_alive():
+            worker.join(0.2)
+            if sigs.received is not None and not killed:
+                pm_log.setLevel(logging.CRITICAL + 1)  # no "Kernel died" after our own kill
+                _kill_kernels()
+                killed = True
+    finally:
+        pm_log.setLevel(level)
+    return box.get("exc")
+
+
 def run_chain(params_path: str | Path, *, only: str | None = None, out: str | Path | None = None,
               progress: Callable[[str], None] | None = print, kernel_name: str = "python3") -> list[Path]:
     """Execute the chain for one params file with papermill.
+
+    Each notebook is executed to a temporary name beside its final one, fsynced and renamed into
+    place when it succeeds. A failing notebook is kept as ``<name>.failed.ipynb`` (never under the
+    final name) for its traceback. SIGINT or SIGTERM shuts the kernel down, removes the partial
+    notebook and raises :class:`InterruptedRun` with the ``--only`` that resumes the run.
 
     Parameters
     ----------
@@ -94,36 +273,94 @@ def run_chain(params_path: str | Path, *, only: str | None = None, out: str | Pa
     ------
     ChainError
         Naming the notebook, the failing cell (its first source line) and the error.
+    ParamsError
+        Invalid params or ``only``.
+    OutputError
+        The run folder cannot be created or written, or the disk is full.
+    InterruptedRun
+        SIGINT (exit code 130) or SIGTERM (143) arrived.
     """
     import papermill as pm
     from papermill.exceptions import PapermillExecutionError
 
+    from .io import fsync_path, output_error, shareable
+
     params_path = Path(params_path).resolve()
     params = load(params_path)  # validate before starting any kernel
+    steps = select_steps(only, condition=params.condition.name)
+    if not steps:
+        raise ParamsError(f"--only {only}: selects no notebook for condition "
+                          f"{params.condition.name}")
     run_dir = params.run_dir(out).resolve()
     dirs = stage_dirs(run_dir)
-    steps = select_steps(only, condition=params.condition.name)
+    _check_writable(dirs["run"])
     done = []
-    for k, step in enumerate(steps, 1):
-        src = NOTEBOOK_DIR / step.notebook
-        dst = dirs["run"] / step.notebook
-        t0 = time.perf_counter()
-        if progress:
-            progress(f"[{k}/{len(steps)}] {step.notebook} ({step.title}) ...")
-        try:
-            pm.execute_notebook(str(src), str(dst), kernel_name=kernel_name, progress_bar=False,
-                                parameters={"params_path": str(params_path),
-                                            "runs_dir": str(run_dir.parent)},
-                                cwd=str(NOTEBOOK_DIR))
-        except PapermillExecutionError as exc:
-            first = (exc.source or "").strip().splitlines()
-            first = first[0] if first else ""
-            raise ChainError(f"{step.notebook} failed in cell {exc.exec_count} (`{first}`): "
-                             f"{exc.ename}: {exc.evalue}\n  executed notebook: {dst}") from None
-        dt = time.perf_counter() - t0
-        if progress:
-            progress(f"      done in {dt:.0f} s -> {dst}")
-        done.append(dst)
+    with _Signals() as sigs:
+        for k, step in enumerate(steps, 1):
+            src = NOTEBOOK_DIR / step.notebook
+            dst = dirs["run"] / step.notebook
+            tmp = dst.with_name(f".{dst.stem}.running.ipynb")
+            failed = dst.with_name(f"{dst.stem}.failed.ipynb")
+            rest = _rerun_spec([s.key for s in steps[k - 1:]])
+            t0 = time.perf_counter()
+            if progress:
+                progress(f"[{k}/{len(steps)}] {step.notebook} ({step.title}) ...")
+            if sigs.received is None:
+                exc = _execute(pm, src, tmp, kernel_name=kernel_name, sigs=sigs,
+                               parameters={"params_path": str(params_path),
+                                           "runs_dir": str(run_dir.parent)})
+            if sigs.received is not None:
+                _remove_partial(dirs["run"], tmp)
+                name = signal.Signals(sigs.received).name
+                complete = ("; " + _span([s.key for s in steps[:k - 1]]) + " complete") if k > 1 \
+                    else "; no notebook is complete"
+                raise InterruptedRun(f"{name}: interrupted in notebook {step.key} of condition "
+                                     f"{params.condition.name}{complete}; "
+                                     f"rerun with `--only {rest}`",
+                                     exit_code=128 + int(sigs.received))
+            if isinstance(exc, PapermillExecutionError):
+                with contextlib.suppress(OSError):
+                    os.replace(tmp, failed)
+                    shareable(failed)
+                with contextlib.suppress(FileNotFoundError):
+                    dst.unlink()  # the previous run's notebook is no longer the truth
+                first = (exc.source or "").strip().splitlines()
+                first = first[0] if first else ""
+                raise ChainError(f"{step.notebook} failed in cell {exc.exec_count} (`{first}`): "
+                                 f"{exc.ename}: {_one_line(exc.evalue)}; executed notebook: "
+                                 f"{failed}; fix it and rerun with `--only {rest}`") from None
+            if isinstance(exc, OSError):
+                with contextlib.suppress(OSError):
+                    os.replace(tmp, failed)
+                raise output_error(dst, exc) from None
+            if exc is not None:
+                with contextlib.suppress(OSError):
+                    os.replace(tmp, failed)
+                raise ChainError(f"{step.notebook}: the notebook could not be executed "
+                                 f"({type(exc).__name__}: {_one_line(exc)}); rerun with "
+                                 f"`--only {rest}`") from None
+            try:
+                fsync_path(tmp)
+                shareable(tmp)
+                os.replace(tmp, dst)
+            except OSError as err:
+                with contextlib.suppress(OSError):
+                    tmp.unlink()
+                raise output_error(dst, err) from None
+            with contextlib.suppress(FileNotFoundError):
+                failed.unlink()
+            dt = time.perf_counter() - t0
+            if progress:
+                progress(f"      done in {dt:.0f} s -> {dst}")
+            done.append(dst)
     if progress:
         progress(f"data: {dirs['data']}\nfigures: {dirs['figures']}")
     return done
+
+
+def _span(keys: list[str]) -> str:
+    """'01' -> '01 is', ['01', '02'] -> '01–02 are' (consecutive), else '01, 03 are'."""
+    if len(keys) == 1:
+        return f"{keys[0]} is"
+    spec = _rerun_spec(keys)
+    return (spec.replace("-", "–") if "-" in spec else ", ".join(keys)) + " are"

@@ -5,7 +5,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from .errors import CavilibError
+from .errors import CavilibError, InterruptedRun
 
 __all__ = ["main"]
 
@@ -74,11 +74,45 @@ def main(argv=None) -> int:
     i.add_argument("runs", nargs="?", default="runs")
     i.set_defaults(func=_cmd_index)
     args = ap.parse_args(argv)
+    return _guarded(args.func, args)
+
+
+class _Terminated(BaseException):
+    """SIGTERM outside the chain's own handling."""
+
+
+def _on_sigterm(signum, frame):
+    raise _Terminated()
+
+
+def _guarded(func, args) -> int:
+    """Run a command: a user's mistake or a fault is one line on stderr and a non-zero exit
+    (2: error, 130/143: SIGINT/SIGTERM), never a traceback."""
+    import signal
+    import threading
+    old = None
+    if threading.current_thread() is threading.main_thread():
+        old = signal.signal(signal.SIGTERM, _on_sigterm)
     try:
-        args.func(args)
+        func(args)
+    except InterruptedRun as exc:
+        print(f"cavilib: {' '.join(str(exc).split())}", file=sys.stderr)
+        return exc.exit_code
     except CavilibError as exc:
+        print(f"cavilib: error: {' '.join(str(exc).split())}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("cavilib: interrupted (SIGINT)", file=sys.stderr)
+        return 130
+    except _Terminated:
+        print("cavilib: terminated (SIGTERM)", file=sys.stderr)
+        return 143
+    except OSError as exc:
         print(f"cavilib: error: {exc}", file=sys.stderr)
         return 2
+    finally:
+        if old is not None:
+            signal.signal(signal.SIGTERM, old)
     return 0
 
 

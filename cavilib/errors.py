@@ -26,3 +26,20 @@ class ChainError(CavilibError):
 
 class PhysicsError(CavilibError, ValueError):
     """A physical argument is out of its domain (R0 <= 0, negative density, ...)."""
+
+
+class OutputError(CavilibError, OSError):
+    """A result cannot be written: the output folder is read-only, under a regular file, or the
+    disk is full."""
+
+
+class StaleError(ChainError):
+    """An upstream result was made from different params than the stage now reading it."""
+
+
+class InterruptedRun(CavilibError):
+    """``cavilib run`` was stopped by SIGINT or SIGTERM; ``exit_code`` is 128 + the signal."""
+
+    def __init__(self, message: str, *, exit_code: int = 130):
+        super().__init__(message)
+        self.exit_code = exit_code

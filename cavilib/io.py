@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import datetime as _dt
+import errno
 import glob as _glob
 import hashlib
 import io as _io
@@ -22,25 +23,96 @@ from typing import Iterable, Iterator
 import cv2
 import numpy as np
 
-from .errors import InputError
+from .errors import InputError, OutputError
 
-__all__ = ["atomic_path", "write_json", "read_json", "write_npz", "read_npz", "write_table",
+__all__ = ["atomic_path", "output_error", "shareable", "fsync_path", "write_json", "read_json", "write_npz", "read_npz", "write_table",
            "read_table", "write_png", "save_figure", "provenance", "file_sha256", "read_image",
            "list_frames", "FrameSource", "frame_chunks", "open_frames", "write_frames",
            "package_versions", "git_commit"]
 
 
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def shareable(path: str | os.PathLike) -> None:
+    """Give a file the permissions a plain ``open`` would: 0o666 minus the umask (0644 by
+    default); ``tempfile.mkstemp`` creates 0600 files colleagues cannot read."""
+    os.chmod(path, 0o666 & ~_umask())
+
+
+def fsync_path(path: str | os.PathLike) -> None:
+    """Flush a file's bytes to the disk (before renaming it into place)."""
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def _fsync_dir(folder: Path) -> None:
+    with contextlib.suppress(OSError):
+        fd = os.open(folder, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
+_FIXES = {
+    errno.ENOSPC: "the disk is full: free some space (or pass --out a folder on another disk) and rerun",
+    errno.EDQUOT: "the disk quota is exhausted: free some space (or pass --out another folder) and rerun",
+    errno.EROFS: "the file system is read-only: pass --out a writable folder",
+    errno.EACCES: "no permission to write there: pass --out a folder you may write to",
+    errno.EPERM: "no permission to write there: pass --out a folder you may write to",
+    errno.ENOTDIR: "a regular file is in the way of the folder: move it, or pass --out another folder",
+    errno.EEXIST: "a regular file is in the way of the folder: move it, or pass --out another folder",
+}
+
+
+def output_error(path: str | os.PathLike, exc: OSError) -> OutputError:
+    """An :class:`OutputError` naming ``path``, the system's reason and the fix."""
+    reason = exc.strerror or str(exc)
+    fix = _FIXES.get(exc.errno, "check that the folder exists and is writable, or pass --out another folder")
+    where = f" ({exc.filename})" if exc.filename and str(exc.filename) != str(path) else ""
+    return OutputError(f"{path}: cannot write: {reason}{where}; {fix}")
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
-    """Yield a temporary path beside ``path``; on success rename it onto ``path``."""
+    """Yield a temporary path beside ``path``; on success fsync it, give it the umask's
+    permissions and rename it onto ``path``.
+
+    Raises
+    ------
+    OutputError
+        The folder cannot be created or written (read-only, under a regular file, disk full).
+    """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix="." + path.name + ".", suffix=".tmp" + path.suffix,
-                               dir=path.parent)
-    os.close(fd)
     try:
-        yield Path(tmp)
-        os.replace(tmp, path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix="." + path.name + ".", suffix=".tmp" + path.suffix,
+                                   dir=path.parent)
+        os.close(fd)
+    except OutputError:
+        raise
+    except OSError as exc:
+        raise output_error(path, exc) from None
+    try:
+        try:
+            yield Path(tmp)
+            fsync_path(tmp)
+            shareable(tmp)
+            os.replace(tmp, path)
+        except OutputError:
+            raise
+        except OSError as exc:
+            if exc.errno in _FIXES:
+                raise output_error(path, exc) from None
+            raise
+        _fsync_dir(path.parent)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             os.remove(tmp)
@@ -116,13 +188,24 @@ def read_npz(path, *, required: Iterable[str] = (), produced_by: str | None = No
     return out
 
 
+def _sidecar(path: Path) -> Path:
+    return path.with_suffix(".provenance.json")
+
+
 def write_table(path, df, *, provenance: dict | None = None) -> Path:
-    """Write a tidy DataFrame as Parquet (or CSV by suffix) atomically; provenance goes into the
-    Parquet metadata, or a ``<name>.provenance.json`` beside a CSV."""
+    """Write a tidy DataFrame as Parquet (or CSV by suffix) atomically.
+
+    Provenance goes into the Parquet metadata. A CSV gets a sidecar ``<name>.provenance.json``
+    with its row count and sha256 (and the provenance), written before the CSV is renamed into
+    place, so :func:`read_table` can tell a truncated or half-replaced CSV.
+    """
     path = Path(path)
     with atomic_path(path) as tmp:
         if path.suffix == ".csv":
             df.to_csv(tmp, index=False)
+            table = {"rows": int(len(df)), "columns": [str(c) for c in df.columns],
+                     "sha256": file_sha256(tmp)}
+            write_json(_sidecar(path), {"table": table}, provenance=provenance)
         else:
             import pyarrow as pa
             import pyarrow.parquet as pq
@@ -132,19 +215,80 @@ def write_table(path, df, *, provenance: dict | None = None) -> Path:
                 meta[b"cavilib.provenance"] = json.dumps(_jsonable(provenance)).encode()
                 table = table.replace_schema_metadata(meta)
             pq.write_table(table, tmp)
-    if provenance is not None and path.suffix == ".csv":
-        write_json(path.with_suffix(".provenance.json"), {}, provenance=provenance)
     return path
 
 
+def _check_csv(path: Path) -> int | None:
+    """Rows a CSV should have (from cavilib's sidecar), after checking the bytes; None for a
+    foreign CSV, whose last line is checked for truncation instead."""
+    import csv
+    if path.stat().st_size == 0:
+        raise InputError(f"{path}: the CSV file is empty; re-create it (or re-run the notebook "
+                         "that writes it)")
+    side = _sidecar(path)
+    if side.is_file():
+        try:
+            meta = json.loads(side.read_text()).get("table")
+        except (json.JSONDecodeError, AttributeError, UnicodeDecodeError):
+            meta = None
+        if isinstance(meta, dict) and "sha256" in meta:
+            if file_sha256(path) != meta["sha256"]:
+                raise InputError(f"{path}: does not match its sidecar {side.name} (written with "
+                                 f"{meta.get('rows')} rows): truncated or changed after cavilib "
+                                 "wrote it; re-run the notebook that writes it (or delete the "
+                                 "sidecar if you edited the CSV on purpose)")
+            return int(meta["rows"])
+    with open(path, "rb") as fh:
+        head = fh.readline()
+        fh.seek(0, os.SEEK_END)
+        size = fh.tell()
+        fh.seek(max(0, size - 65536))
+        tail = fh.read()
+    if tail.endswith(b"\n"):
+        return None  # ends at a line boundary: pandas reads whole lines only
+    lines = tail.splitlines()
+    try:
+        n_head = len(next(csv.reader([head.decode("utf-8", "replace")])))
+        n_last = len(next(csv.reader([lines[-1].decode("utf-8", "replace")])))
+    except (csv.Error, StopIteration):
+        return None
+    if len(lines) > 1 and n_last != n_head:
+        raise InputError(f"{path}: the last line has {n_last} field(s) where the header has "
+                         f"{n_head}: the file looks truncated; re-create or re-export it")
+    return None
+
+
 def read_table(path, *, produced_by: str | None = None):
-    """Read a Parquet or CSV table written by :func:`write_table`."""
+    """Read a Parquet or CSV table written by :func:`write_table` (or a foreign one).
+
+    Raises
+    ------
+    InputError
+        Missing, empty, truncated (a cavilib CSV that does not match its sidecar's row count and
+        checksum, a foreign CSV with a ragged last line, a truncated Parquet file) or unreadable.
+    """
     import pandas as pd
     path = Path(path)
     if not path.is_file():
         hint = f"; run {produced_by} first" if produced_by else ""
         raise InputError(f"{path}: table not found{hint}")
-    return pd.read_csv(path) if path.suffix == ".csv" else pd.read_parquet(path)
+    hint = f"re-run {produced_by}" if produced_by else "re-create it"
+    if path.suffix == ".csv":
+        rows = _check_csv(path)
+        try:
+            df = pd.read_csv(path)
+        except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
+            msg = " ".join(str(exc).split())
+            raise InputError(f"{path}: cannot read as CSV ({msg}); {hint}") from None
+        if rows is not None and len(df) != rows:
+            raise InputError(f"{path}: {len(df)} rows where its sidecar says {rows}; {hint}")
+        return df
+    try:
+        return pd.read_parquet(path)
+    except Exception as exc:  # noqa: BLE001 - pyarrow raises ArrowInvalid, OSError, ...
+        msg = " ".join(str(exc).split())
+        raise InputError(f"{path}: cannot read as Parquet ({type(exc).__name__}: {msg}): "
+                         f"truncated or not a Parquet file; {hint}") from None
 
 
 def write_png(path, image: np.ndarray) -> Path:

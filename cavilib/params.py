@@ -14,6 +14,7 @@ import dataclasses
 import difflib
 import glob as _glob
 import hashlib
+import math
 import os
 import types
 import typing
@@ -116,8 +117,8 @@ class TwinBubbles:
 
 @dataclass(frozen=True)
 class Twin:
-    image_size: tuple[int, int] = F((1280, 800), doc="stereo sensor (width, height) [px]")
-    fast_image_size: tuple[int, int] = F((640, 400), doc="fast camera sensor (width, height) [px]")
+    image_size: tuple[int, int] = F((1280, 800), lo=16, doc="stereo sensor (width, height) [px]")
+    fast_image_size: tuple[int, int] = F((640, 400), lo=16, doc="fast camera sensor (width, height) [px]")
     refraction: bool = F(True, doc="model the air-PMMA-water window")
     supersample: int = F(3, lo=1, hi=6, doc="sub-pixel samples per axis when rendering")
     lens_seed: int = F(7, doc="seed of the twin's lens coefficients")
@@ -149,7 +150,7 @@ class CalibrationParams:
     images: dict[str, Glob] | None = F(None, doc="{cam1: glob, cam2: glob}; omit for the twin")
     test_images: dict[str, Glob] | None = F(None, doc="held-out pairs; otherwise `split` is used")
     split: Split = F(factory=Split)
-    models: tuple[int, ...] = F((1, 2, 3, 4, 5, 6, 7, 8), doc="Table 2 models to compare")
+    models: tuple[int, ...] = F((1, 2, 3, 4, 5, 6, 7, 8), lo=1, hi=8, doc="Table 2 models to compare (numbers 1..8)")
     select: int | None = F(None, lo=1, hi=8, doc="force this model instead of the ranking rule")
     stereo_intrinsics: str = F("refine", choices=["refine", "fix"], doc="stereoCalibrate refines or fixes intrinsics")
 
@@ -451,6 +452,9 @@ def _coerce(tp, value, key, file, meta, base_dir):
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             _err(file, key, f"expected a number; got {value!r}")
         value = float(value)
+        if not math.isfinite(value):
+            _err(file, key, f"{value!r} is not a finite number; give a number"
+                 + (f" {_fmt_expected(meta)}" if meta and _fmt_expected(meta) else ""))
     elif tp is str:
         if not isinstance(value, (str, int, float)) or isinstance(value, bool):
             _err(file, key, f"expected a string; got {value!r}")
@@ -480,15 +484,72 @@ def _build(cls, data: dict, prefix: str, file: str, base_dir: str):
     return cls(**kwargs)
 
 
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """A safe YAML loader that refuses a key given twice in one mapping (PyYAML keeps the last)."""
+
+
+def _construct_unique_mapping(loader, node, deep=False):
+    loader.flatten_mapping(node)
+    lines = {}
+    for key_node, _ in node.value:
+        key = loader.construct_object(key_node, deep=deep)
+        try:
+            lines.setdefault(key, []).append(key_node.start_mark.line + 1)
+        except TypeError:  # an unhashable key: the generic constructor reports it
+            continue
+    for key, at in lines.items():
+        if len(at) > 1:
+            raise _DuplicateKey(key, at)
+    return yaml.SafeLoader.construct_mapping(loader, node, deep=deep)
+
+
+class _DuplicateKey(Exception):
+    def __init__(self, key, lines):
+        super().__init__(key, lines)
+        self.key, self.lines = key, lines
+
+
+_UniqueKeyLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG,
+                                 _construct_unique_mapping)
+
+
+def _parse_yaml(text: str, file: str):
+    """YAML text -> data, refusing invalid YAML and duplicate keys with the file and line."""
+    try:
+        return yaml.load(text, Loader=_UniqueKeyLoader)  # noqa: S506 - a SafeLoader subclass
+    except _DuplicateKey as dup:
+        lines = ", ".join(str(n) for n in dup.lines)
+        raise ParamsError(f"{file}: `{dup.key}` is given {len(dup.lines)} times (lines {lines}); "
+                          "keep one (YAML would silently use the last)") from None
+    except yaml.YAMLError as exc:
+        msg = " ".join(str(exc).split())
+        raise ParamsError(f"{file}: not valid YAML: {msg}") from None
+
+
+def _check_run_name(name: str, file: str) -> None:
+    if (not name or name in (".", "..") or "/" in name or "\\" in name or ".." in name
+            or name != name.strip() or name.startswith(".") or "\0" in name):
+        _err(file, "condition.name", f"{name!r} is not a plain folder name (it names the run "
+             "folder <out>/<name>/ and must stay inside it); use letters, digits, _ or -, "
+             "without path separators or `..`")
+
+
 def loads(text: str, *, file: str = "<string>", base_dir: str | None = None) -> Params:
     """Parse params from YAML text (see :func:`load`)."""
-    try:
-        data = yaml.safe_load(text) or {}
-    except yaml.YAMLError as exc:
-        raise ParamsError(f"{file}: not valid YAML: {exc}") from None
+    if not text.strip() or all(not ln.strip() or ln.lstrip().startswith("#")
+                               for ln in text.splitlines()):
+        raise ParamsError(f"{file}: the params file is empty; give at least `condition: {{name: ...}}` "
+                          "(copy params/ci.yaml for a small run; the defaults are the paper's "
+                          "full scale and run for hours)")
+    data = _parse_yaml(text, file)
+    if data is None:
+        data = {}
     if not isinstance(data, dict):
         raise ParamsError(f"{file}: expected a mapping of sections at the top level")
     p = _build(Params, data, "", file, base_dir or os.getcwd())
+    _check_run_name(p.condition.name, file)
+    if not p.calibration.models:
+        _err(file, "calibration.models", "is empty; list at least one Table 2 model (1..8)")
     digest = hashlib.sha256(text.encode()).hexdigest()
     return dataclasses.replace(p, path=None if file == "<string>" else file, sha256=digest)
 
@@ -513,9 +574,17 @@ def load(path: str | os.PathLike, **overrides) -> Params:
     path = Path(path)
     if not path.is_file():
         raise ParamsError(f"{path}: params file not found; pass an existing YAML file such as params/ci.yaml")
-    text = path.read_text()
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ParamsError(f"{path}: cannot read the params file ({exc}); check it is a UTF-8 "
+                          "text file you may read") from None
     if overrides:
-        data = yaml.safe_load(text) or {}
+        if not text.strip():
+            loads(text, file=str(path))  # the empty-file error
+        data = _parse_yaml(text, str(path)) or {}
+        if not isinstance(data, dict):
+            raise ParamsError(f"{path}: expected a mapping of sections at the top level")
         for dotted, value in overrides.items():
             node = data
             parts = dotted.split("__")

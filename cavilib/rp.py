@@ -107,7 +107,14 @@ _B4 = np.array([5179 / 57600, 0, 7571 / 16695, 393 / 640, -92097 / 339200, 187 /
 _E = _B5 - _B4
 
 
-def _dopri(f, Y0, *, rtol, atol, stop, hmax=None, h0=1e-3, max_steps=200_000):
+#: Accepted steps per bubble after which the integrator gives up.
+MAX_STEPS = 200_000
+#: Longest solve() in units of the bubble's time scale R0 sqrt(rho / |p_inf(0) - pv|): even the
+#: gentlest oscillation takes >= 2 steps per unit, so a longer t_end would hit MAX_STEPS.
+MAX_T_SCALED = MAX_STEPS / 2
+
+
+def _dopri(f, Y0, *, rtol, atol, stop, hmax=None, h0=1e-3, max_steps=MAX_STEPS):
     """Integrate dY/dtau = f(Y, idx) for many independent systems at once.
 
     Y0 has shape (m, n): m state components, n systems; f(Y, idx) gets the columns ``idx``.
@@ -457,6 +464,11 @@ def solve(R0, p_inf, t_end, *, fluid=Fluid(), gas=True, rtol=1e-8, atol=1e-10, m
     inv_we = S / (P * R0)
     G = pG0 / P
     th_end = t_end / T
+    if th_end > MAX_T_SCALED:
+        raise PhysicsError(f"solve: t_end={t_end:.4g} s is {th_end:.3g} times the bubble's time scale "
+                           f"R0 sqrt(rho/|p_inf(0) - pv|) = {T:.3g} s; the integration would exceed "
+                           f"{MAX_STEPS} steps: give t_end <= {MAX_T_SCALED * T:.3g} s (a bubble "
+                           "crossing the foil lives about chord / velocity)")
     s_stop = np.log(r_stop) if not gas else -np.inf
 
     def f(Y, idx):
