@@ -13,7 +13,8 @@ from typing import Callable
 from .errors import ChainError, ParamsError
 from .params import load
 
-__all__ = ["Step", "STEPS", "NOTEBOOK_DIR", "run_chain", "select_steps", "stage_dirs"]
+__all__ = ["Step", "STEPS", "NOTEBOOK_DIR", "run_chain", "select_steps", "stage_dirs",
+           "runnable_steps"]
 
 log = logging.getLogger(__name__)
 
@@ -71,6 +72,73 @@ def select_steps(only: str | None = None, *, condition: str | None = None,
     return [s for s in STEPS if all_conditions or not s.conditions or condition in s.conditions]
 
 
+# the input each notebook reads from the params (source: files), and the notebook whose results it
+# needs; 06 runs from 05's tracks (which need a mm2 scale: 04's stereo pairing or bubbles.scale)
+# or from the user's own tracks (rp.tracks)
+_NEEDS = {"01": ("calibration.images", None), "02": ("dewarp.images", "01"),
+          "03": ("foil.video", "02"), "04": ("cavities.video", "03"), "05": ("bubbles.video", None)}
+
+
+def _given(params, dotted: str) -> bool:
+    node = params
+    for part in dotted.split("."):
+        node = getattr(node, part, None)
+        if node is None:
+            return False
+    return bool(node) if isinstance(node, (dict, tuple, list)) else True
+
+
+def runnable_steps(params) -> dict:
+    """Which notebooks of the chain a params set can run, and what the others miss.
+
+    Parameters
+    ----------
+    params : cavilib.params.Params
+
+    Returns
+    -------
+    dict
+        Notebook key ("01" ... "06") -> None when it can run, else the missing params key (with
+        the notebook that needs it when it is an upstream one, e.g. ``"calibration.images (for
+        01)"``). A twin (``source: twin``) runs every notebook.
+    """
+    out = {s.key: None for s in STEPS}
+    if params.is_twin:
+        return out
+    for key, (need, upstream) in _NEEDS.items():
+        if not _given(params, need):
+            out[key] = need
+        elif upstream is not None and out[upstream] is not None:
+            up = out[upstream]
+            out[key] = up if "(for " in up else f"{up} (for {upstream})"
+    if _given(params, "rp.tracks"):
+        out["06"] = None
+    elif out["05"] is not None:
+        out["06"] = f"rp.tracks, or {out['05']} (for 05)"
+    elif out["04"] is not None and not _given(params, "bubbles.scale"):
+        out["06"] = f"bubbles.scale, or {out['04']} (05's mm2 scale from 04)"
+    return out
+
+
+def _kernel_manager_class():
+    """A kernel manager whose kernels talk over IPC sockets (not TCP: ipykernel warns about
+    unencrypted TCP) and that does not SIGINT an idle kernel it is shutting down (jupyter_client
+    interrupts before every shutdown, which ipykernel logs as "ERROR | KeyboardInterrupt caught
+    in kernel"); the kernel is still asked to shut down and killed if it does not."""
+    from jupyter_client.manager import AsyncKernelManager
+    from traitlets import CaselessStrEnum
+
+    class QuietKernelManager(AsyncKernelManager):
+        transport = CaselessStrEnum(["tcp", "ipc"], default_value="ipc", config=True)
+
+        async def _async_interrupt_kernel(self):
+            if self.shutting_down:
+                return
+            await super()._async_interrupt_kernel()
+
+    return QuietKernelManager
+
+
 def run_chain(params_path: str | Path, *, only: str | None = None, out: str | Path | None = None,
               progress: Callable[[str], None] | None = print, kernel_name: str = "python3") -> list[Path]:
     """Execute the chain for one params file with papermill.
@@ -114,7 +182,7 @@ def run_chain(params_path: str | Path, *, only: str | None = None, out: str | Pa
             pm.execute_notebook(str(src), str(dst), kernel_name=kernel_name, progress_bar=False,
                                 parameters={"params_path": str(params_path),
                                             "runs_dir": str(run_dir.parent)},
-                                cwd=str(NOTEBOOK_DIR))
+                                cwd=str(NOTEBOOK_DIR), kernel_manager_class=_kernel_manager_class())
         except PapermillExecutionError as exc:
             first = (exc.source or "").strip().splitlines()
             first = first[0] if first else ""
