@@ -160,8 +160,9 @@ def read_cine_header(path: str | os.PathLike) -> dict:
     starts = buf[off_ptr:off_ptr + 8 * n].view("<u8").astype(np.int64)
     if np.any(starts + 8 > size) or np.any(starts < off_ptr + 8 * n):
         bad = int(np.argmax((starts + 8 > size) | (starts < off_ptr + 8 * n)))
-        raise InputError(f"{path}: image {bad} of {n} points outside the file (offset "
-                         f"{int(starts[bad])}, file {size} bytes); the file is truncated")
+        raise InputError(f"{path}: the header announces {n} images but image {bad} starts outside "
+                         f"the file (offset {int(starts[bad])}, file {size} bytes); the file is "
+                         "truncated (re-export it)")
     # each image's annotation size and image size, gathered for all images at once
     ann = buf[starts[:, None] + np.arange(4)].copy().view("<u4")[:, 0].astype(np.int64)
     if np.any(ann < 8) or np.any(starts + ann > size):

@@ -291,8 +291,9 @@ class FrameSource:
     """Random-access frames from an image folder/glob, a multi-page TIFF stack or a video file.
 
     ``len(src)`` frames; ``src[i]`` a grey image; ``src.chunks(n)`` streams (start, stack) blocks
-    so a long video never has to be in memory. Phantom ``.cine`` files are read through the
-    optional ``pims`` package (which has a .cine reader) when it is installed.
+    so a long video never has to be in memory. Phantom ``.cine`` files are read by
+    :mod:`cavilib.cine` (memory-mapped, uint8 or uint16 [counts]); their header is ``src.cine``
+    and their frame rate ``src.fps`` [1/s] (None for other sources).
     """
 
     def __init__(self, spec: str | os.PathLike):
@@ -301,6 +302,8 @@ class FrameSource:
         self._files = None
         self._stack = None
         self._video = None
+        self.cine = None
+        self.fps = None
         if any(ch in spec for ch in "*?[") or Path(spec).is_dir():
             pattern = str(Path(spec) / "*") if Path(spec).is_dir() else spec
             files = [p for p in list_frames(pattern) if p.suffix.lower() in IMAGE_SUFFIXES]
@@ -320,13 +323,11 @@ class FrameSource:
                 self._stack = pages
                 self._n = len(pages)
             elif suf == ".cine":
-                try:
-                    import pims
-                except ImportError:
-                    raise InputError(f"{spec}: reading Phantom .cine needs the optional package "
-                                     "`pims` (pip install pims), or export the video to TIFF") from None
-                self._video = pims.open(str(path))
-                self._n = len(self._video)
+                from .cine import read_cine_header
+                self.cine = read_cine_header(path)
+                self.fps = self.cine["frame_rate"]
+                self._video = "cine"
+                self._n = self.cine["n_frames"]
             elif suf in VIDEO_SUFFIXES:
                 cap = cv2.VideoCapture(str(path))
                 if not cap.isOpened():
@@ -364,8 +365,10 @@ class FrameSource:
             if not ok:
                 raise InputError(f"{self.spec}: cannot read frame {i} (corrupt video?)")
             return cv2.cvtColor(frame, cv2.COLOR_BGR2GRAY) if frame.ndim == 3 else frame
-        frame = np.asarray(self._video[i])
-        return frame if frame.ndim == 2 else cv2.cvtColor(frame, cv2.COLOR_RGB2GRAY)
+        from .cine import read_cine_frame
+        if getattr(self, "_cine_buf", None) is None:
+            self._cine_buf = np.memmap(self.spec, dtype=np.uint8, mode="r")
+        return read_cine_frame(self.cine, i, buf=self._cine_buf)
 
     def chunks(self, size: int = 64, *, start: int = 0, stop: int | None = None):
         """Yield (first index, (n, rows, cols) stack) blocks of consecutive frames."""

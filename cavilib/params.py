@@ -313,7 +313,7 @@ class TrackingParams:
 class BubblesParams:
     video: Glob | None = F(None, doc="fast-camera frames (glob); omit for the twin")
     stereo_every: int = F(10, lo=1, doc="fast frames per stereo frame (§2: 10)")
-    fps: float = F(11000.0, lo=0.0, lo_open=True, doc="fast camera frame rate [1/s]")
+    fps: float = F(11000.0, lo=0.0, lo_open=True, doc="fast camera frame rate [1/s]; a Phantom .cine video's header fills it unless set here")
     tracking: TrackingParams = F(factory=TrackingParams)
     segment: SegmentParams = F(factory=SegmentParams)
     closing_px: int = F(2, lo=0, doc="closing radius of the classical segmenter [px]: 2 rejoins the bright caps of a collapsing ring; bubbles closer than ~2 x closing_px merge in the image")
@@ -480,6 +480,18 @@ def _build(cls, data: dict, prefix: str, file: str, base_dir: str):
     return cls(**kwargs)
 
 
+def _fps_from_video(p: Params, data: dict) -> Params:
+    """A Phantom .cine ``bubbles.video`` states its frame rate: it fills ``bubbles.fps`` unless
+    the file sets that key."""
+    video = p.bubbles.video
+    if not video or not str(video).lower().endswith(".cine") or "fps" in (data.get("bubbles") or {}):
+        return p
+    from .cine import read_cine_header
+    path = sorted(_glob.glob(video))[0]
+    fps = read_cine_header(path)["frame_rate"]
+    return dataclasses.replace(p, bubbles=dataclasses.replace(p.bubbles, fps=fps))
+
+
 def loads(text: str, *, file: str = "<string>", base_dir: str | None = None) -> Params:
     """Parse params from YAML text (see :func:`load`)."""
     try:
@@ -489,6 +501,7 @@ def loads(text: str, *, file: str = "<string>", base_dir: str | None = None) -> 
     if not isinstance(data, dict):
         raise ParamsError(f"{file}: expected a mapping of sections at the top level")
     p = _build(Params, data, "", file, base_dir or os.getcwd())
+    p = _fps_from_video(p, data)
     digest = hashlib.sha256(text.encode()).hexdigest()
     return dataclasses.replace(p, path=None if file == "<string>" else file, sha256=digest)
 

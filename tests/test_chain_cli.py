@@ -63,3 +63,62 @@ def test_index_links_notebooks_and_names_paper_figures(tmp_path):
     text = write_index(tmp_path).read_text()
     assert "[01_calibration_statistics.ipynb](A/01_calibration_statistics.ipynb)" in text
     assert "| [04_chordwise.png](A/figures/04_chordwise.png) | Figs. 9-11" in text
+
+
+def test_cli_help_has_examples_real_defaults_and_no_rst(capsys):
+    for argv in (["-h"], ["run", "-h"], ["twin", "-h"], ["check", "-h"], ["keys", "-h"], ["index", "-h"]):
+        with pytest.raises(SystemExit):
+            cli.main(argv)
+        out = capsys.readouterr().out
+        assert "examples:" in out and "``" not in out, argv
+    with pytest.raises(SystemExit):
+        cli.main(["run", "-h"])
+    out = " ".join(capsys.readouterr().out.split())
+    assert "beside the params file's folder" in out and "$CAVILIB_RUNS" in out
+    assert "DIR/index.md with --out" in out
+    with pytest.raises(SystemExit):
+        cli.main(["--version"])
+    from cavilib import __version__
+    assert capsys.readouterr().out.strip() == f"cavilib {__version__}"
+
+
+def test_cli_keys_prefix_prints_an_aligned_table(capsys):
+    assert cli.main(["keys", "calibration.board"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].split() == ["key", "type", "default", "meaning"]
+    rows = lines[1:]
+    assert rows and all(r.startswith("calibration.board.") for r in rows)
+    col = lines[0].index("default")
+    square = next(r for r in rows if r.startswith("calibration.board.square_mm "))
+    assert square[col:].split()[0] == "5.0"
+    assert cli.main(["keys"]) == 0
+    every = capsys.readouterr().out.splitlines()
+    assert max(len(r) for r in every) < 200  # long defaults shortened, meanings wrapped
+    assert cli.main(["keys", "nosuchsection"]) == 2
+
+
+def test_check_says_which_notebooks_run_and_refuses_no_inputs(tmp_path, capsys):
+    (tmp_path / "c").mkdir()
+    (tmp_path / "c" / "a.png").write_bytes(b"")
+    empty = tmp_path / "empty.yaml"
+    empty.write_text("condition: {name: x}\nsource: files\n")
+    assert cli.main(["check", str(empty)]) == 2
+    assert "no inputs are given" in capsys.readouterr().err
+    some = tmp_path / "some.yaml"
+    some.write_text("condition: {name: x}\nsource: files\n"
+                    "calibration: {images: {cam1: 'c/*.png', cam2: 'c/*.png'}}\n"
+                    "bubbles: {video: 'c/*.png'}\n")
+    assert cli.main(["check", str(some)]) == 0
+    out = capsys.readouterr().out
+    assert "can run: 01, 05" in out
+    assert "cannot run 02_dewarp_residuals.ipynb: needs dewarp.images" in out
+    assert "cannot run 04_chordwise_distributions.ipynb: needs cavities.video" in out
+    from cavilib.params import load
+    steps = chain.runnable_steps(load(some))
+    assert steps["01"] is None and steps["05"] is None and steps["03"] == "foil.video"
+    assert "cavities.video" in steps["06"]
+    tracks = tmp_path / "tracks.csv"
+    tracks.write_text("bubble,x_c,area_mm2\n")
+    some.write_text(some.read_text() + "rp: {tracks: tracks.csv}\n")
+    assert chain.runnable_steps(load(some))["06"] is None
+    assert set(chain.runnable_steps(load(ROOT / "params" / "ci.yaml")).values()) == {None}
