@@ -1,0 +1,47 @@
+"""Working in JupyterLab leaves the repository clean: saving a notebook through jupytext's
+contents manager (what JupyterLab does on save and autosave) rewrites neither the .ipynb nor its
+paired script, and committed outputs carry no machine paths."""
+import asyncio
+import shutil
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+NOTEBOOKS = sorted((ROOT / "notebooks").glob("[0-9][0-9]_*.ipynb"))
+
+
+def test_saving_in_jupyterlab_rewrites_neither_notebook_nor_script(tmp_path):
+    import jupytext.async_contentsmanager as acm
+    from jupyter_server.services.contents.largefilemanager import AsyncLargeFileManager
+    (tmp_path / "notebooks").mkdir()
+    shutil.copy(ROOT / "jupytext.toml", tmp_path)
+    for nb in NOTEBOOKS:
+        shutil.copy(nb, tmp_path / "notebooks")
+        shutil.copy(nb.with_suffix(".py"), tmp_path / "notebooks")
+    cm = acm.build_async_jupytext_contents_manager_class(AsyncLargeFileManager)(root_dir=str(tmp_path))
+
+    async def save_all():
+        for nb in NOTEBOOKS:
+            model = await cm.get(f"notebooks/{nb.name}")
+            await cm.save(model, f"notebooks/{nb.name}")
+
+    asyncio.run(save_all())
+    for nb in NOTEBOOKS:
+        for path in (nb, nb.with_suffix(".py")):
+            saved = (tmp_path / "notebooks" / path.name).read_bytes()
+            assert saved == path.read_bytes(), f"saving {nb.name} in JupyterLab rewrites {path.name}"
+
+
+def test_build_strips_machine_paths():
+    sys.path.insert(0, str(ROOT / "tools"))
+    try:
+        from build_notebooks import strip_paths
+    finally:
+        sys.path.pop(0)
+    text = f"wrote {ROOT}/runs/ci/figures/06_rp_area.png and {Path.home()}/x.yaml"
+    out = strip_paths(text)
+    assert out.startswith("wrote <repo>/runs/ci/figures/06_rp_area.png") and str(ROOT) not in out
+    if str(Path.home()) != "/":
+        assert "~/x.yaml" in out
