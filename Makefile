@@ -1,4 +1,6 @@
-# cavilib: two commands on a fresh machine with Python 3.11:
+# cavilib on a fresh machine with Python 3.11:
+#   make demo        a first look: the tiny twin (params/ci.yaml), all six notebooks, an index
+#   make lab         JupyterLab on notebooks/
 #   make reproduce   create .venv, install, generate the twin campaign, run the chain for A, B, C
 #   make test        install if needed, run pytest and nbval
 PY ?= python3.11
@@ -6,7 +8,9 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install reproduce test pytest nbval lab notebooks bench clean-runs
+.PHONY: install demo reproduce test pytest nbval lab notebooks bench clean-runs
+# JupyterLab refuses to start as root (containers) without --allow-root
+ALLOW_ROOT := $(shell [ "$$(id -u)" = 0 ] && echo --allow-root)
 
 $(STAMP): pyproject.toml constraints.txt
 	@command -v $(PY) >/dev/null 2>&1 || { echo "need $(PY) (set PY=/path/to/python3.11)"; exit 1; }
@@ -17,6 +21,14 @@ $(STAMP): pyproject.toml constraints.txt
 	touch $(STAMP)
 
 install: $(STAMP)
+
+demo: $(STAMP)
+	$(BIN)/cavilib run params/ci.yaml --index
+	@echo ""
+	@echo "first look done. Open:"
+	@echo "  runs/index.md                  every executed notebook and figure, with its paper counterpart"
+	@echo "  runs/ci/figures/               the figures (PNG)"
+	@echo "  runs/ci/06_rp_comparison.ipynb e.g. the R-P comparison, executed (make lab, then browse to it)"
 
 # B and C run first so that the comparison figures of A (notebooks 02 and 04) include them.
 reproduce: $(STAMP)
@@ -32,7 +44,7 @@ pytest: $(STAMP)
 	$(BIN)/python -m pytest -q tests
 
 lab: $(STAMP)
-	$(BIN)/jupyter lab notebooks/
+	$(BIN)/jupyter lab $(ALLOW_ROOT) --notebook-dir=. --ServerApp.default_url=/lab/tree/notebooks
 
 notebooks: $(STAMP)
 	$(BIN)/python tools/build_notebooks.py
