@@ -374,7 +374,7 @@ class BubblesScale:
 class BubblesParams:
     video: Glob | None = F(None, doc="fast-camera frames (glob); omit for the twin")
     stereo_every: int = F(10, lo=1, doc="fast frames per stereo frame (§2: 10)")
-    fps: float = F(11000.0, lo=0.0, lo_open=True, doc="fast camera frame rate [1/s]")
+    fps: float = F(11000.0, lo=0.0, lo_open=True, doc="fast camera frame rate [1/s]; a Phantom .cine video's header fills it unless set here")
     tracking: TrackingParams = F(factory=TrackingParams)
     segment: BubblesSegment = F(factory=BubblesSegment)
     orientation: str = F("none", choices=list(ORIENTATIONS), doc="turn every fast frame so that the flow runs left to right (leading edge on the left) before anything else: none, rot180, fliplr, flipud, rot90cw, rot90ccw; positions, roi and edges are in the turned frame")
@@ -602,6 +602,18 @@ def _check_run_name(name: str, file: str) -> None:
              "without path separators or `..`")
 
 
+def _fps_from_video(p: Params, data: dict) -> Params:
+    """A Phantom .cine ``bubbles.video`` states its frame rate: it fills ``bubbles.fps`` unless
+    the file sets that key."""
+    video = p.bubbles.video
+    if not video or not str(video).lower().endswith(".cine") or "fps" in (data.get("bubbles") or {}):
+        return p
+    from .cine import read_cine_header
+    path = sorted(_glob.glob(video))[0]
+    fps = read_cine_header(path)["frame_rate"]
+    return dataclasses.replace(p, bubbles=dataclasses.replace(p.bubbles, fps=fps))
+
+
 def loads(text: str, *, file: str = "<string>", base_dir: str | None = None) -> Params:
     """Parse params from YAML text (see :func:`load`)."""
     if not text.strip() or all(not ln.strip() or ln.lstrip().startswith("#")
@@ -618,6 +630,7 @@ def loads(text: str, *, file: str = "<string>", base_dir: str | None = None) -> 
     _check_run_name(p.condition.name, file)
     if not p.calibration.models:
         _err(file, "calibration.models", "is empty; list at least one Table 2 model (1..8)")
+    p = _fps_from_video(p, data)
     digest = hashlib.sha256(text.encode()).hexdigest()
     return dataclasses.replace(p, path=None if file == "<string>" else file, sha256=digest)
 
