@@ -143,6 +143,13 @@ def _given(params, dotted: str) -> bool:
     return bool(node) if isinstance(node, (dict, tuple, list)) else True
 
 
+def _has_scale(params) -> bool:
+    """A single camera's mm scale from params (bubbles.scale), without the stereo rig."""
+    sc = params.bubbles.scale
+    return sc.mm_per_px is not None or (sc.leading_edge_px is not None
+                                        and sc.trailing_edge_px is not None and sc.mm_from_chord)
+
+
 def runnable_steps(params) -> dict:
     """Which notebooks of the chain a params set can run, and what the others miss.
 
@@ -170,7 +177,7 @@ def runnable_steps(params) -> dict:
         out["06"] = None
     elif out["05"] is not None:
         out["06"] = f"rp.tracks, or {out['05']} (for 05)"
-    elif out["04"] is not None and not _given(params, "bubbles.scale"):
+    elif out["04"] is not None and not _has_scale(params):
         out["06"] = f"bubbles.scale, or {out['04']} (05's mm2 scale from 04)"
     return out
 
