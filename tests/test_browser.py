@@ -118,7 +118,7 @@ def test_r0_slider_redraws_the_figure_in_chromium(lab, tmp_path):
         handle = wait.until(lambda d: d.find_elements("css selector", ".widget-slider .noUi-handle, .widget-hslider .noUi-handle"))[0]
         before = wait.until(_figure_hash)
         info = driver.find_element("css selector", ".widget-html-content").text
-        assert "cavitates: True" in info
+        assert "model cavitates" in info and "rebounds" in info
         # move the R0 slider with the keyboard (as a person would): the panel redraws
         handle.click()
         for _ in range(10):

@@ -285,7 +285,11 @@ def track_browser(result, *, bubbles=None):
             pad = np.pad(img, h, mode="edge")
             cx, cy = int(round(row["x_px"])) + h, int(round(row["y_px"])) + h
             a.imshow(pad[cy - h:cy + h, cx - h:cx + h], cmap="gray")
-            a.set_title(f"frame {int(row['frame'])}")
+            # mark the tracked blob: a ring of its equivalent radius at its centroid
+            bx, by = row["x_px"] + h - (cx - h), row["y_px"] + h - (cy - h)
+            r = np.sqrt(max(np.nan_to_num(float(row.get("area_px", 0.0))), 1.0) / np.pi) + 2.0
+            a.add_patch(plt.Circle((bx, by), r, fill=False, color="tab:red", lw=1.2))
+            a.set_title(f"frame {int(row['frame'])} (red ring: bubble {pick.value})")
             a.set_xticks([]), a.set_yticks([])
             b.plot(1e3 * g["t_s"], g["area_mm2"], ".-")
             b.axvline(1e3 * row["t_s"], color="tab:red")

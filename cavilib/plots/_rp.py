@@ -240,6 +240,10 @@ def rp_widget(tracks, median, model_fn, *, R0_mm=0.3, sigma_mode="inception_scal
 
     def _draw(*_):
         m = model_fn(r0.value, mode.value)
+        if not m["cavitates"]:
+            # sigma >= -Cp,min: the suction peak stays above the vapour pressure, the nucleus only
+            # swells and oscillates with its gas: no collapse or rebounds to mark or count
+            m = {**m, "x_collapse": None, "x_rebounds": [], "rebound_ratios": []}
         with out:
             out.clear_output(wait=True)
             fig, ax = plt.subplots(figsize=(7.5, 4.2), constrained_layout=True)
@@ -247,9 +251,15 @@ def rp_widget(tracks, median, model_fn, *, R0_mm=0.3, sigma_mode="inception_scal
                     title=f"R0 = {r0.value:.3f} mm, σ = {m['sigma']:.3f} ({mode.value})")
             plt.show()
         fx = lambda v: "—" if v is None else f"{v:.3f}"   # noqa: E731
-        info.value = (f"model: max at x/c {fx(m['x_max'])}, first collapse at "
-                      f"{fx(m['x_collapse'])}, A_max {fx(m['area_max_mm2'])} mm², "
-                      f"{len(m['x_rebounds'])} rebounds; cavitates: {m['cavitates']}")
+        if m["cavitates"]:
+            info.value = (f"model cavitates (σ = {m['sigma']:.3f} < −Cp,min): max at x/c "
+                          f"{fx(m['x_max'])}, first collapse at {fx(m['x_collapse'])}, A_max "
+                          f"{fx(m['area_max_mm2'])} mm², {len(m['x_rebounds'])} rebounds")
+        else:
+            info.value = (f"model does not cavitate (σ = {m['sigma']:.3f} ≥ −Cp,min: the pressure "
+                          f"stays above the vapour pressure): the nucleus only swells with its gas "
+                          f"(largest at x/c {fx(m['x_max'])}, A_max {fx(m['area_max_mm2'])} mm²); "
+                          f"no collapse, no rebounds")
 
     r0.observe(_draw, "value")
     mode.observe(_draw, "value")
