@@ -1,6 +1,6 @@
 # cavilib on a fresh machine with Python 3.11:
 #   make demo        a first look: the tiny twin (params/ci.yaml), all six notebooks, an index
-#   make lab         JupyterLab on notebooks/
+#   make lab         JupyterLab on working copies of notebooks/ (runs/notebooks/)
 #   make reproduce   create .venv, install, generate the twin campaign, run the chain for A, B, C
 #   make test        install if needed, run pytest and nbval
 PY ?= python3.11
@@ -9,8 +9,6 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
 .PHONY: install demo reproduce test pytest nbval lab notebooks bench clean-runs
-# JupyterLab refuses to start as root (containers) without --allow-root
-ALLOW_ROOT := $(shell [ "$$(id -u)" = 0 ] && echo --allow-root)
 
 $(STAMP): pyproject.toml constraints.txt
 	@command -v $(PY) >/dev/null 2>&1 || { echo "need $(PY) (set PY=/path/to/python3.11)"; exit 1; }
@@ -43,8 +41,10 @@ test: $(STAMP)
 pytest: $(STAMP)
 	$(BIN)/python -m pytest -q tests
 
+# JupyterLab (--allow-root when root) on working copies of the notebooks in runs/notebooks/, so
+# running them leaves git clean; see tools/lab.py
 lab: $(STAMP)
-	$(BIN)/jupyter lab $(ALLOW_ROOT) --notebook-dir=. --ServerApp.default_url=/lab/tree/notebooks
+	$(BIN)/python tools/lab.py
 
 notebooks: $(STAMP)
 	$(BIN)/python tools/build_notebooks.py

@@ -45,3 +45,26 @@ def test_build_strips_machine_paths():
     assert out.startswith("wrote <repo>/runs/ci/figures/06_rp_area.png") and str(ROOT) not in out
     if str(Path.home()) != "/":
         assert "~/x.yaml" in out
+
+
+def test_lab_working_copies_point_at_the_same_params_and_are_kept(tmp_path):
+    sys.path.insert(0, str(ROOT / "tools"))
+    try:
+        from lab import working_copies
+    finally:
+        sys.path.pop(0)
+    import nbformat
+    dest, made = working_copies(tmp_path / "runs" / "notebooks")
+    assert sorted(p.name for p in made) == [p.name for p in NOTEBOOKS]
+    for copy in made:
+        nb = nbformat.read(copy, as_version=4)
+        assert "jupytext" not in nb.metadata           # not paired: no script is written beside it
+        cell = next(c for c in nb.cells if "parameters" in c.metadata.get("tags", []))
+        ref = next(c for c in nbformat.read(ROOT / "notebooks" / copy.name, as_version=4).cells
+                   if "parameters" in c.metadata.get("tags", []))
+        rel = lambda src: src.split('params_path: str = "')[1].split('"')[0]   # noqa: E731
+        assert (dest / rel(cell.source)).resolve() == (ROOT / "notebooks" / rel(ref.source)).resolve()
+    made[0].write_text(made[0].read_text().replace("Single bubbles", "My bubbles"))
+    edited = made[0].read_text()
+    _, again = working_copies(dest)
+    assert again == [] and made[0].read_text() == edited   # a researcher's copy is never overwritten
