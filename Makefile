@@ -23,10 +23,12 @@ install: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/cavilib run params/ci.yaml --index
 	@echo ""
-	@echo "first look done. Open:"
-	@echo "  runs/index.md                  every executed notebook and figure, with its paper counterpart"
-	@echo "  runs/ci/figures/               the figures (PNG)"
-	@echo "  runs/ci/06_rp_comparison.ipynb e.g. the R-P comparison, executed (make lab, then browse to it)"
+	@echo "first look done (tiny twin of condition A). Open:"
+	@echo "  the index printed above (runs/index.md; \$$CAVILIB_RUNS/index.md if set): every executed"
+	@echo "    notebook and figure, each figure with its counterpart in the paper"
+	@echo "  runs/ci/figures/*.png             the figures"
+	@echo "  make lab                          JupyterLab; the executed notebooks are in runs/ci/,"
+	@echo "                                    working copies to re-run in runs/notebooks/"
 
 # B and C run first so that the comparison figures of A (notebooks 02 and 04) include them.
 reproduce: $(STAMP)
