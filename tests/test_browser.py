@@ -37,7 +37,8 @@ CELLS = [
     "model = lambda R0, mode: {'curve': pd.DataFrame({'x_c': x, 'area_mm2': 10 * R0 ** 2 * np.sin(np.pi * (x - 0.05) / 0.55) ** 2}),\n"
     "    'x_max': 0.325, 'x_collapse': 0.6, 'R0_m': R0 * 1e-3, 'sigma': 0.64, 'area_max_mm2': 10 * R0 ** 2,\n"
     "    'x_rebounds': [], 'cavitates': True}",
-    "display(plots.rp_widget(tracks, median, model, R0_mm=0.3))",
+    # notebook 06's rule: the panel only in a live front end (JupyterLab), the static figure else
+    "print('live front end:', plots.live_kernel())\ndisplay(plots.rp_widget(tracks, median, model, R0_mm=0.3))",
 ]
 
 
@@ -54,8 +55,9 @@ def lab(tmp_path):
     nb.metadata["kernelspec"] = {"name": "python3", "display_name": "Python 3", "language": "python"}
     nbformat.write(nb, tmp_path / "panel.ipynb")
     port, token = _free_port(), "cavilib-browser-test"
-    env = dict(os.environ, PYTHONPATH=str(ROOT), CAVILIB_WIDGETS="1", MPLBACKEND="module://matplotlib_inline.backend_inline",
+    env = dict(os.environ, PYTHONPATH=str(ROOT), MPLBACKEND="module://matplotlib_inline.backend_inline",
                JUPYTER_CONFIG_DIR=str(tmp_path / "cfg"), JUPYTER_RUNTIME_DIR=str(tmp_path / "rt"))
+    env.pop("CAVILIB_WIDGETS", None)   # let plots.live_kernel() decide, as in notebook 06
     cmd = [sys.executable, "-m", "jupyter", "lab", "--no-browser", "--ServerApp.ip=127.0.0.1",
            f"--ServerApp.port={port}", f"--IdentityProvider.token={token}",
            f"--ServerApp.root_dir={tmp_path}", "--LabApp.news_url=", "--LabApp.check_for_updates_class=jupyterlab.NeverCheckForUpdate"]
@@ -89,7 +91,6 @@ def _figure_hash(driver):
 
 
 def test_r0_slider_redraws_the_figure_in_chromium(lab, tmp_path):
-    selenium = pytest.importorskip("selenium", reason="pip install selenium (the test extra)")  # noqa: F841
     from selenium import webdriver
     from selenium.webdriver.chrome.service import Service
     from selenium.webdriver.common.keys import Keys
@@ -117,6 +118,8 @@ def test_r0_slider_redraws_the_figure_in_chromium(lab, tmp_path):
             time.sleep(0.3)
         handle = wait.until(lambda d: d.find_elements("css selector", ".widget-slider .noUi-handle, .widget-hslider .noUi-handle"))[0]
         before = wait.until(_figure_hash)
+        outputs = " ".join(e.text for e in driver.find_elements("css selector", ".jp-OutputArea-output"))
+        assert "live front end: True" in outputs
         info = driver.find_element("css selector", ".widget-html-content").text
         assert "model cavitates" in info and "rebounds" in info
         # move the R0 slider with the keyboard (as a person would): the panel redraws
