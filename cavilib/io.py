@@ -346,6 +346,12 @@ class FrameSource:
     def __len__(self) -> int:
         return self._n
 
+    def __getstate__(self):
+        # a process executor pickles the source: never the mapped file, which is re-opened
+        state = dict(self.__dict__)
+        state.pop("_cine_buf", None)
+        return state
+
     def name(self, i: int) -> str:
         return str(self._files[i]) if self._files else f"{self.spec}[{i}]"
 

@@ -109,3 +109,13 @@ def test_truncated_and_foreign_files_name_the_problem(tmp_path):
     other.write_bytes(b"RIFF" + bytes(100))
     with pytest.raises(InputError, match="not a Phantom .cine file"):
         open_frames(other)
+
+
+def test_cine_source_pickles_without_its_pixels():
+    import pickle
+    src = open_frames(CINE / "cine_legacy.cine")
+    first = src[0]                       # maps the file
+    blob = pickle.dumps(src)
+    assert len(blob) < 20_000            # the header, not the 3 MB of frames
+    again = pickle.loads(blob)
+    assert np.array_equal(again[0], first) and again.fps == src.fps
