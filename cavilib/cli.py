@@ -49,6 +49,15 @@ def _cmd_check(args):
                               "`source: twin`")
         print(f"{path}: ok (condition {p.condition.name}, sigma_v = {p.condition.sigma_v:.4f}, "
               f"source {p.source})")
+        video = p.bubbles.video
+        if video and str(video).lower().endswith(".cine"):
+            import glob
+            from .cine import read_cine_header
+            h = read_cine_header(sorted(glob.glob(video))[0])
+            dec = f", every {h['decimation']}th of {h['frame_rate_recorded']:.0f} fps" if h["decimation"] > 1 else ""
+            print(f"  bubbles.video: Phantom .cine, {h['n_frames']} frames of {h['width']} x "
+                  f"{h['height']} px, {h['bit_depth']}-bit, {h['frame_rate']:.6g} fps{dec}; "
+                  f"bubbles.fps = {p.bubbles.fps:.6g}")
         can = [k for k, v in steps.items() if v is None]
         print(f"  can run: {', '.join(can) if can else 'none'}")
         for key, missing in steps.items():

@@ -119,3 +119,13 @@ def test_cine_source_pickles_without_its_pixels():
     assert len(blob) < 20_000            # the header, not the 3 MB of frames
     again = pickle.loads(blob)
     assert np.array_equal(again[0], first) and again.fps == src.fps
+
+
+def test_check_describes_a_cine_video(tmp_path, capsys):
+    from cavilib import cli
+    f = tmp_path / "p.yaml"
+    f.write_text(f"source: files\nbubbles: {{video: '{(CINE / 'cine_781.cine').resolve()}'}}\n")
+    assert cli.main(["check", str(f)]) == 0
+    out = capsys.readouterr().out
+    assert "Phantom .cine, 15 frames of 256 x 256 px, 12-bit, 9000 fps, every 10th of 90000 fps" in out
+    assert "bubbles.fps = 9000" in out and "can run: 05" in out
