@@ -4,6 +4,7 @@ Adding a notebook to the chain is one ``Step`` line in ``STEPS``.
 """
 from __future__ import annotations
 
+import functools
 import logging
 import time
 from dataclasses import dataclass
@@ -120,6 +121,7 @@ def runnable_steps(params) -> dict:
     return out
 
 
+@functools.lru_cache(maxsize=1)
 def _kernel_manager_class():
     """A kernel manager whose kernels talk over IPC sockets (not TCP: ipykernel warns about
     unencrypted TCP) and that does not SIGINT an idle kernel it is shutting down (jupyter_client
