@@ -123,15 +123,18 @@ def runnable_steps(params) -> dict:
 
 @functools.lru_cache(maxsize=1)
 def _kernel_manager_class():
-    """A kernel manager whose kernels talk over IPC sockets (not TCP: ipykernel warns about
-    unencrypted TCP) and that does not SIGINT an idle kernel it is shutting down (jupyter_client
-    interrupts before every shutdown, which ipykernel logs as "ERROR | KeyboardInterrupt caught
-    in kernel"); the kernel is still asked to shut down and killed if it does not."""
+    """A kernel manager whose kernels talk over CurveZMQ-encrypted TCP when their kernelspec
+    supports it (ipykernel's does; unencrypted TCP makes every kernel warn "Kernel is running over
+    TCP without encryption") and that does not SIGINT an idle kernel it is shutting down
+    (jupyter_client interrupts before every shutdown, which ipykernel can log as
+    "ERROR | KeyboardInterrupt caught in kernel" after a successful run); the kernel is still
+    asked to shut down, and killed if it does not."""
     from jupyter_client.manager import AsyncKernelManager
     from traitlets import CaselessStrEnum
 
     class QuietKernelManager(AsyncKernelManager):
-        transport = CaselessStrEnum(["tcp", "ipc"], default_value="ipc", config=True)
+        transport_encryption = CaselessStrEnum(["disabled", "auto", "required"],
+                                               default_value="auto", config=True)
 
         async def _async_interrupt_kernel(self):
             if self.shutting_down:

@@ -122,3 +122,39 @@ def test_check_says_which_notebooks_run_and_refuses_no_inputs(tmp_path, capsys):
     some.write_text(some.read_text() + "rp: {tracks: tracks.csv}\n")
     assert chain.runnable_steps(load(some))["06"] is None
     assert set(chain.runnable_steps(load(ROOT / "params" / "ci.yaml")).values()) == {None}
+
+
+@pytest.mark.parametrize("quiet", [True, False])
+def test_chain_kernels_are_encrypted_and_not_interrupted_at_shutdown(tmp_path, quiet):
+    """jupyter_client SIGINTs a kernel before shutting it down, which ipykernel can log as
+    "ERROR | KeyboardInterrupt caught in kernel" after a successful run, and plain TCP makes the
+    kernel warn "running over TCP without encryption"; the chain's kernels get CurveZMQ keys
+    and are asked to shut down without the interrupt (the stock manager, for contrast, does both)."""
+    import asyncio
+    import signal
+
+    from jupyter_client.manager import AsyncKernelManager
+    base = chain._kernel_manager_class() if quiet else AsyncKernelManager
+    sent = []
+
+    class Recording(base):
+        async def _async_signal_kernel(self, signum):
+            sent.append(signum)
+            await super()._async_signal_kernel(signum)
+
+    async def run():
+        km = Recording(kernel_name="python3")
+        await km.start_kernel(cwd=str(tmp_path))
+        kc = km.client()
+        kc.start_channels()
+        await kc.wait_for_ready(timeout=120)
+        reply = await kc.execute_interactive("x = 6 * 7", timeout=120)
+        kc.stop_channels()
+        keyed = km.curve_publickey is not None
+        await km.shutdown_kernel()
+        return reply["content"]["status"], keyed
+
+    status, keyed = asyncio.run(run())
+    assert status == "ok"
+    assert keyed == quiet
+    assert (signal.SIGINT in sent) != quiet
