@@ -68,3 +68,15 @@ def test_lab_working_copies_point_at_the_same_params_and_are_kept(tmp_path):
     edited = made[0].read_text()
     _, again = working_copies(dest)
     assert again == [] and made[0].read_text() == edited   # a researcher's copy is never overwritten
+
+
+def test_committed_outputs_carry_no_machine_paths():
+    import json
+    import re
+
+    import nbformat
+    for path in NOTEBOOKS:
+        nb = nbformat.read(path, as_version=4)
+        text = json.dumps([c.get("outputs", []) for c in nb.cells])
+        found = re.findall(r"(?:/work|/home|/root|/tmp|/Users)/[^\"\s\\]{0,60}", text)
+        assert not found, f"{path.name}: machine paths in outputs {found[:3]}; rebuild with make notebooks"
