@@ -45,6 +45,14 @@ def test_build_strips_machine_paths():
     assert out.startswith("wrote <repo>/runs/ci/figures/06_rp_area.png") and str(ROOT) not in out
     if str(Path.home()) != "/":
         assert "~/x.yaml" in out
+    # nbval compares a stripped committed output with a fresh one: both sanitise alike
+    import configparser
+    import re
+    cfg = configparser.ConfigParser()
+    cfg.read(ROOT / "tests" / "nbval_sanitize.cfg")
+    rx, rep = cfg["paths"]["regex"], cfg["paths"]["replace"]
+    fresh = f"wrote {ROOT}/runs/ci/figures/06_rp_area.png"
+    assert re.sub(rx, rep, out.split(" and ")[0]) == re.sub(rx, rep, fresh) == f"wrote {rep}"
 
 
 def test_lab_working_copies_point_at_the_same_params_and_are_kept(tmp_path):
