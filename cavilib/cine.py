@@ -32,7 +32,9 @@ the low word, uint32 seconds in the high word). A file saved with decimation (ev
 recorded frame) keeps the recording rate in ``FrameRate``: the time stamps give ``k``, and the
 frames' own rate is ``FrameRate / k``.
 
-Only monochrome, uncompressed files are read (colour or compressed ones raise an
+Packed 10/12-bit pixels are unpacked big-endian (most significant bits first) and their rows
+flipped like the others; neither sample file is packed, so that layout is tested on synthetic
+bytes only. Only monochrome, uncompressed files are read (colour or compressed ones raise an
 :class:`~cavilib.errors.InputError` saying so). Reading is a read-only ``numpy.memmap``: opening a
 long video costs its header only, a frame costs its own bytes.
 """

@@ -131,14 +131,14 @@ def _parser() -> argparse.ArgumentParser:
     t = _sub(sub, "twin", "generate the digital-twin campaign of a condition", """
         cavilib twin params/ci.yaml                 writes runs/ci/twin/
         cavilib twin params/condition_A.yaml --out /scratch/runs""", _cmd_twin)
-    t.add_argument("params", help="params YAML file of the condition (its `twin` section sizes "
+    t.add_argument("params", help="params YAML file of the condition (its twin section sizes "
                    "the campaign)")
     t.add_argument("--out", metavar="DIR", help="parent folder of the run folders: the twin goes to "
                    "DIR/<condition.name>/twin/ (default: $CAVILIB_RUNS if set, else runs/ beside "
                    "the params file's folder)")
     c = _sub(sub, "check", "validate params files and say which notebooks they can run", """
         cavilib check params/ci.yaml
-        cavilib check my.yaml                       a `source: files` set: what each notebook misses""",
+        cavilib check my.yaml                       with source: files, what each notebook misses""",
              _cmd_check)
     c.add_argument("params", nargs="+", help="params YAML file(s)")
     k = _sub(sub, "keys", "list params keys with their type, default and meaning", """

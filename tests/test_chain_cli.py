@@ -70,7 +70,7 @@ def test_cli_help_has_examples_real_defaults_and_no_rst(capsys):
         with pytest.raises(SystemExit):
             cli.main(argv)
         out = capsys.readouterr().out
-        assert "examples:" in out and "``" not in out, argv
+        assert "examples:" in out and "`" not in out, argv
     with pytest.raises(SystemExit):
         cli.main(["run", "-h"])
     out = " ".join(capsys.readouterr().out.split())
