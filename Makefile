@@ -1,6 +1,6 @@
 # cavilib on a fresh machine with Python 3.11:
 #   make demo        a first look: the tiny twin (params/ci.yaml), all six notebooks, an index
-#   make lab         JupyterLab on notebooks/
+#   make lab         JupyterLab on working copies of notebooks/ (runs/notebooks/)
 #   make reproduce   create .venv, install, generate the twin campaign, run the chain for A, B, C
 #   make test        install if needed, run pytest and nbval
 PY ?= python3.11
@@ -9,8 +9,6 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
 .PHONY: install demo reproduce test pytest nbval lab notebooks bench clean-runs
-# JupyterLab refuses to start as root (containers) without --allow-root
-ALLOW_ROOT := $(shell [ "$$(id -u)" = 0 ] && echo --allow-root)
 
 $(STAMP): pyproject.toml constraints.txt cavilib/simd.py
 	@command -v $(PY) >/dev/null 2>&1 || { echo "need $(PY) (set PY=/path/to/python3.11)"; exit 1; }
@@ -25,10 +23,12 @@ install: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/cavilib run params/ci.yaml --index
 	@echo ""
-	@echo "first look done. Open:"
-	@echo "  runs/index.md                  every executed notebook and figure, with its paper counterpart"
-	@echo "  runs/ci/figures/               the figures (PNG)"
-	@echo "  runs/ci/06_rp_comparison.ipynb e.g. the R-P comparison, executed (make lab, then browse to it)"
+	@echo "first look done (tiny twin of condition A). Open:"
+	@echo "  the index printed above (runs/index.md; \$$CAVILIB_RUNS/index.md if set): every executed"
+	@echo "    notebook and figure, each figure with its counterpart in the paper"
+	@echo "  runs/ci/figures/*.png             the figures"
+	@echo "  make lab                          JupyterLab; the executed notebooks are in runs/ci/,"
+	@echo "                                    working copies to re-run in runs/notebooks/"
 
 # B and C run first so that the comparison figures of A (notebooks 02 and 04) include them.
 reproduce: $(STAMP)
@@ -43,8 +43,10 @@ test: $(STAMP)
 pytest: $(STAMP)
 	$(BIN)/python -m pytest -q tests
 
+# JupyterLab (--allow-root when root) on working copies of the notebooks in runs/notebooks/, so
+# running them leaves git clean; see tools/lab.py
 lab: $(STAMP)
-	$(BIN)/jupyter lab $(ALLOW_ROOT) --notebook-dir=. --ServerApp.default_url=/lab/tree/notebooks
+	$(BIN)/python tools/lab.py
 
 notebooks: $(STAMP)
 	$(BIN)/python tools/build_notebooks.py

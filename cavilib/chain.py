@@ -5,6 +5,7 @@ Adding a notebook to the chain is one ``Step`` line in ``STEPS``.
 from __future__ import annotations
 
 import contextlib
+import functools
 import logging
 import os
 import signal
@@ -203,17 +204,20 @@ class _KernelRegistry:
     managers: list = []
 
 
+@functools.lru_cache(maxsize=1)
 def _kernel_manager_class():
-    """A kernel manager that registers itself (so an interrupt can shut the kernel down), whose
-    kernels talk over IPC sockets (not TCP: ipykernel warns about unencrypted TCP) and that does
-    not SIGINT an idle kernel it is shutting down (jupyter_client interrupts before every
-    shutdown, which ipykernel logs as "ERROR | KeyboardInterrupt caught in kernel"); the kernel
-    is still asked to shut down and killed if it does not."""
+    """A kernel manager whose kernels talk over CurveZMQ-encrypted TCP when their kernelspec
+    supports it (ipykernel's does; unencrypted TCP makes every kernel warn "Kernel is running over
+    TCP without encryption") and that does not SIGINT an idle kernel it is shutting down
+    (jupyter_client interrupts before every shutdown, which ipykernel can log as
+    "ERROR | KeyboardInterrupt caught in kernel" after a successful run); the kernel is still
+    asked to shut down, and killed if it does not."""
     from jupyter_client.manager import AsyncKernelManager
     from traitlets import CaselessStrEnum
 
     class QuietKernelManager(AsyncKernelManager):
-        transport = CaselessStrEnum(["tcp", "ipc"], default_value="ipc", config=True)
+        transport_encryption = CaselessStrEnum(["disabled", "auto", "required"],
+                                               default_value="auto", config=True)
 
         def __init__(self, *args, **kwargs):
             super().__init__(*args, **kwargs)

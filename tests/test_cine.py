@@ -109,3 +109,23 @@ def test_truncated_and_foreign_files_name_the_problem(tmp_path):
     other.write_bytes(b"RIFF" + bytes(100))
     with pytest.raises(InputError, match="not a Phantom .cine file"):
         open_frames(other)
+
+
+def test_cine_source_pickles_without_its_pixels():
+    import pickle
+    src = open_frames(CINE / "cine_legacy.cine")
+    first = src[0]                       # maps the file
+    blob = pickle.dumps(src)
+    assert len(blob) < 20_000            # the header, not the 3 MB of frames
+    again = pickle.loads(blob)
+    assert np.array_equal(again[0], first) and again.fps == src.fps
+
+
+def test_check_describes_a_cine_video(tmp_path, capsys):
+    from cavilib import cli
+    f = tmp_path / "p.yaml"
+    f.write_text(f"source: files\nbubbles: {{video: '{(CINE / 'cine_781.cine').resolve()}'}}\n")
+    assert cli.main(["check", str(f)]) == 0
+    out = capsys.readouterr().out
+    assert "Phantom .cine, 15 frames of 256 x 256 px, 12-bit, 9000 fps, every 10th of 90000 fps" in out
+    assert "bubbles.fps = 9000" in out and "can run: 05" in out
