@@ -140,7 +140,8 @@ def test_one_segmentation_section_for_both_stages():
     kb = segment_kwargs(p.bubbles.segment, key="bubbles.segment")
     assert set(kc) - {"return_margin"} == set(kb)
     assert (kc["edge_mode"], kc["psf_sigma_px"]) == ("local", 0.8)
-    assert (kb["edge_mode"], kb["psf_sigma_px"], kb["split_min_distance_px"]) == ("object", 0.0, 3.0)
+    assert (kb["edge_mode"], kb["psf_sigma_px"], kb["split_min_distance_px"]) == (
+        "object", 0.0, 3.0)
     assert kb["closing_px"] == kc["closing_px"] == 2
     other = segment_kwargs(load(ROOT / "params/ci.yaml", bubbles__segment__method="unet")
                            .bubbles.segment, key="bubbles.segment")

@@ -10,7 +10,8 @@ from ._style import new_axes
 __all__ = ["segmentation_overlay", "tracks_on_image", "area_tracks", "unit_label"]
 
 KIND_COLOURS = {"single": "tab:blue", "merge": "tab:red", "split": "tab:orange",
-                "short": "0.7", "border": "tab:cyan", "incomplete": "tab:purple", "free": "tab:green"}
+                "short": "0.7", "border": "tab:cyan", "incomplete": "tab:purple",
+                "free": "tab:green"}
 
 _UNITS = {"mm2": "mm²", "px2": "px²", "mm": "mm", "px": "px"}
 

@@ -87,7 +87,8 @@ def check_roi(roi, shape, *, key: str, path=None):
     y0, y1 = max(y0, 0), min(y1, rows)
     if x1 - x0 < 2 or y1 - y0 < 2:
         raise ParamsError(f"{path or 'params'}: `{key}.roi`: {list(roi)} leaves no region of the "
-                          f"{cols}x{rows} image; give [x0, y0, x1, y1] inside it (x1 > x0, y1 > y0)")
+                          f"{cols}x{rows} image; give [x0, y0, x1, y1] inside it "
+                          "(x1 > x0, y1 > y0)")
     return (x0, y0, x1, y1)
 
 

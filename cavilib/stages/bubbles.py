@@ -62,7 +62,8 @@ __all__ = ["BubblesRun", "ScaleFit", "PositionFit", "ImageScale", "run", "fast_s
            "detect_frames", "orient", "OrientedFrames", "requirements", "user_scale",
            "calibration_mode", "fast_reference", "PX_FEATURES",
            "track", "pair_with_stereo", "fit_scale", "fit_position", "apply_calibration",
-           "twin_scores", "summary_table", "structure_table", "segmentation_detail", "check_facts", "lifecycle_frames", "pick_bubble",
+           "twin_scores", "summary_table", "structure_table", "segmentation_detail",
+           "check_facts", "lifecycle_frames", "pick_bubble",
            "read_cavities"]
 
 log = logging.getLogger(__name__)
@@ -188,7 +189,8 @@ def user_scale(params) -> ImageScale:
     """``bubbles.scale`` as an :class:`ImageScale`.
 
     ``mm_per_px`` is taken as given; otherwise the edges give ``foil.chord_mm / (trailing -
-    leading)`` (unless ``bubbles.scale.mm_from_chord`` is false: x/c only, areas in px2). Positions and edges are in the frame turned by ``bubbles.orientation``.
+    leading)`` (unless ``bubbles.scale.mm_from_chord`` is false: x/c only, areas in px2).
+    Positions and edges are in the frame turned by ``bubbles.orientation``.
 
     Raises
     ------
@@ -1028,8 +1030,9 @@ def twin_scores(tracks, classes, features, truth, params) -> tuple[dict, pd.Data
 
     Populations: ``tracking`` scores the true bubbles that never touch another in the segmented
     image (:func:`_isolated_bubbles` with a margin of the gap the segmenter bridges,
-    ``2 x bubbles.segment.closing_px + 1`` px), ``tracking_isolated_2px`` the same with a 2 px margin,
-    ``tracking_single`` the tracks kept as single bubbles, ``tracking_all`` every detection.
+    ``2 x bubbles.segment.closing_px + 1`` px), ``tracking_isolated_2px`` the same with a 2 px
+    margin, ``tracking_single`` the tracks kept as single bubbles, ``tracking_all`` every
+    detection.
     ``id_switch_pct`` is the number of identity switches over the number of tracks [%].
 
     The true features are computed from each true bubble's **visible life**: the truth rows
@@ -1407,7 +1410,8 @@ def structure_table(tracks: pd.DataFrame, *, fps: float) -> pd.DataFrame:
     out = pd.DataFrame({
         "kind": first["kind"], "first_frame": first["frame"].astype(int),
         "n_frames": g.size(), "lifetime_s": dt,
-        "max_area_px": g["area_px"].max(), "frame_of_max": real.loc[imax.values, "frame"].to_numpy(),
+        "max_area_px": g["area_px"].max(),
+        "frame_of_max": real.loc[imax.values, "frame"].to_numpy(),
         "x_first_px": first["x_px"], "x_last_px": last["x_px"]})
     d_px = np.hypot(last["x_px"] - first["x_px"], last["y_px"] - first["y_px"]).to_numpy(float)
     with np.errstate(invalid="ignore", divide="ignore"):
