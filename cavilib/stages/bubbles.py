@@ -399,18 +399,26 @@ def _segment_options(params) -> dict:
     return segment_kwargs(params.bubbles.segment, key="bubbles.segment", path=params.path)
 
 
+#: most frames of ``bubbles.segment.reference`` read for the background (evenly spaced)
+REFERENCE_FRAMES = 100
+
+
 def fast_reference(params):
     """The classical segmenter's background for the fast frames: the per-pixel
     ``bubbles.segment.reference_percentile`` (50: median) of ``bubbles.segment.reference``'s
-    files, turned like the frames (None without it or for another method)."""
+    files (at most :data:`REFERENCE_FRAMES` of them, evenly spaced), turned like the frames
+    (None without it or for another method)."""
     sp = params.bubbles.segment
     if sp.method != "classical" or not sp.reference:
         return None
     key = "bubbles.segment.reference"
     try:
         src = open_frames(sp.reference)
-        stack = np.stack([orient(src[i], params.bubbles.orientation).astype(np.float32)
-                          for i in range(len(src))])
+        # a whole video may be its own reference: at most REFERENCE_FRAMES, evenly spaced
+        idx = np.unique(np.linspace(0, len(src) - 1, min(len(src), REFERENCE_FRAMES))
+                        .round().astype(int))
+        stack = np.stack([orient(src[int(i)], params.bubbles.orientation).astype(np.float32)
+                          for i in idx])
     except (InputError, ValueError) as exc:
         raise InputError(f"{params.path}: `{key}`: {exc}; give frames of the same camera and "
                          "size as `bubbles.video`") from None
