@@ -6,7 +6,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from cavilib.errors import ChainError, ParamsError
+from cavilib.errors import ChainError, InputError, ParamsError
 from cavilib.params import ORIENTATIONS, load, loads
 from cavilib.segment import regionprops_table, segment
 from cavilib.stages import bubbles as stage
@@ -194,3 +194,22 @@ def test_real_video_eight_frames(tmp_path):
     st = pd.read_csv(ctx.data / "structures.csv")
     assert {"max_area_px", "x_c_first", "speed_px_s"} <= set(st.columns)
     assert st["max_area_px"].max() > 10000                # the sheet / cloud: >= 1e4 px2
+
+
+def test_video_as_its_own_reference(tmp_path, disk_video):
+    """bubbles.segment.reference = the video itself: its per-pixel median is the bare
+    background (the disk moves), turned like the frames; a reference of another size is named."""
+    p = _files_params(tmp_path, disk_video, f"  orientation: rot180\n  segment: {{polarity: "
+                      f"bright, reference: '{disk_video}/*.png', reference_percentile: 50}}\n")
+    ref = stage.fast_reference(p)
+    assert ref.image.shape == (H, W)
+    assert abs(float(np.median(ref.image)) - 20.0) <= 0.5 and ref.image.max() < 40   # uint8 noise
+    det = stage.detect_frames(stage.fast_source(context(p, str(tmp_path / "r")))[0], p)
+    np.testing.assert_allclose(det.sort_values("frame")["x_px"], [W - 1 - x for x in X_RAW],
+                               atol=0.1)
+    small = tmp_path / "small"
+    small.mkdir()
+    cv2.imwrite(str(small / "a.png"), np.full((40, 60), 20, np.uint8))
+    p2 = _files_params(tmp_path, disk_video, f"  segment: {{reference: '{small}/*.png'}}\n")
+    with pytest.raises(InputError, match=r"bubbles\.segment\.reference.*60x40"):
+        stage.detect_frames(stage.fast_source(context(p2, str(tmp_path / "r2")))[0], p2)
