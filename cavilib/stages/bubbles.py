@@ -62,7 +62,8 @@ __all__ = ["BubblesRun", "ScaleFit", "PositionFit", "ImageScale", "run", "fast_s
            "detect_frames", "orient", "OrientedFrames", "requirements", "user_scale",
            "calibration_mode", "fast_reference", "PX_FEATURES",
            "track", "pair_with_stereo", "fit_scale", "fit_position", "apply_calibration",
-           "twin_scores", "summary_table", "structure_table", "segmentation_detail", "check_facts", "lifecycle_frames", "pick_bubble",
+           "twin_scores", "summary_table", "structure_table", "segmentation_detail",
+           "check_facts", "lifecycle_frames", "pick_bubble",
            "read_cavities"]
 
 log = logging.getLogger(__name__)
@@ -188,7 +189,8 @@ def user_scale(params) -> ImageScale:
     """``bubbles.scale`` as an :class:`ImageScale`.
 
     ``mm_per_px`` is taken as given; otherwise the edges give ``foil.chord_mm / (trailing -
-    leading)`` (unless ``bubbles.scale.mm_from_chord`` is false: x/c only, areas in px2). Positions and edges are in the frame turned by ``bubbles.orientation``.
+    leading)`` (unless ``bubbles.scale.mm_from_chord`` is false: x/c only, areas in px2).
+    Positions and edges are in the frame turned by ``bubbles.orientation``.
 
     Raises
     ------
@@ -397,18 +399,26 @@ def _segment_options(params) -> dict:
     return segment_kwargs(params.bubbles.segment, key="bubbles.segment", path=params.path)
 
 
+#: most frames of ``bubbles.segment.reference`` read for the background (evenly spaced)
+REFERENCE_FRAMES = 100
+
+
 def fast_reference(params):
     """The classical segmenter's background for the fast frames: the per-pixel
     ``bubbles.segment.reference_percentile`` (50: median) of ``bubbles.segment.reference``'s
-    files, turned like the frames (None without it or for another method)."""
+    files (at most :data:`REFERENCE_FRAMES` of them, evenly spaced), turned like the frames
+    (None without it or for another method)."""
     sp = params.bubbles.segment
     if sp.method != "classical" or not sp.reference:
         return None
     key = "bubbles.segment.reference"
     try:
         src = open_frames(sp.reference)
-        stack = np.stack([orient(src[i], params.bubbles.orientation).astype(np.float32)
-                          for i in range(len(src))])
+        # a whole video may be its own reference: at most REFERENCE_FRAMES, evenly spaced
+        idx = np.unique(np.linspace(0, len(src) - 1, min(len(src), REFERENCE_FRAMES))
+                        .round().astype(int))
+        stack = np.stack([orient(src[int(i)], params.bubbles.orientation).astype(np.float32)
+                          for i in idx])
     except (InputError, ValueError) as exc:
         raise InputError(f"{params.path}: `{key}`: {exc}; give frames of the same camera and "
                          "size as `bubbles.video`") from None
@@ -1028,8 +1038,9 @@ def twin_scores(tracks, classes, features, truth, params) -> tuple[dict, pd.Data
 
     Populations: ``tracking`` scores the true bubbles that never touch another in the segmented
     image (:func:`_isolated_bubbles` with a margin of the gap the segmenter bridges,
-    ``2 x bubbles.segment.closing_px + 1`` px), ``tracking_isolated_2px`` the same with a 2 px margin,
-    ``tracking_single`` the tracks kept as single bubbles, ``tracking_all`` every detection.
+    ``2 x bubbles.segment.closing_px + 1`` px), ``tracking_isolated_2px`` the same with a 2 px
+    margin, ``tracking_single`` the tracks kept as single bubbles, ``tracking_all`` every
+    detection.
     ``id_switch_pct`` is the number of identity switches over the number of tracks [%].
 
     The true features are computed from each true bubble's **visible life**: the truth rows
@@ -1407,7 +1418,8 @@ def structure_table(tracks: pd.DataFrame, *, fps: float) -> pd.DataFrame:
     out = pd.DataFrame({
         "kind": first["kind"], "first_frame": first["frame"].astype(int),
         "n_frames": g.size(), "lifetime_s": dt,
-        "max_area_px": g["area_px"].max(), "frame_of_max": real.loc[imax.values, "frame"].to_numpy(),
+        "max_area_px": g["area_px"].max(),
+        "frame_of_max": real.loc[imax.values, "frame"].to_numpy(),
         "x_first_px": first["x_px"], "x_last_px": last["x_px"]})
     d_px = np.hypot(last["x_px"] - first["x_px"], last["y_px"] - first["y_px"]).to_numpy(float)
     with np.errstate(invalid="ignore", divide="ignore"):
