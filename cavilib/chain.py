@@ -174,6 +174,11 @@ def runnable_steps(params) -> dict:
         elif upstream is not None and out[upstream] is not None:
             up = out[upstream]
             out[key] = up if "(for " in up else f"{up} (for {upstream})"
+    if out["05"] is None:
+        from .stages.bubbles import requirements  # stage 05's own checks (e.g. both edges)
+        missing = requirements(params)
+        if missing:
+            out["05"] = "; ".join(missing)
     if _given(params, "rp.tracks"):
         out["06"] = None
     elif out["05"] is not None:
