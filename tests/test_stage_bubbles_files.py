@@ -39,10 +39,10 @@ def disk_video(tmp_path_factory):
     return d
 
 
-def _files_params(tmp_path, video_dir, extra=""):
+def _files_params(tmp_path, video_dir, extra="", segment="{polarity: bright}"):
     text = (f"condition: {{name: onecam}}\nsource: files\nbubbles:\n"
             f"  video: '{video_dir}/*.png'\n  fps: 10000\n"
-            f"  segment: {{polarity: bright}}\n" + extra)
+            f"  segment: {segment}\n" + extra)
     f = tmp_path / "onecam.yaml"
     f.write_text(text)
     return load(f)
@@ -199,8 +199,9 @@ def test_real_video_eight_frames(tmp_path):
 def test_video_as_its_own_reference(tmp_path, disk_video):
     """bubbles.segment.reference = the video itself: its per-pixel median is the bare
     background (the disk moves), turned like the frames; a reference of another size is named."""
-    p = _files_params(tmp_path, disk_video, f"  orientation: rot180\n  segment: {{polarity: "
-                      f"bright, reference: '{disk_video}/*.png', reference_percentile: 50}}\n")
+    p = _files_params(tmp_path, disk_video, "  orientation: rot180\n",
+                      segment=f"{{polarity: bright, reference: '{disk_video}/*.png', "
+                              f"reference_percentile: 50}}")
     ref = stage.fast_reference(p)
     assert ref.image.shape == (H, W)
     assert abs(float(np.median(ref.image)) - 20.0) <= 0.5 and ref.image.max() < 40   # uint8 noise
@@ -210,6 +211,6 @@ def test_video_as_its_own_reference(tmp_path, disk_video):
     small = tmp_path / "small"
     small.mkdir()
     cv2.imwrite(str(small / "a.png"), np.full((40, 60), 20, np.uint8))
-    p2 = _files_params(tmp_path, disk_video, f"  segment: {{reference: '{small}/*.png'}}\n")
+    p2 = _files_params(tmp_path, disk_video, segment=f"{{reference: '{small}/*.png'}}")
     with pytest.raises(InputError, match=r"bubbles\.segment\.reference.*60x40"):
         stage.detect_frames(stage.fast_source(context(p2, str(tmp_path / "r2")))[0], p2)
