@@ -157,8 +157,11 @@ def _kernel_manager_class():
     return TrackedKernelManager
 
 
-def _kill_kernels(grace_s: float = 3.0) -> None:
-    """Terminate the kernels of this run (their own session: SIGTERM, then SIGKILL)."""
+def _kill_kernels(timeout_s: float = 10.0) -> None:
+    """Stop the kernels of this run at once: SIGKILL to each kernel's process group (the kernel
+    runs in its own session, with any worker processes it started). No kernel code runs after
+    the signal, so nothing is half-written afterwards and the kernel prints nothing; results
+    are written atomically, and their temporary files are removed by :func:`_remove_partial`."""
     procs = []
     for km in list(_KernelRegistry.managers):
         proc = getattr(getattr(km, "provisioner", None), "process", None)
@@ -166,16 +169,13 @@ def _kill_kernels(grace_s: float = 3.0) -> None:
             procs.append(proc)
     for proc in procs:
         with contextlib.suppress(OSError):
-            os.killpg(proc.pid, signal.SIGTERM)
-    t0 = time.monotonic()
+            if os.getpgid(proc.pid) == proc.pid:  # its own group: the kernel and its workers
+                os.killpg(proc.pid, signal.SIGKILL)
+            else:
+                os.kill(proc.pid, signal.SIGKILL)
     for proc in procs:
         with contextlib.suppress(Exception):
-            proc.wait(timeout=max(0.1, grace_s - (time.monotonic() - t0)))
-        if proc.poll() is None:
-            with contextlib.suppress(OSError):
-                os.killpg(proc.pid, signal.SIGKILL)
-            with contextlib.suppress(Exception):
-                proc.wait(timeout=grace_s)
+            proc.wait(timeout=timeout_s)
 
 
 def _remove_partial(run_dir: Path, tmp_nb: Path) -> None:

@@ -28,7 +28,7 @@ from .errors import InputError, OutputError
 __all__ = ["atomic_path", "output_error", "shareable", "fsync_path", "write_json", "read_json", "write_npz", "read_npz", "write_table",
            "read_table", "write_png", "save_figure", "provenance", "file_sha256", "read_image",
            "list_frames", "FrameSource", "frame_chunks", "open_frames", "write_frames",
-           "package_versions", "git_commit"]
+           "package_versions", "git_commit", "read_provenance"]
 
 
 def _umask() -> int:
@@ -399,6 +399,31 @@ def provenance(params=None, *, inputs: Iterable = (), stage: str | None = None,
     return block
 
 
+def read_provenance(path) -> dict | None:
+    """The provenance block of a result written by cavilib (JSON, .npz, Parquet or a CSV's
+    sidecar), or None when the file has none (or cannot be read: the reader reports that)."""
+    path = Path(path)
+    try:
+        if path.suffix == ".json":
+            prov = json.loads(path.read_text()).get("provenance")
+        elif path.suffix == ".npz":
+            with np.load(path, allow_pickle=False) as z:
+                prov = json.loads(str(z["provenance"])) if "provenance" in z.files else None
+        elif path.suffix in (".parquet", ".pq"):
+            import pyarrow.parquet as pq
+            meta = pq.read_schema(path).metadata or {}
+            raw = meta.get(b"cavilib.provenance")
+            prov = json.loads(raw) if raw else None
+        elif path.suffix == ".csv":
+            side = _sidecar(path)
+            prov = json.loads(side.read_text()).get("provenance") if side.is_file() else None
+        else:
+            prov = None
+    except Exception:  # noqa: BLE001 - unreadable provenance: the file's own reader says why
+        return None
+    return prov if isinstance(prov, dict) else None
+
+
 # --------------------------------------------------------------------------------------------
 # Frames
 # --------------------------------------------------------------------------------------------
@@ -424,11 +449,29 @@ def read_image(path, *, grey: bool = True) -> np.ndarray:
 
 
 def list_frames(pattern: str, *, what: str = "frames") -> list[Path]:
-    """Sorted files matching a glob; none is an InputError naming the pattern."""
-    hits = sorted(Path(p) for p in _glob.glob(str(pattern)))
+    """Sorted image files matching a glob (a folder means every image in it).
+
+    Folders and files that are not images (``notes.txt``) among the matches are left out, so
+    the count is the number of images. No image is an InputError naming the pattern and what
+    it matched instead.
+    """
+    pattern = str(pattern)
+    if Path(pattern).is_dir():
+        pattern = str(Path(pattern) / "*")
+    hits = sorted(Path(p) for p in _glob.glob(pattern))
     if not hits:
         raise InputError(f"{pattern}: no {what} match this path or glob")
-    return hits
+    files = [p for p in hits if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES]
+    if not files:
+        n_dir = sum(p.is_dir() for p in hits)
+        others = [p.name for p in hits if not p.is_dir()]
+        got = ", ".join(x for x in (f"{n_dir} folder(s)" if n_dir else "",
+                                    f"{len(others)} other file(s) such as {others[0]}" if others else "")
+                        if x)
+        raise InputError(f"{pattern}: no {what}: it matches {got} but no image "
+                         f"({', '.join(s.lstrip('.') for s in IMAGE_SUFFIXES)}); give a glob of "
+                         "the images, e.g. 'calib/cam1/*.png'")
+    return files
 
 
 class FrameSource:

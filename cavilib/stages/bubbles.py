@@ -392,6 +392,8 @@ def read_cavities(ctx: Context) -> pd.DataFrame:
         raise ChainError(f"{path}: not found; run notebook 04 (chordwise distributions) for "
                          f"condition {ctx.params.condition.name} first: stage 05 takes its mm2 "
                          "scale from the stereo cavities")
+    from ._common import check_fresh
+    check_fresh(ctx, path, "04")
     cav = read_table(path)
     need = ["frame", "area_mm2", "centroid_x_mm", "centroid_y_mm", "x_c"]
     missing = [c for c in need if c not in cav.columns]

@@ -202,6 +202,8 @@ def load_selected(ctx: Context):
         from ..errors import ChainError
         raise ChainError(f"{path}: not found; run notebook 01 (calibration) for condition "
                          f"{ctx.params.condition.name} first")
+    from ._common import check_fresh
+    check_fresh(ctx, path, "01")
     return _cal.load_calibration(path)
 
 

@@ -639,6 +639,9 @@ def make_job(ctx: Context, *, calibration=None, dewarp: dict | None = None,
     surf_path = ctx.data / "foil_surface.npz"
     if surface is None:
         from ..foil import load_surface
+        from ._common import check_fresh
+        if surf_path.is_file():
+            check_fresh(ctx, surf_path, "03")
         surface = load_surface(surf_path)
     cam1, cam2 = calibration.cam1, calibration.cam2
     H = dewarp.get("H")

@@ -495,6 +495,8 @@ def load_dewarp(ctx: Context) -> dict:
     if not path.is_file():
         raise ChainError(f"{path}: not found; run notebook 02 (dewarp residuals) for condition "
                          f"{ctx.params.condition.name} first")
+    from ._common import check_fresh
+    check_fresh(ctx, path, "02")
     d = read_json(path)
     try:
         out = {k: {c: np.asarray(d[k][c], float) for c in CAMS}

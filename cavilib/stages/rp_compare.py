@@ -926,6 +926,8 @@ def load_tracks(ctx: Context) -> tuple[pd.DataFrame, pd.DataFrame | None, list[P
     if not path.is_file():
         raise ChainError(f"{path}: not found; run notebook 05 (time-resolved bubbles) for condition "
                          f"{p.condition.name} first, or give your own tracks in `rp.tracks`")
+    from ._common import check_fresh
+    check_fresh(ctx, path, "05")
     tr = read_table(path)
     if "kind" not in tr.columns and feats is not None and {"bubble", "kind"} <= set(feats.columns):
         tr = tr.merge(feats[["bubble", "kind"]], on="bubble", how="left")
