@@ -19,6 +19,14 @@ rp: {x_end_c: 0.5, sensitivity: false}
 """
 
 
+def _yaml_with(extra: str) -> str:
+    """YAML with the top-level sections of ``extra`` replacing its own (a key given twice is an
+    error)."""
+    keys = {ln.split(":")[0] for ln in extra.splitlines() if ln and not ln.startswith(" ")}
+    own = [ln for ln in YAML.splitlines() if ln.split(":")[0] not in keys]
+    return "\n".join(own) + "\n" + extra
+
+
 @pytest.fixture(scope="module")
 def setup():
     return st.setup_from_params(P.loads(YAML))
@@ -112,7 +120,7 @@ def test_user_tracks_missing_column_is_a_clear_error(same_r0, setup, tmp_path):
     # the same through a params file naming the user's table
     path = tmp_path / "my_tracks.csv"
     same_r0.rename(columns={"x_c": "x_mm"}).to_csv(path, index=False)
-    p = P.loads(YAML + f"\nsource: files\nrp: {{tracks: {path.name}, sensitivity: false}}\n",
+    p = P.loads(_yaml_with(f"\nsource: files\nrp: {{tracks: {path.name}, sensitivity: false}}\n"),
                 file=str(tmp_path / "p.yaml"), base_dir=str(tmp_path))
     ctx = context(p, str(tmp_path / "runs"))
     with pytest.raises(InputError, match=r"my_tracks.csv.*missing column\(s\) \['x_c'\]"):
@@ -126,7 +134,7 @@ def test_user_tracks_missing_column_is_a_clear_error(same_r0, setup, tmp_path):
 def test_user_table_round_trip_and_files(same_r0, tmp_path):
     path = tmp_path / "tracks.csv"
     same_r0.drop(columns="t_s").to_csv(path, index=False)            # t_s is optional
-    p = P.loads(YAML + f"\nsource: files\nrp: {{tracks: {path.name}, per_bubble: false, sensitivity: false}}\n",
+    p = P.loads(_yaml_with(f"\nsource: files\nrp: {{tracks: {path.name}, per_bubble: false, sensitivity: false}}\n"),
                 file=str(tmp_path / "p.yaml"), base_dir=str(tmp_path))
     res = st.run(context(p, str(tmp_path / "runs")))
     assert res.files["summary"].is_file() and res.files["fit"].is_file()
@@ -166,7 +174,7 @@ def test_measured_speed_needs_speeds(same_r0, setup):
 def test_cp_from_a_user_table(tmp_path):
     x = np.linspace(0, 1, 51)
     pd.DataFrame({"x_c": x, "cp": -0.5 * np.sin(np.pi * x) ** 0.5}).to_csv(tmp_path / "cp.csv", index=False)
-    p = P.loads(YAML + "\naero: {source: table, table: cp.csv}\n", file=str(tmp_path / "p.yaml"),
+    p = P.loads(_yaml_with("\naero: {source: table, table: cp.csv}\n"), file=str(tmp_path / "p.yaml"),
                 base_dir=str(tmp_path))
     s = st.setup_from_params(p)
     assert s.cp_source.startswith("table") and s.cp_min == pytest.approx(-0.5)
