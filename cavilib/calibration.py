@@ -119,7 +119,7 @@ def _model(model) -> DistortionModel:
         return DISTORTION_MODELS[int(model)]
     except (KeyError, TypeError, ValueError):
         raise ParamsError(f"model={model!r}: the distortion model must be one of 1..8 (Table 2); "
-                          "check `calibration.model`") from None
+                          "check `calibration.models` (and `calibration.select`)") from None
 
 
 # --------------------------------------------------------------------------------------------
@@ -749,7 +749,7 @@ def rank_models(stats_by_model: dict, *, max_outlier_share: float = 0.05,
 
 
 def select_model(ranking: pd.DataFrame, override=None) -> int:
-    """The model to use: ``override`` (``calibration.model`` in the params) or the ranked choice.
+    """The model to use: ``override`` (``calibration.select`` in the params) or the ranked choice.
 
     Parameters
     ----------
@@ -765,9 +765,9 @@ def select_model(ranking: pd.DataFrame, override=None) -> int:
     if override is not None:
         m = _model(override).id
         if m not in set(ranking["model"]):
-            raise ParamsError(f"calibration.model={override!r} was not among the calibrated "
-                              f"models {sorted(ranking['model'])}; calibrate it or drop the "
-                              "override")
+            raise ParamsError(f"calibration.select={override!r} was not among the calibrated "
+                              f"models {sorted(ranking['model'])} (`calibration.models`); "
+                              "add it there or drop `calibration.select`")
         return m
     sel = ranking.loc[ranking["selected"], "model"]
     if len(sel) != 1:
@@ -787,6 +787,8 @@ def _atomic_target(path) -> tuple[Path, Path]:
     fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}",
                                dir=path.parent)
     os.close(fd)
+    from .io import shareable
+    shareable(tmp)  # mkstemp makes 0600 files: give the umask's permissions
     return path, Path(tmp)
 
 

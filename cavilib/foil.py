@@ -877,6 +877,10 @@ def save_surface(path, grid: dict, *, provenance: dict) -> Path:
     try:
         with os.fdopen(fd, "wb") as fh:
             np.savez(fh, **arrays)
+            fh.flush()
+            os.fsync(fh.fileno())
+        from .io import shareable
+        shareable(tmp)  # mkstemp makes 0600 files: give the umask's permissions
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):

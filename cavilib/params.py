@@ -378,6 +378,7 @@ class Params:
 
     def run_dir(self, out: str | os.PathLike | None = None) -> Path:
         """``<out>/<condition.name>``, by default ``runs/`` next to the params folder's parent."""
+        _check_run_name(self.condition.name, self.path or "<params>")
         if out is None:
             out = os.environ.get("CAVILIB_RUNS")
         if out is None:
@@ -489,9 +490,10 @@ class _UniqueKeyLoader(yaml.SafeLoader):
 
 
 def _construct_unique_mapping(loader, node, deep=False):
-    loader.flatten_mapping(node)
     lines = {}
-    for key_node, _ in node.value:
+    for key_node, _ in node.value:  # the explicit keys (a `<<:` merge may be overridden)
+        if key_node.tag == "tag:yaml.org,2002:merge":
+            continue
         key = loader.construct_object(key_node, deep=deep)
         try:
             lines.setdefault(key, []).append(key_node.start_mark.line + 1)
