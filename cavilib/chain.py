@@ -326,9 +326,10 @@ def run_chain(params_path: str | Path, *, only: str | None = None, out: str | Pa
                     dst.unlink()  # the previous run's notebook is no longer the truth
                 first = (exc.source or "").strip().splitlines()
                 first = first[0] if first else ""
+                fix = "" if exc.ename == "StaleError" else f"; fix it and rerun with `--only {rest}`"
                 raise ChainError(f"{step.notebook} failed in cell {exc.exec_count} (`{first}`): "
                                  f"{exc.ename}: {_one_line(exc.evalue)}; executed notebook: "
-                                 f"{failed}; fix it and rerun with `--only {rest}`") from None
+                                 f"{failed}{fix}") from None
             if isinstance(exc, OSError):
                 with contextlib.suppress(OSError):
                     os.replace(tmp, failed)
