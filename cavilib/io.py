@@ -468,9 +468,9 @@ def list_frames(pattern: str, *, what: str = "frames") -> list[Path]:
         got = ", ".join(x for x in (f"{n_dir} folder(s)" if n_dir else "",
                                     f"{len(others)} other file(s) such as {others[0]}" if others else "")
                         if x)
-        raise InputError(f"{pattern}: no {what}: it matches {got} but no image "
-                         f"({', '.join(s.lstrip('.') for s in IMAGE_SUFFIXES)}); give a glob of "
-                         "the images, e.g. 'calib/cam1/*.png'")
+        raise InputError(f"{pattern}: no image files ({', '.join(s.lstrip('.') for s in IMAGE_SUFFIXES)}) "
+                         f"as {what}: it matches only {got}; give a glob of the images, "
+                         "e.g. 'calib/cam1/*.png'")
     return files
 
 

@@ -352,8 +352,8 @@ def test_result_files_honour_the_umask(tmp_path, mask):
 def test_glob_of_folders_and_stray_files(tmp_path):
     for cam in ("cam1", "cam2"):
         (tmp_path / cam).mkdir()
-    with pytest.raises(InputError, match=r"matches 2 folder\(s\) but no image.*give a glob of the "
-                                         r"images"):
+    with pytest.raises(InputError, match=r"no image files .* as calibration images of cam1: it "
+                                         r"matches only 2 folder\(s\); give a glob of the images"):
         io.list_frames(str(tmp_path / "*"), what="calibration images of cam1")
     for k in range(3):
         (tmp_path / "cam1" / f"{k}.png").write_bytes(b"x")
