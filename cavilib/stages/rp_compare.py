@@ -940,6 +940,8 @@ def load_tracks(ctx: Context) -> tuple[pd.DataFrame, pd.DataFrame | None, list[P
     if not path.is_file():
         raise ChainError(f"{path}: not found; run notebook 05 (time-resolved bubbles) for condition "
                          f"{p.condition.name} first, or give your own tracks in `rp.tracks`")
+    from ._common import check_fresh
+    check_fresh(ctx, path, "05")
     tr = read_table(path)
     unscaled = [c for c in ("area_mm2", "x_c") if c not in tr.columns]
     if unscaled:        # a single-camera run of notebook 05 in pixels
