@@ -475,8 +475,9 @@ def orient_pairs(px1_list, px2_list, *, tol_px: float = EPIPOLAR_TOL_PX,
     epipolar distance of its corners is computed as given and with the second view's list
     reversed (the 180 degree ambiguity of a chessboard): the second view is re-oriented when the
     reversed list fits clearly better (half the distance or less), and the pair is refused when
-    neither order fits (above ``max(tol_px, k_median x the median over pairs)``): its images are
-    not two views of one board pose.
+    neither order fits (above ``max(tol_px, k_median x the median over pairs)``, or above
+    ``tol_px`` when the median pair itself exceeds it): its images are not two views of one board
+    pose.
 
     Parameters
     ----------
@@ -513,7 +514,10 @@ def orient_pairs(px1_list, px2_list, *, tol_px: float = EPIPOLAR_TOL_PX,
     d_rev = np.array([_pair_epipolar_px(F, np.asarray(p, float), q[::-1])
                       for p, q in zip(px1_list, px2)])
     best = np.minimum(d, d_rev) if allow_flip else d
-    thr = float(max(tol_px, k_median * np.median(best)))
+    med = float(np.median(best))
+    # a set whose typical pair misses its epipolar lines is not a set of stereo pairs: the
+    # relative threshold must not grow with it
+    thr = float(max(tol_px, k_median * med)) if med <= tol_px else float(tol_px)
     flip = (d_rev <= 0.5 * d) & (d_rev <= thr) & allow_flip
     for k in np.nonzero(flip)[0]:
         px2[k] = px2[k][::-1].copy()
@@ -685,7 +689,9 @@ def detect_in_files(sources, *, inner_corners=(9, 6), method: str = "classic",
                          f"(their two images do not show the same board pose): {listed}"
                          f"{' ...' if len(refused) > 6 else ''}. The images are paired by "
                          f"{paired['by']} ({w1}, {w2}); name the two images of a pair with the "
-                         "same frame number, or give file lists in pair order")
+                         "same frame number, or give file lists in pair order (for lenses whose "
+                         "distortion bends epipolar lines by more than "
+                         f"{epipolar_tol_px:g} px, raise `calibration.pairs.epipolar_tol_px`)")
     table["used"] = reason == ""
     table["reason"] = reason
     pairs = np.nonzero(table["used"].to_numpy())[0]
@@ -1184,13 +1190,14 @@ VERDICT_LIMITS = {"stereo_rms_px": (1.0, 3.0), "heldout_mean_abs_pct": (2.0, 5.0
 
 
 def model_spread_pct(calibrations: dict, ranking: pd.DataFrame) -> float:
-    """How far the qualified models' cameras stray from the selected model's [%].
+    """How far the qualified models' baselines stray from the selected model's [%].
 
-    The largest relative difference, over the qualified models (all models when none qualifies),
-    of the baseline and of each camera's focal length ``sqrt(fx fy)`` with respect to the selected
-    model (the tilted-sensor terms trade fx against fy: their product is what the images fix). Models that
-    fit the same images equally well but disagree on the cameras mean the images do not pin the
-    cameras down.
+    The largest relative difference of the baseline, over the qualified models (all models when
+    none qualifies), with respect to the selected model. Models that fit the same images equally
+    well but disagree on the distance between the cameras mean the images do not pin the rig
+    down (a broken correspondence gave 96 mm with one split and 1502 mm with another). Focal
+    lengths are not graded: behind a window the models trade focal length against distortion
+    by a few per cent (the twin: 1-2 %) with the same held-out accuracy.
     """
     sel = int(ranking.loc[ranking["selected"], "model"].iloc[0])
     q = ranking.loc[ranking["qualified"], "model"] if ranking["qualified"].any() \
@@ -1198,8 +1205,7 @@ def model_spread_pct(calibrations: dict, ranking: pd.DataFrame) -> float:
     ref = calibrations[sel]
 
     def params(c):
-        return np.array([c.baseline_mm, np.sqrt(c.cam1.K[0, 0] * c.cam1.K[1, 1]),
-                         np.sqrt(c.cam2.K[0, 0] * c.cam2.K[1, 1])])
+        return np.array([c.baseline_mm])
     p0 = params(ref)
     d = [np.max(np.abs(params(calibrations[int(m)]) / p0 - 1.0)) for m in q if int(m) in calibrations]
     return float(100.0 * max(d)) if d else 0.0
@@ -1214,7 +1220,7 @@ def calibration_verdict(*, stereo_rms_px: float, heldout: dict, ranking: pd.Data
     the second, failed beyond); the verdict is the worst grade, and ``poor`` at least when no
     distortion model passes the ranking rule. Measures: the stereo RMS reprojection error [px];
     the held-out mean |error| and largest |error| of the selected model [% of the square]; the
-    spread of the qualified models' cameras (:func:`model_spread_pct`) [%]; the share of the
+    spread of the qualified models' baselines (:func:`model_spread_pct`) [%]; the share of the
     detected pairs that had to be dropped or rejected [-].
 
     Returns
@@ -1232,7 +1238,7 @@ def calibration_verdict(*, stereo_rms_px: float, heldout: dict, ranking: pd.Data
     text = {"stereo_rms_px": "stereo reprojection error {v:.3g} px",
             "heldout_mean_abs_pct": "held-out mean |error| {v:.3g} % of the square",
             "heldout_max_pct": "largest held-out error {v:.3g} % of the square",
-            "model_spread_pct": "the distortion models disagree on the cameras by {v:.3g} %",
+            "model_spread_pct": "the distortion models disagree on the baseline by {v:.3g} %",
             "dropped_share": "{v:.0%} of the detected pairs dropped or rejected"}
     grade = {"ok": 0, "poor": 1, "failed": 2}
     worst, reasons = 0, []

@@ -28,6 +28,11 @@ def error_distribution(errors_pct, *, ax=None, model_name="", bins=60):
     """Fig. 5: distribution of the held-out adjacent-corner errors [%] with a normal fit."""
     fig, ax = new_axes(ax, figsize=(6.4, 4.0))
     e = np.asarray(errors_pct, float)
+    e = e[np.isfinite(e)]  # a failed triangulation has no error to draw
+    if e.size < 2:
+        ax.text(0.5, 0.5, "no finite held-out error (the triangulation failed)",
+                ha="center", va="center", transform=ax.transAxes)
+        return ax
     ax.hist(e, bins=bins, density=True, color="tab:blue", alpha=0.75, label="held-out errors")
     x = np.linspace(e.min(), e.max(), 300)
     ax.plot(x, sps.norm.pdf(x, e.mean(), e.std(ddof=1)), "k--", lw=1,
@@ -45,6 +50,7 @@ def model_comparison(errors_by_model: dict, *, ax=None, selected=None, names=Non
     fig, ax = new_axes(ax, figsize=(8.5, 4.0))
     models = sorted(errors_by_model)
     data = [np.asarray(errors_by_model[m], float) for m in models]
+    data = [d[np.isfinite(d)] if np.isfinite(d).sum() > 1 else np.zeros(2) for d in data]
     parts = ax.violinplot(data, positions=range(1, len(models) + 1), showmedians=True,
                           showextrema=True)
     for m, body in zip(models, parts["bodies"]):

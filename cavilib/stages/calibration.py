@@ -188,6 +188,16 @@ def _set(det: dict, idx, obj_of) -> dict:
             "pairs": rows, "table": t}
 
 
+def _broken_statistics(n: int) -> dict:
+    """Held-out statistics of a calibration whose triangulation fails (non-finite points): every
+    size infinite, so the ranking rule refuses it and the verdict fails."""
+    inf = float("inf")
+    return {"n": n, "mean_mm": inf, "std_mm": inf, "max_mm": inf, "mean_abs_mm": inf,
+            "mean_pct": inf, "mean_abs_pct": inf, "max_pct": inf, "skewness": float("nan"),
+            "kurtosis": float("nan"), "outlier_share": 1.0, "outlier_threshold_mm": float("nan"),
+            "bimodality": float("nan")}
+
+
 def run(ctx: Context, *, enforce: bool = True) -> CalibrationRun:
     """Run stage 01 and write its files (see module docstring).
 
@@ -269,7 +279,8 @@ def run(ctx: Context, *, enforce: bool = True) -> CalibrationRun:
         e = cal.heldout_errors(cm, det_test["obj"], det_test["px1"], det_test["px2"],
                                square_mm=board.square_mm)
         calibs[model], errors[model] = cm, e
-        stats[model] = cal.heldout_statistics(e)
+        stats[model] = cal.heldout_statistics(e) if np.isfinite(e["error_mm"]).all() \
+            else _broken_statistics(len(e))
     ranking = cal.rank_models(stats)
     selected = cal.select_model(ranking, c.select)
     if c.final == "all":
