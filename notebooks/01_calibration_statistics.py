@@ -32,6 +32,7 @@ runs_dir: str = ""  # parent folder of the run folders (empty: runs/ beside para
 # %%
 import matplotlib.pyplot as plt
 import pandas as pd
+from IPython.display import Markdown, display
 
 from cavilib import plots
 from cavilib.stages import calibration as stage
@@ -43,14 +44,42 @@ print(f"condition {ctx.params.condition.name}: sigma_v/sigma_vi = {ctx.params.co
 
 # %% [markdown]
 # ## Calibrate with the eight models and test on the held-out pairs
-# Corner detection skips images where the board is not found and counts them; each model is
-# calibrated per camera and then as a stereo pair (`stereoCalibrate` refines the intrinsics).
+# The two images of a pair are matched by the frame number in their names. Each image's corners
+# are labelled as the physical board (the colours of a 9 × 6 board fix its order; ChArUco markers
+# with `board.type: charuco`) and checked corner by corner against the board model; each pair is
+# checked against the epipolar geometry of all pairs (a reversed view is re-oriented, a pair whose
+# images show two different poses is dropped). Pairs whose reprojection error stands out
+# (`calibration.pairs.reject_k_median` × the median) are rejected and the rest recalibrated.
+# Each model is then calibrated per camera and as a stereo pair on the calibration pairs and
+# tested on the held-out ones; the selected model is refitted on all checked pairs
+# (`calibration.final`), so the delivered calibration does not depend on the split.
+#
+# The **verdict** comes first: `ok`, `poor` or `failed`, from the stereo reprojection error, the
+# size of the held-out error, the agreement of the models and the share of dropped pairs. A
+# `failed` calibration is not written and stops the chain (at the end of this notebook) unless
+# `calibration.accept_poor: true`.
 
 # %%
-result = stage.run(ctx)
+result = stage.run(ctx, enforce=False)
+display(Markdown(stage.verdict_markdown(result)))
+
+# %%
 print(f"pairs used: {result.summary['n_pairs_used']} calibration, "
       f"{result.summary['n_test_pairs_used']} held-out; board not found: "
-      f"{result.summary['n_board_not_found']}")
+      f"{result.summary['n_board_not_found']}; dropped: {len(result.summary['dropped_pairs'])}")
+
+# %% [markdown]
+# ## Every pair, its checks and its reprojection error
+# Corner residuals are in squares (the per-corner check drops a pair above
+# `calibration.corners.max_model_squares`), epipolar distances and reprojection errors in pixels.
+
+# %%
+pd.set_option("display.width", 160)
+stage.pair_table(result)
+
+# %%
+ax = plots.pair_errors(result.pairs, threshold_px=result.summary["reject_threshold_px"])
+ctx.save(ax.figure, "01_pair_errors")
 
 # %% [markdown]
 # ## Fig. 4 analogue: pattern corners identified in a stereo pair
@@ -62,13 +91,15 @@ ctx.save(axes[0].figure, "01_corners")
 
 # %% [markdown]
 # ## The eight models of Table 2, side by side
-# The ranking rule (`cavilib.calibration.rank_models`): disqualify bimodal (Sarle's coefficient
-# above 5/9) or outlier-heavy distributions, rank the rest by the RMS error
-# $\sqrt{\bar e^2 + s^2}$, and among those within 5 % of the best take the model with the fewest
-# coefficients. `calibration.select` in the params overrides it.
+# The ranking rule (`cavilib.calibration.rank_models`): disqualify models whose errors are too
+# large (mean |error| above 5 % of the square, any error above half a square, or an RMS error
+# three times the best model's), and those whose distribution is bimodal (Sarle's coefficient
+# above 5/9) or outlier-heavy while their errors are large enough to matter (above 2 % of the
+# square); score the rest by the RMS error $\sqrt{\bar e^2 + s^2}$, and among those within 5 % of
+# the best take the model with the fewest coefficients. Rank 1 is the selected model.
+# `calibration.select` in the params overrides it.
 
 # %%
-pd.set_option("display.width", 160)
 table = stage.summary_table(result)
 table
 
@@ -90,7 +121,8 @@ ctx.save(ax.figure, "01_error_distribution")
 # ## Per-image reprojection error of the calibration pairs
 
 # %%
-ax = plots.per_image_rms(result.selected_calibration.per_image_rms_px)
+ax = plots.per_image_rms(result.selected_calibration.per_image_rms_px,
+                         labels=stage.calibration_labels(result))
 ctx.save(ax.figure, "01_per_image_rms")
 
 # %% [markdown]
@@ -118,3 +150,4 @@ print(for_check)
 # %%
 plt.close("all")
 print(f"wrote {result.files['summary']}")
+stage.enforce_verdict(result)  # a `failed` verdict stops the chain here (calibration.accept_poor)

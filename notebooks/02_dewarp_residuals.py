@@ -41,6 +41,7 @@ runs_dir: str = ""  # parent folder of the run folders (empty: runs/ beside para
 # %%
 import matplotlib.pyplot as plt
 import pandas as pd
+from IPython.display import Markdown, display
 
 from cavilib import plots
 from cavilib.stages import dewarp as stage
@@ -52,13 +53,21 @@ print(f"condition {ctx.params.condition.name}: sigma_v/sigma_vi = {ctx.params.co
 
 # %% [markdown]
 # ## Fit the homographies and test them
-# Corners are detected in every atmospheric and vacuum image; per camera, $H$ is fitted to all
-# corners of the fit pairs by RANSAC (which rejects mis-detected corners) and by least squares,
-# and both are applied to the fresh pairs. `dewarp.method` picks the one later notebooks use.
+# Corners are detected in every atmospheric and vacuum image (labelled as the physical board,
+# checked corner by corner against the board model; a pair with a stray corner is dropped and
+# named); atmospheric and vacuum images, and the two cameras' stereo images, are paired by the
+# frame number in their names, and the stereo pairs pass the epipolar check of notebook 01. Per
+# camera, $H$ is fitted to all corners of the fit pairs by RANSAC (which rejects mis-detected
+# corners) and by least squares, and both are applied to the fresh pairs. `dewarp.method` picks
+# the one later notebooks use. The **verdict** (first below) grades the residual left by $H$, the
+# held-out 3-D error with dewarping and the calibration verdict of notebook 01.
 
 # %%
 result = stage.run(ctx)
 s = result.summary
+display(Markdown(stage.verdict_markdown(s)))
+
+# %%
 print(f"pairs: {s['n_pairs']['fit']} fit and {s['n_pairs']['test']} fresh per camera, "
       f"{s['n_pairs']['stereo']} vacuum stereo pairs; p_inf = {s['p_inf_pa']:.0f} Pa, "
       f"p_atm - p_inf = {s['delta_p_pa']:.0f} Pa, window bulge = {s['bulge_mm']} mm")

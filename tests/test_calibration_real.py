@@ -182,3 +182,63 @@ def test_failed_verdict_stops_unless_accepted(tmp_path):
     r = _run(tmp_path, extra=off + "  accept_poor: true\n", **globs)
     assert r.summary["verdict"] == "failed" and (data / "calibration.json").exists()
     assert stage.verdict_markdown(r).startswith("**Calibration verdict: FAILED**")
+
+
+def _charuco_views(root, n, *, seed):
+    """n stereo views of a ChArUco board (10 x 7 squares of 20 mm, 4x4 markers) through two known
+    pinhole cameras (f = 1400 px, baseline 100 mm along x, 8 deg convergent)."""
+    board = cv2.aruco.CharucoBoard((10, 7), 20.0, 14.0,
+                                   cv2.aruco.getPredefinedDictionary(cv2.aruco.DICT_4X4_50))
+    ppm = 8.0  # board image: 8 px per mm
+    tex = board.generateImage((int(200 * ppm), int(140 * ppm)), marginSize=0)
+    K = np.array([[1400.0, 0, 639.5], [0, 1400.0, 399.5], [0, 0, 1]])
+    R2, _ = cv2.Rodrigues(np.array([0.0, np.deg2rad(-8.0), 0.0]))
+    t2 = np.array([-100.0, 0.0, 12.0])
+    rng = np.random.default_rng(seed)
+    d1, d2 = root / "cam1", root / "cam2"
+    d1.mkdir(parents=True)
+    d2.mkdir(parents=True)
+    k = 0
+    while k < n:
+        Rb, _ = cv2.Rodrigues(rng.uniform(-0.45, 0.45, 3) * [1, 1, 0.6])
+        tb = np.array([rng.uniform(-60, 20), rng.uniform(-40, 20), rng.uniform(480, 620)])
+        imgs = []
+        for R, t in ((np.eye(3), np.zeros(3)), (R2, t2)):
+            Rc, tc = R @ Rb, R @ tb + t
+            # board image px (u, v) -> board mm (u/ppm, v/ppm, 0) -> image
+            H = K @ np.column_stack([Rc[:, 0], Rc[:, 1], tc]) @ np.diag([1 / ppm, 1 / ppm, 1])
+            img = cv2.warpPerspective(tex, H, (1280, 800), flags=cv2.INTER_AREA,
+                                      borderValue=180)
+            corners = cv2.perspectiveTransform(np.array([[[0, 0]], [[tex.shape[1], 0]],
+                                                         [[tex.shape[1], tex.shape[0]]],
+                                                         [[0, tex.shape[0]]]], float), H)
+            if (corners < 10).any() or (corners[..., 0] > 1270).any() or \
+                    (corners[..., 1] > 790).any():
+                break
+            imgs.append(cv2.GaussianBlur(img, (0, 0), 0.8))
+        if len(imgs) == 2:
+            cv2.imwrite(str(d1 / f"view{k:02d}.png"), imgs[0])
+            cv2.imwrite(str(d2 / f"view{k:02d}.png"), imgs[1])
+            k += 1
+    return float(np.linalg.norm(t2))
+
+
+def test_charuco_boards_in_the_chain(tmp_path):
+    base = _charuco_views(tmp_path / "cal", 8, seed=1)
+    _charuco_views(tmp_path / "test", 4, seed=2)
+    text = f"""condition: {{name: aruco, sigma_ratio: 1.0, sigma_vi: 1.0, velocity_m_s: 8.0, alpha_deg: 0.0}}
+source: files
+calibration:
+  board: {{type: charuco, inner_corners: [9, 6], square_mm: 20.0, marker_mm: 14.0, dictionary: DICT_4X4_50}}
+  images: {{cam1: "{tmp_path}/cal/cam1/*.png", cam2: "{tmp_path}/cal/cam2/*.png"}}
+  test_images: {{cam1: "{tmp_path}/test/cam1/*.png", cam2: "{tmp_path}/test/cam2/*.png"}}
+  models: [1, 2]
+"""
+    p = P.loads(text, file=str(tmp_path / "aruco.yaml"), base_dir=str(tmp_path))
+    r = stage.run(context(p, str(tmp_path / "runs")))
+    assert r.summary["board_type"] == "charuco" and r.summary["verdict"] == "ok"
+    d = r.delivered
+    assert d.baseline_mm == pytest.approx(base, rel=0.01)
+    assert d.cam1.K[0, 0] == pytest.approx(1400.0, rel=0.01)
+    assert d.stereo_rms_px < 0.5  # rendered by warpPerspective: ~0.3 px
+    assert r.statistics[r.selected]["mean_abs_pct"] < 1.0

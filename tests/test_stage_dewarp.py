@@ -200,7 +200,7 @@ def test_user_files_run_and_bad_images(tmp_path, twin_run):
                          provenance={"test": True})
     r = stage.run(ctx)  # stereo pairs default to the vacuum images of both cameras
     assert r.summary["n_pairs"]["stereo"] == 3 and r.summary["bulge_mm"] is None
-    assert "sorted name" in r.summary["stereo_set"]
+    assert "paired by frame number" in r.summary["stereo_set"]
     # a vacuum image without the board
     bad = sorted((tmp_path / "test" / "vacuum" / "cam2").glob("*.png"))[0]
     good = cv2.imread(str(bad), cv2.IMREAD_GRAYSCALE)
@@ -211,10 +211,16 @@ def test_user_files_run_and_bad_images(tmp_path, twin_run):
     cv2.imwrite(str(bad), cv2.resize(good, (400, 250)))
     with pytest.raises(InputError, match="400x250 px but the other dewarp images are 480x300"):
         stage.run(ctx)
-    # unpaired images
+    # an image without its partner: paired by frame number, the others go on
     cv2.imwrite(str(bad), good)
-    sorted((tmp_path / "fit" / "vacuum" / "cam2").glob("*.png"))[0].unlink()
-    with pytest.raises(ParamsError, match="pairs are matched by sorted file name"):
+    vac2 = sorted((tmp_path / "fit" / "vacuum" / "cam2").glob("*.png"))
+    vac2[0].unlink()
+    r = stage.run(ctx)
+    assert r.summary["n_pairs"]["stereo"] == 2
+    # names without frame numbers and unequal counts cannot be paired
+    for k, f in enumerate(vac2[1:]):
+        f.rename(f.with_name("abcdefgh"[k] + ".png"))
+    with pytest.raises(ParamsError, match="pairing by sorted name needs as many images"):
         stage.run(ctx)
 
 

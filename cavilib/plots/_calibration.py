@@ -8,7 +8,7 @@ from scipy import stats as sps
 from ._style import CAMERA_COLOURS, new_axes
 
 __all__ = ["corners_pair", "error_distribution", "model_comparison", "per_image_rms",
-           "table_figure"]
+           "pair_errors", "table_figure"]
 
 
 def corners_pair(image1, image2, corners1, corners2, *, ax=None, title=("Camera 1", "Camera 2")):
@@ -65,18 +65,61 @@ def model_comparison(errors_by_model: dict, *, ax=None, selected=None, names=Non
     return ax
 
 
-def per_image_rms(per_image_rms_px, *, ax=None):
-    """Per-image RMS reprojection error per camera (as MATLAB's calibrator shows) [px]."""
+def per_image_rms(per_image_rms_px, *, ax=None, labels=None):
+    """Per-image RMS reprojection error per camera (as MATLAB's calibrator shows) [px].
+
+    ``labels``: one name per pair (e.g. the file names) for the bars; default the pair index.
+    """
     fig, ax = new_axes(ax, figsize=(8.5, 3.4))
     r = np.asarray(per_image_rms_px, float).reshape(-1, 2)
     idx = np.arange(len(r))
     for k, cam in enumerate(("cam1", "cam2")):
         ax.bar(idx + (k - 0.5) * 0.4, r[:, k], width=0.4, color=CAMERA_COLOURS[cam], label=cam)
         ax.axhline(r[:, k].mean(), color=CAMERA_COLOURS[cam], ls="--", lw=0.8)
+    ax.set_xticks(idx)
+    ax.set_xticklabels([str(v) for v in labels] if labels is not None else [str(i) for i in idx],
+                       rotation=60 if labels is not None else 0, ha="right" if labels is not None
+                       else "center", fontsize=7)
     ax.set_xlabel("calibration pair")
     ax.set_ylabel("RMS reprojection error [px]")
     ax.legend()
     ax.set_title("Per-image reprojection error (dashed: mean)")
+    return ax
+
+
+def pair_errors(pairs: pd.DataFrame, *, ax=None, threshold_px=None):
+    """Reprojection error of every stereo pair, labelled by its files (MATLAB's bar chart) [px].
+
+    ``pairs`` has ``file1``, ``file2``, ``reprojection_px`` and ``used`` (and optionally ``set``
+    and ``reason``): the pairs used are blue (calibration) or green (held out), the rejected ones
+    red; pairs dropped before the calibration (board not found, corner or epipolar check) are
+    listed as grey ticks without a bar. ``threshold_px`` draws the rejection threshold.
+    """
+    from pathlib import Path
+    n = len(pairs)
+    fig, ax = new_axes(ax, figsize=(max(6.0, 0.32 * n + 2.0), 3.6))
+    e = pairs["reprojection_px"].to_numpy(float) if "reprojection_px" in pairs else np.full(n, np.nan)
+    used = pairs["used"].to_numpy(bool)
+    sets = pairs["set"].to_numpy(str) if "set" in pairs else np.full(n, "")
+    colour = np.where(~used, "tab:red", np.where(sets == "test", "tab:green", "tab:blue"))
+    x = np.arange(n)
+    ax.bar(x, np.nan_to_num(e, nan=0.0), color=colour)
+    if used.any():
+        ax.axhline(np.nanmedian(e[used]), color="0.3", ls="--", lw=0.8,
+                   label=f"median {np.nanmedian(e[used]):.3f} px")
+    if threshold_px is not None and np.isfinite(threshold_px):
+        ax.axhline(threshold_px, color="tab:red", ls=":", lw=1.0,
+                   label=f"rejection threshold {threshold_px:.2f} px")
+    names = [f"{Path(a).name} + {Path(b).name}" for a, b in zip(pairs["file1"], pairs["file2"])]
+    ax.set_xticks(x)
+    ax.set_xticklabels(names, rotation=70, ha="right", fontsize=6)
+    for t, u, v in zip(ax.get_xticklabels(), used, e):
+        if not u:
+            t.set_color("tab:red" if np.isfinite(v) else "0.5")
+    ax.set_ylabel("pair RMS reprojection error [px]")
+    ax.set_title("Reprojection error per stereo pair (blue: calibration, green: held out, "
+                 "red: rejected/dropped)", fontsize=9)
+    ax.legend(fontsize=7)
     return ax
 
 

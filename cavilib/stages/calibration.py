@@ -38,7 +38,8 @@ from ..synth.campaign import ensure_calibration
 from ._common import Context
 
 __all__ = ["CalibrationRun", "run", "image_sources", "summary_table", "twin_truth_errors",
-           "load_selected", "enforce_verdict", "verdict_markdown", "pair_table"]
+           "load_selected", "enforce_verdict", "verdict_markdown", "pair_table",
+           "calibration_labels", "example_pair", "check_facts", "table3_rows"]
 
 log = logging.getLogger(__name__)
 
@@ -400,6 +401,11 @@ def verdict_markdown(result: CalibrationRun) -> str:
     return "\n".join(out)
 
 
+def calibration_labels(result: CalibrationRun) -> list[str]:
+    """Names of the calibration pairs (cam1 file name), in the order of the per-image errors."""
+    return [Path(f).name for f in result.detections["calib"]["files1"]]
+
+
 def pair_table(result: CalibrationRun) -> pd.DataFrame:
     """The pairs and their checks, for the notebook: file names, set, errors, used, reason."""
     t = result.pairs.copy()
@@ -451,7 +457,11 @@ def check_facts(result: CalibrationRun) -> dict:
              "n_test_pairs_used": s["n_test_pairs_used"],
              "selected_model_in_1_8": 1 <= result.selected <= 8,
              "mean_abs_error_below_1pct_of_square": sel["mean_abs_mm"] < 0.01 * s["square_mm"],
-             "bimodal": sel["bimodality"] > 5 / 9}
+             "bimodal": sel["bimodality"] > 5 / 9,
+             "verdict": s["verdict"], "rank_1_is_selected":
+                 int(result.ranking.loc[result.ranking["rank"] == 1, "model"].iloc[0])
+                 == result.selected,
+             "n_pairs_dropped": len(s["dropped_pairs"])}
     if "twin_truth" in s:
         facts["corner_3d_rms_below_0.5mm"] = s["twin_truth"]["corner_3d_rms_mm"] < 0.5
     return facts

@@ -29,14 +29,14 @@ import pandas as pd
 from .. import calibration as cal
 from ..dewarp import dewarp_points, fit_homography, homography_residuals
 from ..errors import ChainError, InputError, ParamsError
-from ..io import list_frames, read_image, read_json, write_json, write_table
+from ..io import list_frames, pair_stereo_files, read_image, read_json, write_json, write_table
 from ..matching import estimate_homography_between_cameras, undistorted_pixels
 from ._common import Context
 
 __all__ = ["DewarpRun", "run", "image_sources", "detect_pairs", "fit_dewarp",
            "reprojection_check", "camera_to_camera_homography", "load_dewarp",
            "compare_conditions", "table3_rows", "residual_table", "check_facts", "twin_truth",
-           "PAPER_TABLE3"]
+           "PAPER_TABLE3", "dewarp_verdict", "verdict_markdown", "DEWARP_VERDICT_LIMITS"]
 
 log = logging.getLogger(__name__)
 
@@ -98,12 +98,14 @@ def _glob_pair(images, key: str, path: str, *, cams=CAMS) -> dict:
     for c in cams:
         a = list_frames(images.atm[c], what=f"atmospheric pattern images of {c} ({key}.atm.{c})")
         v = list_frames(images.vacuum[c], what=f"vacuum pattern images of {c} ({key}.vacuum.{c})")
-        if len(a) != len(v):
-            raise ParamsError(f"{path}: `{key}`: {len(a)} atmospheric images of {c} "
-                              f"({images.atm[c]}) but {len(v)} vacuum images "
-                              f"({images.vacuum[c]}); pairs are matched by sorted file name, "
-                              "so give one vacuum image per atmospheric image")
-        out["atm"][c], out["vacuum"][c] = a, v
+        try:
+            pr = pair_stereo_files(a, v, names=(f"{key}.atm.{c}", f"{key}.vacuum.{c}"))
+        except InputError as exc:
+            raise ParamsError(f"{path}: `{key}`: {exc}") from None
+        for nm, left in pr["unpaired"].items():
+            if left:
+                log.warning("%s: %d images without a partner (first %s)", nm, len(left), left[0])
+        out["atm"][c], out["vacuum"][c] = pr["files1"], pr["files2"]
     return out
 
 
@@ -132,19 +134,35 @@ def image_sources(ctx: Context) -> dict:
     board = p.calibration.board
     fit = _glob_pair(d.images, "dewarp.images", p.path)
     test = _glob_pair(d.test_images, "dewarp.test_images", p.path) if d.test_images else None
+    def paired(f1, f2, what):
+        try:
+            return pair_stereo_files(f1, f2)
+        except InputError as exc:
+            raise ParamsError(f"{p.path}: {what}: {exc}") from None
+
     if d.stereo_test_images:
         if not all(c in d.stereo_test_images for c in CAMS):
             raise ParamsError(f"{p.path}: `dewarp.stereo_test_images` needs globs for cam1 and "
                               "cam2")
-        stereo = {c: list_frames(d.stereo_test_images[c],
-                                 what=f"vacuum stereo pattern images of {c}") for c in CAMS}
-        source = "dewarp.stereo_test_images"
+        pr = paired(*(list_frames(d.stereo_test_images[c],
+                                  what=f"vacuum stereo pattern images of {c}") for c in CAMS),
+                    "`dewarp.stereo_test_images`")
+        stereo = {"cam1": pr["files1"], "cam2": pr["files2"]}
+        source = f"dewarp.stereo_test_images paired by {pr['by']}"
     else:
-        # the vacuum pattern images of both cameras, paired by sorted name, are taken as
-        # simultaneous stereo pairs (§3.4 uses them for the camera-to-camera homography)
-        stereo = {c: list(fit["vacuum"][c]) + (list(test["vacuum"][c]) if test else [])
-                  for c in CAMS}
-        source = "vacuum images of dewarp.images/test_images paired by sorted name"
+        # the vacuum pattern images of both cameras, paired by frame number (or sorted name)
+        # within each set, are taken as simultaneous stereo pairs (§3.4 uses them for the
+        # camera-to-camera homography)
+        stereo, bys = {"cam1": [], "cam2": []}, []
+        for key, part in (("dewarp.images", fit), ("dewarp.test_images", test)):
+            if part is None:
+                continue
+            pr = paired(part["vacuum"]["cam1"], part["vacuum"]["cam2"], f"`{key}.vacuum`")
+            stereo["cam1"] += pr["files1"]
+            stereo["cam2"] += pr["files2"]
+            bys.append(pr["by"])
+        source = ("vacuum images of dewarp.images/test_images paired by "
+                  + " and ".join(sorted(set(bys))))
     if len(stereo["cam1"]) != len(stereo["cam2"]):
         raise ParamsError(f"{p.path}: {len(stereo['cam1'])} vacuum stereo images of cam1 but "
                           f"{len(stereo['cam2'])} of cam2 ({source}); stereo pairs are matched "
@@ -166,8 +184,9 @@ def _read_sized(path, size: list) -> np.ndarray:
     return img
 
 
-def _detect(path, inner_corners, size: list, *, required: bool):
-    c = cal.detect_corners(_read_sized(path, size), inner_corners=inner_corners)
+def _detect(path, inner_corners, size: list, *, required: bool, subpix_window=None):
+    c = cal.detect_corners(_read_sized(path, size), inner_corners=inner_corners,
+                           subpix_window=subpix_window)
     if c is None and required:
         nc, nr = inner_corners
         raise InputError(f"{path}: no chessboard of {nc}x{nr} inner corners found; every dewarp "
@@ -177,7 +196,8 @@ def _detect(path, inner_corners, size: list, *, required: bool):
 
 
 def detect_pairs(atm_files, vac_files, *, inner_corners, size: list | None = None,
-                 camera: str = "cam1") -> tuple[list, list]:
+                 camera: str = "cam1", corner_tol: float = cal.CORNER_TOL_SQUARES,
+                 dropped: list | None = None, subpix_window=None) -> tuple[list, list]:
     """Corners of atmospheric/vacuum pairs of one camera, matched corner by corner.
 
     Parameters
@@ -190,6 +210,11 @@ def detect_pairs(atm_files, vac_files, *, inner_corners, size: list | None = Non
         image must have this size.
     camera : str
         Label used in messages.
+    corner_tol : float
+        Per-corner check (:func:`cavilib.calibration.corner_model_residuals`): a pair with a
+        corner further than this from the board model [squares] is dropped.
+    dropped : list, optional
+        Filled with one line per dropped pair (files and reason).
 
     Returns
     -------
@@ -204,11 +229,11 @@ def detect_pairs(atm_files, vac_files, *, inner_corners, size: list | None = Non
     size = [] if size is None else size
     if len(atm_files) != len(vac_files):
         raise InputError(f"{camera}: {len(atm_files)} atmospheric but {len(vac_files)} vacuum "
-                         "images; pairs are matched by sorted file name")
+                         "images; pairs are matched by frame number or sorted file name")
     m_atm, m_vac = [], []
     for fa, fv in zip(atm_files, vac_files):
-        a = _detect(fa, inner_corners, size, required=True)
-        v = _detect(fv, inner_corners, size, required=True)
+        a = _detect(fa, inner_corners, size, required=True, subpix_window=subpix_window)
+        v = _detect(fv, inner_corners, size, required=True, subpix_window=subpix_window)
         spacing = float(np.median(np.linalg.norm(np.diff(a, axis=0), axis=1)))
         if np.median(np.linalg.norm(v - a, axis=1)) > 0.25 * spacing:
             if np.median(np.linalg.norm(v[::-1] - a, axis=1)) <= 0.25 * spacing:
@@ -216,10 +241,33 @@ def detect_pairs(atm_files, vac_files, *, inner_corners, size: list | None = Non
             else:
                 raise InputError(f"{camera}: the corners of {fa} and {fv} are more than a quarter "
                                  "square apart; an atmospheric/vacuum pair must show the same "
-                                 "board pose (check the sorted file names)")
+                                 "board pose (check the file names: pairs are matched by frame "
+                                 "number)")
+        worst = max(_corner_check(a, inner_corners), _corner_check(v, inner_corners))
+        if worst > corner_tol:
+            msg = (f"{fa.name if hasattr(fa, 'name') else fa} / "
+                   f"{fv.name if hasattr(fv, 'name') else fv}: a corner lies {worst:.2f} squares "
+                   f"from the board model (> {corner_tol}); pair dropped")
+            log.warning("%s: %s", camera, msg)
+            if dropped is not None:
+                dropped.append(f"{camera}: {msg}")
+            continue
         m_atm.append(a)
         m_vac.append(v)
+    if not m_atm:
+        raise InputError(f"{camera}: every atmospheric/vacuum pair failed the per-corner check "
+                         f"(first {atm_files[0]}); check the images or raise "
+                         "`calibration.corners.max_model_squares`")
     return m_atm, m_vac
+
+
+def _corner_check(c, inner_corners) -> float:
+    """Worst corner's distance from the board model, in median square spacings [-]."""
+    nc, nr = inner_corners
+    g = np.asarray(c, float).reshape(nr, nc, 2)
+    spacing = float(np.median(np.r_[np.linalg.norm(np.diff(g, axis=1), axis=2).ravel(),
+                                    np.linalg.norm(np.diff(g, axis=0), axis=2).ravel()]))
+    return float(cal.corner_model_residuals(c, inner_corners).max()) / spacing
 
 
 # --------------------------------------------------------------------------------------------
@@ -393,11 +441,16 @@ def run(ctx: Context) -> DewarpRun:
     ic, sq = src["board"]
     size: list = []
     corners = {"fit": {"atm": {}, "vacuum": {}}, "test": {"atm": {}, "vacuum": {}}}
+    win = p.calibration.corners.subpix_window_px or None
+    tol = p.calibration.corners.max_model_squares
+    dropped: list = []
     for s in ("fit", "test"):
         files = src[s] if src[s] is not None else src["fit"]
         for c in CAMS:
             a, v = detect_pairs(files["atm"][c], files["vacuum"][c], inner_corners=ic, size=size,
-                                camera=c)
+                                camera=c, corner_tol=tol,
+                                dropped=dropped if s == "fit" or src["test"] is not None else None,
+                                subpix_window=win)
             corners[s]["atm"][c], corners[s]["vacuum"][c] = a, v
     image_size = size[0]
     if tuple(calib.cam1.image_size) != tuple(image_size):
@@ -427,16 +480,37 @@ def run(ctx: Context) -> DewarpRun:
     H = H_by[p.dewarp.method]
     residuals = pd.concat(rows, ignore_index=True)
     # the 3-D check on the vacuum stereo pairs
-    px1, px2, n_missing = [], [], 0
+    px1, px2, n_missing, names = [], [], 0, []
     for f1, f2 in zip(src["stereo"]["cam1"], src["stereo"]["cam2"]):
-        a = _detect(f1, ic, size, required=False)
-        b = _detect(f2, ic, size, required=False)
+        a = _detect(f1, ic, size, required=False, subpix_window=win)
+        b = _detect(f2, ic, size, required=False, subpix_window=win)
         if a is None or b is None:
             n_missing += 1
             log.warning("board not found in the stereo pair %s / %s; pair skipped", f1, f2)
             continue
+        worst = max(_corner_check(a, ic), _corner_check(b, ic))
+        if worst > tol:
+            dropped.append(f"stereo {Path(f1).name} / {Path(f2).name}: a corner lies "
+                           f"{worst:.2f} squares from the board model (> {tol}); pair dropped")
+            continue
         px1.append(a)
         px2.append(b)
+        names.append((Path(f1).name, Path(f2).name))
+    # the same orientation and epipolar checks as the calibration pairs of stage 01
+    chk = cal.orient_pairs(px1, px2, tol_px=p.calibration.pairs.epipolar_tol_px)
+    reoriented = [f"{a} / {b}" for (a, b), r in zip(names, chk["reoriented"]) if r]
+    for (a, b), ok, d in zip(names, chk["ok"], chk["epipolar_px"]):
+        if not ok:
+            dropped.append(f"stereo {a} / {b}: corners {d:.1f} px from the epipolar lines of the "
+                           f"other pairs (> {chk['threshold_px']:.1f} px); the two images do not "
+                           "show the same board pose; pair dropped")
+    if len(px1) >= 3 and (~chk["ok"]).sum() > len(px1) / 2:
+        raise InputError(f"{(~chk['ok']).sum()} of {len(px1)} vacuum stereo pairs fail the "
+                         f"epipolar check ({src['stereo_source']}): their two images do not show "
+                         "the same board pose; name the two images of a pair with the same frame "
+                         "number")
+    px1 = [q for q, ok in zip(px1, chk["ok"]) if ok]
+    px2 = [q for q, ok in zip(chk["px2"], chk["ok"]) if ok]
     if not px1:
         raise InputError(f"no vacuum stereo pair with the board found in both cameras "
                          f"({src['stereo_source']}: first {src['stereo']['cam1'][0]}); check the "
@@ -474,12 +548,78 @@ def run(ctx: Context) -> DewarpRun:
         "n_pairs": {"fit": n_pairs["fit"]["cam1"], "test": n_pairs["test"]["cam1"],
                     "stereo": len(px1), "stereo_board_not_found": n_missing},
         "test_set": src["test_source"], "stereo_set": src["stereo_source"],
-        "board": {"inner_corners": list(ic), "square_mm": sq}, "image_size": list(image_size)}
+        "board": {"inner_corners": list(ic), "square_mm": sq}, "image_size": list(image_size),
+        "dropped_pairs": dropped, "reoriented_stereo_pairs": reoriented}
+    verdict = dewarp_verdict(summary, upstream_verdict=_upstream_verdict(ctx))
+    summary = {"verdict": verdict["verdict"], "verdict_reasons": verdict["reasons"], **summary}
     if p.is_twin:
         summary["twin_truth"] = twin_truth(ctx, src, corners, H, calib)
     files["residuals"] = write_table(ctx.data / "02_residuals.csv", residuals, provenance=prov)
     files["summary"] = write_json(ctx.data / "02_summary.json", summary, provenance=prov)
     return DewarpRun(H, H_by, H12, residuals, heldout, summary, files)
+
+
+def _upstream_verdict(ctx: Context):
+    path = ctx.data / "01_summary.json"
+    try:
+        return read_json(path).get("verdict") if path.is_file() else None
+    except Exception:  # an unreadable upstream summary is reported by load_selected's users
+        return None
+
+
+#: Limits of :func:`dewarp_verdict`: (ok up to, poor up to); beyond: failed.
+DEWARP_VERDICT_LIMITS = {"after_mean_px": (0.5, 2.0), "with_dewarp_mean_pct": (2.0, 5.0)}
+
+
+def dewarp_verdict(summary: dict, *, upstream_verdict: str | None = None) -> dict:
+    """ok / poor / failed for the dewarping of stage 02.
+
+    Graded: each camera's mean residual after the homography on the fresh pairs [px] (and it
+    must be below the residual before), the held-out adjacent-corner error with dewarping [% of
+    the square], and the stage-01 verdict (a poor calibration makes a poor dewarp check at best).
+
+    Returns
+    -------
+    dict
+        ``verdict`` and ``reasons`` (one line per measure that is not ok).
+    """
+    worst, reasons = 0, []
+
+    def grade(v, lim, text):
+        nonlocal worst
+        g = 0 if v <= lim[0] else 1 if v <= lim[1] else 2
+        if not np.isfinite(v):
+            g = 2
+        if g:
+            reasons.append(f"{text} ({'poor' if g == 1 else 'failed'}: ok up to {lim[0]:g}, "
+                           f"poor up to {lim[1]:g})")
+        worst = max(worst, g)
+
+    for c, r in summary["residual_px"].items():
+        grade(r["after"]["mean"], DEWARP_VERDICT_LIMITS["after_mean_px"],
+              f"{c}: mean residual after the homography {r['after']['mean']:.3g} px")
+        if not r["after"]["mean"] < r["before"]["mean"]:
+            worst = max(worst, 1)
+            reasons.append(f"{c}: the homography does not reduce the residual "
+                           f"({r['before']['mean']:.3g} -> {r['after']['mean']:.3g} px)")
+    w = summary["reprojection"]["with_dewarp"]["mean_pct"]
+    grade(w, DEWARP_VERDICT_LIMITS["with_dewarp_mean_pct"],
+          f"held-out mean |error| with dewarping {w:.3g} % of the square")
+    if upstream_verdict in ("poor", "failed"):
+        worst = max(worst, 1 if upstream_verdict == "poor" else 2)
+        reasons.append(f"the stage-01 calibration verdict is {upstream_verdict}")
+    return {"verdict": ["ok", "poor", "failed"][worst], "reasons": reasons}
+
+
+def verdict_markdown(summary: dict) -> str:
+    """The dewarp verdict as a bold Markdown line with its reasons and the dropped pairs."""
+    out = [f"**Dewarp verdict: {summary['verdict'].upper()}** ({summary['n_pairs']['fit']} fit, "
+           f"{summary['n_pairs']['test']} fresh and {summary['n_pairs']['stereo']} stereo pairs)"]
+    out += [f"- {r}" for r in summary["verdict_reasons"]]
+    out += [f"- dropped: {d}" for d in summary.get("dropped_pairs", [])[:10]]
+    if summary.get("reoriented_stereo_pairs"):
+        out.append("- re-oriented stereo pairs: " + ", ".join(summary["reoriented_stereo_pairs"]))
+    return "\n".join(out)
 
 
 def load_dewarp(ctx: Context) -> dict:
@@ -593,7 +733,8 @@ def check_facts(result: DewarpRun) -> dict:
              "with_dewarp_bias_below_without": abs(rr["with_dewarp"]["mean_signed_mm"])
              < abs(rr["without_dewarp"]["mean_signed_mm"]),
              "H12_inlier_share_above_half": s["H_cam1_to_cam2"]["n_inliers"]
-             > 0.5 * s["H_cam1_to_cam2"]["n_points"]}
+             > 0.5 * s["H_cam1_to_cam2"]["n_points"],
+             "verdict": s["verdict"], "n_pairs_dropped": len(s["dropped_pairs"])}
     tt = s.get("twin_truth", {}).get("reprojection_true_corners")
     if tt:
         facts["true_corners_with_below_without"] = (tt["with_dewarp"]["mean_mm"]
