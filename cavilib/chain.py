@@ -5,6 +5,7 @@ Adding a notebook to the chain is one ``Step`` line in ``STEPS``.
 from __future__ import annotations
 
 import logging
+import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -123,6 +124,9 @@ def run_chain(params_path: str | Path, *, only: str | None = None, out: str | Pa
         dt = time.perf_counter() - t0
         if progress:
             progress(f"      done in {dt:.0f} s -> {dst}")
+            summary = dirs["data"] / f"{step.notebook[:2]}_summary.json"  # stages 01/02: verdict
+            if step.notebook[:2] in ("01", "02") and summary.is_file():
+                progress(f"      verdict: {json.loads(summary.read_text()).get('verdict')}")
         done.append(dst)
     if progress:
         progress(f"data: {dirs['data']}\nfigures: {dirs['figures']}")
