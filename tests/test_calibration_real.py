@@ -242,3 +242,30 @@ calibration:
     assert d.cam1.K[0, 0] == pytest.approx(1400.0, rel=0.01)
     assert d.stereo_rms_px < 0.5  # rendered by warpPerspective: ~0.3 px
     assert r.statistics[r.selected]["mean_abs_pct"] < 1.0
+
+
+def test_cavilib_run_prints_the_verdict_and_fails_on_failed(tmp_path, capsys):
+    """`cavilib run --only 01` executes notebook 01: it prints the verdict; a failed calibration
+    exits non-zero with the verdict's reasons (here every pair mispaired, checks switched off)."""
+    from cavilib import cli
+    head = ("condition: {name: %s, sigma_ratio: 1.0, sigma_vi: 1.0, velocity_m_s: 8.0, "
+            "alpha_deg: 0.0}\nsource: files\ncalibration:\n"
+            "  board: {type: chessboard, inner_corners: [9, 6], square_mm: 1.0}\n")
+    good = tmp_path / "good.yaml"
+    good.write_text(head % "good" + f'  images: {{cam1: "{DATA}/left*.jpg", '
+                                    f'cam2: "{DATA}/right*.jpg"}}\n')
+    assert cli.main(["run", str(good), "--only", "01", "--out", str(tmp_path / "runs")]) == 0
+    assert "verdict: ok" in capsys.readouterr().out
+    (tmp_path / "c1").mkdir()
+    (tmp_path / "c2").mkdir()
+    for k, (a, b) in enumerate(zip(LEFT[:-1], RIGHT[1:])):
+        shutil.copy(a, tmp_path / "c1" / f"{k:03d}.jpg")
+        shutil.copy(b, tmp_path / "c2" / f"{k:03d}.jpg")
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(head % "bad" + f'  images: {{cam1: "{tmp_path}/c1/*.jpg", '
+                                  f'cam2: "{tmp_path}/c2/*.jpg"}}\n'
+                   "  pairs: {epipolar_tol_px: 10000.0, reject_k_median: 0.0}\n")
+    assert cli.main(["run", str(bad), "--only", "01", "--out", str(tmp_path / "runs")]) == 2
+    err = capsys.readouterr().err
+    assert "CalibrationError" in err and "calibration verdict: failed" in err
+    assert not (tmp_path / "runs" / "bad" / "data" / "calibration.json").exists()
