@@ -1,6 +1,7 @@
 """Tests of cavilib.calibration: a synthetic stereo rig calibrated back to its truth, detection on
 rendered chessboards, held-out statistics against closed forms, model ranking, save/load."""
 import json
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -446,19 +447,46 @@ def test_detect_in_files(tmp_path):
 
 
 def test_detect_in_files_errors(tmp_path):
-    d1, d2 = _write_pairs(tmp_path, 2, blank_cam2=(0, 1))
+    (tmp_path / "a").mkdir()
+    d1, d2 = _write_pairs(tmp_path / "a", 2, blank_cam2=(0, 1))
     with pytest.raises(InputError,
                        match=r"2 of 2 images of cam2.*calibration\.board\.inner_corners"):
         cal.detect_in_files([d1, d2], inner_corners=INNER)
-    (d2 / "0002.png").write_bytes(b"\x89PNG garbage bytes, not an image" * 10)
-    with pytest.raises(InputError) as ei:
-        cal.detect_in_files([d1, d2], inner_corners=INNER)
-    assert str(d1) in str(ei.value) and str(d2) in str(ei.value)  # unpaired: names both
-    cv2.imwrite(str(d1 / "0002.png"), np.full((480, 640), 200, np.uint8))
+    (tmp_path / "b").mkdir()
+    d1, d2 = _write_pairs(tmp_path / "b", 5)
+    garbage = b"\x89PNG garbage bytes, not an image" * 10
+    (d2 / "0007.png").write_bytes(garbage)  # no partner: listed, never read
+    res = cal.detect_in_files([d1, d2], inner_corners=INNER)
+    assert res["unpaired"] == {"cam1": [], "cam2": [str(d2 / "0007.png")]}
+    assert res["pairing"] == "frame number" and len(res["px1"]) == 5
+    (d2 / "0002.png").write_bytes(garbage)
     with pytest.raises(InputError, match="0002.png.*cannot be read"):
         cal.detect_in_files([d1, d2], inner_corners=INNER)
+    # names without frame numbers, unequal counts: the error names both folders
+    (tmp_path / "c1").mkdir()
+    (tmp_path / "c2").mkdir()
+    for f in ("a.png", "b.png"):
+        (tmp_path / "c1" / f).write_bytes(garbage)
+    (tmp_path / "c2" / "a.png").write_bytes(garbage)
+    with pytest.raises(InputError) as ei:
+        cal.detect_in_files([tmp_path / "c1", tmp_path / "c2"], inner_corners=INNER)
+    assert str(tmp_path / "c1") in str(ei.value) and str(tmp_path / "c2") in str(ei.value)
     with pytest.raises(InputError, match="does not exist"):
         cal.detect_in_files([d1, tmp_path / "nope"], inner_corners=INNER)
+
+
+def test_pair_stereo_files_by_frame_number():
+    from cavilib.io import frame_key, pair_stereo_files
+    assert [frame_key(n) for n in ("left07.jpg", "img12.png", "000.jpg", "C001H001S0001000003.tif",
+                                   "board.png")] == [7, 12, 0, 1000003, None]
+    cam1 = [f"{k:03d}.jpg" for k in range(13)]
+    cam2 = [f"img{k}.jpg" for k in range(13)]  # sorted: img0, img1, img10, img11, img12, img2 ..
+    pr = pair_stereo_files(cam1, cam2)
+    assert pr["by"] == "frame number"
+    assert [(Path(a).name, Path(b).name) for a, b in zip(pr["files1"], pr["files2"])][:3] == \
+        [("000.jpg", "img0.jpg"), ("001.jpg", "img1.jpg"), ("002.jpg", "img2.jpg")]
+    pr = pair_stereo_files(["x_a.png", "x_b.png"], ["y_a.png", "y_b.png"])
+    assert pr["by"] == "sorted name" and len(pr["files1"]) == 2
 
 
 # ------------------------------------------------------------------------------------------
