@@ -139,6 +139,10 @@ def test_stage_writes_homographies_and_summary(twin_run):
     assert set(r.residuals["estimator"]) == {"ransac", "lstsq"}
     facts = stage.check_facts(r)
     assert facts["true_corners_with_below_without"]
+    # the verdict comes first, in bold in the notebook; the twin's pairs are all kept
+    assert list(s)[0] == "verdict" and s["verdict"] in ("ok", "poor")
+    assert s["dropped_pairs"] == [] and facts["n_pairs_dropped"] == 0
+    assert stage.verdict_markdown(s).startswith(f"**Dewarp verdict: {s['verdict'].upper()}**")
 
 
 def test_zero_deflection_gives_identity(tmp_path):

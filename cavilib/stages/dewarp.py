@@ -575,7 +575,7 @@ def dewarp_verdict(summary: dict, *, upstream_verdict: str | None = None) -> dic
     """ok / poor / failed for the dewarping of stage 02.
 
     Graded: each camera's mean residual after the homography on the fresh pairs [px] (and it
-    must be below the residual before), the held-out adjacent-corner error with dewarping [% of
+    must be below the residual before, when that is above the ok limit), the held-out adjacent-corner error with dewarping [% of
     the square], and the stage-01 verdict (a poor calibration makes a poor dewarp check at best).
 
     Returns
@@ -598,7 +598,9 @@ def dewarp_verdict(summary: dict, *, upstream_verdict: str | None = None) -> dic
     for c, r in summary["residual_px"].items():
         grade(r["after"]["mean"], DEWARP_VERDICT_LIMITS["after_mean_px"],
               f"{c}: mean residual after the homography {r['after']['mean']:.3g} px")
-        if not r["after"]["mean"] < r["before"]["mean"]:
+        # a warp below the ok residual cannot be told from detection noise: nothing to reduce
+        if r["before"]["mean"] > DEWARP_VERDICT_LIMITS["after_mean_px"][0] \
+                and not r["after"]["mean"] < r["before"]["mean"]:
             worst = max(worst, 1)
             reasons.append(f"{c}: the homography does not reduce the residual "
                            f"({r['before']['mean']:.3g} -> {r['after']['mean']:.3g} px)")
