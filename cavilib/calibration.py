@@ -12,12 +12,17 @@ Conventions
   per board column. Board points are listed row-major (x fastest), as OpenCV returns them.
 * The calibrated world frame is camera 1's frame: ``cam1.R = I``, ``cam1.T = 0``; ``cam2.R, cam2.T``
   are OpenCV's stereo ``R, T`` (``X2 = R X1 + T``) [mm].
-* Corner order (documented normalisation): a chessboard with ``n_cols != n_rows`` is found by OpenCV
-  either in the board order or in the reversed one (a 180 degree ambiguity). :func:`detect_corners`
-  reverses the list when the vector from the first to the last corner points against
-  ``reference_direction`` (default ``(1, 0)``: the first corner is the one on the image's left), so
-  the two cameras of a stereo pair agree as long as neither sees the board rotated by ~90 degrees
-  with respect to that direction. Square boards (4-fold ambiguity) are rejected.
+* Corner order, right by construction: :func:`detect_corners` labels the corners as the physical
+  board, not along an image direction: a right-handed grid whose first square (between corners
+  0, 1, n_cols and n_cols + 1) is dark. A board whose ``n_cols + n_rows`` is odd (9 x 6) has
+  different colours at its two ends, so every view of it gets the same labels whatever its turn
+  in the image. A board that a half turn maps onto itself (8 x 6, :func:`board_is_symmetric`)
+  is ordered along ``reference_direction`` and then per stereo pair (the second view runs as the
+  first); :func:`orient_pairs` checks every pair against the epipolar geometry of all pairs and
+  re-orients or refuses it. ChArUco boards (:func:`detect_charuco`) are labelled by their
+  markers. Square boards (4-fold ambiguity) are rejected.
+* Pairing: the two images of a pair share the frame number in their names
+  (:func:`cavilib.io.pair_stereo_files`); pairs whose views disagree are named and dropped.
 """
 from __future__ import annotations
 

@@ -3,8 +3,10 @@
 Maps the params onto library calls:
 
 1. pattern images of each camera at atmospheric pressure (m') and under vacuum (m), same board
-   pose: the twin's (``cavilib.synth.vacuum``) or the user's (``dewarp.images``, paired by sorted
-   file name); corners by :func:`cavilib.calibration.detect_corners`;
+   pose: the twin's (``cavilib.synth.vacuum``) or the user's (``dewarp.images``, paired by the
+   frame number in the file names, :func:`cavilib.io.pair_stereo_files`); corners by
+   :func:`cavilib.calibration.detect_corners`, checked against the board model (a pair with a
+   stray corner is dropped and named); the stereo pairs pass the epipolar check of stage 01;
 2. per camera the homography m = H m' (Eq. 4, :func:`cavilib.dewarp.fit_homography`) by RANSAC
    and by least squares, with residuals |m - m'| (before) and |m - H m'| (after) on the fit
    pairs and on fresh pairs (``dewarp.test_images``);
@@ -166,7 +168,8 @@ def image_sources(ctx: Context) -> dict:
     if len(stereo["cam1"]) != len(stereo["cam2"]):
         raise ParamsError(f"{p.path}: {len(stereo['cam1'])} vacuum stereo images of cam1 but "
                           f"{len(stereo['cam2'])} of cam2 ({source}); stereo pairs are matched "
-                          "by sorted file name (or give `dewarp.stereo_test_images`)")
+                          "by frame number or sorted file name (or give "
+                          "`dewarp.stereo_test_images`)")
     return {"fit": fit, "test": test, "stereo": stereo,
             "board": (tuple(board.inner_corners), float(board.square_mm)),
             "test_source": "test" if test else "fit", "stereo_source": source, "twin": None}
