@@ -269,3 +269,20 @@ def test_cavilib_run_prints_the_verdict_and_fails_on_failed(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "CalibrationError" in err and "calibration verdict: failed" in err
     assert not (tmp_path / "runs" / "bad" / "data" / "calibration.json").exists()
+
+
+def test_an_outlier_pair_is_rejected_and_the_rest_recalibrated():
+    det = cal.detect_in_files([LEFT, RIGHT], inner_corners=(9, 6))
+    obj = cal.board_object_points((9, 6), 1.0)
+    px2 = [q.copy() for q in det["px2"]]
+    px2[6] = px2[6] + np.random.default_rng(0).normal(0.0, 2.0, px2[6].shape)  # a smeared view
+    out = cal.reject_outlier_pairs(obj, det["px1"], px2, (640, 480))
+    assert list(np.nonzero(~out["keep"])[0]) == [6] and out["rounds"] == 1
+    assert out["error_px"][6] > 3 * np.median(out["error_px"])
+    clean = cal.calibrate_stereo([obj] * 12, [p for k, p in enumerate(det["px1"]) if k != 6],
+                                 [p for k, p in enumerate(det["px2"]) if k != 6], (640, 480))
+    assert out["calibration"].stereo_rms_px == pytest.approx(clean.stereo_rms_px, rel=1e-6)
+    none = cal.reject_outlier_pairs(obj, det["px1"], det["px2"], (640, 480))
+    assert none["keep"].all() and none["rounds"] == 0
+    off = cal.reject_outlier_pairs(obj, det["px1"], px2, (640, 480), k_median=0.0)
+    assert off["keep"].all()
