@@ -7,6 +7,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import logging
+import json
 import os
 import signal
 import threading
@@ -433,6 +434,9 @@ def run_chain(params_path: str | Path, *, only: str | None = None, out: str | Pa
             dt = time.perf_counter() - t0
             if progress:
                 progress(f"      done in {dt:.0f} s -> {dst}")
+                summary = dirs["data"] / f"{step.key}_summary.json"  # stages 01/02: verdict
+                if step.key in ("01", "02") and summary.is_file():
+                    progress(f"      verdict: {json.loads(summary.read_text()).get('verdict')}")
             done.append(dst)
     if progress:
         progress(f"data: {dirs['data']}\nfigures: {dirs['figures']}")
