@@ -14,6 +14,7 @@ and assembled as dense (N, N+1) arrays without Python loops. It is inviscid, lik
 """
 from __future__ import annotations
 
+import functools
 from pathlib import Path
 
 import numpy as np
@@ -212,6 +213,14 @@ def pressure_distribution(naca="0015", alpha_deg=0.0, *, n_panels=200):
     n_panels = int(n_panels)
     if n_panels < 20 or n_panels % 2:
         raise InputError(f"pressure_distribution: n_panels={n_panels} must be even and >= 20")
+    out = _pressure_distribution_cached(str(naca), float(alpha_deg), n_panels).copy()
+    out.attrs = dict(out.attrs)
+    return out
+
+
+@functools.lru_cache(maxsize=8)
+def _pressure_distribution_cached(naca, alpha_deg, n_panels):
+    """The panel solution (pure in its arguments; callers get a copy)."""
     xy = naca4_coordinates(naca, n_points=n_panels // 2 + 1, closed_te=True)
     sol = panel_solve(xy, alpha_deg)
     half = n_panels // 2

@@ -414,16 +414,20 @@ def travelling_lives(R0, *, sigma, velocity, cp, chord=0.2, x0_c=0.0, x_end_c=0.
     t_end = (x_end_c - x0_c) * chord / (min_speed_ratio * velocity * fs.min() * (1 - slip)) / T0
     h_max = np.inf if dt_max_s is None else float(dt_max_s) / T0
 
+    # Cp and dCp/dx tabulated once on a fine grid clustered at the leading edge
+    xt = 0.5 * (1 - np.cos(np.linspace(0.0, np.pi, 4001))) * max(1.0, x_end_c + 0.05)
+    ct = np.asarray(cp(xt), float)
+    dct = np.gradient(ct, xt)
+
     def rhs(t, y, cols):
         s, w, lp, x = y
         R = R0[cols] * np.exp(np.minimum(s, 50.0))
         Rd = w * U[cols]
-        cpx = np.asarray(cp(x), float)
+        cpx = np.interp(x, xt, ct)
         ue = velocity * np.sqrt(np.maximum(1.0 - cpx, min_speed_ratio**2))
         ub = fs[cols] * (1.0 - slip) * ue
         dx = ub / chord                                           # [1/s]
-        hx = 1e-5
-        dcp = (np.asarray(cp(x + hx), float) - np.asarray(cp(x - hx), float)) / (2 * hx)
+        dcp = np.interp(x, xt, dct)
         pinf = pv + q * (sig[cols] + cpx)
         dpinf = q * dcp * dx
         pg = pg0[cols] * np.exp(lp)
@@ -481,8 +485,12 @@ def life_events(table):
         where an event did not happen; n_rebounds is 0 or 1).
     """
     rows = []
-    for bid, g in table.groupby("bubble", sort=True):       # a loop over bubbles, not points
-        t, x, R, Rd = (g[k].to_numpy() for k in ("t_s", "x_c", "R_m", "Rdot_m_s"))
+    bcol = table["bubble"].to_numpy()
+    cols = [table[k].to_numpy() for k in ("t_s", "x_c", "R_m", "Rdot_m_s")]
+    ids, starts = np.unique(bcol, return_index=True)
+    ends = np.r_[starts[1:], bcol.size]
+    for bid, i0, i1 in zip(ids, starts, ends):              # a loop over bubbles, not points
+        t, x, R, Rd = (c[i0:i1] for c in cols)
         ev = dict(bubble=int(bid), t_max_s=np.nan, x_max_c=np.nan, R_max_m=np.nan,
                   t_collapse_s=np.nan, x_collapse_c=np.nan, R_collapse_m=np.nan,
                   t_rebound_s=np.nan, x_rebound_c=np.nan, R_rebound_m=np.nan,
