@@ -98,13 +98,13 @@ def area_noise(area_mm2):
     return s_abs, s_rel
 
 
-def rebound_count(area_mm2, *, k_noise=4.0, min_share=0.05):
+def rebound_count(area_mm2, *, k_noise=4.0, min_share=0.05, min_samples=2):
     """Rebounds of one track counted from measured regrowth above its own noise.
 
     A rebound is a minimum after the maximum followed by a *regrowth*: the area rises above that
     minimum by more than ``max(k_noise * hypot(s(A_min), s(A)), min_share * max area)`` (the noise
     model ``s(A)`` of :func:`area_noise`), after it had fallen by more than the same threshold
-    from the previous peak. Gaps,
+    from the previous peak, each for ``min_samples`` samples. Gaps,
     NaN and zero areas (undetected frames) are dropped before: a bubble that is not seen is not a
     minimum, so detection gaps cannot invent rebounds.
 
@@ -116,6 +116,9 @@ def rebound_count(area_mm2, *, k_noise=4.0, min_share=0.05):
         Regrowth threshold in units of the track's area noise [-].
     min_share : float, optional
         Smallest regrowth as a share of the track's maximum area [-].
+    min_samples : int, optional
+        The fall and the regrowth must each hold for this many consecutive detected samples: a
+        single frame in which part of the bubble was missed is not a collapse and a rebound.
 
     Returns
     -------
@@ -144,17 +147,22 @@ def rebound_count(area_mm2, *, k_noise=4.0, min_share=0.05):
     low, i_low = np.inf, None
     falling_seen = False
     rebounds, first_col = [], None
+    m = max(int(min_samples), 1)
     for i in range(i_max + 1, a.size):
         v = a[i]
+        win = a[i:i + m]                           # a fall / regrowth must last m samples
         if not falling_seen:
-            if v <= peak - thr_of(peak, v):
-                falling_seen, low, i_low = True, v, i
+            hi_w = float(win.max())
+            if win.size == m and hi_w <= peak - thr_of(peak, hi_w):
+                falling_seen, low, i_low = True, hi_w, i + int(np.argmin(win))
             elif v > peak:
                 peak, i_peak = v, i
             continue
-        if v < low:
-            low, i_low = v, i
-        elif v >= low + thr_of(low, v):            # regrowth above the noise: a rebound
+        lo_w = float(win.min())
+        level = float(win.max()) if win.size == m else v   # the level held for m samples
+        if level < low:
+            low, i_low = level, i + int(np.argmin(win))
+        elif win.size == m and lo_w >= low + thr_of(low, lo_w):   # regrowth: a rebound
             if first_col is None:
                 first_col = i_low
             rebounds.append(i)

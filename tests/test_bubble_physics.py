@@ -134,3 +134,33 @@ def test_synth_never_imports_the_model_under_test():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
                          env={"PYTHONPATH": str(ROOT), "PATH": ""}, check=True)
     assert out.stdout.strip() == "False"
+
+
+def test_twin_condition_a_keeps_the_papers_life_cycle():
+    """Inception 3-7 % of chord, maximum ~27 %, collapse ~35 %, rebound cloud ended by ~45 %."""
+    from cavilib.params import load
+    from cavilib.synth import bubbles as B
+    p = load(ROOT / "params/ci.yaml", twin__bubbles__n_frames=20)
+    w = B.bubble_world(p)
+    single = w.bubbles[w.bubbles.kind == "single"]
+    inc, xmax, amax, xcol, xend, cloud = [], [], [], [], [], []
+    for _, r in single.iterrows():                   # a loop over bubbles
+        g = w.path.iloc[r.path_start:r.path_start + r.path_n]
+        a, x, t = g.area_mm2.to_numpy(), g.x_c.to_numpy(), g.t_s.to_numpy()
+        im = int(np.argmax(a))
+        inc.append(x[np.argmax(a > 1.0)] if (a > 1.0).any() else np.nan)
+        xmax.append(x[im])
+        amax.append(a[im])
+        xcol.append(np.interp(r.t_collapse_s, t, x))
+        xend.append(x[-1])
+        after = t > r.t_collapse_s
+        # the rebound is a cloud: its footprint is larger than the sphere of its vapour volume
+        cloud.append(np.all(g.a_mm.to_numpy()[after] * g.b_mm.to_numpy()[after]
+                            > 0.99 * (g.R_mm.to_numpy()[after] ** 2 / (1 + 0.5 * np.sum(
+                                [r.c2**2, r.c3**2, r.c4**2])))))
+    assert 0.03 <= np.nanmedian(inc) <= 0.07
+    assert 0.25 <= np.median(xmax) <= 0.31
+    assert 10 <= np.median(amax) <= 30
+    assert 0.32 <= np.median(xcol) <= 0.39
+    assert 0.40 <= np.median(xend) <= 0.47
+    assert np.all(cloud)

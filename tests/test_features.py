@@ -179,3 +179,12 @@ def test_gaps_and_zeros_are_not_minima():
     r = features.rebound_count(a1)
     assert r["n_rebounds"] == 1 and r["i_collapse"] is not None
     assert np.nanargmax(a1) < r["i_collapse"] < r["i_rebounds"][0]
+
+
+def test_a_single_frame_dip_is_not_a_collapse_and_rebound():
+    rng = np.random.default_rng(5)
+    a = _noisy_life(rng, n_rebounds=0, noise=0.05)
+    k = int(np.argmax(a)) + 5
+    a[k] *= 0.4                                     # one frame in which part of the bubble was lost
+    assert features.rebound_count(a)["n_rebounds"] == 0
+    assert features.rebound_count(a, min_samples=1)["n_rebounds"] == 1
