@@ -30,7 +30,11 @@
 #
 # This notebook repeats that comparison and puts numbers on each statement; it also asks what the
 # paper leaves implicit: how much the fitted R0 depends on the choice of cavitation number and of
-# convection speed, and how the nuclei are spread when each bubble gets its own R0.
+# convection speed, how strongly the model reacts to σ_eff, and how the nuclei are spread when each
+# bubble gets its own R0. On the digital twin the measured bubbles come from richer physics than
+# the model fitted here (`cavilib.synth.bubble_physics`: Keller–Miksis with liquid
+# compressibility, a thermally damped gas, a wall-attached bubble, slip, a cloudy rebound), so the
+# comparison can disagree, as it does in the paper.
 
 # %% tags=["parameters"]
 params_path: str = "../params/ci.yaml"  # the condition's params file
@@ -192,11 +196,12 @@ pd.DataFrame({
 # the bubble meets (turbulent pressure fluctuations) nor from where its gas content was set
 # (`rp.x0_c`, the model nucleus is in equilibrium there): the per-bubble R0 is an *effective*
 # nucleus. On the twin each tracked bubble's fitted R0 is compared with its own true nucleus
-# (`twin_truth.tracked`, through notebook 05's link of tracks to true bubbles): at ci size the
-# per-bubble values are unbiased (median error within a few per cent) but scattered by about
-# ±25 %, the turbulent σ and speed spread that the area curve folds into R0. The population R0
-# (median-curve fit) lands within a few per cent of the true median nucleus; with
-# `rp.fit_objective: relative_points` it would fall well below it.
+# (`twin_truth.tracked`, through notebook 05's link of tracks to true bubbles). The twin's
+# bubbles are not Rayleigh–Plesset bubbles (Keller–Miksis, thermal gas, wall, slip: see above),
+# so the recovered R0 carries the model-form error: at ci size the population R0 came out about
+# 12 % below the true median nucleus and the per-bubble values about 6 % below their own nuclei,
+# scattered by about ±25 % (the turbulent σ and speed spread that the area curve folds into R0).
+# With `rp.fit_objective: relative_points` the population R0 would fall further below.
 
 # %%
 truth = result.truth["R0_mm"] if result.truth else None
