@@ -47,7 +47,7 @@ import matplotlib.pyplot as plt
 import pandas as pd
 from IPython.display import display
 
-from cavilib import plots
+from cavilib import aero, plots
 from cavilib.stages import rp_compare as stage
 from cavilib.stages._common import context
 
@@ -101,6 +101,18 @@ print(f"{s['n_single_tracked']} single bubbles tracked; {s['n_bubbles']} with a 
       f"fitted R0 = {s['R0_fit_mm']:.3f} mm (paper: 0.3 mm; objective {s['fit_objective']}), "
       f"fit RMSE = {s['fit_rmse']:.3f} {s['fit_rmse_unit']} ({100 * s['fit_rmse_rel']:.1f} % of "
       f"the target's maximum), from {s['fit_n_points']} points")
+
+# %% [markdown]
+# Is the panel method's $C_p$ converged where the bubbles incept (x/c 0.005–0.025)? The run's
+# panel count against 200 panels and against twice the run's, the same method with the same
+# leading-edge (cosine) clustering: the largest $C_p$ difference there, $C_{p,min}$ and its
+# position (tests/test_aero.py checks the default within 0.005 of four times the panels).
+
+# %%
+if ctx.params.aero.source == "panel":
+    n_run = ctx.params.aero.n_panels + ctx.params.aero.n_panels % 2
+    display(aero.cp_convergence(ctx.params.foil.naca, ctx.params.condition.alpha_deg,
+                                n_panels=(200, n_run), n_reference=2 * n_run).round(4))
 
 # %% [markdown]
 # ## Fig. 13(a): measured areas along the chord and the R–P solution
