@@ -67,7 +67,7 @@ def test_population_R0_is_the_median_nucleus_of_a_spread_population(setup):
     assert s["fit_objective"] == "median_curve"
     assert s["R0_fit_mm"] == pytest.approx(med, rel=0.05)
     assert abs(s["twin_truth"]["fit_error_pct"]) < 5
-    assert st.check_facts(res)["R0_fit_vs_true_median_within_25pct"]
+    assert st.check_facts(res)["R0_fit_vs_true_median_within_20pct"]
     assert res.fit["target"]["x_c"].iloc[-1] > 0.2                  # the fit reaches the growth
     old = st.fit_population(res.tracks, res.tracks["before_collapse"],
                             dataclasses.replace(setup, fit_objective="relative_points"))

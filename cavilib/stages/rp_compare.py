@@ -1103,18 +1103,24 @@ def check_facts(result: RPComparison) -> dict:
     tracked = s.get("twin_truth", {}).get("tracked") or {}
     if (tracked.get("per_bubble_error_pct") or {}).get("bias") is not None:
         # each bubble's R0 against its own true nucleus. The twin's bubbles are Keller-Miksis wall
-        # bubbles (synth/bubble_physics.py), not the R-P model fitted here: the R0 carries the
-        # model-form error. Population-fit bias on model-mismatched tracks at ci size, seeds 1-3:
-        # -15 %, -17 %, -5 %; threshold 25 % = the largest |bias| plus a margin of 8 points.
-        facts["per_bubble_R0_bias_within_25pct"] = abs(tracked["per_bubble_error_pct"]["bias"]) < 25
+        # bubbles (synth/bubble_physics.py), not the R-P model fitted here: R0 carries the
+        # model-form error. Per-bubble bias, ci chain seeds 11, 12: -5.8 %, -9.8 %; threshold 20 %
+        # (margin of 10 points over the largest).
+        facts["per_bubble_R0_bias_within_20pct"] = abs(tracked["per_bubble_error_pct"]["bias"]) < 20
     if "twin_truth" in s and s["twin_truth"].get("fit_error_pct") is not None:
-        # same spread and margin as above (seeds 1-3: -15 %, -17 %, -5 %)
-        facts["R0_fit_vs_true_median_within_25pct"] = abs(s["twin_truth"]["fit_error_pct"]) < 25
+        # population fit under model mismatch: ci chain seeds 11, 12: -11.6 %, -11.8 %; on
+        # KM-made tracks of 40 bubbles (seeds 1-3): -15 %, -17 %, -5 %. Threshold 20 %: a margin of
+        # 8 points over the chain seeds, 3 over the worst small-sample value
+        facts["R0_fit_vs_true_median_within_20pct"] = abs(s["twin_truth"]["fit_error_pct"]) < 20
     tr = s["rebounds"].get("per_bubble_vs_truth")
     if tr:
-        # the twin's truth has at most one rebound; counted from regrowth above the noise the
-        # measured mean was 1.00 on seeds 1-3 (model-made tracks at ci): margin 0.5
-        facts["measured_rebounds_per_bubble_le_1.5"] = tr["measured_mean"] <= 1.5
+        # rebounds from regrowth above the noise against the twin's truth (at most one per
+        # bubble): ci chain seeds 11, 12: mean 0.98 / 0.95 against 1.0, the same count for 86 % /
+        # 83 % of the bubbles. Thresholds: |mean difference| <= 0.2 and >= 70 % equal (margins
+        # 0.15 and 13 points)
+        facts["rebounds_per_bubble_vs_truth_within_0.2"] = abs(tr["measured_mean"]
+                                                               - tr["true_mean"]) <= 0.2
+        facts["rebound_count_equals_truth_for_70pct"] = tr["share_equal"] >= 0.7
     return facts
 
 
