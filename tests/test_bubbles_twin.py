@@ -1,4 +1,4 @@
-"""The bubble twin: RP-grown bubbles on the foil, footprints, rendering, per-condition density."""
+"""The bubble twin: Keller–Miksis wall bubbles on the foil, footprints, rendering, per-condition density."""
 import numpy as np
 import pandas as pd
 import pytest

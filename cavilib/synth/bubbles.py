@@ -1,4 +1,4 @@
-"""The twin's bubble world (§3.5, §4.1): travelling bubbles grown by Rayleigh–Plesset on the foil.
+"""The twin's bubble world (§3.5, §4.1): travelling Keller–Miksis wall bubbles on the foil.
 
 One *bubble world* per condition covers the whole recording (``twin.bubbles.n_frames`` stereo
 frames at ``stereo_fps``) and is shared by every camera of the rig: the stereo pair of notebook 04
