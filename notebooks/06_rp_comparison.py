@@ -31,7 +31,11 @@
 #
 # This notebook repeats that comparison and puts numbers on each statement; it also asks what the
 # paper leaves implicit: how much the fitted R0 depends on the choice of cavitation number and of
-# convection speed, and how the nuclei are spread when each bubble gets its own R0.
+# convection speed, how strongly the model reacts to σ_eff, and how the nuclei are spread when each
+# bubble gets its own R0. On the digital twin the measured bubbles come from richer physics than
+# the model fitted here (`cavilib.synth.bubble_physics`: Keller–Miksis with liquid
+# compressibility, a thermally damped gas, a wall-attached bubble, slip, a cloudy rebound), so the
+# comparison can disagree, as it does in the paper.
 
 # %% tags=["parameters"]
 params_path: str = "../params/ci.yaml"  # the condition's params file
@@ -44,7 +48,7 @@ import matplotlib.pyplot as plt
 import pandas as pd
 from IPython.display import display
 
-from cavilib import plots
+from cavilib import aero, plots
 from cavilib.stages import rp_compare as stage
 from cavilib.stages._common import context
 
@@ -98,6 +102,18 @@ print(f"{s['n_single_tracked']} single bubbles tracked; {s['n_bubbles']} with a 
       f"fitted R0 = {s['R0_fit_mm']:.3f} mm (paper: 0.3 mm; objective {s['fit_objective']}), "
       f"fit RMSE = {s['fit_rmse']:.3f} {s['fit_rmse_unit']} ({100 * s['fit_rmse_rel']:.1f} % of "
       f"the target's maximum), from {s['fit_n_points']} points")
+
+# %% [markdown]
+# Is the panel method's $C_p$ converged where the bubbles incept (x/c 0.005–0.025)? The run's
+# panel count against 200 panels and against twice the run's, the same method with the same
+# leading-edge (cosine) clustering: the largest $C_p$ difference there, $C_{p,min}$ and its
+# position (tests/test_aero.py checks the default within 0.005 of four times the panels).
+
+# %%
+if ctx.params.aero.source == "panel":
+    n_run = ctx.params.aero.n_panels + ctx.params.aero.n_panels % 2
+    display(aero.cp_convergence(ctx.params.foil.naca, ctx.params.condition.alpha_deg,
+                                n_panels=(200, n_run), n_reference=2 * n_run).round(4))
 
 # %% [markdown]
 # ## Fig. 13(a): measured areas along the chord and the R–P solution
@@ -193,11 +209,12 @@ pd.DataFrame({
 # the bubble meets (turbulent pressure fluctuations) nor from where its gas content was set
 # (`rp.x0_c`, the model nucleus is in equilibrium there): the per-bubble R0 is an *effective*
 # nucleus. On the twin each tracked bubble's fitted R0 is compared with its own true nucleus
-# (`twin_truth.tracked`, through notebook 05's link of tracks to true bubbles): at ci size the
-# per-bubble values are unbiased (median error within a few per cent) but scattered by about
-# ±25 %, the turbulent σ and speed spread that the area curve folds into R0. The population R0
-# (median-curve fit) lands within a few per cent of the true median nucleus; with
-# `rp.fit_objective: relative_points` it would fall well below it.
+# (`twin_truth.tracked`, through notebook 05's link of tracks to true bubbles). The twin's
+# bubbles are not Rayleigh–Plesset bubbles (Keller–Miksis, thermal gas, wall, slip: see above),
+# so the recovered R0 carries the model-form error: at ci size the population R0 came out about
+# 12 % below the true median nucleus and the per-bubble values about 6 % below their own nuclei,
+# scattered by about ±25 % (the turbulent σ and speed spread that the area curve folds into R0).
+# With `rp.fit_objective: relative_points` the population R0 would fall further below.
 
 # %%
 truth = result.truth["R0_mm"] if result.truth else None
