@@ -1,0 +1,292 @@
+"""The paper's numbers in one table, and this run's values held against them.
+
+``PAPER`` holds every number the paper states for the quantities cavilib measures: Table 3,
+§4.1 (chordwise distributions and Fig. 12 of conditions A, B, C) and §4.2 (time-resolved single
+bubbles, R-P fit). Each row gives the value, the range it is compared with, the unit, where the
+paper says it, and how the range was read (``basis``):
+
+- ``stated``: the paper gives the range itself ("between 3 % and 7 % of the chord");
+- ``approx``: the paper says "approximately"/"about"/"close to": the range is the value
+  +- ``APPROX_TOL`` of its own size (fractions of the chord: +- ``APPROX_TOL_X_C`` of the chord);
+- ``bound``: the paper gives a bound ("over five hundred");
+- ``error``: an estimated error of Table 3, which a run meets when it is no larger than
+  ``ERROR_FACTOR`` times the paper's (a smaller error is no disagreement).
+
+:func:`compare_to_paper` turns ``{key: value}`` into the comparison table the notebooks end
+with; the ``*_values`` helpers read those values from the stage summaries, and
+:func:`table3` assembles the whole of Table 3 from the summaries of stages 01, 02 and 04.
+"""
+from __future__ import annotations
+
+from typing import Iterable, Mapping
+
+import numpy as np
+import pandas as pd
+
+from .errors import InputError
+
+__all__ = ["PAPER", "APPROX_TOL", "APPROX_TOL_X_C", "ERROR_FACTOR", "compare_to_paper",
+           "calibration_values", "dewarp_values", "resolution_element_mm2", "cavities_values",
+           "bubbles_values", "rp_values", "table3", "TABLE3_KEYS", "condition_letter"]
+
+#: relative half-width of the range of an "approximately" value
+APPROX_TOL = 0.2
+#: half-width of the range of an "about x % of the chord" position [x/c]
+APPROX_TOL_X_C = 0.03
+#: a Table 3 error is met when the run's is at most this many times the paper's
+ERROR_FACTOR = 2.0
+
+# key, value, low, high, unit, basis, source, quantity
+_ROWS = [
+    # Table 3 (§3.6)
+    ("table3.calibration_mean_mm", 0.016, None, None, "mm", "error", "Table 3",
+     "mean calibration error"),
+    ("table3.calibration_mean_pct", 0.32, None, None, "%", "error", "Table 3",
+     "mean calibration error (of the square)"),
+    ("table3.calibration_max_mm", 0.095, None, None, "mm", "error", "Table 3",
+     "max calibration error"),
+    ("table3.calibration_max_pct", 1.89, None, None, "%", "error", "Table 3",
+     "max calibration error (of the square)"),
+    ("table3.with_dewarp_mean_mm", 0.016, None, None, "mm", "error", "Table 3",
+     "mean total reprojection error, with dewarping"),
+    ("table3.with_dewarp_mean_pct", 0.32, None, None, "%", "error", "Table 3",
+     "mean total reprojection error, with dewarping (of the square)"),
+    ("table3.with_dewarp_max_mm", 0.098, None, None, "mm", "error", "Table 3",
+     "max total reprojection error, with dewarping"),
+    ("table3.with_dewarp_max_pct", 1.97, None, None, "%", "error", "Table 3",
+     "max total reprojection error, with dewarping (of the square)"),
+    ("table3.without_dewarp_mean_mm", 0.021, None, None, "mm", "error", "Table 3",
+     "mean total reprojection error, without dewarping"),
+    ("table3.without_dewarp_mean_pct", 0.41, None, None, "%", "error", "Table 3",
+     "mean total reprojection error, without dewarping (of the square)"),
+    ("table3.without_dewarp_max_mm", 0.106, None, None, "mm", "error", "Table 3",
+     "max total reprojection error, without dewarping"),
+    ("table3.without_dewarp_max_pct", 2.12, None, None, "%", "error", "Table 3",
+     "max total reprojection error, without dewarping (of the square)"),
+    ("table3.resolution_mm2", 0.036, None, None, "mm²", "error", "Table 3",
+     "camera resolution sensitivity (foil area of one pixel)"),
+    # §4.1.1, condition A (sigma_v / sigma_vi = 0.97), Fig. 9 and Fig. 12
+    ("A.inception_x_c", 0.05, 0.03, 0.07, "x/c", "stated", "§4.1.1, Fig. 9",
+     "cavitation onset"),
+    ("A.max_x_c", 0.29, 0.27, 0.31, "x/c", "stated", "§4.1.1, Fig. 9",
+     "maximum of the cavity size"),
+    ("A.collapse_x_c", 0.35, None, None, "x/c", "approx", "§4.1.1, Figs. 9, 12",
+     "collapse (sharp decrease of the size)"),
+    ("A.extent_end_x_c", 0.43, None, None, "x/c", "approx", "§4.1.1 (rebounds up to 43 %), Fig. 12",
+     "downstream end of the cavitation extent"),
+    ("A.ica_tca", 0.10, None, None, "1", "approx", "§4.1.1, Fig. 12", "I_ca/T_ca"),
+    # §4.1.2, condition B (0.93), Fig. 10 and Fig. 12
+    ("B.max_x_c", 0.36, None, None, "x/c", "approx", "§4.1.2, Fig. 10",
+     "maximum of the cavity size (centroids)"),
+    ("B.collapse_x_c", 0.40, None, None, "x/c", "approx", "§4.1.2, Figs. 10, 12",
+     "collapse band of the agglomerates"),
+    ("B.extent_end_x_c", 0.60, None, None, "x/c", "approx", "§4.1.2 (structures vanish at 60 %), Fig. 12",
+     "downstream end of the cavitation extent"),
+    ("B.ica_tca", 0.25, None, None, "1", "approx", "§4.1.2, Fig. 12", "I_ca/T_ca"),
+    # §4.1.3, condition C (0.89), Fig. 11 and Fig. 12
+    ("C.agglomerate_start_x_c", 0.22, None, None, "x/c", "approx", "§4.1.3, Fig. 11",
+     "upstream edge of the agglomerate"),
+    ("C.collapse_x_c", 0.70, None, None, "x/c", "approx", "§4.1.3, Figs. 11, 12",
+     "collapse at the agglomerate's downstream edge"),
+    ("C.extent_end_x_c", 0.78, None, None, "x/c", "approx", "§4.1.3 (shed vortices up to 78 %), Fig. 12",
+     "downstream end of the cavitation extent"),
+    ("C.ica_tca", 0.95, 0.95 * (1 - APPROX_TOL / 4), 1.0, "1", "approx", "§4.1.3, Fig. 12",
+     "I_ca/T_ca (\"close to 95 %\")"),
+    # §4.2, condition A, time-resolved single bubbles
+    ("bubbles.n_single", 500, 500, np.inf, "1", "bound", "§4.2", "single bubbles tracked"),
+    ("bubbles.smallest_max_area_mm2", 10.0, None, None, "mm²", "approx", "§4.2, Fig. 15",
+     "smallest single bubble (maximum extension)"),
+    ("bubbles.max_over_mean_max_area", 3.0, None, None, "1", "approx", "§4.2, Fig. 15",
+     "largest maximum extension over the mean"),
+    ("rp.R0_mm", 0.3, None, None, "mm", "approx", "§4.2, Eq. 6", "fitted initial radius R0"),
+]
+
+
+def _build() -> pd.DataFrame:
+    df = pd.DataFrame(_ROWS, columns=["key", "value", "low", "high", "unit", "basis", "source",
+                                      "quantity"]).set_index("key")
+    df[["value", "low", "high"]] = df[["value", "low", "high"]].astype(float)
+    for key, r in df.iterrows():
+        if np.isfinite(r["low"]):
+            continue
+        if r["basis"] == "approx":
+            tol = APPROX_TOL_X_C if r["unit"] == "x/c" else APPROX_TOL * abs(r["value"])
+            df.loc[key, ["low", "high"]] = [r["value"] - tol, r["value"] + tol]
+        elif r["basis"] == "error":
+            df.loc[key, ["low", "high"]] = [0.0, ERROR_FACTOR * r["value"]]
+    return df
+
+
+#: the paper's values: index ``key``; columns value, low, high, unit, basis, source, quantity
+PAPER = _build()
+
+#: Table 3's rows in the paper's order
+TABLE3_KEYS = [k for k in PAPER.index if k.startswith("table3.")]
+
+
+def condition_letter(name: str) -> str:
+    """The paper's condition (A, B, C) of a run name: ``ci`` is A's twin, ``ci_B`` B's."""
+    n = str(name)
+    if n in ("A", "B", "C"):
+        return n
+    if n == "ci":
+        return "A"
+    for c in ("B", "C"):
+        if n.endswith("_" + c):
+            return c
+    return "A"
+
+
+def compare_to_paper(summary_values: Mapping[str, float], keys: Iterable[str] | None = None,
+                     *, digits: int = 4) -> pd.DataFrame:
+    """This run's values against the paper's, one row per key.
+
+    Parameters
+    ----------
+    summary_values : mapping
+        ``{key: value}`` with keys of :data:`PAPER` (e.g. ``"A.ica_tca"``); ``None`` or NaN
+        for a value this run could not measure.
+    keys : iterable of str, optional
+        The rows, in order; default: the keys of ``summary_values``.
+    digits : int
+        Rounding of the numeric columns.
+
+    Returns
+    -------
+    DataFrame
+        Index ``key``; columns ``quantity``, ``unit``, ``paper``, ``range`` (text),
+        ``this run``, ``difference`` (this run - paper, in the unit), ``within`` (bool, or
+        ``None`` when not measured), ``basis``, ``source``.
+
+    Raises
+    ------
+    InputError
+        A key is not in :data:`PAPER`.
+    """
+    keys = list(summary_values) if keys is None else list(keys)
+    unknown = [k for k in keys if k not in PAPER.index]
+    if unknown:
+        raise InputError(f"compare_to_paper: unknown key(s) {unknown}; the paper's keys are in "
+                         "cavilib.paper.PAPER.index")
+    rows = []
+    for k in keys:
+        r = PAPER.loc[k]
+        v = summary_values.get(k)
+        v = np.nan if v is None else float(v)
+        ok = None if not np.isfinite(v) else bool(r["low"] - 1e-12 <= v <= r["high"] + 1e-12)
+        hi = "∞" if not np.isfinite(r["high"]) else f"{r['high']:.4g}"
+        rows.append({"key": k, "quantity": r["quantity"], "unit": r["unit"],
+                     "paper": r["value"], "range": f"[{r['low']:.4g}, {hi}]",
+                     "this run": v, "difference": v - r["value"], "within": ok,
+                     "basis": r["basis"], "source": r["source"]})
+    out = pd.DataFrame(rows).set_index("key")
+    out[["paper", "this run", "difference"]] = out[["paper", "this run", "difference"]].round(digits)
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# values from the stage summaries
+# --------------------------------------------------------------------------------------------
+
+def calibration_values(summary01: Mapping) -> dict:
+    """Table 3's calibration rows from ``01_summary.json`` (the selected model, held-out)."""
+    s = summary01["models"][str(summary01["selected_model"])]["heldout"]
+    sq = float(summary01["square_mm"])
+    return {"table3.calibration_mean_mm": s["mean_abs_mm"],
+            "table3.calibration_mean_pct": 100.0 * s["mean_abs_mm"] / sq,
+            "table3.calibration_max_mm": s["max_mm"],
+            "table3.calibration_max_pct": s["max_pct"]}
+
+
+def dewarp_values(summary02: Mapping) -> dict:
+    """Table 3's total reprojection rows from ``02_summary.json``."""
+    r = summary02["reprojection"]
+    out = {}
+    for k in ("with_dewarp", "without_dewarp"):
+        for stat in ("mean", "max"):
+            out[f"table3.{k}_{stat}_mm"] = r[k][f"{stat}_mm"]
+            out[f"table3.{k}_{stat}_pct"] = r[k][f"{stat}_pct"]
+    return out
+
+
+def resolution_element_mm2(summary04: Mapping) -> float | None:
+    """The resolution element of Table 3 ("camera resolution sensitivity") [mm²].
+
+    The one definition used throughout: the area of the foil surface seen by one image pixel,
+    for the coarser of the two cameras (a surface point counts only where both views see it),
+    i.e. the largest of ``04_summary.json``'s ``pixel_footprint_mm2``: the total area of the
+    surface points visible in both cameras over the number of distinct pixels they fall in.
+    The surface grid's own element (notebook 03, ``foil.surface.dx_mm * dy_mm``) is a
+    sampling choice, not a resolution.
+    """
+    fp = summary04.get("pixel_footprint_mm2") or {}
+    vals = [float(v) for v in fp.values() if v is not None]
+    return max(vals) if vals else None
+
+
+def cavities_values(summary04: Mapping, *, condition: str | None = None) -> dict:
+    """§4.1 / Fig. 12 values of one condition from its ``04_summary.json``.
+
+    ``condition``: the paper's condition the run stands for (default: from its name, see
+    :func:`condition_letter`). Keys ``<C>.ica_tca``, ``<C>.extent_end_x_c``,
+    ``<C>.collapse_x_c`` (the middle of the collapse region), and for A ``A.inception_x_c``
+    (start of the extent) and ``A.max_x_c`` (bin of the largest median cavity area), for B
+    ``B.max_x_c``, for C ``C.agglomerate_start_x_c`` (where the occupancy first exceeds half
+    its maximum).
+    """
+    c = condition or condition_letter(summary04.get("condition", "A"))
+    ext = summary04.get("extent_x_c") or [np.nan, np.nan]
+    col = summary04.get("collapse_region")
+    out = {f"{c}.ica_tca": summary04.get("ica_tca_mean"),
+           f"{c}.extent_end_x_c": ext[1],
+           f"{c}.collapse_x_c": None if not col else 0.5 * (col[0] + col[1])}
+    ch = pd.DataFrame(summary04.get("chordwise") or [])
+    x_max = None
+    if len(ch) and "median" in ch.columns and np.isfinite(ch["median"].astype(float)).any():
+        med = ch["median"].astype(float)
+        xc = ch["x_c_mid"] if "x_c_mid" in ch.columns else 0.5 * (ch["x_c_lo"] + ch["x_c_hi"])
+        x_max = float(xc.loc[med.idxmax()])
+    if c == "A":
+        out["A.inception_x_c"] = ext[0]
+        out["A.max_x_c"] = x_max
+    elif c == "B":
+        out["B.max_x_c"] = x_max
+    elif c == "C":
+        prof = summary04.get("occupancy_profile") or {}
+        occ = np.array([np.nan if v is None else v for v in prof.get("occupancy", [])], float)
+        if occ.size and np.isfinite(occ).any():
+            k = int(np.argmax(np.nan_to_num(occ) >= 0.5 * np.nanmax(occ)))
+            out["C.agglomerate_start_x_c"] = float(prof["x_c_mid"][k])
+    return out
+
+
+def bubbles_values(summary05: Mapping, features: pd.DataFrame | None = None) -> dict:
+    """§4.2 values from ``05_summary.json`` (and the per-bubble features, if given)."""
+    out = {"bubbles.n_single": summary05.get("n_single_bubbles")}
+    f = features
+    if f is not None and len(f) and "max_area_mm2" in f:
+        m = f["max_area_mm2"].astype(float)
+        out["bubbles.smallest_max_area_mm2"] = float(m.min())
+        out["bubbles.max_over_mean_max_area"] = float(m.max() / m.mean())
+    else:
+        feats = summary05.get("features", {}).get("max_area_mm2", {})
+        if "min" in feats:
+            out["bubbles.smallest_max_area_mm2"] = feats["min"]
+    return out
+
+
+def rp_values(R0_mm: float | None) -> dict:
+    """The fitted initial radius of §4.2 [mm]."""
+    return {"rp.R0_mm": R0_mm}
+
+
+def table3(summary01: Mapping, summary02: Mapping, summary04: Mapping, *,
+           digits: int = 4) -> pd.DataFrame:
+    """The whole of Table 3 in one place: calibration (01), total reprojection (02) and the
+    resolution element (04, :func:`resolution_element_mm2`), each against the paper.
+
+    Returns the :func:`compare_to_paper` table of :data:`TABLE3_KEYS`.
+    """
+    vals = calibration_values(summary01) | dewarp_values(summary02)
+    vals["table3.resolution_mm2"] = resolution_element_mm2(summary04)
+    return compare_to_paper(vals, TABLE3_KEYS, digits=digits)

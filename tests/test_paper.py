@@ -1,0 +1,58 @@
+"""cavilib.paper: the paper's numbers and the comparison table."""
+import numpy as np
+import pytest
+
+from cavilib import paper
+from cavilib.errors import CavilibError
+
+
+def test_paper_table_ranges_contain_values():
+    p = paper.PAPER
+    assert (p["low"] <= p["value"]).all() and (p["value"] <= p["high"]).all()
+    # the stated ranges are the paper's own
+    assert tuple(p.loc["A.inception_x_c", ["low", "high"]]) == (0.03, 0.07)
+    assert tuple(p.loc["A.max_x_c", ["low", "high"]]) == (0.27, 0.31)
+    assert p.loc["table3.resolution_mm2", "value"] == 0.036
+    assert len(paper.TABLE3_KEYS) == 13
+
+
+def test_compare_to_paper_difference_and_within():
+    t = paper.compare_to_paper({"A.ica_tca": 0.30, "C.ica_tca": 0.96, "bubbles.n_single": 12,
+                                "A.max_x_c": None})
+    assert list(t.index) == ["A.ica_tca", "C.ica_tca", "bubbles.n_single", "A.max_x_c"]
+    assert t.loc["A.ica_tca", "difference"] == pytest.approx(0.20)
+    assert t.loc["A.ica_tca", "within"] is False
+    assert bool(t.loc["C.ica_tca", "within"])
+    assert not bool(t.loc["bubbles.n_single", "within"])
+    assert t.loc["A.max_x_c", "within"] is None and np.isnan(t.loc["A.max_x_c", "this run"])
+
+
+def test_compare_to_paper_unknown_key():
+    with pytest.raises(CavilibError, match="unknown key"):
+        paper.compare_to_paper({"A.nonsense": 1.0})
+
+
+def test_table3_from_summaries_one_resolution_definition():
+    s01 = {"selected_model": 3, "square_mm": 5.0,
+           "models": {"3": {"heldout": {"mean_abs_mm": 0.02, "max_mm": 0.5, "max_pct": 10.0}}}}
+    r = {"mean_mm": 0.01, "max_mm": 0.05, "mean_pct": 0.2, "max_pct": 1.0}
+    s02 = {"reprojection": {"with_dewarp": r, "without_dewarp": dict(r, mean_mm=0.03)}}
+    s04 = {"pixel_footprint_mm2": {"cam1": 0.030, "cam2": 0.045}}
+    t = paper.table3(s01, s02, s04)
+    assert list(t.index) == paper.TABLE3_KEYS
+    assert t.loc["table3.calibration_mean_pct", "this run"] == pytest.approx(0.4)
+    assert t.loc["table3.resolution_mm2", "this run"] == pytest.approx(0.045)  # the coarser camera
+    assert not bool(t.loc["table3.calibration_max_mm", "within"])  # 0.5 mm > 2 x 0.095 mm
+    assert bool(t.loc["table3.with_dewarp_mean_mm", "within"])
+
+
+def test_cavities_values_reads_summary():
+    s = {"condition": "ci_C", "ica_tca_mean": 0.8, "extent_x_c": [0.02, 0.7],
+         "collapse_region": [0.6, 0.7], "chordwise": [],
+         "occupancy_profile": {"x_c_mid": [0.05, 0.15, 0.25, 0.35],
+                               "occupancy": [0.01, 0.1, 0.5, 0.9]}}
+    v = paper.cavities_values(s)
+    assert v["C.collapse_x_c"] == pytest.approx(0.65)
+    assert v["C.extent_end_x_c"] == 0.7
+    assert v["C.agglomerate_start_x_c"] == pytest.approx(0.25)
+    assert paper.condition_letter("ci") == "A" and paper.condition_letter("ci_B") == "B"
