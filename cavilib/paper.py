@@ -212,14 +212,14 @@ def dewarp_values(summary02: Mapping) -> dict:
 def resolution_element_mm2(summary04: Mapping) -> float | None:
     """The resolution element of Table 3 ("camera resolution sensitivity") [mm²].
 
-    The one definition used throughout: the area of the foil surface seen by one image pixel,
-    for the coarser of the two cameras (a surface point counts only where both views see it),
-    i.e. the largest of ``04_summary.json``'s ``pixel_footprint_mm2``: the total area of the
-    surface points visible in both cameras over the number of distinct pixels they fall in.
-    The surface grid's own element (notebook 03, ``foil.surface.dx_mm * dy_mm``) is a
-    sampling choice, not a resolution.
+    The one definition used throughout: the area of the foil surface imaged by one pixel, for
+    the coarser of the two cameras (a surface point counts only where both views see it):
+    ``04_summary.json``'s ``resolution_element_mm2`` (per cell of the surface grid, its area
+    over the area of its image, median over the cells both cameras see; see
+    :func:`cavilib.stages.cavities.resolution_element_mm2`). The surface grid's own element
+    (notebook 03, ``foil.surface.dx_mm * dy_mm``) is a sampling choice, not a resolution.
     """
-    fp = summary04.get("pixel_footprint_mm2") or {}
+    fp = summary04.get("resolution_element_mm2") or {}
     vals = [float(v) for v in fp.values() if v is not None]
     return max(vals) if vals else None
 

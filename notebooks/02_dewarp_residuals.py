@@ -69,10 +69,16 @@ stage.residual_table(s)
 
 # %% [markdown]
 # ## Residual vectors on the image, before and after
-# Before: the displacement the vacuum causes, $m - m'$; after: what the homography leaves,
-# $m - H m'$. Both are drawn at the same scale. What remains after is mostly corner-detection noise
-# of the two images of each pair: the window bulge is smooth over the small part of the window each
-# camera sees, so a homography represents it well (§3.3).
+# Left: the measured displacement of each corner between the atmospheric and the vacuum image,
+# $m - m'$ — the vacuum's effect *plus* the corner-detection noise of both images; middle: the
+# displacement the fitted homography assigns to each corner, $H m' - m'$ (smooth: the vacuum's
+# effect alone); right: what the homography leaves, $m - H m'$ (the noise). Left and right share
+# one arrow scale; the middle panel has its own, stated by its key. The line under each middle
+# panel compares the vacuum's displacement with the noise: at ci size the window bulges by a few
+# hundredths of a pixel, well below the corner noise, so the measured vectors are noise and only
+# the fitted field shows the vacuum's (smooth, radial) effect; at paper scale the displacement is
+# larger. The window bulge is smooth over the small part of the window each camera sees, so a
+# homography represents it well (§3.3).
 
 # %%
 axes = plots.dewarp_quiver(result.residuals, image_size=s["image_size"], estimator=s["method"])
@@ -114,7 +120,7 @@ s.get("twin_truth", "no ground truth: user data")
 # conditions, whereas when the vacuum is slight, the effects of the correction are almost
 # negligible". Conditions A, B and C (σv/σvi = 0.97, 0.93, 0.89) are compared here when their
 # params are listed under `compare`, from their own runs of this notebook (run the chain for each
-# condition first); otherwise only this condition is shown.
+# condition first); a condition without a run is left out of the figure and named under it.
 
 # %%
 cmp = stage.compare_conditions(ctx, result)
@@ -132,6 +138,17 @@ cmp.round(4)
 
 # %%
 s["H_cam1_to_cam2"]
+
+# %% [markdown]
+# ## This run against the paper
+# Table 3's total reprojection rows: the paper's value, this run's, the difference, and whether
+# this run's error is within twice the paper's (`basis` *error*: a smaller error is no
+# disagreement). The whole of Table 3 (with the calibration rows and the resolution element) is
+# in notebook 04, the last notebook that has all its inputs.
+
+# %%
+from cavilib import paper
+paper.compare_to_paper(paper.dewarp_values(s))
 
 # %%
 # NBVAL_CHECK_OUTPUT

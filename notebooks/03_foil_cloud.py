@@ -101,9 +101,10 @@ ctx.save(ax.figure, "03_cloud")
 ax = plots.foil_surface(result.grid, pose=result.pose, cloud=result.cloud,
                         chord_mm=ctx.params.foil.chord_mm)
 ctx.save(ax.figure, "03_surface")
-print(f"grid {s['grid_shape']} points over x/c = {s['x_c_range']}; smallest interior area "
-      f"element {s['min_area_element_mm2']:.4f} mm² (paper, Table 3: 0.036 mm²); total "
-      f"{s['total_area_mm2']:.0f} mm²")
+print(f"grid {s['grid_shape']} points over x/c = {s['x_c_range']}; smallest interior grid "
+      f"element {s['min_area_element_mm2']:.4f} mm² (the sampling of foil.surface.dx_mm x dy_mm, "
+      f"not a resolution: Table 3's resolution element, the foil area of one pixel, is computed "
+      f"in notebook 04); total {s['total_area_mm2']:.0f} mm²")
 
 # %% [markdown]
 # ## Residuals of the dots to the fitted surface
@@ -128,6 +129,19 @@ stage.pose_table(result)
 # %%
 {k: s[k] for k in ("surface_rms_mm", "surface_rms_reference", "mismatch_rate")
  if k in s} | ({"pose_error": s["pose_error"]} if "pose_error" in s else {})
+
+# %% [markdown]
+# ## This run against the paper
+# §3.4 gives no number of its own for the surface; the surface inherits the errors of Table 3's
+# calibration and reprojection rows, shown here from notebooks 01 and 02 against the paper (an
+# error is *within* when at most twice the paper's). The whole of Table 3, with the resolution
+# element, is in notebook 04.
+
+# %%
+from cavilib import paper
+from cavilib.io import read_json
+paper.compare_to_paper(paper.calibration_values(read_json(ctx.data / "01_summary.json"))
+                       | paper.dewarp_values(read_json(ctx.data / "02_summary.json")))
 
 # %%
 # NBVAL_CHECK_OUTPUT

@@ -90,25 +90,47 @@ ctx.save(axes[0].figure, "04_matching")
 
 # %%
 ax = plots.surface_cavities(result.job.surface["points_mm"], result.job.surface["grid_shape"],
-                            detail["point_cavity"])
+                            detail["point_cavity"], x_c=result.job.surface["x_c"],
+                            pose=stage.surface_pose(ctx), chord_mm=ctx.params.foil.chord_mm,
+                            n_matched=len(detail["pairs"]))
 ctx.save(ax.figure, "04_surface_cavities")
 
 # %% [markdown]
 # ## Figs. 9–11 analogue: a frame and the chordwise distribution of cavity sizes
-# The median and interquartile range of the cavity area in each x/c bin (by the cavity's
-# area-weighted centroid). The paper's condition A (Fig. 9): onset between 3 and 7 % of the chord,
-# almost linear growth to a maximum between 27 and 31 %, a sharp collapse by about 35 %, and
-# rebounds up to 43 %; the spread is large (coalesced pairs above, free bubbles and bubbles that
-# hardly grew below).
+# The median and interquartile range of the area of the single cavities (agglomerates and
+# cavities cut by the image border left out, as in the paper's "without agglomeration") in
+# each x/c bin, by the cavity's area-weighted centroid; the grey line includes the agglomerates.
+# This condition's figure is the paper's Fig. 9 for A (σv/σvi = 0.97), Fig. 10 for B (0.93),
+# Fig. 11 for C (0.89). The paper's condition A: onset between 3 and 7 % of the chord, almost
+# linear growth to a maximum between 27 and 31 %, a sharp collapse by about 35 %, and
+# rebounds up to 43 %; B: growth to about 36 %, collapse band near 40 %; C: single bubbles
+# upstream of an agglomerate from about 22 % to 70 % of the chord.
 
 # %%
+_, dist_all = stage.distributions(result.cavities, n_bins=ctx.params.cavities.n_bins)
 axes = plots.frame_and_distribution(detail["images"][0], detail["labels"][0], result.distribution,
-                                    marks=stage.chordwise_marks(result),
-                                    title=f"condition {ctx.params.condition.name}")
+                                    marks=stage.chordwise_marks(result), with_all=dist_all,
+                                    figure_name=stage.figure_name(ctx.params.condition.name),
+                                    title=f"condition {ctx.params.condition.name} "
+                                          f"(σv/σvi = {ctx.params.condition.sigma_ratio})")
 ctx.save(axes[0].figure, "04_chordwise")
 
 # %%
 stage.summary_table(result)
+
+# %% [markdown]
+# ## Figs. 9(b), 10(b), 11(b): the three conditions side by side
+# From the runs of the conditions listed under `compare` (their own notebook 04 wrote
+# `cavities.parquet`); a condition without a run is named below and left out of the figure.
+# Red dashed: the paper's positions of the maximum and the collapse.
+
+# %%
+runs, missing_dist = stage.comparison_distributions(ctx, result)
+axes = plots.condition_distributions(runs, paper_marks=stage.paper_marks(runs))
+ctx.save(axes[0].figure, "04_conditions")
+print("conditions drawn:", ", ".join(f"{n} ({r['figure']})" for n, r in runs.items()),
+      "| without a run (run `cavilib run params/<name>.yaml --only 01-04`):",
+      ", ".join(missing_dist) or "none")
 
 # %% [markdown]
 # ## Fig. 12 analogue: global characteristics against the cavitation number
@@ -119,13 +141,14 @@ stage.summary_table(result)
 # condition C's sheet, one cavity from 22 to 70 % of the chord, at its centroid; the occupancy
 # follows the vapour to where it disappears. The median-area version is kept in the summary as
 # `collapse_region_median_area`. Conditions named in `compare` appear once their
-# runs exist.
+# runs exist; grey squares: the paper's values (§4.1: I_ca/T_ca ≈ 10, 25, 95 %; the extent's
+# downstream end ≈ 43, 60, 78 % and the collapse ≈ 35, 40, 70 % of the chord, read from the text).
 
 # %%
 table, missing = stage.global_table(ctx, result)
 axes = plots.global_characteristics(table, paper=stage.PAPER_GLOBAL)
 ctx.save(axes[0].figure, "04_global")
-print("missing runs (run the chain for them to complete Fig. 12):", missing or "none")
+print("conditions without a run (left out of Fig. 12):", ", ".join(missing) or "none")
 table.round(3)
 
 # %% [markdown]
@@ -150,6 +173,34 @@ scrubber
 
 # %%
 s.get("twin_truth", "no ground truth: user data")
+
+# %% [markdown]
+# ## Table 3, all rows in one place
+# The calibration rows (notebook 01, held-out adjacent-corner error of the selected model), the
+# total reprojection rows (notebook 02, vacuum stereo pairs with and without dewarping) and the
+# resolution element, defined once (`cavilib.paper.resolution_element_mm2`): the foil area seen
+# by one pixel of the coarser camera. A Table 3 error is "within" when it is at most twice the
+# paper's (a smaller error is no disagreement); the twin at ci has half the paper's pixels, so
+# its pixel footprint is about four times the paper's.
+
+# %%
+pd.set_option("display.width", 200)
+t3 = stage.table3(ctx, result)
+ax = plots.table_figure(t3[["unit", "paper", "this run", "difference", "within"]],
+                        title="Table 3: estimated procedure errors, this run against the paper")
+ctx.save(ax.figure, "04_table3")
+t3
+
+# %% [markdown]
+# ## This run against the paper
+# Every number §4.1 gives for the conditions that have a run: the paper's value, this run's,
+# the difference and whether it lies in the paper's range (`basis`: *stated* — the paper's own
+# range; *approx* — "about" read as ±0.03 of the chord or ±20 %). The twin's conditions are
+# not yet tuned to the paper's (issue 16 item 3): where a value is outside, the twin's physics
+# (nuclei, pressure field) is the reason, not the measurement, as the truth comparison above shows.
+
+# %%
+stage.paper_comparison(ctx, result)
 
 # %%
 # NBVAL_CHECK_OUTPUT

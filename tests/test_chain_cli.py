@@ -62,4 +62,4 @@ def test_index_links_notebooks_and_names_paper_figures(tmp_path):
     (run / "figures" / "04_chordwise.png").write_bytes(b"png")
     text = write_index(tmp_path).read_text()
     assert "[01_calibration_statistics.ipynb](A/01_calibration_statistics.ipynb)" in text
-    assert "| [04_chordwise.png](A/figures/04_chordwise.png) | Figs. 9-11" in text
+    assert "| [04_chordwise.png](A/figures/04_chordwise.png) | Fig. 9 (" in text

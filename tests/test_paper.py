@@ -37,7 +37,7 @@ def test_table3_from_summaries_one_resolution_definition():
            "models": {"3": {"heldout": {"mean_abs_mm": 0.02, "max_mm": 0.5, "max_pct": 10.0}}}}
     r = {"mean_mm": 0.01, "max_mm": 0.05, "mean_pct": 0.2, "max_pct": 1.0}
     s02 = {"reprojection": {"with_dewarp": r, "without_dewarp": dict(r, mean_mm=0.03)}}
-    s04 = {"pixel_footprint_mm2": {"cam1": 0.030, "cam2": 0.045}}
+    s04 = {"resolution_element_mm2": {"cam1": 0.030, "cam2": 0.045}}
     t = paper.table3(s01, s02, s04)
     assert list(t.index) == paper.TABLE3_KEYS
     assert t.loc["table3.calibration_mean_pct", "this run"] == pytest.approx(0.4)
@@ -56,3 +56,15 @@ def test_cavities_values_reads_summary():
     assert v["C.extent_end_x_c"] == 0.7
     assert v["C.agglomerate_start_x_c"] == pytest.approx(0.25)
     assert paper.condition_letter("ci") == "A" and paper.condition_letter("ci_B") == "B"
+
+
+def test_resolution_element_is_area_per_pixel_whatever_the_grid():
+    from cavilib.stages.cavities import resolution_element_mm2
+    # a plane imaged at 0.2 mm per pixel (0.04 mm² per pixel), sampled by grids coarser and
+    # finer than the pixels
+    for d in (0.05, 0.4, 1.0):
+        x, y = np.meshgrid(np.arange(0, 20, d), np.arange(0, 10, d))
+        px = np.column_stack([x.ravel() / 0.2, y.ravel() / 0.2])
+        area = np.full(x.size, d * d)
+        r = resolution_element_mm2(px, x.shape, area, np.ones(x.size, bool))
+        assert r == pytest.approx(0.04, rel=1e-9)

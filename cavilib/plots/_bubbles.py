@@ -7,7 +7,9 @@ from pathlib import Path
 import matplotlib.pyplot as plt
 import numpy as np
 
-from ._style import live_kernel, new_axes
+import pandas as pd
+
+from ._style import live_kernel, mark_clipped, new_axes, robust_range
 
 __all__ = ["scale_fit_figure", "lifecycle_strip", "key_events_figure", "feature_distributions",
            "correlation_figure", "track_overview", "track_browser",
@@ -127,7 +129,7 @@ def key_events_figure(life, speed, events, *, truth_life=None, ax=None):
            "collapse time", ha="center", fontsize=8, color="tab:purple")
     a.set_ylabel("area [mm²]")
     a.set_ylim(0, events.area_max_mm2 * 1.2)
-    a.legend(fontsize=7, loc="upper right")
+    a.legend(fontsize=7, loc="lower center", bbox_to_anchor=(0.5, 1.0), ncol=3, frameon=False)
     st = tm(speed["t_s"])
     s.plot(st, speed["speed_m_s"], ".-", color="tab:green", lw=1, ms=3)
     bad = ~speed["reliable"].to_numpy(bool)
@@ -138,7 +140,7 @@ def key_events_figure(life, speed, events, *, truth_life=None, ax=None):
         for i0, i1 in zip(starts, ends):
             s.axvspan(st[i0] - dt / 2, st[i1] + dt / 2, color="0.85", zorder=0)
         s.plot([], [], "s", color="0.85", label="unreliable (shape change)")
-        s.legend(fontsize=7, loc="upper right")
+        s.legend(fontsize=7, loc="best")
     rel = speed["speed_m_s"].to_numpy(float)[~bad]
     if rel.size:
         s.axhline(rel.mean(), color="tab:green", ls="--", lw=0.8)
@@ -164,43 +166,86 @@ def feature_distributions(features, *, columns=None, truth=None, ax=None, bins=2
         if v.size == 0:
             a.set_visible(False)
             continue
-        edges = np.histogram_bin_edges(v, bins=bins)
-        a.hist(v, bins=edges, color="tab:blue", alpha=0.75, label="measured")
+        lo, hi, n_out = robust_range(v)
+        edges = np.linspace(lo, hi, bins + 1)
+        a.hist(np.clip(v, lo, hi), bins=edges, color="tab:blue", alpha=0.75, label="measured")
         if truth is not None and c in truth:
             tv = _values(truth, c)
             tv = tv[np.isfinite(tv)]
-            a.hist(tv, bins=edges, histtype="step", color="k", lw=1, label="truth")
+            a.hist(np.clip(tv, lo, hi), bins=edges, histtype="step", color="k", lw=1,
+                   label="truth")
+        a.set_xlim(lo, hi)
+        mark_clipped(a, n_out, axis="x", what="bubbles",
+                     max_value=float(v.max()), unit=FEATURE_LABELS.get(c, ("", ""))[1])
         a.axvline(np.mean(v), color="tab:red", lw=1)
         a.set_xlabel(_label(c), fontsize=8)
         a.tick_params(labelsize=7)
     for a in axes[len(cols):]:
         a.set_visible(False)
-    axes[0].set_ylabel("bubbles")
+    for a in axes[:len(cols)]:
+        a.set_ylabel("bubbles [count]", fontsize=8)
     if truth is not None:
-        axes[0].legend(fontsize=7)
+        axes[0].legend(fontsize=7, loc="best")
+    fig.suptitle(f"{len(features)} single bubbles; red line: mean; values beyond the 99th "
+                 "percentile are counted in the last bin and named in red", fontsize=9)
     return axes
 
 
-def correlation_figure(features, tidy, matrix, *, pairs=None, inliers=None, ax=None):
-    """Fig. 16: three scatter plots of feature pairs (r on all data and after RANSAC) and the
-    correlation matrix.
+def _tidy_matrix(tidy, columns, key):
+    M = pd.DataFrame(np.eye(len(columns)), index=columns, columns=columns)
+    for fa, fb, r in tidy[["feature_a", "feature_b", key]].itertuples(index=False):
+        if fa in M.index and fb in M.index:
+            M.loc[fa, fb] = M.loc[fb, fa] = r
+    return M
+
+
+def _matrix_panel(am, M, title):
+    im = am.imshow(M.to_numpy(float), vmin=-1, vmax=1, cmap="RdBu_r")
+    names = [FEATURE_LABELS.get(c, (c,))[0] for c in M.columns]
+    am.set_xticks(range(len(names)), names, rotation=50, ha="right", fontsize=7)
+    am.set_yticks(range(len(names)), names, fontsize=7)
+    V = M.to_numpy(float)
+    for i in range(V.shape[0]):
+        for j in range(V.shape[1]):
+            if np.isfinite(V[i, j]):
+                am.text(j, i, f"{V[i, j]:.2f}", ha="center", va="center", fontsize=7,
+                        color="white" if abs(V[i, j]) > 0.6 else "black")
+            else:
+                am.text(j, i, "n/a", ha="center", va="center", fontsize=6, color="0.5")
+    am.set_title(title, fontsize=9)
+    return im
+
+
+def correlation_figure(features, tidy, matrix=None, *, pairs=None, inliers=None, ax=None):
+    """Fig. 16: three scatter plots of feature pairs and the correlation matrices, on all
+    bubbles and after the RANSAC outlier filter (the paper computes both, §4.2).
 
     Parameters
     ----------
     features : DataFrame
         One row per bubble.
     tidy : DataFrame
-        :func:`cavilib.features.correlations` output.
-    matrix : DataFrame
-        :func:`cavilib.features.correlation_matrix` output.
+        :func:`cavilib.features.correlations` output (``r_all``, ``r_ransac``, ``n_all``,
+        ``n_inliers``); both matrices are drawn from it.
+    matrix : DataFrame, optional
+        Only its columns are used (the features and their order); default every feature of
+        ``tidy``.
     pairs : list of (x feature, y feature)
         Default: collapse time, lifetime and rebound area against max area.
+
+    Returns
+    -------
+    list of axes: the three scatter panels, then the matrices (all data, RANSAC-filtered).
     """
     pairs = pairs or [("max_area_mm2", "collapse_time_s"), ("max_area_mm2", "lifetime_s"),
                       ("max_area_mm2", "max_rebound_area_mm2")]
-    fig = plt.figure(figsize=(12, 3.6), constrained_layout=True) if ax is None else ax.figure
-    gs = fig.add_gridspec(1, 4, width_ratios=[1, 1, 1, 1.25])
-    axes = [fig.add_subplot(gs[0, i]) for i in range(4)]
+    if matrix is not None:
+        columns = list(matrix.columns)
+    else:
+        columns = list(dict.fromkeys(list(tidy["feature_a"]) + list(tidy["feature_b"])))
+    fig = plt.figure(figsize=(12, 8.4), constrained_layout=True) if ax is None else ax.figure
+    gs = fig.add_gridspec(2, 6, height_ratios=[1, 1.45])
+    axes = [fig.add_subplot(gs[0, 2 * i:2 * i + 2]) for i in range(3)]
     for a, (fx, fy) in zip(axes, pairs):
         x, y = _values(features, fx), _values(features, fy)
         a.plot(x, y, ".", color="tab:blue", ms=4, alpha=0.7)
@@ -208,44 +253,60 @@ def correlation_figure(features, tidy, matrix, *, pairs=None, inliers=None, ax=N
                    ((tidy.feature_a == fy) & (tidy.feature_b == fx))]
         if len(row):
             r = row.iloc[0]
-            a.set_title(f"r = {r.r_all:.2f} (all), {r.r_ransac:.2f} (RANSAC)", fontsize=8)
+            a.set_title(f"Pearson r = {r.r_all:.2f} on all {int(r.n_all)} bubbles\n"
+                        f"r = {r.r_ransac:.2f} after the RANSAC filter ({int(r.n_inliers)} inliers)",
+                        fontsize=8)
         m = np.isfinite(x) & np.isfinite(y)
         if m.sum() >= 3 and np.ptp(x[m]) > 0:
             k, c = np.polyfit(x[m], y[m], 1)
             xs = np.linspace(x[m].min(), x[m].max(), 2)
-            a.plot(xs, k * xs + c, "-", color="tab:red", lw=0.8)
+            a.plot(xs, k * xs + c, "-", color="tab:red", lw=0.8, label="least squares, all")
+        x0, x1, nx = robust_range(x[m])
+        y0, y1, ny = robust_range(y[m])
+        a.set_xlim(x0, x1)
+        a.set_ylim(y0, y1)
+        n_out = int((m & ((x > x1) | (y > y1))).sum())
+        mark_clipped(a, n_out, axis="y", what="bubbles")
         a.set_xlabel(_label(fx), fontsize=8)
         a.set_ylabel(_label(fy), fontsize=8)
         a.tick_params(labelsize=7)
-    am = axes[3]
-    M = matrix.to_numpy(float)
-    im = am.imshow(M, vmin=-1, vmax=1, cmap="RdBu_r")
-    names = [FEATURE_LABELS.get(c, (c,))[0] for c in matrix.columns]
-    am.set_xticks(range(len(names)), names, rotation=60, ha="right", fontsize=7)
-    am.set_yticks(range(len(names)), names, fontsize=7)
-    for i in range(M.shape[0]):
-        for j in range(M.shape[1]):
-            if np.isfinite(M[i, j]):
-                am.text(j, i, f"{M[i, j]:.1f}", ha="center", va="center", fontsize=6)
-    fig.colorbar(im, ax=am, shrink=0.8, label="Pearson r")
-    return axes
+    m_all = _tidy_matrix(tidy, columns, "r_all")
+    m_ran = _tidy_matrix(tidy, columns, "r_ransac")
+    a1 = fig.add_subplot(gs[1, 0:3])
+    a2 = fig.add_subplot(gs[1, 3:6])
+    _matrix_panel(a1, m_all, "Pearson r, all single bubbles (no filter)")
+    im = _matrix_panel(a2, m_ran, "Pearson r after the RANSAC outlier filter")
+    fig.colorbar(im, ax=[a1, a2], shrink=0.8, label="Pearson r [-]")
+    return axes + [a1, a2]
 
 
 def track_overview(tracks, *, ax=None, max_tracks=400):
-    """Every track's area against chordwise position, single bubbles coloured by kind."""
-    fig, ax = new_axes(ax, figsize=(7.0, 3.6))
+    """Every track's area against chordwise position, single bubbles coloured by kind.
+
+    The area axis stops at the 99th percentile of the drawn samples (artefacts such as a
+    leading-edge blob would squash the rest); the tracks beyond are counted on the figure.
+    """
+    fig, ax = new_axes(ax, figsize=(7.0, 4.0))
     colours = {"single": "tab:blue", "merge": "tab:red", "split": "tab:orange",
                "short": "0.7", "border": "0.5"}
     real = tracks[~tracks["interpolated"].to_numpy(bool)]
+    drawn, peaks = [], []
     for k, (bid, g) in enumerate(real.groupby("bubble")):
         if k >= max_tracks:
             break
         kind = g["kind"].iloc[0]
         ax.plot(g["x_c"], g["area_mm2"], "-", color=colours.get(kind, "k"), lw=0.6,
                 alpha=0.8 if kind == "single" else 0.4)
+        drawn.append(g["area_mm2"].to_numpy(float))
+        peaks.append(float(g["area_mm2"].max()))
     for kind, c in colours.items():
         ax.plot([], [], color=c, label=kind)
-    ax.legend(fontsize=7, ncol=5)
+    if drawn:
+        lo, hi, _ = robust_range(np.concatenate(drawn))
+        ax.set_ylim(0, hi)
+        n_out = int((np.asarray(peaks) > hi).sum())
+        mark_clipped(ax, n_out, axis="y", what="tracks", max_value=max(peaks), unit="mm²")
+    ax.legend(fontsize=7, ncol=5, loc="lower center", bbox_to_anchor=(0.5, 1.0), frameon=False)
     ax.set_xlabel("x/c [-]")
     ax.set_ylabel("area [mm²]")
     return ax

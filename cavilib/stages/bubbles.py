@@ -1016,18 +1016,69 @@ def run(ctx: Context, *, progress: bool = False) -> BubblesRun:
 
 
 # ----------------------------------------------------------------------------- notebook helpers
+def _track_isolation_px(tracks: pd.DataFrame, ids) -> pd.Series:
+    """Per track of ``ids``: the smallest gap [px] between its detections and any other
+    detection of the same frame over its life (centre distance minus both equivalent radii)."""
+    real = tracks[~tracks["interpolated"].to_numpy(bool)]
+    P = real[["x_px", "y_px"]].to_numpy(float)
+    r = np.sqrt(np.maximum(real["area_px"].to_numpy(float), 1.0) / np.pi)
+    big = 1e6
+    tree = cKDTree(np.column_stack([P, real["frame"].to_numpy(float) * big]))
+    bub = real["bubble"].to_numpy()
+    sel = np.flatnonzero(np.isin(bub, np.asarray(list(ids))))
+    gap = np.full(len(real), np.inf)
+    if sel.size and len(real) > 1:
+        q = np.column_stack([P[sel], real["frame"].to_numpy(float)[sel] * big])
+        d, k = tree.query(q, k=min(8, len(real)))
+        d, k = np.atleast_2d(d), np.atleast_2d(k)
+        ok = (k < len(real)) & (d < big / 2)
+        kk = np.where(ok, k, 0)
+        other = ok & (bub[kk] != bub[sel][:, None])
+        g = np.where(other, d - r[sel][:, None] - r[kk], np.inf)
+        gap[sel] = g.min(axis=1)
+    return pd.Series(gap[sel], index=bub[sel]).groupby(level=0).min()
+
+
 def pick_bubble(result: BubblesRun) -> int:
-    """A typical single bubble for Figs. 8 and 14: with a rebound if any, the longest such life
-    among those whose maximum area is within the middle half of the population."""
+    """A truly single, typical bubble for Figs. 8 and 14.
+
+    With the twin's truth: among the single tracks that follow one true bubble throughout
+    (``truth_share`` >= 0.95), whose true bubble never touches another footprint in the image
+    and whose measured maximum is within 15 % of its own true maximum, one with a rebound if
+    any (Fig. 8 shows one), then the one whose maximum area is closest to the population's
+    median. Without truth (or when no track qualifies): among the single tracks whose maximum
+    lies between the population's 25th and 90th percentiles (with a rebound if any), the most
+    isolated one (largest smallest gap to any other detection over its life,
+    :func:`_track_isolation_px`). The length of the life plays no part.
+    """
     f = result.features
     if len(f) == 0:
         raise InputError("no single bubble was tracked; nothing to show")
+    cand = f
+    comp = result.comparison
+    pure = None
+    if comp is not None and result.truth is not None and len(comp):
+        iso = _isolated_bubbles(result.truth, margin_px=2.0)
+        ok = (comp["truth_share"] >= 0.95) & comp["truth_id"].isin(iso)
+        if "true_max_area_mm2" in comp:
+            ok &= (np.abs(comp["max_area_mm2"] / comp["true_max_area_mm2"] - 1) <= 0.15)
+        if "kind" in result.truth:
+            single_ids = result.truth.loc[result.truth["kind"] == "single", "bubble_id"].unique()
+            ok &= comp["truth_id"].isin(single_ids)
+        pure = comp.index[ok.to_numpy(bool)]
+    med = float(f["max_area_mm2"].median())
+    if pure is not None and len(pure):
+        cand = f.loc[f.index.intersection(pure)]
+        if cand["has_rebound"].any():
+            cand = cand[cand["has_rebound"].astype(bool)]
+        return int((cand["max_area_mm2"] - med).abs().sort_index().idxmin())
     lo, hi = f["max_area_mm2"].quantile([0.25, 0.9])
     cand = f[(f["max_area_mm2"] >= lo) & (f["max_area_mm2"] <= hi)]
-    if cand["has_rebound"].any():
-        cand = cand[cand["has_rebound"]]
     cand = cand if len(cand) else f
-    return int(cand["n_samples"].idxmax())
+    if cand["has_rebound"].any():
+        cand = cand[cand["has_rebound"].astype(bool)]
+    gap = _track_isolation_px(result.tracks, cand.index).reindex(cand.index).fillna(np.inf)
+    return int(gap.sort_index().idxmax())
 
 
 def lifecycle_frames(result: BubblesRun, bubble: int, *, size_px: int | None = None) -> list:

@@ -748,6 +748,8 @@ def run(ctx: Context, *, calibration=None, dewarp: dict | None = None,
     for pr in proj:   # surface area per image pixel: total area / pixels hit
         n_pix = len(np.unique(pr.flat_index[both]))
         pix_area.append(float(np.asarray(surf["area_mm2"])[both].sum() / max(n_pix, 1)))
+    res_el = [resolution_element_mm2(pr.px, surf["grid_shape"], surf["area_mm2"], both)
+              for pr in proj]
     summary = {
         "condition": p.condition.name, "sigma_ratio": p.condition.sigma_ratio,
         "sigma_v": p.condition.sigma_v, "n_frames": int(n), "n_cavities": int(len(cavs)),
@@ -775,6 +777,9 @@ def run(ctx: Context, *, calibration=None, dewarp: dict | None = None,
                                             for v in occ_prof["occupancy"]]},
         "resolution_mm2": float(np.min(surf["area_mm2"][both])) if both.any() else None,
         "pixel_footprint_mm2": {"cam1": pix_area[0], "cam2": pix_area[1]},
+        # Table 3's resolution element: the foil area of one pixel (median over the surface
+        # cells seen by both cameras, coarser camera), see resolution_element_mm2
+        "resolution_element_mm2": {"cam1": res_el[0], "cam2": res_el[1]},
         "filter": filt,
         "matching": {"removed_epipolar": int(sum(r["removed_epipolar"] for r in reports)),
                      "removed_homography": int(sum(r["removed_homography"] for r in reports)),
@@ -801,6 +806,27 @@ def run(ctx: Context, *, calibration=None, dewarp: dict | None = None,
     files = {"cavities": write_table(ctx.data / "cavities.parquet", cavs, provenance=prov),
              "summary": write_json(ctx.data / "04_summary.json", summary, provenance=prov)}
     return CavitiesRun(cavs, dist, occ, summary, files, job, reports, occ_true)
+
+
+def resolution_element_mm2(px, grid_shape, area_mm2, visible) -> float | None:
+    """The foil area imaged by one pixel [mm²]: per cell of the surface grid, the cell's area
+    on the foil over the area of its image (the quadrilateral of its four projected corners)
+    [px²], median over the cells whose corners are all ``visible``. Independent of the grid's
+    spacing (unlike the area per distinct pixel hit, which a grid coarser than the pixels
+    caps at the grid element).
+    """
+    ny, nx = grid_shape
+    if ny < 2 or nx < 2:
+        return None
+    P = np.asarray(px, float).reshape(ny, nx, 2)
+    A = np.asarray(area_mm2, float).reshape(ny, nx)
+    V = np.asarray(visible, bool).reshape(ny, nx)
+    a, b, c, d = P[:-1, :-1], P[:-1, 1:], P[1:, 1:], P[1:, :-1]
+    cross = lambda u, v: u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
+    img = 0.5 * np.abs(cross(c - a, d - b))           # quadrilateral area [px²]
+    cell = 0.25 * (A[:-1, :-1] + A[:-1, 1:] + A[1:, 1:] + A[1:, :-1])
+    ok = V[:-1, :-1] & V[:-1, 1:] & V[1:, 1:] & V[1:, :-1] & (img > 0)
+    return float(np.median(cell[ok] / img[ok])) if ok.any() else None
 
 
 #: image area [px] from which the classical segmenter's edge is unbiased (radius ~4 px)
@@ -893,8 +919,9 @@ def summary_table(result: CavitiesRun, *, digits: int = 3) -> pd.DataFrame:
             "I_ca/T_ca": s["ica_tca_mean"],
             "collapse start x/c": (s["collapse_region"] or [np.nan])[0],
             "collapse end x/c": (s["collapse_region"] or [np.nan, np.nan])[1],
-            "smallest surface element [mm2]": s["resolution_mm2"],
-            "pixel footprint cam1 [mm2]": s["pixel_footprint_mm2"]["cam1"]}
+            "smallest surface element [mm²]": s["resolution_mm2"],
+            "pixel footprint cam1 [mm²]": s["pixel_footprint_mm2"]["cam1"],
+            "pixel footprint cam2 [mm²]": s["pixel_footprint_mm2"]["cam2"]}
     if "twin_truth" in s:
         t = s["twin_truth"]
         rows.update({"area error median |%|": t["area_error"]["median_abs_pct"],
@@ -967,10 +994,125 @@ def check_facts(result: CavitiesRun) -> dict:
     return facts
 
 
-# the paper's I_ca / T_ca (§4.1.1-4.1.3) at sigma_v = ratio * 0.66
-PAPER_GLOBAL = pd.DataFrame({"sigma_ratio": [0.97, 0.93, 0.89], "ica_tca": [0.10, 0.25, 0.95]},
-                            index=pd.Index(["A", "B", "C"], name="condition"))
-PAPER_GLOBAL["sigma_v"] = PAPER_GLOBAL["sigma_ratio"] * 0.66
+def _paper_global() -> pd.DataFrame:
+    from ..paper import PAPER
+    rows = {}
+    for c, ratio in (("A", 0.97), ("B", 0.93), ("C", 0.89)):
+        rows[c] = {"sigma_ratio": ratio, "ica_tca": PAPER.loc[f"{c}.ica_tca", "value"],
+                   "extent_end": PAPER.loc[f"{c}.extent_end_x_c", "value"],
+                   "collapse": PAPER.loc[f"{c}.collapse_x_c", "value"]}
+    df = pd.DataFrame.from_dict(rows, orient="index")
+    df.index.name = "condition"
+    df["sigma_v"] = df["sigma_ratio"] * 0.66
+    return df
+
+
+#: the paper's Fig. 12 values (§4.1.1-4.1.3, from :data:`cavilib.paper.PAPER`) at
+#: sigma_v = ratio * sigma_vi (0.66)
+PAPER_GLOBAL = _paper_global()
+
+#: the paper's figure of the chordwise distribution of each condition
+FIGURE_OF_CONDITION = {"A": "Fig. 9", "B": "Fig. 10", "C": "Fig. 11"}
+
+
+def figure_name(condition: str) -> str:
+    """"Fig. 9" / "Fig. 10" / "Fig. 11": the paper's chordwise figure of a run's condition."""
+    from ..paper import condition_letter
+    return FIGURE_OF_CONDITION[condition_letter(condition)]
+
+
+def distributions(cavities: pd.DataFrame, *, n_bins: int) -> tuple:
+    """(single cavities, all cavities) chordwise distributions of a cavity table; the first is
+    Figs. 9-11(b) "without agglomerates", the second includes them (None when empty)."""
+    bins = np.linspace(0.0, 1.0, int(n_bins) + 1)
+    single = _single(cavities)
+    d1 = stats.chordwise_distribution(cavities[single], bins=bins) if single.any() else None
+    d2 = stats.chordwise_distribution(cavities, bins=bins) if len(cavities) else None
+    return d1, d2
+
+
+def comparison_distributions(ctx: Context, result: CavitiesRun | None = None) -> tuple[dict, list]:
+    """Figs. 9-11(b) of this condition and of the ``compare`` conditions whose run exists.
+
+    Reads ``runs/<name>/data/cavities.parquet`` of each compared condition (never computes
+    one). Returns ``({name: {"single", "all", "figure", "sigma_ratio"}}, [missing names])``,
+    ordered by decreasing sigma ratio (A, B, C).
+    """
+    from ..io import read_table
+    out, missing, items = {}, [], []
+    nb = int(ctx.params.cavities.n_bins)
+    if result is not None:
+        items.append((ctx.params, result.cavities))
+    try:
+        others = ctx.compare_params()
+    except Exception as exc:  # noqa: BLE001 - a broken compare entry is reported, not fatal
+        log.warning("compare params: %s", exc)
+        others = []
+    for op in others:
+        path = op.run_dir(ctx.run.parent) / "data" / "cavities.parquet"
+        if path.is_file():
+            items.append((op, read_table(path)))
+        else:
+            missing.append(op.condition.name)
+    for op, cavs in sorted(items, key=lambda it: -it[0].condition.sigma_ratio):
+        d1, d2 = distributions(cavs, n_bins=nb)
+        if d1 is None:
+            missing.append(op.condition.name)
+            continue
+        out[op.condition.name] = {"single": d1, "all": d2, "sigma_ratio": op.condition.sigma_ratio,
+                                  "figure": figure_name(op.condition.name)}
+    return out, missing
+
+
+def paper_marks(names) -> dict:
+    """The paper's maximum and collapse positions of each run's condition, for
+    :func:`cavilib.plots.condition_distributions`."""
+    from ..paper import PAPER, condition_letter
+    out = {}
+    for n in names:
+        c = condition_letter(n)
+        m = {}
+        for key, lab in ((f"{c}.max_x_c", "max"), (f"{c}.collapse_x_c", "collapse")):
+            if key in PAPER.index:
+                m[lab] = float(PAPER.loc[key, "value"])
+        out[n] = m
+    return out
+
+
+def surface_pose(ctx: Context):
+    """The foil pose stored with the surface by notebook 03 (None if it was not stored)."""
+    from ..foil import load_surface
+    path = ctx.data / "foil_surface.npz"
+    return load_surface(path).get("pose") if path.is_file() else None
+
+
+def paper_comparison(ctx: Context, result: CavitiesRun) -> pd.DataFrame:
+    """§4.1 / Fig. 12 against the paper for this condition and the compared ones whose run
+    exists, then the whole of Table 3 (the last notebook with all its inputs)."""
+    from .. import paper
+    from ..io import read_json
+    vals = paper.cavities_values(result.summary)
+    try:
+        others = ctx.compare_params()
+    except Exception:  # noqa: BLE001 - reported by global_table
+        others = []
+    for op in others:
+        path = op.run_dir(ctx.run.parent) / "data" / "04_summary.json"
+        if path.is_file():
+            vals |= paper.cavities_values(read_json(path))
+    order = [k for k in paper.PAPER.index if k in vals]
+    return paper.compare_to_paper(vals, order)
+
+
+def table3(ctx: Context, result: CavitiesRun) -> pd.DataFrame:
+    """Table 3, all rows, from this run's 01, 02 and 04 summaries (:func:`cavilib.paper.table3`)."""
+    from .. import paper
+    from ..io import read_json
+    s01 = read_json(ctx.data / "01_summary.json", what="01_summary.json",
+                    produced_by="notebook 01")
+    s02 = read_json(ctx.data / "02_summary.json", what="02_summary.json",
+                    produced_by="notebook 02")
+    return paper.table3(s01, s02, result.summary)
 
 
 def frame_getter(result: CavitiesRun):

@@ -1,0 +1,479 @@
+"""The figure check: every figure of the plots functions, drawn on small synthetic inputs, has
+labelled axes with units and no text overlapping the axes' labels; outliers do not set the axes;
+the run index maps every figure file to the paper's figure or table (Figs. 4-16, Tables 2-4)."""
+import re
+from pathlib import Path
+from types import SimpleNamespace
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+import pytest  # noqa: E402
+
+from cavilib import features as feat  # noqa: E402
+from cavilib import plots, report  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+UNIT = re.compile(r"\[[^\]]+\]")
+NUMERIC = re.compile(r"^[\s−\-+0-9.,eE×^{}$\\mathdefault()%]*$")
+
+
+# ------------------------------------------------------------------ the check itself
+def _is_colorbar(ax):
+    return getattr(ax, "_colorbar", None) is not None or ax.get_label() == "<colorbar>"
+
+
+def _numeric_ticks(labels):
+    txt = [t.get_text() for t in labels if t.get_visible() and t.get_text()]
+    return bool(txt) and all(NUMERIC.match(t) for t in txt)
+
+
+def _bbox(artist, renderer):
+    if artist is None or not artist.get_visible() or not artist.get_text():
+        return None
+    bb = artist.get_window_extent(renderer)
+    return bb if bb.width > 0 and bb.height > 0 else None
+
+
+def _overlap(a, b, tol=1.0):
+    return (min(a.x1, b.x1) - max(a.x0, b.x0) > tol) and (min(a.y1, b.y1) - max(a.y0, b.y0) > tol)
+
+
+def figure_problems(fig):
+    """Missing axis labels/units and text overlapping the labels, as a list of strings."""
+    fig.canvas.draw()
+    r = fig.canvas.get_renderer()
+    problems = []
+    labels, titles, ticks = [], [], []
+    for k, ax in enumerate(fig.axes):
+        if not ax.get_visible() or not ax.axison:
+            titles += [(k, b) for b in (_bbox(t, r) for t in (ax.title, ax._left_title,
+                                                              ax._right_title)) if b]
+            continue
+        is3d = hasattr(ax, "get_zlabel")
+        axes_list = [("x", ax.xaxis), ("y", ax.yaxis)] + ([("z", ax.zaxis)] if is3d else [])
+        for name, axis in axes_list:
+            lab = axis.get_label()
+            ticklabels = axis.get_ticklabels()
+            if _is_colorbar(ax):
+                # a colour bar's label is on its long axis
+                if name == ("y" if ax.get_position().height > ax.get_position().width else "x") \
+                        and not UNIT.search(lab.get_text()):
+                    problems.append(f"axes {k} colour bar: label {lab.get_text()!r} without unit")
+                continue
+            if _numeric_ticks(ticklabels):
+                if not lab.get_text():
+                    problems.append(f"axes {k}: {name} axis has numbers but no label")
+                elif not UNIT.search(lab.get_text()):
+                    problems.append(f"axes {k}: {name} label {lab.get_text()!r} has no [unit]")
+            b = _bbox(lab, r)
+            if b is not None and not is3d:
+                labels.append((k, name, b))
+            if not is3d:
+                ab = ax.get_window_extent(r)
+                for bb in (_bbox(t, r) for t in ticklabels):
+                    # labels of ticks outside the view are not drawn
+                    c = 0.5 * (bb.x0 + bb.x1) if name == "x" else 0.5 * (bb.y0 + bb.y1) \
+                        if bb else None
+                    lo, hi = (ab.x0, ab.x1) if name == "x" else (ab.y0, ab.y1)
+                    if bb and lo - 1 <= c <= hi + 1:
+                        ticks.append((k, bb))
+        titles += [(k, b) for b in (_bbox(t, r) for t in (ax.title, ax._left_title,
+                                                          ax._right_title)) if b]
+        if not hasattr(ax, "get_zlabel"):   # free text (notes, annotations) counts as a title
+            titles += [(k, b) for b in (_bbox(t, r) for t in ax.texts) if b]
+    titles += [(-2, b) for b in (_bbox(t, r) for t in fig.texts
+                                 if t is not fig._suptitle and t is not fig._supxlabel) if b]
+    sup = _bbox(fig._suptitle, r) if fig._suptitle is not None else None
+    if sup is not None:
+        titles.append((-1, sup))
+    for k, name, b in labels:
+        for j, t in titles:
+            if _overlap(b, t):
+                problems.append(f"title of axes {j} overlaps the {name} label of axes {k}")
+        for j, t in ticks:
+            if j != k and _overlap(b, t):
+                problems.append(f"tick labels of axes {j} overlap the {name} label of axes {k}")
+        for j, name2, b2 in labels:
+            if (j, name2) != (k, name) and _overlap(b, b2):
+                problems.append(f"{name2} label of axes {j} overlaps the {name} label of axes {k}")
+    fb = fig.bbox
+    for k, t in titles + [(k, b) for k, _, b in labels]:
+        if t.x0 < fb.x0 - 1 or t.x1 > fb.x1 + 1 or t.y0 < fb.y0 - 1 or t.y1 > fb.y1 + 1:
+            problems.append(f"text of axes {k} runs off the figure")
+    for i, (k, t) in enumerate(titles):
+        for j, t2 in titles[i + 1:]:
+            if _overlap(t, t2):
+                problems.append(f"titles/notes of axes {k} and {j} overlap")
+    for k, t in titles:
+        for j, bb in ticks:
+            if _overlap(t, bb):
+                problems.append(f"title of axes {k} overlaps tick labels of axes {j}")
+    return sorted(set(problems))
+
+
+def legend_covers_data(fig):
+    """Number of drawn data points (lines, scatter) inside a legend that is inside its axes."""
+    fig.canvas.draw()
+    r = fig.canvas.get_renderer()
+    n = 0
+    for ax in fig.axes:
+        leg = ax.get_legend()
+        if leg is None or hasattr(ax, "get_zlabel"):
+            continue
+        lb = leg.get_window_extent(r)
+        if not _overlap(lb, ax.get_window_extent(r)):
+            continue
+        pts = []
+        for line in ax.lines:
+            xy = np.column_stack([line.get_xdata(orig=False), line.get_ydata(orig=False)])
+            if line.get_marker() not in (None, "None", "", " ") or line.get_linestyle() != "None":
+                pts.append(xy.astype(float))
+        for c in ax.collections:
+            off = c.get_offsets()
+            if len(off) and c.get_offset_transform() is ax.transData:
+                pts.append(np.asarray(off, float))
+        if not pts:
+            continue
+        P = np.concatenate([p for p in pts if p.size])
+        P = P[np.isfinite(P).all(axis=1)]
+        if not len(P):
+            continue
+        D = ax.transData.transform(P)
+        n += int(((D[:, 0] > lb.x0) & (D[:, 0] < lb.x1) & (D[:, 1] > lb.y0)
+                  & (D[:, 1] < lb.y1)).sum())
+    return n
+
+
+def _fig(ax_or_axes):
+    a = ax_or_axes
+    if isinstance(a, (list, tuple)):
+        a = a[0]
+    if hasattr(a, "flat"):
+        a = a.flat[0]
+    return a.figure
+
+
+# ------------------------------------------------------------------ synthetic inputs
+@pytest.fixture(scope="module")
+def rng():
+    return np.random.default_rng(7)
+
+
+def _residuals(rng):
+    rows = []
+    x, y = np.meshgrid(np.linspace(40, 600, 9), np.linspace(40, 360, 6))
+    x, y = x.ravel(), y.ravel()
+    for cam in ("cam1", "cam2"):
+        sx, sy = 0.04 * (x - 320) / 320, 0.04 * (y - 200) / 200   # a small radial field
+        nx, ny = rng.normal(0, 0.1, (2, x.size))
+        ax_, ay_ = nx + rng.normal(0, 0.005, x.size), ny   # H takes out the field, not the noise
+        for est in ("ransac", "lstsq"):
+            rows.append(pd.DataFrame({
+                "camera": cam, "set": "test", "estimator": est, "pair": 0, "x_px": x, "y_px": y,
+                "dx_before_px": sx + nx, "dy_before_px": sy + ny, "dx_after_px": ax_,
+                "dy_after_px": ay_, "before_px": np.hypot(sx + nx, sy + ny),
+                "after_px": np.hypot(ax_, ay_), "inlier": True}))
+    return pd.concat(rows, ignore_index=True)
+
+
+def _dist(rng, n_bins=20, peak=0.3):
+    e = np.linspace(0, 1, n_bins + 1)
+    mid = 0.5 * (e[1:] + e[:-1])
+    med = np.where(mid < 0.5, 8 * np.exp(-((mid - peak) / 0.1) ** 2) + 0.5, np.nan)
+    return pd.DataFrame({"x_c_lo": e[:-1], "x_c_hi": e[1:], "x_c_mid": mid,
+                         "n": np.where(np.isfinite(med), 10, 0), "median": med,
+                         "q25": 0.6 * med, "q75": 1.5 * med})
+
+
+def _features(rng, n=60):
+    amax = rng.gamma(4, 5, n)
+    f = pd.DataFrame({"max_area_mm2": amax,
+                      "max_rebound_area_mm2": np.where(rng.random(n) < 0.6, 0.3 * amax, 0.0),
+                      "growth_time_s": rng.normal(2e-3, 3e-4, n),
+                      "collapse_time_s": rng.normal(5e-4, 1e-4, n),
+                      "rebound_time_s": rng.normal(3e-4, 1e-4, n).clip(0),
+                      "lifetime_s": rng.normal(4e-3, 5e-4, n),
+                      "growth_slope_mm2_s": amax / 2e-3,
+                      "speed_m_s": rng.normal(8.5, 0.5, n)})
+    f.loc[0, "max_area_mm2"] = 60 * f["max_area_mm2"].median()   # one huge outlier
+    f.index.name = "bubble"
+    return f
+
+
+def _tracks(rng, n=30, artefact=True):
+    rows = []
+    for b in range(n):
+        xc = np.linspace(0.05, 0.4, 15)
+        a = 20 * np.sin(np.pi * np.linspace(0, 1, 15)) * rng.uniform(0.5, 1.5) + 0.5
+        rows.append(pd.DataFrame({"bubble": b, "x_c": xc, "area_mm2": a, "kind": "single",
+                                  "interpolated": False, "frame": np.arange(15) + b,
+                                  "x_px": 20 + 10 * np.arange(15), "y_px": 10 + 6 * b,
+                                  "area_px": 10 * a, "t_s": (np.arange(15) + b) / 1e4}))
+    if artefact:
+        rows.append(pd.DataFrame({"bubble": n, "x_c": [0.0, 0.01], "area_mm2": [550.0, 540.0],
+                                  "kind": "border", "interpolated": False, "frame": [0, 1],
+                                  "x_px": [1, 1], "y_px": [100, 100], "area_px": [5500, 5400],
+                                  "t_s": [0, 1e-4]}))
+    return pd.concat(rows, ignore_index=True)
+
+
+def _figures(rng):
+    """(name, figure) of every figure function of the figures' own modules."""
+    out = []
+    res = _residuals(rng)
+    out.append(("dewarp_quiver", _fig(plots.dewarp_quiver(res, image_size=(640, 400)))))
+    out.append(("dewarp_histograms", _fig(plots.dewarp_histograms(res))))
+    t3 = pd.DataFrame({"this run [mm]": [0.01, 0.05, 0.012, 0.06], "paper [mm]": [0.016, 0.098,
+                                                                                  0.021, 0.106]},
+                      index=[f"{s} total reprojection error ({w})" for w in
+                             ("with dewarping", "without dewarping") for s in ("mean", "max")])
+    out.append(("table3_bars", _fig(plots.table3_bars(t3))))
+    cmp = pd.DataFrame({"condition": ["ci", "ci_B", "ci_C"], "sigma_ratio": [0.97, 0.93, 0.89],
+                        "available": [True, True, False], "delta_p_pa": [9e4, 9.2e4, None],
+                        "before_mean_px": [0.12, 0.13, np.nan],
+                        "after_mean_px": [0.1, 0.1, np.nan],
+                        "without_mean_mm": [0.02, 0.021, np.nan],
+                        "with_mean_mm": [0.019, 0.019, np.nan]})
+    out.append(("vacuum_effect", _fig(plots.vacuum_effect(cmp))))
+    img = rng.uniform(0, 255, (80, 120))
+    lab = np.zeros((80, 120), int)
+    lab[10:20, 10:20], lab[40:55, 60:80] = 1, 2
+    out.append(("segmentation_pair", _fig(plots.segmentation_pair([img, img], [lab, lab],
+                                                                  [lab, lab]))))
+    out.append(("matching_pair", _fig(plots.matching_pair([img, img], [lab, lab], [[1, 1]]))))
+    xs, ys = np.meshgrid(np.linspace(0, 100, 40), np.linspace(-30, 30, 25))
+    P = np.column_stack([xs.ravel(), ys.ravel(), 5 * np.sin(np.pi * xs.ravel() / 200)])
+    pc = np.full(P.shape[0], -1)
+    pc[(np.abs(P[:, 0] - 30) < 5) & (np.abs(P[:, 1]) < 5)] = 0
+    out.append(("surface_cavities", _fig(plots.surface_cavities(
+        P @ np.array([[0.9, 0.1, 0.4], [-0.1, 1.0, 0.0], [-0.4, 0.0, 0.9]]) + [0, 0, 350],
+        (25, 40), pc, x_c=P[:, 0] / 200, n_matched=2))))
+    d = _dist(rng)
+    out.append(("chordwise_distribution", _fig(plots.chordwise_distribution(
+        d, marks={"max": 0.3, "collapse start": 0.35}, with_all=_dist(rng, peak=0.32)))))
+    out.append(("frame_and_distribution", _fig(plots.frame_and_distribution(
+        img, lab, d, marks={"max": 0.3}, title="condition ci"))))
+    runs = {"ci": {"single": d, "all": d, "figure": "Fig. 9"},
+            "ci_C": {"single": _dist(rng, peak=0.2), "all": None, "figure": "Fig. 11"}}
+    out.append(("condition_distributions", _fig(plots.condition_distributions(
+        runs, paper_marks={"ci": {"max": 0.29, "collapse": 0.35}}))))
+    gt = pd.DataFrame({"sigma_ratio": [0.97, 0.89], "sigma_v": [0.64, 0.587],
+                       "extent_start": [0.02, 0.02], "extent_end": [0.5, 0.7],
+                       "ica_tca": [0.2, 0.76], "collapse_start": [0.3, 0.6],
+                       "collapse_end": [0.35, 0.7]}, index=pd.Index(["ci", "ci_C"]))
+    from cavilib.stages.cavities import PAPER_GLOBAL
+    out.append(("global_characteristics", _fig(plots.global_characteristics(
+        gt, paper=PAPER_GLOBAL))))
+    f = _features(rng)
+    out.append(("feature_distributions", _fig(plots.feature_distributions(f, truth=f * 1.02))))
+    tidy = feat.correlations(f, seed=1)
+    out.append(("correlation_figure", _fig(plots.correlation_figure(f, tidy))))
+    out.append(("track_overview", _fig(plots.track_overview(_tracks(rng)))))
+    t = np.linspace(0, 4e-3, 40)
+    area = np.where(t < 2.5e-3, 20 * np.sin(np.pi * t / 5e-3), 0) \
+        + np.where((t > 2.8e-3) & (t < 3.6e-3), 5 * np.sin(np.pi * (t - 2.8e-3) / 8e-4), 0) + 0.2
+    ev = feat.key_events(t, area)
+    life = pd.DataFrame({"t_s": t, "area_mm2": area})
+    speed = pd.DataFrame({"t_s": t, "speed_m_s": 8 + rng.normal(0, 0.3, t.size),
+                          "reliable": t < 2e-3})
+    out.append(("key_events_figure", _fig(plots.key_events_figure(life, speed, ev,
+                                                                  truth_life=life))))
+    crops = [{"label": f"({c}) x", "t_ms": 0.1 * k, "area_mm2": 3.0,
+              "image": rng.uniform(0, 255, (24, 24))} for k, c in enumerate("abcdef")]
+    out.append(("lifecycle_strip", _fig(plots.lifecycle_strip(crops))))
+    cloud = pd.DataFrame({"x_c": rng.uniform(0.05, 0.6, 300), "span_mm": rng.uniform(-30, 30, 300),
+                          "height_mm": rng.normal(5, 0.1, 300),
+                          "residual_mm": rng.normal(0, 0.05, 300),
+                          "inlier": rng.random(300) > 0.05})
+    out.append(("dot_cloud", _fig(plots.dot_cloud(cloud))))
+    out.append(("surface_residuals", _fig(plots.surface_residuals(cloud))))
+    grid = {"grid_shape": (25, 40), "points_mm": P, "area_mm2": np.full(len(P), 0.16)}
+    out.append(("foil_surface", _fig(plots.foil_surface(grid, cloud=cloud))))
+    return out
+
+
+@pytest.fixture(scope="module")
+def figures(rng):
+    figs = _figures(rng)
+    yield figs
+    plt.close("all")
+
+
+def test_every_figure_labelled_with_units_and_no_overlaps(figures):
+    bad = {name: p for name, fig in figures if (p := figure_problems(fig))}
+    assert not bad, bad
+
+
+def test_no_legend_covers_data(figures):
+    covered = {name: n for name, fig in figures if (n := legend_covers_data(fig))}
+    assert not covered, covered
+
+
+def test_the_check_catches_a_bad_figure():
+    fig, (a, b) = plt.subplots(1, 2, figsize=(4, 2))
+    a.plot([0, 1], [0, 1])
+    a.set_xlabel("time")                  # no unit
+    b.plot([0, 1], [0, 1])                 # no labels at all
+    b.set_ylabel("y [mm]")
+    b.set_xlabel("x [mm]")
+    b.text(0.5, -0.12, "a note on the label", transform=b.transAxes, ha="center", va="top")
+    p = figure_problems(fig)
+    assert any("'time' has no [unit]" in s for s in p)
+    assert any("y axis has numbers but no label" in s for s in p)
+    assert any("overlaps" in s for s in p)
+    fig2, ax2 = plt.subplots()
+    ax2.plot(np.linspace(0, 1, 50), np.full(50, 0.98), "o", label="data")
+    ax2.set_ylim(0, 1)
+    ax2.legend(loc="upper left")
+    assert legend_covers_data(fig2) > 0
+    plt.close("all")
+
+
+def test_outliers_shown_but_not_setting_the_axes(rng):
+    ax = plots.track_overview(_tracks(rng))
+    assert ax.get_ylim()[1] < 100          # the 550 mm² artefact does not set the axis
+    assert any("1 tracks beyond" in t.get_text() for t in ax.texts)
+    f = _features(rng)
+    axes = plots.feature_distributions(f)
+    a0 = axes[0]                           # max extension, with one value 60x the median
+    assert a0.get_xlim()[1] < f["max_area_mm2"].max() / 5
+    assert any("1 bubbles beyond" in t.get_text() for t in a0.texts)
+    plt.close("all")
+
+
+def test_correlation_figure_names_its_filter(rng):
+    f = _features(rng)
+    axes = plots.correlation_figure(f, feat.correlations(f, seed=1))
+    titles = [a.get_title() for a in axes]
+    assert any("no filter" in t for t in titles) and any("RANSAC" in t for t in titles)
+    assert all("RANSAC filter" in t and "all" in t for t in titles[:3])
+    # the cell numbers of both matrices are drawn at a readable size
+    sizes = [t.get_fontsize() for a in axes[3:] for t in a.texts]
+    assert sizes and min(sizes) >= 7
+    plt.close("all")
+
+
+def test_surface_cavities_in_foil_frame_and_counts():
+    xs, ys = np.meshgrid(np.linspace(0, 100, 20), np.linspace(-30, 30, 10))
+    body = np.column_stack([xs.ravel(), ys.ravel(), np.zeros(xs.size)])
+    c, s = np.cos(0.5), np.sin(0.5)
+    R = np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+    world = body @ R.T + [10, 20, 360]
+    B = plots.foil_frame_coords(world, body[:, 0] / 200, chord_mm=200)
+    assert np.allclose(B[:, 0], body[:, 0])
+    assert np.allclose(np.ptp(B[:, 2]), 0, atol=1e-9)          # flat plate: no height
+    assert np.allclose(np.abs(B[:, 1] - np.median(B[:, 1])), np.abs(body[:, 1]), atol=1e-9)
+    pc = np.full(len(world), -1)
+    pc[:5] = 0
+    ax = plots.surface_cavities(world, (10, 20), pc, x_c=body[:, 0] / 200, n_matched=3)
+    assert ax.get_xlabel().startswith("chordwise") and "height" in ax.get_zlabel()
+    assert "1 of the 3 matched cavities" in ax.figure._suptitle.get_text()
+    plt.close("all")
+
+
+def test_quiver_states_displacement_against_noise(rng):
+    axes = plots.dewarp_quiver(_residuals(rng), image_size=(640, 400))
+    notes = [a.get_title(loc="left") for a in axes.flat]
+    assert any("fitted displacement" in n and "below the noise" in n
+               and "measured vectors are noise" in n for n in notes)
+    plt.close("all")
+
+
+def test_no_placeholder_panels(rng):
+    cmp = pd.DataFrame({"condition": ["ci", "ci_B"], "sigma_ratio": [0.97, 0.93],
+                        "available": [True, False], "delta_p_pa": [9e4, None],
+                        "before_mean_px": [0.12, np.nan], "after_mean_px": [0.1, np.nan],
+                        "without_mean_mm": [0.02, np.nan], "with_mean_mm": [0.019, np.nan]})
+    axes = plots.vacuum_effect(cmp)
+    fig = axes[0].figure
+    texts = [t.get_text() for a in axes for t in a.texts] + [t.get_text() for t in fig.texts] \
+        + [fig._supxlabel.get_text() if fig._supxlabel is not None else ""]
+    assert not any(t == "no run" for t in texts)
+    assert len(axes[0].get_xticks()) == 1 and any("ci_B" in t for t in texts)
+    plt.close("all")
+
+
+# ------------------------------------------------------------------ the index
+def _saved_stems():
+    stems = set()
+    for nb in sorted((ROOT / "notebooks").glob("0*.py")):
+        stems |= set(re.findall(r"ctx\.save\([^,]+,\s*\"([0-9]{2}_[a-z0-9_]+)\"", nb.read_text()))
+    return stems
+
+
+def test_every_saved_figure_has_a_paper_counterpart():
+    stems = _saved_stems()
+    assert len(stems) > 15
+    missing = [s for s in stems if not report.counterpart(s)]
+    assert not missing, missing
+
+
+def test_index_covers_every_paper_figure_and_table(tmp_path):
+    stems = _saved_stems()
+    for run in ("ci", "ci_B", "ci_C"):
+        figs = tmp_path / run / "figures"
+        figs.mkdir(parents=True)
+        for s in stems:
+            if run == "ci" or s.startswith(("01", "02", "03", "04")):
+                (figs / f"{s}.png").write_bytes(b"png")
+    cov = report.coverage(tmp_path)
+    assert set(report.PAPER_ITEMS) == {f"Fig. {n}" for n in range(4, 17)} | {
+        "Table 2", "Table 3", "Table 4"}
+    assert all(cov[k] for k in report.PAPER_ITEMS), [k for k in report.PAPER_ITEMS if not cov[k]]
+    assert "ci_B/figures/04_chordwise.png" in cov["Fig. 10"]
+    assert "ci_C/figures/04_chordwise.png" in cov["Fig. 11"]
+    text = report.write_index(tmp_path).read_text()
+    assert "**missing**" not in text
+    for item in report.PAPER_ITEMS:
+        assert f"| {item} | [" in text
+    # a run without B and C: Figs. 10 and 11 reported missing, not silently absent
+    (tmp_path / "ci_B" / "figures" / "04_chordwise.png").unlink()
+    (tmp_path / "ci_C" / "figures" / "04_chordwise.png").unlink()
+    for s in stems:
+        if s.startswith("04_conditions"):
+            for run in ("ci", "ci_B", "ci_C"):
+                p = tmp_path / run / "figures" / f"{s}.png"
+                p.unlink(missing_ok=True)
+    text = report.write_index(tmp_path).read_text()
+    assert "| Fig. 10 | **missing**" in text
+
+
+# ------------------------------------------------------------------ the showcase bubble
+def test_pick_bubble_prefers_pure_isolated_typical_not_long():
+    from cavilib.stages.bubbles import pick_bubble
+    f = pd.DataFrame({"max_area_mm2": [10.0, 11.0, 30.0, 10.5], "has_rebound": [True] * 4,
+                      "n_samples": [10, 60, 12, 11]}, index=pd.Index([1, 2, 3, 4], name="bubble"))
+    # track 2 is the longest but follows two merged true bubbles (share 0.6); track 4 reads
+    # its true maximum +45 %; track 1 is pure, isolated and typical
+    comp = pd.DataFrame({"truth_id": [11, 12, 13, 14], "truth_share": [1.0, 0.6, 1.0, 1.0],
+                         "max_area_mm2": [10.0, 11.0, 30.0, 10.5],
+                         "true_max_area_mm2": [10.2, 11.0, 29.0, 7.2]}, index=f.index)
+    frames = np.arange(5)
+    truth = pd.concat([pd.DataFrame({"bubble_id": tid, "frame": frames, "visible": True,
+                                     "x_px": 100.0 * k, "y_px": 50.0, "area_px": 30.0,
+                                     "kind": "single"})
+                       for k, tid in enumerate([11, 12, 13, 14, 99])], ignore_index=True)
+    result = SimpleNamespace(features=f, comparison=comp, truth=truth, tracks=None)
+    assert pick_bubble(result) == 1
+
+
+def test_pick_bubble_without_truth_takes_the_most_isolated():
+    from cavilib.stages.bubbles import pick_bubble
+    rows = []
+    # bubbles 1..8 each with a neighbour 3 px away, bubble 9 alone; all alike in size
+    for b in range(1, 10):
+        for fr in range(6):
+            rows.append({"bubble": b, "frame": fr, "x_px": 200.0 * b, "y_px": 40.0,
+                         "area_px": 12.0, "interpolated": False})
+            if b != 9:
+                rows.append({"bubble": 100 + b, "frame": fr, "x_px": 200.0 * b + 7.0,
+                             "y_px": 40.0, "area_px": 12.0, "interpolated": False})
+    tracks = pd.DataFrame(rows)
+    f = pd.DataFrame({"max_area_mm2": [10.0] * 9, "has_rebound": [False] * 9,
+                      "n_samples": [6] * 8 + [5]}, index=pd.Index(range(1, 10), name="bubble"))
+    result = SimpleNamespace(features=f, comparison=None, truth=None, tracks=tracks)
+    assert pick_bubble(result) == 9
