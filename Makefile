@@ -25,6 +25,8 @@ reproduce: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q tests
+	# the small B and C twins, for the comparison figures of notebooks 02 and 04 (Figs. 10-12)
+	$(BIN)/cavilib run params/ci_B.yaml params/ci_C.yaml --only 01-04
 	$(BIN)/python -m pytest -q --nbval-lax --nbval-sanitize-with tests/nbval_sanitize.cfg -p no:cacheprovider \
 		$(sort $(wildcard notebooks/0*.ipynb))
 
