@@ -180,8 +180,9 @@ s.get("twin_truth", "no ground truth: user data")
 # total reprojection rows (notebook 02, vacuum stereo pairs with and without dewarping) and the
 # resolution element, defined once (`cavilib.paper.resolution_element_mm2`): the foil area seen
 # by one pixel of the coarser camera. A Table 3 error is "within" when it is at most twice the
-# paper's (a smaller error is no disagreement); the twin at ci has half the paper's pixels, so
-# its pixel footprint is about four times the paper's.
+# paper's (a smaller error is no disagreement). The resolution element depends on the image size:
+# the twin at ci has half the paper's pixels in each direction, so each pixel sees about four
+# times the foil area it would at paper scale.
 
 # %%
 pd.set_option("display.width", 200)

@@ -167,6 +167,15 @@ def chordwise_distribution(dist: pd.DataFrame, *, ax=None, label="median", colou
     ax.set_xlim(0, min(1.0, x_hi + 0.05))
     top = np.nanmax(np.r_[dist["q75"].to_numpy(float), dist["median"].to_numpy(float), 1e-9])
     ax.set_ylim(0, 1.25 * top)
+    if with_all is not None and len(with_all):
+        m = with_all["median"].to_numpy(float)
+        over = np.isfinite(m) & (m > 1.25 * top)
+        if over.any():   # agglomerates (e.g. condition C's sheet) dwarf the single cavities
+            k = int(np.nanargmax(np.where(over, m, np.nan)))
+            ax.text(0.98, 0.45, f"↑ with agglomerates, {int(over.sum())} bins off the axis:\n"
+                    f"up to {m[k]:.3g} mm² at x/c {with_all['x_c_mid'].iloc[k]:.2f}",
+                    transform=ax.transAxes, ha="right", va="top", fontsize=7, color="0.3",
+                    bbox=dict(boxstyle="round,pad=0.2", fc="white", ec="none", alpha=0.85))
     for k, (name, xv) in enumerate((marks or {}).items()):
         if xv is not None and np.isfinite(xv):
             ax.axvline(xv, color="0.4", ls=":", lw=0.9)
@@ -174,7 +183,7 @@ def chordwise_distribution(dist: pd.DataFrame, *, ax=None, label="median", colou
                     transform=ax.get_xaxis_transform(), color="0.3")
     ax.set_xlabel("x/c [-]")
     ax.set_ylabel("cavity area [mm²]")
-    ax.legend(fontsize=7, loc="upper right", framealpha=0.8)
+    ax.legend(fontsize=7, loc="upper right", framealpha=0.8, bbox_to_anchor=(1.0, 0.99))
     ax.set_title(title or "Distribution of cavity sizes along the chord", fontsize=9)
     return ax
 
@@ -212,7 +221,10 @@ def condition_distributions(runs: dict, *, ax=None, paper_marks: dict | None = N
     for a, (name, r) in zip(axes, runs.items()):
         chordwise_distribution(r["single"], ax=a, with_all=r.get("all"),
                                title=f"{r.get('figure', '')}(b): {name}, without agglomerates")
-        for k, (m, xv) in enumerate(((paper_marks or {}).get(name) or {}).items()):
+        marks = (paper_marks or {}).get(name) or {}
+        if marks:
+            a.set_xlim(0, min(1.0, max(a.get_xlim()[1], max(marks.values()) + 0.08)))
+        for k, (m, xv) in enumerate(marks.items()):
             a.axvline(xv, color="tab:red", ls="--", lw=0.8)
             a.text(xv, 0.80 - 0.06 * k, f" paper: {m}", transform=a.get_xaxis_transform(),
                    fontsize=7, color="tab:red", ha="left", va="top")
@@ -248,9 +260,7 @@ def global_characteristics(table: pd.DataFrame, *, ax=None, paper: pd.DataFrame 
     axes[1].set_ylabel("I_ca / T_ca [%]")
     for a in axes:
         a.set_xlabel("σ_v [-]")
-        for sv, name in zip(s, t.index):
-            a.annotate(str(name), (sv, 0.02), xycoords=("data", "axes fraction"), fontsize=7,
-                       ha="center", va="bottom")
+        a.set_xticks(s, [f"{sv:.3f}\n{name}" for sv, name in zip(s, t.index)], fontsize=8)
         lo = min(np.r_[s, [] if paper is None else paper["sigma_v"]]) - 0.01
         hi = max(np.r_[s, [] if paper is None else paper["sigma_v"]]) + 0.01
         a.set_xlim(lo, hi)
