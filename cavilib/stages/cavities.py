@@ -919,9 +919,8 @@ def summary_table(result: CavitiesRun, *, digits: int = 3) -> pd.DataFrame:
             "I_ca/T_ca": s["ica_tca_mean"],
             "collapse start x/c": (s["collapse_region"] or [np.nan])[0],
             "collapse end x/c": (s["collapse_region"] or [np.nan, np.nan])[1],
-            "smallest surface element [mm²]": s["resolution_mm2"],
-            "pixel footprint cam1 [mm²]": s["pixel_footprint_mm2"]["cam1"],
-            "pixel footprint cam2 [mm²]": s["pixel_footprint_mm2"]["cam2"]}
+            "resolution element, Table 3 (foil area of one pixel) [mm²]":
+                max(v for v in (s.get("resolution_element_mm2") or {"-": np.nan}).values())}
     if "twin_truth" in s:
         t = s["twin_truth"]
         rows.update({"area error median |%|": t["area_error"]["median_abs_pct"],
