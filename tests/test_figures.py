@@ -334,14 +334,15 @@ def test_the_check_catches_a_bad_figure():
 
 
 def test_outliers_shown_but_not_setting_the_axes(rng):
+    plt.close("all")
     ax = plots.track_overview(_tracks(rng))
     assert ax.get_ylim()[1] < 100          # the 550 mm² artefact does not set the axis
-    assert any("1 tracks beyond" in t.get_text() for t in ax.texts)
+    assert any("1 track beyond" in t.get_text() for t in ax.texts)
     f = _features(rng)
     axes = plots.feature_distributions(f)
     a0 = axes[0]                           # max extension, with one value 60x the median
     assert a0.get_xlim()[1] < f["max_area_mm2"].max() / 5
-    assert any("1 bubbles beyond" in t.get_text() for t in a0.texts)
+    assert any("1 bubble beyond" in t.get_text() for t in a0.texts)
     plt.close("all")
 
 

@@ -186,8 +186,9 @@ def feature_distributions(features, *, columns=None, truth=None, ax=None, bins=2
         a.set_ylabel("bubbles [count]", fontsize=8)
     if truth is not None:
         axes[0].legend(fontsize=7, loc="best")
-    fig.suptitle(f"{len(features)} single bubbles; red line: mean; values beyond the 99th "
-                 "percentile are counted in the last bin and named in red", fontsize=9)
+    fig.suptitle(f"{len(features)} single bubbles; red line: mean; far-out values (beyond the "
+                 "upper quartile + 3 IQR) are counted in the last bin and named in red",
+                 fontsize=9)
     return axes
 
 
@@ -283,8 +284,9 @@ def correlation_figure(features, tidy, matrix=None, *, pairs=None, inliers=None,
 def track_overview(tracks, *, ax=None, max_tracks=400):
     """Every track's area against chordwise position, single bubbles coloured by kind.
 
-    The area axis stops at the 99th percentile of the drawn samples (artefacts such as a
-    leading-edge blob would squash the rest); the tracks beyond are counted on the figure.
+    The area axis stops at the fence of the tracks' maxima (upper quartile + 6 IQR;
+    artefacts such as a leading-edge blob would squash the rest); the tracks beyond are
+    counted on the figure.
     """
     fig, ax = new_axes(ax, figsize=(7.0, 4.0))
     colours = {"single": "tab:blue", "merge": "tab:red", "split": "tab:orange",
@@ -302,7 +304,7 @@ def track_overview(tracks, *, ax=None, max_tracks=400):
     for kind, c in colours.items():
         ax.plot([], [], color=c, label=kind)
     if drawn:
-        lo, hi, _ = robust_range(np.concatenate(drawn))
+        lo, hi, _ = robust_range(np.asarray(peaks), k=6.0)   # on the tracks' maxima
         ax.set_ylim(0, hi)
         n_out = int((np.asarray(peaks) > hi).sum())
         mark_clipped(ax, n_out, axis="y", what="tracks", max_value=max(peaks), unit="mm²")

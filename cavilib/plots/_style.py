@@ -66,13 +66,14 @@ def live_kernel() -> bool:
     return _request_allows_stdin()
 
 
-def robust_range(values, *, q: float = 99.0, pad: float = 0.05):
-    """(lo, hi, n_above) of finite ``values``: from the minimum to the ``q``-th percentile
-    (at most 3 interquartile ranges above the upper quartile, at least the 95th percentile),
-    padded by ``pad`` of the span; ``n_above`` values lie beyond ``hi``.
+def robust_range(values, *, k: float = 3.0, pad: float = 0.05):
+    """(lo, hi, n_above) of finite ``values`` for an axis that follows the bulk of the data:
+    from the minimum to the largest value within Tukey's far-out fence (upper quartile +
+    ``k`` interquartile ranges), padded by ``pad`` of the span; ``n_above`` values (the
+    far-out ones) lie beyond ``hi``.
 
-    The axes follow the bulk of the data; the few values beyond are shown by
-    :func:`mark_clipped`, never allowed to squash the rest.
+    Such values are shown by :func:`mark_clipped` (and histograms count them in their last
+    bin), never allowed to squash the rest.
     """
     import numpy as np
     v = np.asarray(values, float)
@@ -80,12 +81,9 @@ def robust_range(values, *, q: float = 99.0, pad: float = 0.05):
     if v.size == 0:
         return 0.0, 1.0, 0
     lo = float(v.min())
-    q25, q75, p95, pq = np.percentile(v, [25, 75, 95, q])
-    # the q-th percentile, but no farther than 3 IQR above the upper quartile (with few values
-    # the percentile interpolates towards the largest one), and never below the 95th
-    hi = float(max(p95, min(pq, q75 + 3.0 * (q75 - q25))))
-    if v.size < 10 or hi >= v.max():   # too few values to call any an outlier
-        hi = float(v.max())
+    q25, q75 = np.percentile(v, [25, 75])
+    inside = v[v <= q75 + k * (q75 - q25)]
+    hi = float(inside.max()) if inside.size and v.size >= 10 else float(v.max())
     span = hi - lo if hi > lo else max(abs(hi), 1.0)
     lo_p = lo - pad * span if lo < 0 else max(0.0, lo - pad * span)
     hi_p = hi + pad * span
@@ -99,6 +97,7 @@ def mark_clipped(ax, n: int, *, axis: str = "y", what: str = "points", max_value
     if n <= 0:
         return None
     top = f" (max {max_value:.3g}{(' ' + unit) if unit else ''})" if max_value is not None else ""
+    what = what[:-1] if n == 1 and what.endswith("s") else what
     text = f"{n} {what} beyond{top} →" if axis == "x" else f"↑ {n} {what} beyond{top}"
     box = dict(boxstyle="round,pad=0.2", fc="white", ec="none", alpha=0.85)
     return ax.text(0.98, 0.97, text, transform=ax.transAxes, ha="right", va="top", fontsize=7,
