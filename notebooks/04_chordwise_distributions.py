@@ -187,7 +187,8 @@ s.get("twin_truth", "no ground truth: user data")
 # %%
 pd.set_option("display.width", 200)
 t3 = stage.table3(ctx, result)
-ax = plots.table_figure(t3[["unit", "paper", "this run", "difference", "within"]],
+ax = plots.table_figure(t3.set_index("quantity")[["unit", "paper", "this run", "difference",
+                                                   "within"]],
                         title="Table 3: estimated procedure errors, this run against the paper")
 ctx.save(ax.figure, "04_table3")
 t3
