@@ -166,24 +166,24 @@ def chordwise_distribution(dist: pd.DataFrame, *, ax=None, label="median", colou
         x_hi = max(x_hi, float(np.nanmax(np.where(with_all["n"] > 0, with_all["x_c_hi"], 0))))
     ax.set_xlim(0, min(1.0, x_hi + 0.05))
     top = np.nanmax(np.r_[dist["q75"].to_numpy(float), dist["median"].to_numpy(float), 1e-9])
-    ax.set_ylim(0, 1.25 * top)
+    ax.set_ylim(0, 1.6 * top)   # the top part holds the legend, clear of the data
     if with_all is not None and len(with_all):
         m = with_all["median"].to_numpy(float)
-        over = np.isfinite(m) & (m > 1.25 * top)
+        over = np.isfinite(m) & (m > 1.6 * top)
         if over.any():   # agglomerates (e.g. condition C's sheet) dwarf the single cavities
             k = int(np.nanargmax(np.where(over, m, np.nan)))
             ax.text(0.98, 0.45, f"↑ with agglomerates, {int(over.sum())} bins off the axis:\n"
                     f"up to {m[k]:.3g} mm² at x/c {with_all['x_c_mid'].iloc[k]:.2f}",
                     transform=ax.transAxes, ha="right", va="top", fontsize=7, color="0.3",
                     bbox=dict(boxstyle="round,pad=0.2", fc="white", ec="none", alpha=0.85))
+    styles = [":", "--", "-.", (0, (1, 3))]
     for k, (name, xv) in enumerate((marks or {}).items()):
-        if xv is not None and np.isfinite(xv):
-            ax.axvline(xv, color="0.4", ls=":", lw=0.9)
-            ax.text(xv, 1.0 - 0.04 * k, f" {name}", rotation=0, va="top", ha="left", fontsize=7,
-                    transform=ax.get_xaxis_transform(), color="0.3")
+        if xv is not None and np.isfinite(xv):   # named in the legend, not over the data
+            ax.axvline(xv, color="0.35", ls=styles[k % len(styles)], lw=0.9,
+                       label=f"{name}: x/c {xv:.2f}")
     ax.set_xlabel("x/c [-]")
     ax.set_ylabel("cavity area [mm²]")
-    ax.legend(fontsize=7, loc="upper right", framealpha=0.8, bbox_to_anchor=(1.0, 0.99))
+    ax.legend(fontsize=7, loc="upper right", framealpha=0.8, ncol=2)
     ax.set_title(title or "Distribution of cavity sizes along the chord", fontsize=9)
     return ax
 
