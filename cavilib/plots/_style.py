@@ -6,7 +6,7 @@ import os
 
 import matplotlib.pyplot as plt
 
-__all__ = ["new_axes", "CAMERA_COLOURS", "PAPER_GREY", "live_kernel"]
+__all__ = ["new_axes", "CAMERA_COLOURS", "PAPER_GREY", "live_kernel", "robust_range", "mark_clipped"]
 
 CAMERA_COLOURS = {"cam1": "tab:blue", "cam2": "tab:orange", "fast": "tab:green"}
 PAPER_GREY = "0.35"
@@ -64,3 +64,41 @@ def live_kernel() -> bool:
     except ImportError:
         return False
     return _request_allows_stdin()
+
+
+def robust_range(values, *, k: float = 3.0, pad: float = 0.05):
+    """(lo, hi, n_above) of finite ``values`` for an axis that follows the bulk of the data:
+    from the minimum to the largest value within Tukey's far-out fence (upper quartile +
+    ``k`` interquartile ranges), padded by ``pad`` of the span; ``n_above`` values (the
+    far-out ones) lie beyond ``hi``.
+
+    Such values are shown by :func:`mark_clipped` (and histograms count them in their last
+    bin), never allowed to squash the rest.
+    """
+    import numpy as np
+    v = np.asarray(values, float)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return 0.0, 1.0, 0
+    lo = float(v.min())
+    q25, q75 = np.percentile(v, [25, 75])
+    inside = v[v <= q75 + k * (q75 - q25)]
+    hi = float(inside.max()) if inside.size and v.size >= 10 else float(v.max())
+    span = hi - lo if hi > lo else max(abs(hi), 1.0)
+    lo_p = lo - pad * span if lo < 0 else max(0.0, lo - pad * span)
+    hi_p = hi + pad * span
+    return lo_p, hi_p, int((v > hi_p).sum())
+
+
+def mark_clipped(ax, n: int, *, axis: str = "y", what: str = "points", max_value=None,
+                 unit: str = ""):
+    """Say on the axes that ``n`` values lie beyond the drawn range (an arrow at the edge and
+    a count, with the largest value)."""
+    if n <= 0:
+        return None
+    top = f" (max {max_value:.3g}{(' ' + unit) if unit else ''})" if max_value is not None else ""
+    what = what[:-1] if n == 1 and what.endswith("s") else what
+    text = f"{n} {what} beyond{top} →" if axis == "x" else f"↑ {n} {what} beyond{top}"
+    box = dict(boxstyle="round,pad=0.2", fc="white", ec="none", alpha=0.85)
+    return ax.text(0.98, 0.97, text, transform=ax.transAxes, ha="right", va="top", fontsize=7,
+                   color="tab:red", bbox=box, zorder=10)
