@@ -25,6 +25,7 @@ FIGURE_COUNTERPARTS = {
     "01_models": (("Table 2",), "distortion models compared (held-out error distributions)"),
     "01_per_image_rms": ((), "beyond the paper: per-image reprojection error (as MATLAB's calibrator shows)"),
     "01_table3": (("Table 3",), "calibration rows"),
+    "01_pair_errors": ((), "beyond the paper: reprojection error per stereo pair, by file (outlier pairs rejected)"),
     "02_quiver": ((), "§3.3 dewarp residual vectors"),
     "02_histograms": ((), "§3.3 dewarp residual histograms"),
     "02_table3": (("Table 3",), "total reprojection rows"),
@@ -45,9 +46,12 @@ FIGURE_COUNTERPARTS = {
     "05_key_events": (("Fig. 14", "Table 4"), "key events and speed of one bubble (Table 4's characteristics)"),
     "05_distributions": (("Fig. 15", "Table 4"), "distributions of Table 4's features"),
     "05_correlations": (("Fig. 16",), "correlations, all data and RANSAC-filtered"),
+    "05_segmentation": ((), "§3.5.2 single camera: segmentation overlay on a fast frame"),
+    "05_tracks": ((), "§3.5.2 single camera: tracks drawn on the image"),
+    "05_area_tracks": ((), "§3.5.2 single camera: structure areas against x/c and time"),
     "06_rp_area": (("Fig. 13",), "(a) measured areas with the R-P solution"),
     "06_rp_normalised": (("Fig. 13",), "(b) shifted and normalised"),
-    "06_sensitivity": ((), "beyond the paper: R0 fit sensitivity"),
+    "06_sensitivity": ((), "beyond the paper: R0 fit sensitivity, the model against sigma_eff and R0, the joint (R0, sigma_eff) fit"),
 }
 
 

@@ -458,7 +458,8 @@ def test_pick_bubble_prefers_pure_isolated_typical_not_long():
                                      "x_px": 100.0 * k, "y_px": 50.0, "area_px": 30.0,
                                      "kind": "single"})
                        for k, tid in enumerate([11, 12, 13, 14, 99])], ignore_index=True)
-    result = SimpleNamespace(features=f, comparison=comp, truth=truth, tracks=None)
+    result = SimpleNamespace(features=f, comparison=comp, truth=truth, tracks=None,
+                             max_area_feature="max_area_mm2")
     assert pick_bubble(result) == 1
 
 
@@ -476,5 +477,6 @@ def test_pick_bubble_without_truth_takes_the_most_isolated():
     tracks = pd.DataFrame(rows)
     f = pd.DataFrame({"max_area_mm2": [10.0] * 9, "has_rebound": [False] * 9,
                       "n_samples": [6] * 8 + [5]}, index=pd.Index(range(1, 10), name="bubble"))
-    result = SimpleNamespace(features=f, comparison=None, truth=None, tracks=tracks)
+    result = SimpleNamespace(features=f, comparison=None, truth=None, tracks=tracks,
+                             max_area_feature="max_area_mm2")
     assert pick_bubble(result) == 9
