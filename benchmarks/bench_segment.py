@@ -42,13 +42,14 @@ def main():
     for kind, gen in (("front-lit", frontlit), ("backlit", backlit)):
         for shape, n in (((400, 640), 25), ((800, 1280), 100)):
             img, truth = gen(shape=shape, n=n, seed=0)
-            dt, lab = timed(lambda: segment(img), args.repeat)
+            dt, lab = timed(lambda: segment(img, method="classical"), args.repeat)
             iou = per_bubble_iou(lab, truth)
             rows.append({"method": "classical", "frame": kind, "size": f"{shape[1]}x{shape[0]}",
                          "options": "default", "frames_per_s": 1 / dt, "ms_per_frame": 1e3 * dt,
                          "median_iou": np.median(iou), "min_iou": iou.min()})
         img, truth = gen(shape=(400, 640), n=25, seed=0)
-        dt, lab = timed(lambda: segment(img, split_touching=True), args.repeat)
+        dt, lab = timed(lambda: segment(img, method="classical", split_touching=True),
+                        args.repeat)
         iou = per_bubble_iou(lab, truth)
         rows.append({"method": "classical", "frame": kind, "size": "640x400",
                      "options": "split_touching", "frames_per_s": 1 / dt, "ms_per_frame": 1e3 * dt,

@@ -1,8 +1,11 @@
 """Segmentation of cavitation bubbles and the object filter of paper §3.5.1.
 
-Two segmenters produce the same output, a label image (int32, 0 = background, 1..n = objects):
+Three segmenters produce the same output, a label image (int32, 0 = background, 1..n = objects):
 
-* ``method="classical"`` (default): background estimate (a running median, or a reference
+* ``method="unet"`` (default): a compact U-Net shipped with cavilib and run by onnxruntime
+  (:mod:`cavilib.unet`), trained on real front-lit hydrofoil sheet / cloud cavitation; what a
+  user with real footage and no reference frame should call first.
+* ``method="classical"``: background estimate (a running median, or a reference
   image of the non-cavitating foil x a fitted gain, ``background=``) + robust local contrast +
   hysteresis threshold + closing + hole filling. It is built for strobe front-lit bubbles, which show bright
   rims / specular highlights *and* cores darker than a mid-grey, unevenly lit foil surface (so no
@@ -785,16 +788,20 @@ def sample_labels(labels: np.ndarray, margin: np.ndarray | None, px: np.ndarray)
     return np.where(val > 0, cand, 0)
 
 
-def segment(image: np.ndarray, *, method: str = "classical", polarity: str = "auto",
+def segment(image: np.ndarray, *, method: str = "unet", polarity: str = "auto",
             min_area_px: int = 12, **options: Any) -> np.ndarray:
-    """Segment cavitation bubbles into a label image.
+    """Segment cavitation into a label image.
 
     Parameters
     ----------
     image : ndarray
         Grey (rows, cols) or BGR (rows, cols, 3) frame, uint8 / uint16 / float [counts].
-    method : {"classical", "sam"}
-        Segmenter. ``"sam"`` needs ``model=`` (a :class:`cavilib.sam.SamModel`); its other options
+    method : {"unet", "classical", "sam"}
+        Segmenter. ``"unet"`` (default): the learned model shipped for real front-lit sheet and
+        cloud cavitation on a hydrofoil (:mod:`cavilib.unet`; options ``model`` = path of another
+        ONNX model, ``threshold`` = probability threshold 0.5); each connected region of its mask
+        is one object. Use ``"classical"`` for backlit bubbles, strobe-lit bubble fields and the
+        digital twin (whose stages pass it explicitly). ``"sam"`` needs ``model=`` (a :class:`cavilib.sam.SamModel`); its other options
         are passed to :func:`cavilib.sam.generate_masks`, and masks are painted by decreasing area
         so that smaller masks lie on top (:func:`masks_to_labels`).
     polarity : {"auto", "bright", "dark", "both"}
@@ -846,6 +853,16 @@ def segment(image: np.ndarray, *, method: str = "classical", polarity: str = "au
         raise ParamsError(f"`polarity`={polarity!r}; use one of {_POLARITIES}")
     if not isinstance(min_area_px, (int, np.integer)) or min_area_px < 0:
         raise ParamsError(f"`min_area_px`={min_area_px!r}; use a non-negative integer [px]")
+    if method == "unet":
+        from .unet import segment_unet
+        bad = sorted(set(options) - {"model", "threshold"})
+        if bad or polarity != "auto":
+            raise ParamsError(f"option(s) {bad or ['polarity']} are not used by the default "
+                              f"method='unet' (allowed: model, threshold); pass "
+                              f"method='classical' for the classical segmenter's options")
+        mask = segment_unet(image, **options)
+        _, lab = cv2.connectedComponents(mask.view(np.uint8), connectivity=8, ltype=cv2.CV_32S)
+        return _compact_labels(lab, int(min_area_px))
     if method == "classical":
         allowed = {"background_px", "low", "high", "closing_px", "fill_holes", "smooth_px",
                    "split_touching", "split_min_distance_px", "edge_fraction", "edge_quantile",
@@ -866,7 +883,7 @@ def segment(image: np.ndarray, *, method: str = "classical", polarity: str = "au
         masks, _ = _sam.generate_masks(image, model, **options)
         lab = masks_to_labels(masks, shape=gray.shape)
         return _compact_labels(lab, int(min_area_px))
-    raise ParamsError(f"`method`={method!r}; use 'classical' or 'sam'")
+    raise ParamsError(f"`method`={method!r}; use 'unet' (default), 'classical' or 'sam'")
 
 
 def masks_to_labels(masks: np.ndarray, *, shape: tuple[int, int] | None = None) -> np.ndarray:

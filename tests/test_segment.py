@@ -8,8 +8,14 @@ import pandas as pd
 import pytest
 
 from cavilib.errors import InputError, ParamsError
+from functools import partial
+
 from cavilib.segment import (as_gray, contrast_map, detect_polarity, filter_objects,
-                             masks_to_labels, regionprops_table, relabel, segment)
+                             masks_to_labels, regionprops_table, relabel)
+from cavilib.segment import segment as _segment
+
+# these tests are of the classical segmenter (the default is the learned one: tests/test_unet.py)
+segment = partial(_segment, method="classical")
 
 
 # ---------------------------------------------------------------- synthetic frames with truth
