@@ -229,6 +229,8 @@ def main(argv=None):
     ap.add_argument("--out", type=Path, default=Path("/tmp/unet_run"))
     ap.add_argument("--data", type=Path, default=DATA)
     ap.add_argument("--resume", action="store_true")
+    ap.add_argument("--init", type=Path, default=None,
+                    help="start from the weights of this checkpoint (a new schedule: fine-tuning)")
     ap.add_argument("--finalize", action="store_true",
                     help="only evaluate <out>/cavitation_unet.onnx and write its .json")
     a = ap.parse_args(argv)
@@ -257,6 +259,8 @@ def main(argv=None):
                                                 steps_per_epoch=steps_per_epoch, pct_start=0.1)
     g = torch.Generator().manual_seed(SEED)
     start = 0
+    if a.init is not None:
+        net.load_state_dict(torch.load(a.init, weights_only=False)["net"])
     ck = a.out / "ckpt.pt"
     if a.resume and ck.exists():
         st = torch.load(ck, weights_only=False)
@@ -265,7 +269,7 @@ def main(argv=None):
         start = st["epoch"] + 1
     logf = open(a.out / "log.csv", "a")
     if start == 0:
-        logf.write(f"# size={SHAPE} widths={a.widths} threads={a.threads} epochs={a.epochs} "
+        logf.write(f"# init={a.init} size={SHAPE} widths={a.widths} threads={a.threads} epochs={a.epochs} "
                    f"batch={a.batch} lr={a.lr} params={n_par} train={len(train_n)} val={len(val_n)} seed={SEED}\n")
         logf.write("epoch,loss,val_iou_mean,val_iou_min,seconds\n")
     t0 = time.time()
