@@ -9,8 +9,9 @@ labelled real frames of ``../shared/data/cavitation_labelled/`` is shipped insid
 2. area-downsampled to the training scale (``MODEL_SHAPE``, 320 x 176 px),
 3. normalised per image to its 0.5 / 99.5 percentiles (so 8-bit, 12-bit-in-16-bit and float
    footage look alike to the model) -- :func:`normalise`, shared with the training script,
-4. run through the network (one intra-op thread: deterministic),
-5. its cavitation probability upsampled bilinearly to the full size and thresholded (0.5).
+4. run through the network (one intra-op thread: deterministic), by default on the frame and its
+   three flipped copies, whose unflipped logits are averaged,
+5. its cavitation logit upsampled bilinearly to the full size and thresholded (0.5).
 
 It is meant for front-lit sheet / cloud cavitation on a foil (bright vapour on a darker surface).
 It is not meant for backlit shadowgraphs of isolated bubbles: use ``method="classical"`` there.
@@ -139,25 +140,39 @@ def _input_shape(sess) -> tuple[int, int]:
     return MODEL_SHAPE
 
 
-def _logit(image: np.ndarray, model) -> np.ndarray:
-    """Full-resolution logit of a frame (bilinear upsampling of the model-scale output)."""
+_FLIPS = ((), (-1,), (-2,), (-2, -1))   # none, left-right, up-down, both (axes of (1,1,r,c))
+
+
+def _logit(image: np.ndarray, model, flips: bool = True) -> np.ndarray:
+    """Full-resolution logit of a frame (bilinear upsampling of the model-scale output).
+
+    With ``flips`` the logits of the four flipped copies (none, left-right, up-down, both) are
+    unflipped and averaged (test-time augmentation; the training used the same flips).
+    """
     sess = load_session(model)
     shape = _input_shape(sess)
     x = preprocess(image, shape=shape)
+    name = sess.get_inputs()[0].name
+    acc = np.zeros((shape[1], shape[0]), np.float32)
     try:
-        out = sess.run(None, {sess.get_inputs()[0].name: x})[0]
-        out = np.asarray(out, dtype=np.float32).reshape(shape[1], shape[0])
+        for ax in (_FLIPS if flips else _FLIPS[:1]):
+            xi = np.ascontiguousarray(np.flip(x, ax)) if ax else x
+            out = np.asarray(sess.run(None, {name: xi})[0], dtype=np.float32)
+            out = out.reshape(1, 1, shape[1], shape[0])
+            acc += (np.flip(out, ax) if ax else out)[0, 0]
     except Exception as exc:
         raise ModelError(f"segmenter model {str(model or DEFAULT_MODEL)!r} failed on an input "
                          f"of shape {x.shape} ({type(exc).__name__}: "
                          f"{str(exc).splitlines()[0][:200]}); it must map (batch, 1, {shape[1]}, "
                          f"{shape[0]}) float32 to a logit of the same shape") from None
+    acc /= len(_FLIPS) if flips else 1
     rows, cols = image.shape[0], image.shape[1]
     # the logit is upsampled (smooth, monotone in the probability), then thresholded
-    return cv2.resize(out, (cols, rows), interpolation=cv2.INTER_LINEAR)
+    return cv2.resize(acc, (cols, rows), interpolation=cv2.INTER_LINEAR)
 
 
-def predict_proba(image: np.ndarray, *, model: str | os.PathLike | None = None) -> np.ndarray:
+def predict_proba(image: np.ndarray, *, model: str | os.PathLike | None = None,
+                  flips: bool = True) -> np.ndarray:
     """Cavitation probability of every pixel.
 
     Parameters
@@ -166,18 +181,21 @@ def predict_proba(image: np.ndarray, *, model: str | os.PathLike | None = None) 
         Grey or BGR frame; uint8, uint16 or float [counts].
     model : path-like, optional
         ONNX model (default: the shipped one); see :func:`load_session`.
+    flips : bool
+        Average the logits of the four flipped copies of the frame (default; +0.01 IoU on the
+        validation frames, 4x the network time).
 
     Returns
     -------
     proba : ndarray of float32, shape (rows, cols)
         Probability [1] at full resolution (sigmoid of the bilinearly upsampled logit).
     """
-    z = _logit(image, model)
+    z = _logit(image, model, bool(flips))
     return (1.0 / (1.0 + np.exp(-np.clip(z, -40.0, 40.0)))).astype(np.float32)
 
 
 def segment_unet(image: np.ndarray, *, model: str | os.PathLike | None = None,
-                 threshold: float = 0.5) -> np.ndarray:
+                 threshold: float = 0.5, flips: bool = True) -> np.ndarray:
     """Binary cavitation mask of a front-lit frame by the learned model.
 
     Parameters
@@ -188,6 +206,8 @@ def segment_unet(image: np.ndarray, *, model: str | os.PathLike | None = None,
         ONNX model (default: the shipped one); see :func:`load_session`.
     threshold : float
         Probability threshold, in (0, 1) [1].
+    flips : bool
+        Flip test-time augmentation (see :func:`predict_proba`).
 
     Returns
     -------
@@ -197,4 +217,4 @@ def segment_unet(image: np.ndarray, *, model: str | os.PathLike | None = None,
     if not (isinstance(threshold, (int, float)) and 0.0 < float(threshold) < 1.0):
         raise InputError(f"`threshold` = {threshold!r}; use a probability in (0, 1), e.g. 0.5")
     t = float(threshold)
-    return _logit(image, model) > np.float32(np.log(t / (1.0 - t)))
+    return _logit(image, model, bool(flips)) > np.float32(np.log(t / (1.0 - t)))

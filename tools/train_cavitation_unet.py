@@ -197,7 +197,9 @@ def finalize(out: Path, data: Path = DATA, args=None):
         "model": "cavitation_unet.onnx", "input": {"cols": SHAPE[0], "rows": SHAPE[1]},
         "widths": list(args.widths) if args else None, "seed": SEED,
         "onnxruntime": onnxruntime.__version__, "torch": torch.__version__,
-        "training": {"frames": len(train_n), "epochs": args.epochs if args else None,
+        "flips": "test-time: mean logit of the 4 flipped copies (cavilib.unet default)",
+        "training": {"init": str(args.init) if args and args.init else None,
+                     "frames": len(train_n), "epochs": args.epochs if args else None,
                      "batch": args.batch if args else None, "lr": args.lr if args else None},
         "data": "../shared/data/cavitation_labelled (MIT licence, (c) 2024 Grigorios Hatzissawidis)",
         "validation": {
