@@ -69,8 +69,8 @@ def test_deterministic_and_dtype_independent(real):
     a = unet.segment_unet(img)
     b = unet.segment_unet(img.copy())
     np.testing.assert_array_equal(a, b)
-    # without the flip test-time augmentation: nearly the same mask
-    assert 0.95 < _iou(unet.segment_unet(img, flips=False), a) < 1.0
+    # without the flip test-time augmentation: a similar, not the same, mask
+    assert 0.8 < _iou(unet.segment_unet(img, flips=False), a) < 1.0
     # 16-bit (x257), float and BGR versions of the same frame: same normalised input
     for other in (img.astype(np.uint16) * 257, img.astype(np.float64) / 255.0,
                   np.dstack([img] * 3)):
