@@ -803,8 +803,8 @@ def segment(image: np.ndarray, *, method: str = "unet", polarity: str = "auto",
         augmentation, True); each connected region of its mask is one object. Use
         ``"classical"`` for backlit bubbles, strobe-lit bubble fields and the digital twin (whose
         stages pass it explicitly). ``"sam"`` needs ``model=`` (a :class:`cavilib.sam.SamModel`);
-        its other options are passed to :func:`cavilib.sam.generate_masks`, and masks are painted by decreasing area
-        so that smaller masks lie on top (:func:`masks_to_labels`).
+        its other options are passed to :func:`cavilib.sam.generate_masks`, and masks are
+        painted by decreasing area so that smaller masks lie on top (:func:`masks_to_labels`).
     polarity : {"auto", "bright", "dark", "both"}
         Classical only. Which residual sign marks a bubble: ``"both"`` = ``|I - bg|`` (front-lit:
         bright rims + dark cores), ``"dark"`` (backlit shadowgraphy), ``"bright"``; ``"auto"``
