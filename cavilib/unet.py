@@ -114,9 +114,10 @@ def load_session(model: str | os.PathLike | None = None):
     Parameters
     ----------
     model : path-like, optional
-        An ONNX file with one input ``(batch, 1, 176, 320)`` (normalised grey image, see
-        :func:`preprocess`) and one output of the same spatial shape holding the cavitation
-        *logit*. Default: the shipped ``cavilib/models/cavitation_unet.onnx``.
+        An ONNX file with one input ``(batch, 1, rows, cols)`` (normalised grey image, see
+        :func:`preprocess`; fixed ``rows, cols`` in the file set the scale, else ``MODEL_SHAPE``)
+        and one output of the same spatial shape holding the cavitation *logit*. Default: the
+        shipped ``cavilib/models/cavitation_unet.onnx`` (88 x 160).
 
     Returns
     -------
