@@ -609,9 +609,18 @@ def _inside_q(s, y, st, shape):
     u = (s - s_c) / st["a_mm"]
     v = (y - st["y_mm"]) / st["b_mm"]
     r = np.hypot(u, v)
-    th = np.arctan2(v, u)
     _, c2, c3, c4, p2, p3, p4 = shape
-    rho = 1.0 + c2 * np.cos(2 * th + p2) + c3 * np.cos(3 * th + p3) + c4 * np.cos(4 * th + p4)
+    # cos(k th + p) = cos(k th) cos p - sin(k th) sin p, with cos/sin(k th) from the angle
+    # addition formulas (no arctan2 and trigonometry per point; th = 0 at the centre)
+    pos = r > 0
+    co = np.where(pos, u / np.where(pos, r, 1.0), 1.0)
+    si = np.where(pos, v / np.where(pos, r, 1.0), 0.0)
+    co2, si2 = co * co - si * si, 2.0 * co * si
+    co3, si3 = co2 * co - si2 * si, si2 * co + co2 * si
+    co4, si4 = co2 * co2 - si2 * si2, 2.0 * co2 * si2
+    rho = (1.0 + c2 * (co2 * np.cos(p2) - si2 * np.sin(p2))
+           + c3 * (co3 * np.cos(p3) - si3 * np.sin(p3))
+           + c4 * (co4 * np.cos(p4) - si4 * np.sin(p4)))
     return r / rho, u, v
 
 
@@ -983,15 +992,24 @@ def _downsample_labels(lab, ss):
     pixel whose covered fraction is between 1/4 and 3/4 along an axis-aligned edge is a tie).
     """
     h, w = lab.shape[0] // ss, lab.shape[1] // ss
-    blocks = lab.reshape(h, ss, w, ss).transpose(0, 2, 1, 3).reshape(h, w, ss * ss)
-    nz = blocks != 0
-    cover = nz.sum(axis=-1)
-    # the label of the block's first non-zero sample (blocks hold 1 label nearly always)
-    first = np.take_along_axis(blocks, np.argmax(nz, axis=-1)[..., None], axis=-1)[..., 0]
+    cover = np.zeros((h, w), np.int32)
+    first = np.zeros((h, w), np.int32)
+    # the label of the block's first non-zero sample in row-major order (blocks hold 1 label
+    # nearly always): strided slices from the last sample to the first, the earliest wins
+    for k in range(ss * ss - 1, -1, -1):
+        sub = lab[k // ss:h * ss:ss, k % ss:w * ss:ss]
+        nz = sub != 0
+        cover += nz
+        np.copyto(first, sub, where=nz)
     n = ss * ss
-    tie_in = (np.add.outer(np.arange(h), np.arange(w)) % 2) == 0
-    inside = (cover * 2 > n) | ((cover * 2 == n) & tie_in)
-    return np.where(inside, first, 0).astype(np.int32)
+    inside = cover * 2 > n
+    if n % 2 == 0:
+        tie = cover * 2 == n
+        tie[1::2, 0::2] = False          # ties inside on the checkerboard (r + c even) only
+        tie[0::2, 1::2] = False
+        inside |= tie
+    first[~inside] = 0
+    return first
 
 
 # --------------------------------------------------------------------------------------------
