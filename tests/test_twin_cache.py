@@ -3,6 +3,7 @@ twin code's version, so nothing stale is reused and nothing is re-rendered needl
 import json
 
 import numpy as np
+import pytest
 
 from cavilib.params import load
 from cavilib.synth import campaign
@@ -63,3 +64,25 @@ def test_changed_board_rerenders_the_boards(tmp_path):
     ensure_calibration(_p(calibration__board__square_mm=4.0, twin__bubbles__n_frames=5, **kw),
                        tmp_path)
     assert b["images"]["calib"]["cam1"][0].stat().st_mtime_ns == mtime
+
+
+def test_reference_background_rendered_once_and_read_back(tmp_path, monkeypatch):
+    """The twin's reference backgrounds (8 renderings per camera) are cached in the twin folder,
+    so the workers of a process pool read them instead of rendering them again."""
+    from cavilib.synth import bubbles
+    p = _p(twin__image_size=[240, 160], twin__refraction=False, twin__bubbles__n_frames=2)
+    v1, _ = bubbles.stereo_video(p, twin_dir=tmp_path)
+    ref = v1.reference(3)
+    files = list((tmp_path / "bubbles").glob("reference_*.npy"))
+    assert len(files) == 1
+    direct = np.median(np.stack([v1.reference_frame(j) for j in range(3)]), axis=0)
+    np.testing.assert_array_equal(ref, direct)
+
+    def no_render(self, j):
+        raise AssertionError("rendered again")
+    monkeypatch.setattr(bubbles.BubbleVideo, "reference_frame", no_render)
+    w1, _ = bubbles.stereo_video(p, twin_dir=tmp_path)
+    np.testing.assert_array_equal(w1.reference(3), ref)
+    # another frame count is another reference (and renders)
+    with pytest.raises(AssertionError, match="rendered again"):
+        w1.reference(2)

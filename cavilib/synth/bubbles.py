@@ -1024,7 +1024,9 @@ class BubbleVideo:
     """
 
     def __init__(self, params, world: BubbleWorld, camera: Camera, window: Window | None, *,
-                 cam_index: int, fps: float, n_frames: int, part: str = "bubbles", t0_s: float = 0.0):
+                 cam_index: int, fps: float, n_frames: int, part: str = "bubbles", t0_s: float = 0.0,
+                 cache_dir=None):
+        self.cache_dir = None if cache_dir is None else Path(cache_dir)
         self.params = params
         self.world = world
         self.camera = camera
@@ -1079,8 +1081,28 @@ class BubbleVideo:
         the median, ~1.25 / sqrt(n) of a frame's, and the same optics)."""
         if int(n_frames) < 1:
             raise ValueError(f"n_frames = {n_frames}; need >= 1")
+        path = None
+        if self.cache_dir is not None:      # rendered once per params, read by every worker
+            from .campaign import twin_key
+            key = twin_key(self.params, "bubbles", "reference", self.part, self.cam_index,
+                           int(n_frames), self.ss)
+            path = self.cache_dir / f"reference_{self.part}_{self.camera.name}_{key}.npy"
+            if path.is_file():
+                try:
+                    return np.load(path).astype(np.float32, copy=False)
+                except (OSError, ValueError):   # a damaged cache file is simply rebuilt
+                    pass
         stack = np.stack([self.reference_frame(j) for j in range(int(n_frames))])
-        return np.median(stack, axis=0).astype(np.float32)
+        ref = np.median(stack, axis=0).astype(np.float32)
+        if path is not None:
+            import os
+            import tempfile
+            path.parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npy.tmp")
+            with os.fdopen(fd, "wb") as fh:
+                np.save(fh, ref)
+            os.replace(tmp, path)           # atomic: a reader never sees half a file
+        return ref
 
 
 def stereo_video(params, world: BubbleWorld | None = None, *, twin_dir=None):
@@ -1090,8 +1112,10 @@ def stereo_video(params, world: BubbleWorld | None = None, *, twin_dir=None):
     rig = twin_rig(params)
     win = condition_window(params, rig)
     n = params.twin.bubbles.n_frames
+    cache = None if twin_dir is None else Path(twin_dir) / "bubbles"
     return tuple(BubbleVideo(params, world, cam, win, cam_index=k, fps=params.stereo_fps,
-                             n_frames=n) for k, cam in enumerate((rig.cam1, rig.cam2)))
+                             n_frames=n, cache_dir=cache)
+                 for k, cam in enumerate((rig.cam1, rig.cam2)))
 
 
 def fast_video(params, world: BubbleWorld | None = None, *, twin_dir=None) -> BubbleVideo:
@@ -1102,7 +1126,8 @@ def fast_video(params, world: BubbleWorld | None = None, *, twin_dir=None) -> Bu
     win = condition_window(params, rig)
     n = params.twin.bubbles.n_fast_frames or 10 * params.twin.bubbles.n_frames
     return BubbleVideo(params, world, rig.fast, win, cam_index=2, fps=params.bubbles.fps,
-                       n_frames=n, part="bubbles-fast")
+                       n_frames=n, part="bubbles-fast",
+                       cache_dir=None if twin_dir is None else Path(twin_dir) / "bubbles")
 
 
 def ensure_bubbles(params, twin_dir) -> dict:
