@@ -74,6 +74,7 @@ from ..optics import Camera, Window
 from .foilpose import foil_hits, true_foil_pose
 from .imaging import _key as _ray_key
 from .imaging import lighting_field, ray_table, sensor_image
+from ._timing import twin_time
 
 __all__ = ["BubbleWorld", "FoilView", "BubbleVideo", "bubble_world", "states_at", "foil_view",
            "render_frame", "render_reference", "truth_footprints", "footprint_index_sy", "true_cavities",
@@ -331,6 +332,7 @@ def _world_key(params) -> str:
                     d["foil"]["surface"])
 
 
+@twin_time
 def bubble_world(params, *, twin_dir=None) -> BubbleWorld:
     """The bubble world of a condition (cached in memory; read from / written to
     ``twin_dir/bubbles`` when given and current).
@@ -860,6 +862,7 @@ def _sheet_radiance(s, y, t_s, bg, seed):
     return np.clip(0.45 + 0.2 * k, 0.0, 1.0)
 
 
+@twin_time
 def render_frame(world: BubbleWorld, t_s: float, camera: Camera, window: Window | None, *,
                  rng: np.random.Generator, ss: int = 2, foil: FoilView | None = None,
                  noise: dict | None = None):
@@ -938,6 +941,7 @@ def _expose(view: FoilView, rad: np.ndarray, rng: np.random.Generator, noise: di
                         blur_px=0.6, **(noise or {}))
 
 
+@twin_time
 def render_reference(camera: Camera, window: Window | None, pose: FoilPose, *,
                      rng: np.random.Generator, ss: int = 2, foil: FoilView | None = None,
                      noise: dict | None = None) -> np.ndarray:

@@ -18,6 +18,7 @@ from ..io import read_json, write_json, write_npz, write_png
 from ..optics import Window
 from .pattern import render_board, sample_board_poses, true_corner_pixels
 from .rig import TwinRig, make_rig, window_for_condition
+from ._timing import twin_time
 
 __all__ = ["twin_rig", "condition_window", "twin_key", "TWIN_VERSION", "PART_KEYS",
            "ensure_calibration", "part_dir", "is_current", "mark_current", "generate_all", "PARTS"]
@@ -108,6 +109,7 @@ def _rng(params, part: str) -> np.random.Generator:
     return np.random.default_rng([params.seed, tag])
 
 
+@twin_time
 def ensure_calibration(params, twin_dir) -> dict:
     """Calibration and held-out pattern pairs (§3.2: two sets of 50 images per camera).
 

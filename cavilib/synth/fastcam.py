@@ -38,6 +38,7 @@ from ..io import read_table, write_json, write_table
 from ..optics import project_through_window
 from .bubbles import (KIND_FREE, KIND_SINGLE, BubbleWorld, _body_normal, bubble_world,
                       render_frame, states_at)
+from ._timing import twin_time
 
 __all__ = ["FastVideo", "FastTwin", "flicker_schedule", "fast_truth", "ensure_fast",
            "n_fast_frames", "stereo_cavities_standin", "DROPOUT_RATE", "TRUTH_COLUMNS"]
@@ -149,6 +150,7 @@ class FastVideo:
     def name(self, i: int) -> str:
         return f"twin:fast/{self.camera.name}[{int(i)}]"
 
+    @twin_time
     def render(self, i: int):
         """(image uint8, truth_labels int32) of fast frame i."""
         i = int(i)
@@ -275,6 +277,7 @@ class FastTwin:
     files: dict
 
 
+@twin_time
 def ensure_fast(params, twin_dir) -> FastTwin:
     """The twin part ``fast``: writes ``twin/fast/truth.parquet`` and ``flicker.parquet``
     (small tables; the frames are rendered on demand by :class:`FastVideo`)."""

@@ -38,6 +38,7 @@ from ..io import read_json, read_table, write_json, write_table
 from ..optics import project_through_window
 from .foilpose import true_foil_pose
 from .imaging import lighting_field, ray_table, sensor_image
+from ._timing import twin_time
 
 __all__ = ["LaserVideo", "LaserScene", "ensure_laser", "laser_scene", "foil_hit_map",
            "pointer_paths", "TRUTH_COLUMNS", "KIND_DOT", "KIND_REFLECTION", "KIND_GLINT"]
@@ -246,6 +247,7 @@ def _glare(image_size, rng):
     return (0.55 * prof).astype(np.float32)
 
 
+@twin_time
 def laser_scene(params) -> LaserScene:
     """Build (or reuse) the scene of the laser video for ``params`` (truth, hit maps, backgrounds)."""
     from .campaign import condition_window, twin_key, twin_rig
@@ -397,6 +399,7 @@ def _spot_patch(scene: LaserScene, k: int, row, rng):
     return (r0, r1, c0, c1), val.reshape(hh, ss, ww, ss).mean(axis=(1, 3)).astype(np.float32)
 
 
+@twin_time
 def render_frame(scene: LaserScene, k: int, i: int, truth_frame: pd.DataFrame) -> np.ndarray:
     """Frame ``i`` of camera ``k`` (0 or 1) as a uint8 image (deterministic)."""
     rng = np.random.default_rng([scene.seed, _tag("laser-frames"), k, i])
@@ -451,6 +454,7 @@ class LaserVideo:
         return frame_chunks(self, size, start=start, stop=stop)
 
 
+@twin_time
 def ensure_laser(params, twin_dir) -> dict:
     """The laser-dot twin of a condition: truth on disk, videos as lazy frame sources.
 

@@ -37,6 +37,7 @@ import numpy as np
 from ..io import write_json, write_npz, write_png
 from ..optics import tunnel_pressure_pa
 from .pattern import render_board, sample_board_poses, true_corner_pixels
+from ._timing import twin_time
 
 __all__ = ["ensure_dewarp", "vacuum_state", "dewarp_poses", "true_corners", "SETS", "STATES"]
 
@@ -122,6 +123,7 @@ def true_corners(params, *, rig=None, poses=None) -> dict:
     return out
 
 
+@twin_time
 def ensure_dewarp(params, twin_dir) -> dict:
     """Atmospheric/vacuum pattern pairs and vacuum stereo pairs of the condition (see module doc).
 
