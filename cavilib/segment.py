@@ -23,7 +23,6 @@ from typing import Any
 import cv2
 import numpy as np
 import pandas as pd
-from scipy import ndimage
 
 from .errors import InputError, ParamsError
 
@@ -125,7 +124,7 @@ def estimate_background(gray: np.ndarray, *, size_px: float = 64.0) -> np.ndarra
     # bias the background at the border by ~ gradient x window / 4).
     pad = k // 2 + 4
     sp = np.pad(small, pad, mode="reflect", reflect_type="odd")
-    med = ndimage.median_filter(sp, size=k, mode="nearest")
+    med = _median_filter(sp, k)
     med = cv2.GaussianBlur(med, (0, 0), sigmaX=max(0.5, size_px / (8.0 * f)))
     core = med[pad - 1:pad + rs + 1, pad - 1:pad + cs + 1].astype(np.float32)
     # separable bilinear upsampling, pixel centres aligned, linear beyond the outer centres
@@ -137,6 +136,17 @@ def estimate_background(gray: np.ndarray, *, size_px: float = 64.0) -> np.ndarra
     iy, wy = axis_map(rows, rs)
     tmp = core[:, ix] * (1 - wx) + core[:, ix + 1] * wx
     return (tmp[iy] * (1 - wy)[:, None] + tmp[iy + 1] * wy[:, None]).astype(np.float32)
+
+
+def _median_filter(a: np.ndarray, k: int) -> np.ndarray:
+    """Running median over k x k windows (odd k), edges replicated: the same values as
+    ``scipy.ndimage.median_filter(a, size=k, mode="nearest")``, by one partition of all
+    windows at once (several times faster on the small images of the background)."""
+    h = k // 2
+    win = np.lib.stride_tricks.sliding_window_view(np.pad(a, h, mode="edge"), (k, k))
+    win = win.reshape(a.shape[0], a.shape[1], k * k)
+    mid = (k * k) // 2
+    return np.partition(win, mid, axis=-1)[..., mid]
 
 
 def _robust_sigma(res: np.ndarray, scale_ref: np.ndarray) -> float:
@@ -189,7 +199,8 @@ def contrast_map(gray: np.ndarray, *, background_px: float = 64.0, clip: float =
     z : ndarray of float32
         Signed normalised residual [noise sigma]; > 0 brighter than the background.
     sigma : float
-        Noise estimate ``1.4826 * MAD(I - bg)`` [counts] (the MAD ignores the few bubble pixels;
+        Noise estimate ``1.4826 * MAD(I - bg)`` [counts], on a regular subsample of ~65k pixels
+        for larger images (the MAD ignores the few bubble pixels;
         with ``reference``, it is taken over the pixels outside the object mask, so a sheet
         covering most of the frame does not inflate it).
     gain : float
@@ -202,13 +213,14 @@ def contrast_map(gray: np.ndarray, *, background_px: float = 64.0, clip: float =
         z = ((g - np.float32(gain) * ref) / sigma).astype(np.float32)
         return (z, sigma, gain) if return_gain else (z, sigma)
     bg = estimate_background(g, size_px=background_px)
+    k = _sample_step(g.shape, 65_536)      # the noise from a regular ~65k-pixel subsample
     for _ in range(max(1, int(passes)) - 1):
         res = g - bg
-        out = (np.abs(res) > clip * _robust_sigma(res, g)).astype(np.uint8)
+        out = (np.abs(res) > clip * _robust_sigma(res[::k, ::k], g)).astype(np.uint8)
         out = cv2.dilate(out, np.ones((5, 5), np.uint8)).astype(bool)
         bg = estimate_background(np.where(out, bg, g), size_px=background_px)
     res = g - bg
-    sigma = _robust_sigma(res, g)
+    sigma = _robust_sigma(res[::k, ::k], g)
     z = (res / sigma).astype(np.float32)
     return (z, sigma, 1.0) if return_gain else (z, sigma)
 
@@ -494,7 +506,13 @@ def _hysteresis(strength: np.ndarray, low: float, high: float) -> np.ndarray:
 def _group_quantile(values: np.ndarray, groups: np.ndarray, n_groups: int,
                     q: float) -> np.ndarray:
     """Per-group ``q`` quantile (lower, nearest rank) of ``values``; groups are 0..n_groups-1."""
-    order = np.lexsort((values, groups))
+    if values.size == 0:
+        return np.zeros(n_groups, values.dtype)
+    # one sort on a combined key (group, value) instead of a two-key lexsort: groups occupy
+    # disjoint intervals of width > the value range (exact in float64 for float32 values)
+    v = values.astype(np.float64)
+    lo = float(v.min())
+    order = np.argsort(groups * (float(v.max()) - lo + 1.0) + (v - lo))
     counts = np.bincount(groups, minlength=n_groups)
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
     idx = starts + np.floor(q * np.maximum(counts - 1, 0)).astype(np.int64)
