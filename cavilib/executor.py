@@ -20,6 +20,23 @@ Executor specification (a dict, e.g. the ``executor`` block of a params file):
     ``workers`` single-threaded worker processes and closes it afterwards.
 ``chunksize``
     Items sent to a worker at a time (default 1); larger values cut overhead for cheap items.
+    Stages send chunks of frames as items (``cavities.chunk_frames``, 50 fast frames in stage
+    05), each well above 100 ms of work, so the pools' overhead stays small.
+
+Progress: with ``progress=True`` a ``tqdm.auto`` bar counts the items as they complete (a
+widget in JupyterLab, a line on stderr in a terminal or in the papermill log); stages 04 and
+05 show it by default.
+
+An existing Dask cluster (many conditions on a multi-node cluster, unchanged code): start a
+scheduler and workers, e.g. ``dask scheduler`` on one node and ``dask worker
+tcp://sched:8786 --nthreads 1`` on each node (one thread per worker: the per-frame work is
+single-threaded numpy/OpenCV), then point the params at it::
+
+    executor: {kind: dask, address: "tcp://sched:8786"}
+
+or from Python ``run_frames(func, items, executor={"kind": "dask", "address":
+"tcp://sched:8786"})``. Every worker must import the same cavilib and read the same run
+folder (a shared file system), since the twin's parts and the inputs are read from disk.
 """
 from __future__ import annotations
 

@@ -911,7 +911,7 @@ def twin_scores(tracks, classes, features, truth, params) -> tuple[dict, pd.Data
 
 
 # ----------------------------------------------------------------------------- the stage
-def run(ctx: Context, *, progress: bool = False) -> BubblesRun:
+def run(ctx: Context, *, progress: bool = True) -> BubblesRun:
     """Run stage 05 and write its files (see the module docstring)."""
     p = ctx.params
     b = p.bubbles

@@ -690,7 +690,7 @@ def _safe(fn, *a, **k):
 
 def run(ctx: Context, *, calibration=None, dewarp: dict | None = None,
         surface: dict | None = None, job: FrameJob | None = None,
-        progress: bool = False) -> CavitiesRun:
+        progress: bool = True) -> CavitiesRun:
     """Run stage 04 and write ``data/cavities.parquet`` and ``data/04_summary.json``."""
     p = ctx.params
     job = job or make_job(ctx, calibration=calibration, dewarp=dewarp, surface=surface)
