@@ -612,18 +612,30 @@ def _inside_q(s, y, st, shape):
     v = (y - st["y_mm"]) / st["b_mm"]
     r = np.hypot(u, v)
     _, c2, c3, c4, p2, p3, p4 = shape
+    # rho <= 1 + |c2| + |c3| + |c4|: points farther out are outside (q >= 1) whatever their
+    # angle, so the angular terms are evaluated only within that radius (when rho > 0)
+    bound = 1.0 + abs(c2) + abs(c3) + abs(c4)
+    if bound < 2.0:
+        q = r / bound
+        sel = np.flatnonzero(r < bound)
+        uu, vv, rr = u.ravel()[sel], v.ravel()[sel], r.ravel()[sel]
+    else:
+        q, sel, uu, vv, rr = None, None, u, v, r
     # cos(k th + p) = cos(k th) cos p - sin(k th) sin p, with cos/sin(k th) from the angle
     # addition formulas (no arctan2 and trigonometry per point; th = 0 at the centre)
-    pos = r > 0
-    co = np.where(pos, u / np.where(pos, r, 1.0), 1.0)
-    si = np.where(pos, v / np.where(pos, r, 1.0), 0.0)
+    pos = rr > 0
+    co = np.where(pos, uu / np.where(pos, rr, 1.0), 1.0)
+    si = np.where(pos, vv / np.where(pos, rr, 1.0), 0.0)
     co2, si2 = co * co - si * si, 2.0 * co * si
     co3, si3 = co2 * co - si2 * si, si2 * co + co2 * si
     co4, si4 = co2 * co2 - si2 * si2, 2.0 * co2 * si2
     rho = (1.0 + c2 * (co2 * np.cos(p2) - si2 * np.sin(p2))
            + c3 * (co3 * np.cos(p3) - si3 * np.sin(p3))
            + c4 * (co4 * np.cos(p4) - si4 * np.sin(p4)))
-    return r / rho, u, v
+    if q is None:
+        return rr / rho, u, v
+    q.ravel()[sel] = rr / rho
+    return q, u, v
 
 
 def footprint_index_sy(world: BubbleWorld, t_s: float, s_mm, y_mm, *, states=None) -> np.ndarray:
