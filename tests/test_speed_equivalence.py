@@ -1,0 +1,97 @@
+"""The fast paths of issue 14 give the numbers of the straightforward ones: the sensor's noise
+has the closed-form mean and variance, the label downsampling and the running median are exact,
+the float32 Wiener deconvolution matches a float64 FFT, and the subsampled gain fit recovers a
+known gain and noise."""
+import numpy as np
+from scipy import ndimage
+
+from cavilib.segment import (_group_quantile, _median_filter, deconvolve_gaussian,
+                             reference_gain, sample_margin)
+from cavilib.synth.bubbles import _downsample_labels
+from cavilib.synth.imaging import sensor_image
+
+
+def test_sensor_noise_has_the_closed_form_mean_and_variance():
+    rng = np.random.default_rng(0)
+    level, full, read, exposure = 0.5, 8000.0, 12.0, 0.85
+    img = sensor_image(np.full((800, 1200), level, np.float32), 2, rng=rng, blur_px=0.0,
+                       full_well_e=full, read_noise_e=read, exposure=exposure)
+    e = level * exposure * full                       # electrons
+    scale = 255.0 / full                              # counts per electron
+    assert abs(img.mean() - e * scale) < 0.02
+    var = (e + read ** 2) * scale ** 2 + 1.0 / 12.0   # shot + read + quantisation
+    assert abs(img.var() / var - 1.0) < 0.02
+
+
+def test_downsample_labels_majority_and_checkerboard_ties():
+    lab = np.zeros((4, 4), np.int32)
+    lab[0:2, 0:2] = 5                                 # full block -> labelled
+    lab[0, 2:4] = 7                                   # half a block, pixel (0, 1): r+c odd
+    lab[2, 2:4] = 9                                   # half a block, pixel (1, 1): r+c even
+    out = _downsample_labels(lab, 2)
+    np.testing.assert_array_equal(out, [[5, 0], [0, 9]])
+    lab = np.zeros((3, 3), np.int32)
+    lab[0, 1], lab[1, 0], lab[1, 1], lab[2, 0] = 2, 3, 3, 4   # 4 of 9: not a majority
+    assert _downsample_labels(lab, 3)[0, 0] == 0
+    lab[2, 2] = 4                                     # 5 of 9: the first sample's label
+    assert _downsample_labels(lab, 3)[0, 0] == 2
+
+
+def test_running_median_and_group_quantile_are_exact():
+    rng = np.random.default_rng(1)
+    a = rng.normal(size=(57, 83)).astype(np.float32)
+    for k in (3, 9, 11):
+        np.testing.assert_array_equal(_median_filter(a, k),
+                                      ndimage.median_filter(a, size=k, mode="nearest"))
+    g = rng.integers(0, 40, 3000)
+    v = rng.gamma(2.0, 3.0, 3000).astype(np.float32) + 3
+    got = _group_quantile(v, g, 41, 0.9)
+    for j in range(40):
+        vals = np.sort(v[g == j])
+        assert got[j] == vals[int(np.floor(0.9 * (vals.size - 1)))]
+    assert got[40] == 0
+
+
+def test_deconvolution_matches_a_float64_fft():
+    """Against a float64 FFT of the image padded by 150 px (point-symmetric reflection, as good
+    as unpadded truth here): the float32 DFT at an optimal size, with its narrower padding, is
+    off by < 0.05 counts beyond 40 px of the border (observed 0.033; the previous float64 FFT
+    with its 12 px padding: 0.031) and < 0.7 at the border (0.58; before 0.57)."""
+    rng = np.random.default_rng(2)
+    yy, xx = np.mgrid[0:301, 0:457]
+    img = (100 + 0.2 * xx + 60 * (np.hypot(xx - 200, yy - 150) < 30)
+           + rng.normal(0, 1, xx.shape)).astype(np.float32)
+    sigma, k, pad = 0.8, 0.01, 150
+    gp = np.pad(img.astype(np.float64), pad, mode="reflect", reflect_type="odd")
+    fy = np.fft.fftfreq(gp.shape[0])[:, None]
+    fx = np.fft.rfftfreq(gp.shape[1])[None, :]
+    H = np.exp(-2 * np.pi ** 2 * sigma ** 2 * (fx ** 2 + fy ** 2))
+    want = np.fft.irfft2(np.fft.rfft2(gp) * (H / (H * H + k)), s=gp.shape)[pad:-pad, pad:-pad]
+    got = deconvolve_gaussian(img, sigma, regularisation=k)
+    assert got.dtype == np.float32 and got.shape == img.shape
+    err = np.abs(got - want)
+    assert err[40:-40, 40:-40].max() < 0.05
+    assert err.max() < 0.7
+    assert np.median(err) < 0.01
+
+
+def test_subsampled_gain_fit_recovers_gain_and_noise():
+    rng = np.random.default_rng(3)
+    yy, xx = np.mgrid[0:800, 0:1280]
+    ref = (120 + 40 * np.cos(xx / 300.0) * np.sin(yy / 200.0)).astype(np.float32)
+    img = 1.037 * ref + rng.normal(0, 2.0, ref.shape).astype(np.float32)
+    img[(xx - 600) ** 2 + (yy - 400) ** 2 < 120 ** 2] += 50     # a large object
+    gain, sigma, objects = reference_gain(img, ref)
+    assert abs(gain - 1.037) < 1e-3
+    assert abs(sigma - 2.0) < 0.05
+    assert objects[400, 600] and not objects[50, 50]
+
+
+def test_sample_margin_interpolates_only_candidates():
+    lab = np.zeros((40, 40), np.int32)
+    lab[10:20, 10:20] = 1
+    margin = np.where(lab > 0, 1.0, -1.0).astype(np.float32)
+    px = np.array([[15.0, 15.0], [19.6, 15.0], [30.0, 30.0], [-5.0, 3.0]])
+    cand, m = sample_margin(lab, margin, px)
+    np.testing.assert_array_equal(cand, [1, 1, 0, 0])
+    assert m[0] == 1.0 and -1.0 < m[1] < 0.0 and m[2] == -1.0 and m[3] == -1.0
