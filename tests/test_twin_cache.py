@@ -86,3 +86,23 @@ def test_reference_background_rendered_once_and_read_back(tmp_path, monkeypatch)
     # another frame count is another reference (and renders)
     with pytest.raises(AssertionError, match="rendered again"):
         w1.reference(2)
+
+
+def test_foil_views_cached_on_disk_and_read_back_identical(tmp_path, monkeypatch):
+    """The foil views (ray tables + surface coordinates) are built once per run folder: a new
+    process (here: the in-memory cache cleared) reads them memory-mapped and renders the same."""
+    from cavilib.synth import bubbles
+    p = _p(twin__image_size=[240, 160], twin__bubbles__n_frames=2)
+    v1, _ = bubbles.stereo_video(p, twin_dir=tmp_path)
+    img, lab = v1.render(1)
+    assert len(list((tmp_path / "views").glob("foilview_*"))) == 1
+    bubbles._VIEW_CACHE.clear()
+
+    def no_trace(*a, **k):
+        raise AssertionError("foil view rebuilt")
+    monkeypatch.setattr(bubbles, "foil_hits", no_trace)
+    w1, _ = bubbles.stereo_video(p, twin_dir=tmp_path)
+    img2, lab2 = w1.render(1)
+    np.testing.assert_array_equal(img2, img)
+    np.testing.assert_array_equal(lab2, lab)
+    bubbles.set_view_cache(None)

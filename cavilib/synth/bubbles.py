@@ -69,15 +69,15 @@ import pandas as pd
 
 from .. import aero, rp
 from ..foil import FoilPose, naca_section
-from ..io import read_table, write_table
+from ..io import read_json, read_table, write_json, write_table
 from ..optics import Camera, Window
 from .foilpose import foil_hits, true_foil_pose
 from .imaging import _key as _ray_key
-from .imaging import lighting_field, ray_table, sensor_image
+from .imaging import RayTable, lighting_field, ray_table, sensor_image
 from ._timing import twin_time
 
 __all__ = ["BubbleWorld", "FoilView", "BubbleVideo", "bubble_world", "states_at", "foil_view",
-           "render_frame", "render_reference", "truth_footprints", "footprint_index_sy", "true_cavities",
+           "render_frame", "render_reference", "set_view_cache", "truth_footprints", "footprint_index_sy", "true_cavities",
            "surface_sy", "surface_true_sy", "stereo_video", "fast_video", "ensure_bubbles", "default_rate_per_s",
            "arc_length_mm", "x_c_of_arc", "PATH_DT_S", "BUBBLE_COLUMNS", "PATH_COLUMNS",
            "STATE_COLUMNS", "KIND_SINGLE", "KIND_FREE", "KIND_AGGLOMERATE"]
@@ -808,6 +808,11 @@ def foil_view(camera: Camera, window: Window | None, pose: FoilPose, ss: int = 2
     key = (_ray_key(camera, window, ss), hash(pose))
     if key in _VIEW_CACHE:
         return _VIEW_CACHE[key]
+    disk = _view_dir(camera, window, pose, ss)
+    view = _load_view(disk) if disk is not None else None
+    if view is not None:
+        _remember_view(key, view)
+        return view
     table = ray_table(camera, window, ss=ss)
     hit, x_c, cos_inc = foil_hits(table.origin, table.direction, pose)
     H, W = x_c.shape
@@ -838,10 +843,78 @@ def foil_view(camera: Camera, window: Window | None, pose: FoilPose, ss: int = 2
     light = lighting_field(camera.image_size, rng=rng, strength=0.3)
     view = FoilView(s, y, cos_inc, bg, box.reshape(ns, ny, 4), y0, light, ss,
                     tuple(camera.image_size), table)
+    if disk is not None:
+        _save_view(disk, view)
+    _remember_view(key, view)
+    return view
+
+
+def _remember_view(key, view) -> None:
     if len(_VIEW_CACHE) > 4:
         _VIEW_CACHE.pop(next(iter(_VIEW_CACHE)))
     _VIEW_CACHE[key] = view
-    return view
+
+
+#: Folder of the on-disk cache of foil views (set by :func:`set_view_cache`; None = memory only).
+_VIEW_DISK: dict = {"dir": None}
+_VIEW_ARRAYS = ("s_mm", "y_mm", "cos_inc", "background", "cell_box", "lighting")
+
+
+def set_view_cache(folder) -> None:
+    """Cache the foil views (per-pixel ray tables and surface coordinates, the costliest part of
+    the twin's setup) on disk under ``folder``, memory-mapped when read back, so that every
+    notebook and every worker process of a run builds each view at most once. None: only the
+    in-process cache."""
+    _VIEW_DISK["dir"] = None if folder is None else Path(folder)
+
+
+def _view_dir(camera, window, pose, ss):
+    if _VIEW_DISK["dir"] is None:
+        return None
+    from .campaign import TWIN_VERSION
+    blob = repr((camera.K.tobytes(), camera.dist.tobytes(), camera.R.tobytes(),
+                 camera.T.tobytes(), tuple(camera.image_size), camera.name, repr(window),
+                 int(ss), np.asarray(pose.offset_mm, float).tobytes(),
+                 np.asarray(pose.angles_deg, float).tobytes(), TWIN_VERSION))
+    return _VIEW_DISK["dir"] / f"foilview_{hashlib.sha256(blob.encode()).hexdigest()[:16]}"
+
+
+def _load_view(folder: Path):
+    meta = folder / "meta.json"
+    if not meta.is_file():
+        return None
+    try:
+        m = read_json(meta)
+        a = {k: np.load(folder / f"{k}.npy", mmap_mode="r") for k in _VIEW_ARRAYS}
+        table = RayTable(np.load(folder / "origin.npy", mmap_mode="r"),
+                         np.load(folder / "direction.npy", mmap_mode="r"), int(m["ss"]),
+                         tuple(m["table_image_size"]))
+        return FoilView(a["s_mm"], a["y_mm"], a["cos_inc"], a["background"], a["cell_box"],
+                        float(m["y0_cell_mm"]), a["lighting"], int(m["ss"]),
+                        tuple(m["image_size"]), table)
+    except (OSError, ValueError, KeyError):      # a damaged cache entry is simply rebuilt
+        return None
+
+
+def _save_view(folder: Path, view) -> None:
+    import os
+    import shutil
+    import tempfile
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(dir=folder.parent, prefix=".tmp_" + folder.name))
+    try:
+        for k in _VIEW_ARRAYS:
+            np.save(tmp / f"{k}.npy", np.asarray(getattr(view, k)))
+        np.save(tmp / "origin.npy", view.table.origin)
+        np.save(tmp / "direction.npy", view.table.direction)
+        write_json(tmp / "meta.json", {"ss": view.ss, "y0_cell_mm": view.y0_cell_mm,
+                                       "image_size": list(view.image_size),
+                                       "table_image_size": list(view.table.image_size)})
+        os.replace(tmp, folder)                # atomic; another process may have won the race
+    except OSError:
+        pass
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
 
 
 def _box(view: FoilView, s_lo, s_hi, y_lo, y_hi):
@@ -1129,6 +1202,8 @@ def stereo_video(params, world: BubbleWorld | None = None, *, twin_dir=None):
     win = condition_window(params, rig)
     n = params.twin.bubbles.n_frames
     cache = None if twin_dir is None else Path(twin_dir) / "bubbles"
+    if twin_dir is not None:
+        set_view_cache(Path(twin_dir) / "views")
     return tuple(BubbleVideo(params, world, cam, win, cam_index=k, fps=params.stereo_fps,
                              n_frames=n, cache_dir=cache)
                  for k, cam in enumerate((rig.cam1, rig.cam2)))
@@ -1141,6 +1216,8 @@ def fast_video(params, world: BubbleWorld | None = None, *, twin_dir=None) -> Bu
     rig = twin_rig(params)
     win = condition_window(params, rig)
     n = params.twin.bubbles.n_fast_frames or 10 * params.twin.bubbles.n_frames
+    if twin_dir is not None:
+        set_view_cache(Path(twin_dir) / "views")
     return BubbleVideo(params, world, rig.fast, win, cam_index=2, fps=params.bubbles.fps,
                        n_frames=n, part="bubbles-fast",
                        cache_dir=None if twin_dir is None else Path(twin_dir) / "bubbles")
