@@ -87,18 +87,21 @@ def main(n=8):
     for k, v in t.items():
         print(f"{k:<18}{1e3 * v / n:>20.1f}{n / max(v, 1e-9):>20.1f}")
     runs = {}
-    for kind in ("serial", "process"):
+    out = tempfile.mkdtemp()     # one run folder, as in the chain: the twin's disk caches
+    for kind in ("serial", "process"):   # (foil views, references) are made once, then read
         q = dataclasses.replace(p, executor=dataclasses.replace(p.executor, kind=kind, workers=2))
-        c = context(q, tempfile.mkdtemp())
+        c = context(q, out)
+        S._SETUP.clear()         # each run builds its setup in the parent, as a fresh kernel
         t0 = time.perf_counter()
-        S.run(c, calibration=cal, dewarp=dw, surface=g)
+        S.run(c, calibration=cal, dewarp=dw, surface=g, progress=False)
         runs[kind] = time.perf_counter() - t0
     print(f"\nfull stage (render + measure + truth), {n} frames:")
     print(f"{'executor':<18}{'wall s':>10}{'frames / s':>12}")
     for k, v in runs.items():
         print(f"{k:<18}{v:>10.2f}{n / v:>12.2f}")
-    print(f"speed-up on 2 workers: {runs['serial'] / runs['process']:.2f}x "
-          "(each worker rebuilds its ray tables and maps once)")
+    print(f"speed-up on 2 workers: {runs['serial'] / runs['process']:.2f}x (each worker starts "
+          "Python, reads the foil views and references from the run's disk cache and builds "
+          "its maps and surface projections once)")
 
 
 if __name__ == "__main__":
