@@ -73,14 +73,15 @@ from .. import aero
 from ..fluid import Fluid, effective_sigma, fluid_from_params
 from . import bubble_physics
 from ..foil import FoilPose, naca_section
-from ..io import read_table, write_table
+from ..io import read_json, read_table, write_json, write_table
 from ..optics import Camera, Window
 from .foilpose import foil_hits, true_foil_pose
 from .imaging import _key as _ray_key
-from .imaging import lighting_field, ray_table, sensor_image
+from .imaging import RayTable, lighting_field, ray_table, sensor_image
+from ._timing import twin_time
 
 __all__ = ["BubbleWorld", "FoilView", "BubbleVideo", "bubble_world", "states_at", "foil_view",
-           "render_frame", "render_reference", "truth_footprints", "footprint_index_sy", "true_cavities",
+           "render_frame", "render_reference", "set_view_cache", "truth_footprints", "footprint_index_sy", "true_cavities",
            "surface_sy", "surface_true_sy", "stereo_video", "fast_video", "ensure_bubbles", "default_rate_per_s",
            "arc_length_mm", "x_c_of_arc", "PATH_DT_S", "BUBBLE_COLUMNS", "PATH_COLUMNS",
            "STATE_COLUMNS", "KIND_SINGLE", "KIND_FREE", "KIND_AGGLOMERATE"]
@@ -333,6 +334,7 @@ def _world_key(params) -> str:
                     d["foil"]["surface"])
 
 
+@twin_time
 def bubble_world(params, *, twin_dir=None) -> BubbleWorld:
     """The bubble world of a condition (cached in memory; read from / written to
     ``twin_dir/bubbles`` when given and current).
@@ -588,10 +590,31 @@ def _inside_q(s, y, st, shape):
     u = (s - s_c) / st["a_mm"]
     v = (y - st["y_mm"]) / st["b_mm"]
     r = np.hypot(u, v)
-    th = np.arctan2(v, u)
     _, c2, c3, c4, p2, p3, p4 = shape
-    rho = 1.0 + c2 * np.cos(2 * th + p2) + c3 * np.cos(3 * th + p3) + c4 * np.cos(4 * th + p4)
-    return r / rho, u, v
+    # rho <= 1 + |c2| + |c3| + |c4|: points farther out are outside (q >= 1) whatever their
+    # angle, so the angular terms are evaluated only within that radius (when rho > 0)
+    bound = 1.0 + abs(c2) + abs(c3) + abs(c4)
+    if bound < 2.0:
+        q = r / bound
+        sel = np.flatnonzero(r < bound)
+        uu, vv, rr = u.ravel()[sel], v.ravel()[sel], r.ravel()[sel]
+    else:
+        q, sel, uu, vv, rr = None, None, u, v, r
+    # cos(k th + p) = cos(k th) cos p - sin(k th) sin p, with cos/sin(k th) from the angle
+    # addition formulas (no arctan2 and trigonometry per point; th = 0 at the centre)
+    pos = rr > 0
+    co = np.where(pos, uu / np.where(pos, rr, 1.0), 1.0)
+    si = np.where(pos, vv / np.where(pos, rr, 1.0), 0.0)
+    co2, si2 = co * co - si * si, 2.0 * co * si
+    co3, si3 = co2 * co - si2 * si, si2 * co + co2 * si
+    co4, si4 = co2 * co2 - si2 * si2, 2.0 * co2 * si2
+    rho = (1.0 + c2 * (co2 * np.cos(p2) - si2 * np.sin(p2))
+           + c3 * (co3 * np.cos(p3) - si3 * np.sin(p3))
+           + c4 * (co4 * np.cos(p4) - si4 * np.sin(p4)))
+    if q is None:
+        return rr / rho, u, v
+    q.ravel()[sel] = rr / rho
+    return q, u, v
 
 
 def footprint_index_sy(world: BubbleWorld, t_s: float, s_mm, y_mm, *, states=None) -> np.ndarray:
@@ -764,6 +787,11 @@ def foil_view(camera: Camera, window: Window | None, pose: FoilPose, ss: int = 2
     key = (_ray_key(camera, window, ss), hash(pose))
     if key in _VIEW_CACHE:
         return _VIEW_CACHE[key]
+    disk = _view_dir(camera, window, pose, ss)
+    view = _load_view(disk) if disk is not None else None
+    if view is not None:
+        _remember_view(key, view)
+        return view
     table = ray_table(camera, window, ss=ss)
     hit, x_c, cos_inc = foil_hits(table.origin, table.direction, pose)
     H, W = x_c.shape
@@ -794,10 +822,78 @@ def foil_view(camera: Camera, window: Window | None, pose: FoilPose, ss: int = 2
     light = lighting_field(camera.image_size, rng=rng, strength=0.3)
     view = FoilView(s, y, cos_inc, bg, box.reshape(ns, ny, 4), y0, light, ss,
                     tuple(camera.image_size), table)
+    if disk is not None:
+        _save_view(disk, view)
+    _remember_view(key, view)
+    return view
+
+
+def _remember_view(key, view) -> None:
     if len(_VIEW_CACHE) > 4:
         _VIEW_CACHE.pop(next(iter(_VIEW_CACHE)))
     _VIEW_CACHE[key] = view
-    return view
+
+
+#: Folder of the on-disk cache of foil views (set by :func:`set_view_cache`; None = memory only).
+_VIEW_DISK: dict = {"dir": None}
+_VIEW_ARRAYS = ("s_mm", "y_mm", "cos_inc", "background", "cell_box", "lighting")
+
+
+def set_view_cache(folder) -> None:
+    """Cache the foil views (per-pixel ray tables and surface coordinates, the costliest part of
+    the twin's setup) on disk under ``folder``, memory-mapped when read back, so that every
+    notebook and every worker process of a run builds each view at most once. None: only the
+    in-process cache."""
+    _VIEW_DISK["dir"] = None if folder is None else Path(folder)
+
+
+def _view_dir(camera, window, pose, ss):
+    if _VIEW_DISK["dir"] is None:
+        return None
+    from .campaign import TWIN_VERSION
+    blob = repr((camera.K.tobytes(), camera.dist.tobytes(), camera.R.tobytes(),
+                 camera.T.tobytes(), tuple(camera.image_size), camera.name, repr(window),
+                 int(ss), np.asarray(pose.offset_mm, float).tobytes(),
+                 np.asarray(pose.angles_deg, float).tobytes(), TWIN_VERSION))
+    return _VIEW_DISK["dir"] / f"foilview_{hashlib.sha256(blob.encode()).hexdigest()[:16]}"
+
+
+def _load_view(folder: Path):
+    meta = folder / "meta.json"
+    if not meta.is_file():
+        return None
+    try:
+        m = read_json(meta)
+        a = {k: np.load(folder / f"{k}.npy", mmap_mode="r") for k in _VIEW_ARRAYS}
+        table = RayTable(np.load(folder / "origin.npy", mmap_mode="r"),
+                         np.load(folder / "direction.npy", mmap_mode="r"), int(m["ss"]),
+                         tuple(m["table_image_size"]))
+        return FoilView(a["s_mm"], a["y_mm"], a["cos_inc"], a["background"], a["cell_box"],
+                        float(m["y0_cell_mm"]), a["lighting"], int(m["ss"]),
+                        tuple(m["image_size"]), table)
+    except (OSError, ValueError, KeyError):      # a damaged cache entry is simply rebuilt
+        return None
+
+
+def _save_view(folder: Path, view) -> None:
+    import os
+    import shutil
+    import tempfile
+    folder.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(dir=folder.parent, prefix=".tmp_" + folder.name))
+    try:
+        for k in _VIEW_ARRAYS:
+            np.save(tmp / f"{k}.npy", np.asarray(getattr(view, k)))
+        np.save(tmp / "origin.npy", view.table.origin)
+        np.save(tmp / "direction.npy", view.table.direction)
+        write_json(tmp / "meta.json", {"ss": view.ss, "y0_cell_mm": view.y0_cell_mm,
+                                       "image_size": list(view.image_size),
+                                       "table_image_size": list(view.table.image_size)})
+        os.replace(tmp, folder)                # atomic; another process may have won the race
+    except OSError:
+        pass
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
 
 
 def _box(view: FoilView, s_lo, s_hi, y_lo, y_hi):
@@ -830,6 +926,7 @@ def _sheet_radiance(s, y, t_s, bg, seed):
     return np.clip(0.45 + 0.2 * k, 0.0, 1.0)
 
 
+@twin_time
 def render_frame(world: BubbleWorld, t_s: float, camera: Camera, window: Window | None, *,
                  rng: np.random.Generator, ss: int = 2, foil: FoilView | None = None,
                  noise: dict | None = None):
@@ -908,6 +1005,7 @@ def _expose(view: FoilView, rad: np.ndarray, rng: np.random.Generator, noise: di
                         blur_px=0.6, **(noise or {}))
 
 
+@twin_time
 def render_reference(camera: Camera, window: Window | None, pose: FoilPose, *,
                      rng: np.random.Generator, ss: int = 2, foil: FoilView | None = None,
                      noise: dict | None = None) -> np.ndarray:
@@ -962,15 +1060,24 @@ def _downsample_labels(lab, ss):
     pixel whose covered fraction is between 1/4 and 3/4 along an axis-aligned edge is a tie).
     """
     h, w = lab.shape[0] // ss, lab.shape[1] // ss
-    blocks = lab.reshape(h, ss, w, ss).transpose(0, 2, 1, 3).reshape(h, w, ss * ss)
-    nz = blocks != 0
-    cover = nz.sum(axis=-1)
-    # the label of the block's first non-zero sample (blocks hold 1 label nearly always)
-    first = np.take_along_axis(blocks, np.argmax(nz, axis=-1)[..., None], axis=-1)[..., 0]
+    cover = np.zeros((h, w), np.int32)
+    first = np.zeros((h, w), np.int32)
+    # the label of the block's first non-zero sample in row-major order (blocks hold 1 label
+    # nearly always): strided slices from the last sample to the first, the earliest wins
+    for k in range(ss * ss - 1, -1, -1):
+        sub = lab[k // ss:h * ss:ss, k % ss:w * ss:ss]
+        nz = sub != 0
+        cover += nz
+        np.copyto(first, sub, where=nz)
     n = ss * ss
-    tie_in = (np.add.outer(np.arange(h), np.arange(w)) % 2) == 0
-    inside = (cover * 2 > n) | ((cover * 2 == n) & tie_in)
-    return np.where(inside, first, 0).astype(np.int32)
+    inside = cover * 2 > n
+    if n % 2 == 0:
+        tie = cover * 2 == n
+        tie[1::2, 0::2] = False          # ties inside on the checkerboard (r + c even) only
+        tie[0::2, 1::2] = False
+        inside |= tie
+    first[~inside] = 0
+    return first
 
 
 # --------------------------------------------------------------------------------------------
@@ -985,7 +1092,9 @@ class BubbleVideo:
     """
 
     def __init__(self, params, world: BubbleWorld, camera: Camera, window: Window | None, *,
-                 cam_index: int, fps: float, n_frames: int, part: str = "bubbles", t0_s: float = 0.0):
+                 cam_index: int, fps: float, n_frames: int, part: str = "bubbles", t0_s: float = 0.0,
+                 cache_dir=None):
+        self.cache_dir = None if cache_dir is None else Path(cache_dir)
         self.params = params
         self.world = world
         self.camera = camera
@@ -1040,8 +1149,28 @@ class BubbleVideo:
         the median, ~1.25 / sqrt(n) of a frame's, and the same optics)."""
         if int(n_frames) < 1:
             raise ValueError(f"n_frames = {n_frames}; need >= 1")
+        path = None
+        if self.cache_dir is not None:      # rendered once per params, read by every worker
+            from .campaign import twin_key
+            key = twin_key(self.params, "bubbles", "reference", self.part, self.cam_index,
+                           int(n_frames), self.ss)
+            path = self.cache_dir / f"reference_{self.part}_{self.camera.name}_{key}.npy"
+            if path.is_file():
+                try:
+                    return np.load(path).astype(np.float32, copy=False)
+                except (OSError, ValueError):   # a damaged cache file is simply rebuilt
+                    pass
         stack = np.stack([self.reference_frame(j) for j in range(int(n_frames))])
-        return np.median(stack, axis=0).astype(np.float32)
+        ref = np.median(stack, axis=0).astype(np.float32)
+        if path is not None:
+            import os
+            import tempfile
+            path.parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npy.tmp")
+            with os.fdopen(fd, "wb") as fh:
+                np.save(fh, ref)
+            os.replace(tmp, path)           # atomic: a reader never sees half a file
+        return ref
 
 
 def stereo_video(params, world: BubbleWorld | None = None, *, twin_dir=None):
@@ -1051,8 +1180,12 @@ def stereo_video(params, world: BubbleWorld | None = None, *, twin_dir=None):
     rig = twin_rig(params)
     win = condition_window(params, rig)
     n = params.twin.bubbles.n_frames
+    cache = None if twin_dir is None else Path(twin_dir) / "bubbles"
+    if twin_dir is not None:
+        set_view_cache(Path(twin_dir) / "views")
     return tuple(BubbleVideo(params, world, cam, win, cam_index=k, fps=params.stereo_fps,
-                             n_frames=n) for k, cam in enumerate((rig.cam1, rig.cam2)))
+                             n_frames=n, cache_dir=cache)
+                 for k, cam in enumerate((rig.cam1, rig.cam2)))
 
 
 def fast_video(params, world: BubbleWorld | None = None, *, twin_dir=None) -> BubbleVideo:
@@ -1062,8 +1195,11 @@ def fast_video(params, world: BubbleWorld | None = None, *, twin_dir=None) -> Bu
     rig = twin_rig(params)
     win = condition_window(params, rig)
     n = params.twin.bubbles.n_fast_frames or 10 * params.twin.bubbles.n_frames
+    if twin_dir is not None:
+        set_view_cache(Path(twin_dir) / "views")
     return BubbleVideo(params, world, rig.fast, win, cam_index=2, fps=params.bubbles.fps,
-                       n_frames=n, part="bubbles-fast")
+                       n_frames=n, part="bubbles-fast",
+                       cache_dir=None if twin_dir is None else Path(twin_dir) / "bubbles")
 
 
 def ensure_bubbles(params, twin_dir) -> dict:
