@@ -134,7 +134,7 @@ ctx.save(axes[0].figure, "05_area_tracks")
 # inflates small bubbles more than large ones, so the fit also finds that edge offset
 # (`bubbles.scale_fit_edge`: `mm² = k(x, y) (√px − edge)²`). The scatter of the pairs about the
 # fit is the uncertainty of a single scaled area.
-
+#
 #
 # A single-camera run has no stereo pair: its scale is `bubbles.scale` (or none: pixels).
 
@@ -157,7 +157,7 @@ if result.scale is not None:
 # ## Fig. 8: the life cycle of one single bubble
 # Crops of the fast frames at six instants: (a) just after inception, (b) growth, (c) maximum,
 # (d) first collapse, (e) rebound, (f) final collapse.
-
+#
 #
 # (Figures 8 and 14–16 need single bubbles; sheet and cloud footage may have none: then the
 # per-structure table below is what there is.)

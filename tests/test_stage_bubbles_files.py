@@ -59,7 +59,7 @@ def test_orient_moves_a_known_blob(orientation):
     out = stage.orient(img, orientation)
     assert out.shape == (img.shape if orientation not in ("rot90cw", "rot90ccw")
                          else img.shape[::-1])
-    props = regionprops_table(segment(out, polarity="bright"))
+    props = regionprops_table(segment(out, method="classical", polarity="bright"))
     assert len(props) == 1
     assert props[["x_px", "y_px"]].to_numpy()[0] == pytest.approx(expected, abs=0.05)
     assert np.array_equal(img, _disk_frame(30.0, 20.0, seed=0))      # input not modified
@@ -159,11 +159,11 @@ def test_roi_segments_only_its_region():
     for x in (15, 50, 85):
         cv2.circle(img, (x, 30), 5, 120, -1)
     roi = (30, 0, 87, 60)                               # cuts the right disk (80-90) at x = 87
-    lab = segment_roi(img, roi, polarity="bright", min_area_px=6)
+    lab = segment_roi(img, roi, method="classical", polarity="bright", min_area_px=6)
     props = mark_roi_border(regionprops_table(lab), roi)
     assert len(props) == 2 and lab[:, :30].max() == 0 and lab[:, 87:].max() == 0
     mid = props.iloc[np.argmin(np.abs(props["x_px"] - 50))]
-    full = regionprops_table(segment(img, polarity="bright", min_area_px=6))
+    full = regionprops_table(segment(img, method="classical", polarity="bright", min_area_px=6))
     ref = full.iloc[np.argmin(np.abs(full["x_px"] - 50))]
     assert mid["area_px"] == ref["area_px"] and not mid["touches_border"]
     assert props["touches_border"].sum() == 1

@@ -32,7 +32,7 @@ def test_keys_cover_what_shapes_each_part_only():
     assert twin_key(q, "calibration") == base["calibration"]
     assert twin_key(q, "dewarp") != base["dewarp"]
     # the analysis sections shape no twin part
-    q = _p(cavities__psf_sigma_px=0.5, executor__kind="process")
+    q = _p(cavities__segment__psf_sigma_px=0.5, executor__kind="process")
     assert {part: twin_key(q, part) for part in base} == base
     # the rig shapes everything
     q = _p(twin__lens_seed=8)
