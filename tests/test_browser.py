@@ -84,6 +84,21 @@ def lab(tmp_path):
         log.close()
 
 
+def _retry(wait, action):
+    """Repeat ``action`` until it stops raising: on a loaded machine an element is often in the
+    page before it can take a click (ElementNotInteractable, stale after a redraw)."""
+    from selenium.common.exceptions import WebDriverException
+
+    def attempt(_):
+        try:
+            action()
+            return True
+        except WebDriverException:
+            return False
+
+    wait.until(attempt)
+
+
 def _figure_hash(driver):
     imgs = driver.find_elements("css selector", ".jp-OutputArea img")
     srcs = [i.get_attribute("src") or "" for i in imgs]
@@ -111,7 +126,8 @@ def test_r0_slider_redraws_the_figure_in_chromium(lab, tmp_path):
         # wait for the kernel to be idle, then run all cells with Shift+Enter from the first one
         wait.until(lambda d: d.find_elements("css selector", ".jp-Notebook-ExecutionIndicator[data-status='idle']")
                    or d.find_elements("css selector", "[data-status='idle']"))
-        driver.find_elements("css selector", ".jp-Notebook .jp-Cell .jp-InputArea-prompt")[0].click()
+        _retry(wait, lambda: driver.find_elements(
+            "css selector", ".jp-Notebook .jp-Cell .jp-InputArea-prompt")[0].click())
         body = driver.find_element("css selector", ".jp-Notebook")
         for _ in CELLS:
             body.send_keys(Keys.SHIFT, Keys.ENTER)
@@ -123,9 +139,13 @@ def test_r0_slider_redraws_the_figure_in_chromium(lab, tmp_path):
         info = driver.find_element("css selector", ".widget-html-content").text
         assert "model cavitates" in info and "rebounds" in info
         # move the R0 slider with the keyboard (as a person would): the panel redraws
-        handle.click()
-        for _ in range(10):
-            handle.send_keys(Keys.ARROW_RIGHT)
+        def press_right():
+            h = driver.find_elements("css selector", ".widget-slider .noUi-handle, .widget-hslider .noUi-handle")[0]
+            h.click()
+            for _ in range(10):
+                h.send_keys(Keys.ARROW_RIGHT)
+
+        _retry(wait, press_right)
         wait.until(lambda d: (_figure_hash(d) or before) != before)
         after = _figure_hash(driver)
         readout = driver.find_element("css selector", ".widget-readout").text
