@@ -90,31 +90,21 @@ def sensor_image(radiance: np.ndarray, ss: int, *, rng: np.random.Generator,
     """Turn supersampled scene radiance in [0, 1] into a noisy sensor image.
 
     Box-average each ss x ss block (pixel integration), blur (optics and motion), multiply by the
-    lighting field, then shot noise and read noise, and quantise. The shot noise is Poisson in
-    electrons, drawn as its Gaussian limit ``N(e, e)`` (the signal is hundreds to thousands of
-    electrons on the lit foil and ~300 in the dark tunnel, where the two distributions differ by
-    < 3 % of a count), together with the read noise as one float32 normal draw of variance
-    ``e + read_noise_e**2``: five times faster than ``Generator.poisson``.
+    lighting field, then shot noise (Poisson in electrons) and read noise, and quantise.
 
     Returns
     -------
     (rows, cols) uint8 or uint16 image.
     """
-    ss = int(ss)
     h, w = radiance.shape[0] // ss, radiance.shape[1] // ss
-    rad = np.asarray(radiance, np.float32)[:h * ss, :w * ss]
-    img = np.zeros((h, w), np.float32)
-    for dy in range(ss):                # block sum by ss x ss strided slices (no reduce)
-        for dx in range(ss):
-            img += rad[dy::ss, dx::ss]
-    img *= np.float32(1.0 / (ss * ss))
+    img = radiance.reshape(h, ss, w, ss).mean(axis=(1, 3)).astype(np.float32)
     if blur_px > 0:
         img = cv2.GaussianBlur(img, (0, 0), blur_px)
     if lighting is not None:
-        img = img * np.asarray(lighting, np.float32)
-    electrons = np.clip(img * np.float32(exposure * full_well_e), 0, None)
-    sd = np.sqrt(electrons + np.float32(read_noise_e ** 2))
-    electrons += sd * rng.standard_normal(electrons.shape, dtype=np.float32)
+        img = img * lighting
+    electrons = np.clip(img * exposure, 0, None) * full_well_e
+    electrons = rng.poisson(electrons).astype(np.float32)
+    electrons += rng.normal(0.0, read_noise_e, electrons.shape).astype(np.float32)
     top = 2 ** bit_depth - 1
-    out = np.clip(np.rint(electrons * np.float32(top / full_well_e)), 0, top)
+    out = np.clip(np.round(electrons / full_well_e * top), 0, top)
     return out.astype(np.uint8 if bit_depth <= 8 else np.uint16)
