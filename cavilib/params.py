@@ -168,7 +168,7 @@ class CalibrationParams:
     stereo_intrinsics: str = F("refine", choices=["refine", "fix"], doc="stereoCalibrate refines or fixes intrinsics")
     corners: Corners = F(factory=Corners)
     pairs: PairChecks = F(factory=PairChecks)
-    final: str = F("all", choices=["all", "calibration_set"], doc="the delivered calibration: the selected model refitted on all checked pairs (independent of the split), or the one fitted on the calibration set only")
+    final: str = F("auto", choices=["auto", "all", "calibration_set"], doc="the delivered calibration: the selected model refitted on all checked pairs (independent of a random split), or the one fitted on the calibration set only (the test set stays held out, as in the paper's two sets of 50); auto: all when the held-out pairs come from `split`, calibration_set when they are a separate set (`test_images`, or the twin's)")
     accept_poor: bool = F(False, doc="go on when the calibration verdict is `failed` (the chain stops otherwise)")
 
 

@@ -10,9 +10,10 @@ Maps the params onto library calls:
 3. outlier pairs (reprojection error above ``calibration.pairs.reject_k_median`` x the median)
    rejected and the rest recalibrated;
 4. the eight Table 2 models fitted on the calibration pairs and tested on the held-out pairs
-   (triangulated adjacent-corner distances), the ranking rule, and the selected model refitted on
-   all checked pairs (``calibration.final: all``: the delivered calibration does not depend on
-   the split);
+   (triangulated adjacent-corner distances), the ranking rule, and the delivered calibration
+   (``calibration.final``): with a random split, the selected model refitted on all checked
+   pairs, so that it does not depend on the split; with a separate test set (the twin's, or
+   ``test_images``), the fit on the calibration pairs, so that the test set stays held out;
 5. a verdict (ok / poor / failed, :func:`cavilib.calibration.calibration_verdict`) first in
    ``data/01_summary.json``; ``failed`` stops the chain (:class:`cavilib.errors.CalibrationError`)
    unless ``calibration.accept_poor: true``.
@@ -213,6 +214,7 @@ def run(ctx: Context, *, enforce: bool = True) -> CalibrationRun:
     p = ctx.params
     c = p.calibration
     board = c.board
+    split_is_separate = p.is_twin or bool(c.test_images)  # held-out pairs are their own set
     if board.type == "charuco" and p.is_twin:
         raise ParamsError(f"{p.path}: `calibration.board.type: charuco`: the digital twin renders "
                           "chessboards; use `source: files` with ChArUco images, or "
@@ -284,7 +286,11 @@ def run(ctx: Context, *, enforce: bool = True) -> CalibrationRun:
             else _broken_statistics(len(e))
     ranking = cal.rank_models(stats)
     selected = cal.select_model(ranking, c.select)
-    if c.final == "all":
+    # a separate test set stays held out (on the twin, refitting on its test pairs too moved
+    # the foil pose of notebook 03 from 0.14 to 0.25 mm, 0.12 to 0.30 deg); a random split is
+    # refitted on all pairs so that the result does not depend on the split's seed
+    final = c.final if c.final != "auto" else ("calibration_set" if split_is_separate else "all")
+    if final == "all":
         delivered = cal.calibrate_stereo(det_cal["obj"] + det_test["obj"],
                                          det_cal["px1"] + det_test["px1"],
                                          det_cal["px2"] + det_test["px2"], size, model=selected,
@@ -334,7 +340,7 @@ def run(ctx: Context, *, enforce: bool = True) -> CalibrationRun:
                "verdict_measures": verdict["measures"],
                "accepted": not failed,
                "condition": p.condition.name,
-               "delivered": {"fitted_on": "all checked pairs" if c.final == "all"
+               "delivered": {"fitted_on": "all checked pairs" if final == "all"
                              else "calibration pairs", "model": int(d.model),
                              "n_pairs": int(d.n_pairs),
                              "rms_px": {"cam1": d.rms_px[0], "cam2": d.rms_px[1]},

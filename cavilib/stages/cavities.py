@@ -929,27 +929,36 @@ def summary_table(result: CavitiesRun, *, digits: int = 3) -> pd.DataFrame:
     return pd.DataFrame({"value": pd.Series(rows, dtype=float)}).round(digits)
 
 
+def _compare_runs(ctx: Context, name: str) -> tuple[list, list]:
+    """The ``compare`` conditions' run files ``data/<name>``: ([(params, path) found], [names
+    of the conditions without it]). A broken compare entry is logged, not fatal."""
+    try:
+        others = ctx.compare_params()
+    except Exception as exc:  # noqa: BLE001 - a broken compare entry is reported, not fatal
+        log.warning("compare params: %s", exc)
+        others = []
+    found, missing = [], []
+    for op in others:
+        path = op.run_dir(ctx.run.parent) / "data" / name
+        if path.is_file():
+            found.append((op, path))
+        else:
+            missing.append(op.condition.name)
+    return found, missing
+
+
 def global_table(ctx: Context, result: CavitiesRun | None = None) -> tuple[pd.DataFrame, list]:
     """Fig. 12 data: this condition and the compared ones whose 04_summary.json exists.
 
     Returns (table indexed by condition, list of missing condition names).
     """
     from ..io import read_json
-    rows, missing = [], []
+    rows = []
     summaries = []
     if result is not None:
         summaries.append(result.summary)
-    try:
-        others = ctx.compare_params()
-    except Exception as exc:  # noqa: BLE001 - a broken compare entry is reported, not fatal
-        log.warning("compare params: %s", exc)
-        others = []
-    for op in others:
-        path = op.run_dir(ctx.run.parent) / "data" / "04_summary.json"
-        if path.is_file():
-            summaries.append(read_json(path))
-        else:
-            missing.append(op.condition.name)
+    found, missing = _compare_runs(ctx, "04_summary.json")
+    summaries += [read_json(path) for _, path in found]
     for s in summaries:
         ext = s.get("extent_x_c") or [np.nan, np.nan]
         col = s.get("collapse_region") or [np.nan, np.nan]
@@ -1030,21 +1039,12 @@ def comparison_distributions(ctx: Context, result: CavitiesRun | None = None) ->
     ordered by decreasing sigma ratio (A, B, C).
     """
     from ..io import read_table
-    out, missing, items = {}, [], []
+    out, items = {}, []
     nb = int(ctx.params.cavities.n_bins)
     if result is not None:
         items.append((ctx.params, result.cavities))
-    try:
-        others = ctx.compare_params()
-    except Exception as exc:  # noqa: BLE001 - a broken compare entry is reported, not fatal
-        log.warning("compare params: %s", exc)
-        others = []
-    for op in others:
-        path = op.run_dir(ctx.run.parent) / "data" / "cavities.parquet"
-        if path.is_file():
-            items.append((op, read_table(path)))
-        else:
-            missing.append(op.condition.name)
+    found, missing = _compare_runs(ctx, "cavities.parquet")
+    items += [(op, read_table(path)) for op, path in found]
     for op, cavs in sorted(items, key=lambda it: -it[0].condition.sigma_ratio):
         d1, d2 = distributions(cavs, n_bins=nb)
         if d1 is None:
