@@ -13,7 +13,7 @@ per-frame validation IoU at full resolution, through cavilib's own pre-processin
 
 Validation split: seven contiguous blocks of ten frame numbers, 41-50, 91-100, ..., 341-350
 (70 frames, spread over the campaign); the frame next to each block on either side is dropped
-from training (neighbouring frames are correlated), leaving 266 training frames.
+from training (neighbouring frames are correlated), leaving 267 training frames.
 """
 from __future__ import annotations
 
