@@ -35,6 +35,8 @@ reproduce: $(STAMP)
 	$(BIN)/cavilib run params/condition_B.yaml params/condition_C.yaml params/condition_A.yaml --index
 	@echo "executed notebooks and figures: runs/<condition>/ ; index: runs/index.md"
 
+# the commit's time as the results' written_utc: two runs give byte-identical summaries
+test: export SOURCE_DATE_EPOCH ?= $(shell git log -1 --format=%ct 2>/dev/null || echo 0)
 test: $(STAMP)
 	$(BIN)/python -m pytest -q tests
 	# the small B and C twins, for the comparison figures of notebooks 02 and 04 (Figs. 10-12)
@@ -42,7 +44,9 @@ test: $(STAMP)
 	$(BIN)/python -m pytest -q --nbval-lax --nbval-sanitize-with tests/nbval_sanitize.cfg -p no:cacheprovider \
 		$(sort $(wildcard notebooks/0*.ipynb))
 
-pytest: $(STAMP)
+py# the commit's time as the results' written_utc: two runs give byte-identical summaries
+test: export SOURCE_DATE_EPOCH ?= $(shell git log -1 --format=%ct 2>/dev/null || echo 0)
+test: $(STAMP)
 	$(BIN)/python -m pytest -q tests
 
 # JupyterLab (--allow-root when root) on working copies of the notebooks in runs/notebooks/, so

@@ -360,6 +360,21 @@ def package_versions() -> dict:
     return out
 
 
+def _written_utc() -> str:
+    """Now, or ``SOURCE_DATE_EPOCH`` (the reproducible-builds convention) when it is set, so that
+    two runs of the same params give byte-identical results and summaries."""
+    epoch = os.environ.get("SOURCE_DATE_EPOCH", "").strip()
+    if epoch:
+        try:
+            t = _dt.datetime.fromtimestamp(int(epoch), _dt.timezone.utc)
+        except (ValueError, OverflowError, OSError):
+            raise InputError(f"SOURCE_DATE_EPOCH={epoch!r}: not a Unix time in seconds; unset it "
+                             "or give an integer, e.g. SOURCE_DATE_EPOCH=$(date +%s)") from None
+    else:
+        t = _dt.datetime.now(_dt.timezone.utc)
+    return t.replace(microsecond=0).isoformat()
+
+
 def provenance(params=None, *, inputs: Iterable = (), stage: str | None = None,
                extra: dict | None = None) -> dict:
     """The provenance block written with every result.
@@ -392,7 +407,7 @@ def provenance(params=None, *, inputs: Iterable = (), stage: str | None = None,
         "git_commit": git_commit(),
         "versions": package_versions(),
         "inputs": files,
-        "written_utc": _dt.datetime.now(_dt.timezone.utc).replace(microsecond=0).isoformat(),
+        "written_utc": _written_utc(),
     }
     if extra:
         block.update(extra)

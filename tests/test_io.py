@@ -58,3 +58,18 @@ def test_frame_source_folder_and_errors(tmp_path):
         io.open_frames(str(tmp_path / "none" / "*.png"))
     with pytest.raises(InputError, match="image file not found"):
         io.read_image(tmp_path / "missing.png")
+
+
+def test_source_date_epoch_makes_results_byte_identical(tmp_path, monkeypatch):
+    """With SOURCE_DATE_EPOCH, the same content written twice gives the same bytes (the written
+    time is the epoch's, as reproducible builds do); a bad value is named."""
+    from cavilib.errors import InputError as _InputError
+    from cavilib.io import provenance, write_json
+    monkeypatch.setenv("SOURCE_DATE_EPOCH", "1700000000")
+    a = write_json(tmp_path / "a.json", {"x": 1.5}, provenance=provenance(stage="t"))
+    b = write_json(tmp_path / "b.json", {"x": 1.5}, provenance=provenance(stage="t"))
+    assert a.read_bytes() == b.read_bytes()
+    assert "2023-11-14T22:13:20+00:00" in a.read_text()
+    monkeypatch.setenv("SOURCE_DATE_EPOCH", "yesterday")
+    with pytest.raises(_InputError, match="SOURCE_DATE_EPOCH"):
+        provenance(stage="t")
