@@ -44,9 +44,7 @@ test: $(STAMP)
 	$(BIN)/python -m pytest -q --nbval-lax --nbval-sanitize-with tests/nbval_sanitize.cfg -p no:cacheprovider \
 		$(sort $(wildcard notebooks/0*.ipynb))
 
-py# the commit's time as the results' written_utc: two runs give byte-identical summaries
-test: export SOURCE_DATE_EPOCH ?= $(shell git log -1 --format=%ct 2>/dev/null || echo 0)
-test: $(STAMP)
+pytest: $(STAMP)
 	$(BIN)/python -m pytest -q tests
 
 # JupyterLab (--allow-root when root) on working copies of the notebooks in runs/notebooks/, so
