@@ -4,7 +4,7 @@ Needs PyTorch (a development-only dependency, not a runtime one: ``pip install t
 labelled real frames of ``../shared/data/cavitation_labelled/`` (350 pairs, MIT licence,
 (c) 2024 Grigorios Hatzissawidis). Run from the repository root::
 
-    python tools/train_cavitation_unet.py --epochs 60 --out /tmp/unet_run
+    python tools/train_cavitation_unet.py --epochs 60 --out runs/unet_train
 
 It writes ``<out>/ckpt.pt`` (every epoch), ``<out>/log.csv``, ``<out>/val_iou.csv`` (final
 per-frame validation IoU at full resolution, through cavilib's own pre-processing) and
@@ -228,7 +228,7 @@ def main(argv=None):
     ap.add_argument("--size", type=int, nargs=2, default=list(MODEL_SHAPE), metavar=("COLS", "ROWS"))
     ap.add_argument("--widths", type=int, nargs="+", default=[8, 16, 32, 64, 128])
     ap.add_argument("--eval-every", type=int, default=5)
-    ap.add_argument("--out", type=Path, default=Path("/tmp/unet_run"))
+    ap.add_argument("--out", type=Path, default=Path("runs/unet_train"))
     ap.add_argument("--data", type=Path, default=DATA)
     ap.add_argument("--resume", action="store_true")
     ap.add_argument("--init", type=Path, default=None,
