@@ -110,6 +110,7 @@ def test_r0_slider_redraws_the_figure_in_chromium(lab, tmp_path):
     from selenium.webdriver.chrome.service import Service
     from selenium.webdriver.common.keys import Keys
     from selenium.webdriver.support.ui import WebDriverWait
+    from selenium.common.exceptions import TimeoutException
 
     opts = webdriver.ChromeOptions()
     opts.binary_location = CHROMIUM
@@ -126,13 +127,26 @@ def test_r0_slider_redraws_the_figure_in_chromium(lab, tmp_path):
         # wait for the kernel to be idle, then run all cells with Shift+Enter from the first one
         wait.until(lambda d: d.find_elements("css selector", ".jp-Notebook-ExecutionIndicator[data-status='idle']")
                    or d.find_elements("css selector", "[data-status='idle']"))
-        _retry(wait, lambda: driver.find_elements(
-            "css selector", ".jp-Notebook .jp-Cell .jp-InputArea-prompt")[0].click())
-        body = driver.find_element("css selector", ".jp-Notebook")
-        for _ in CELLS:
-            body.send_keys(Keys.SHIFT, Keys.ENTER)
-            time.sleep(0.3)
-        handle = wait.until(lambda d: d.find_elements("css selector", ".widget-slider .noUi-handle, .widget-hslider .noUi-handle"))[0]
+        def run_all_cells():
+            # JupyterLab's own menu entry (Run > Run All Cells): no keyboard focus involved
+            run = [e for e in driver.find_elements("css selector", ".lm-MenuBar-itemLabel")
+                   if e.text.strip() == "Run"][0]
+            run.click()
+            item = WebDriverWait(driver, 10, poll_frequency=0.25).until(
+                lambda d: [e for e in d.find_elements("css selector", ".lm-Menu-itemLabel")
+                           if e.text.strip() == "Run All Cells"])[0]
+            item.click()
+
+        slider = ".widget-slider .noUi-handle, .widget-hslider .noUi-handle"
+        for attempt in range(3):  # a run request sent before the kernel is ready can be lost
+            _retry(wait, run_all_cells)
+            try:
+                WebDriverWait(driver, 40, poll_frequency=0.5).until(
+                    lambda d: d.find_elements("css selector", slider))
+                break
+            except TimeoutException:
+                if attempt == 2:
+                    raise
         before = wait.until(_figure_hash)
         outputs = " ".join(e.text for e in driver.find_elements("css selector", ".jp-OutputArea-output"))
         assert "live front end: True" in outputs
