@@ -38,14 +38,16 @@ reproduce: $(STAMP)
 # the commit's time as the results' written_utc: two runs give byte-identical summaries
 test: export SOURCE_DATE_EPOCH ?= $(shell git log -1 --format=%ct 2>/dev/null || echo 0)
 test: $(STAMP)
-	$(BIN)/python -m pytest -q tests
+	$(BIN)/python -m pytest -q tests --ignore=tests/regression
 	# the small B and C twins, for the comparison figures of notebooks 02 and 04 (Figs. 10-12)
 	$(BIN)/cavilib run params/ci_B.yaml params/ci_C.yaml --only 01-04
 	$(BIN)/python -m pytest -q --nbval-lax --nbval-sanitize-with tests/nbval_sanitize.cfg -p no:cacheprovider \
 		$(sort $(wildcard notebooks/0*.ipynb))
+	# the stored key results against the runs nbval and the chain just made (runs/ci, ci_B, ci_C)
+	CAVILIB_REGRESSION_RUNS=runs $(BIN)/python -m pytest -q -p no:cacheprovider tests/regression
 
 pytest: $(STAMP)
-	$(BIN)/python -m pytest -q tests
+	$(BIN)/python -m pytest -q tests --ignore=tests/regression
 
 # JupyterLab (--allow-root when root) on working copies of the notebooks in runs/notebooks/, so
 # running them leaves git clean; see tools/lab.py
