@@ -23,6 +23,7 @@ from itertools import combinations
 import numpy as np
 import pandas as pd
 
+from . import robust
 from .errors import InputError
 
 log = logging.getLogger(__name__)
@@ -466,52 +467,9 @@ def _pearson(x, y):
     return float((xs * ys).sum() / den) if den > 0 else float("nan")
 
 
-def _robust_scale(v):
-    med = np.median(v)
-    mad = 1.4826 * np.median(np.abs(v - med))
-    if mad <= 0:
-        mad = v.std()
-    return med, mad
-
-
 def _ransac_inliers(x, y, *, n_iter, mad_k, rng):
-    """Inliers of a RANSAC straight-line fit with orthogonal residuals in robust units.
-
-    Both variables are centred by their median and scaled by their MAD (std if the MAD is 0),
-    so the fit is symmetric in x and y. ``n_iter`` lines through random point pairs are scored
-    by the median absolute residual (LMedS); the residual threshold is ``mad_k`` times the
-    robust scale 1.4826 * median |r| of the best line. The inlier set is refitted by total least
-    squares and the threshold re-applied once.
-    """
-    mx, sx = _robust_scale(x)
-    my, sy = _robust_scale(y)
-    if sx <= 0 or sy <= 0:
-        return np.ones(x.size, bool)
-    P = np.column_stack([(x - mx) / sx, (y - my) / sy])
-    n = P.shape[0]
-    i = rng.integers(0, n, n_iter)
-    j = (i + rng.integers(1, n, n_iter)) % n
-    d = P[j] - P[i]
-    nrm = np.column_stack([-d[:, 1], d[:, 0]])
-    ln = np.linalg.norm(nrm, axis=1)
-    ok = ln > 0
-    nrm, p0 = nrm[ok] / ln[ok, None], P[i][ok]
-    if nrm.shape[0] == 0:
-        return np.ones(n, bool)
-    r = np.abs(P @ nrm.T - np.einsum("kd,kd->k", p0, nrm)).T   # (n_lines, n_points)
-    med = np.median(r, axis=1)
-    b = int(np.argmin(med))
-    scale = 1.4826 * med[b]
-    if scale <= 0:
-        return r[b] <= 1e-12
-    inl = r[b] <= mad_k * scale
-    # total-least-squares refit on the inliers
-    Q = P[inl]
-    c = Q.mean(axis=0)
-    _, _, vt = np.linalg.svd(Q - c, full_matrices=False)
-    nvec = vt[-1]
-    r2 = np.abs((P - c) @ nvec)
-    return r2 <= mad_k * scale
+    """Inliers of a RANSAC straight-line fit (:func:`cavilib.robust.ransac_line`)."""
+    return robust.ransac_line(x, y, n_iter=n_iter, k=mad_k, rng=rng)
 
 
 def correlations(features, *, columns=None, ransac=True, n_iter=300, mad_k=3.0, seed=0):

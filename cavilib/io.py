@@ -28,7 +28,8 @@ from .errors import InputError, OutputError
 __all__ = ["atomic_path", "output_error", "shareable", "fsync_path", "write_json", "read_json", "write_npz", "read_npz", "write_table",
            "read_table", "write_png", "save_figure", "provenance", "file_sha256", "read_image",
            "list_frames", "FrameSource", "frame_chunks", "open_frames", "write_frames",
-           "package_versions", "git_commit", "read_provenance", "frame_key", "pair_stereo_files"]
+           "package_versions", "git_commit", "read_provenance", "frame_key", "pair_stereo_files",
+           "orient", "OrientedFrames"]
 
 
 def _umask() -> int:
@@ -671,3 +672,63 @@ def write_frames(folder, frames: Iterable[np.ndarray], *, start: int = 0, prefix
     for k, img in enumerate(frames, start=start):
         out.append(write_png(folder / f"{prefix}{k:05d}.png", img))
     return out
+
+
+# ----------------------------------------------------------------------------- turned frames
+def orient(image: np.ndarray, orientation: str) -> np.ndarray:
+    """A frame turned so that the flow runs left to right (``bubbles.orientation``; a copy
+    unless ``"none"``).
+
+    ``rot180`` (flow right to left -> left to right), ``fliplr`` (mirror columns), ``flipud``
+    (mirror rows), ``rot90cw`` / ``rot90ccw`` (a quarter turn clockwise / counter-clockwise as
+    the image is displayed, row 0 on top), ``none``.
+
+    Raises
+    ------
+    InputError
+        An unknown ``orientation``.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> orient(np.array([[1, 2], [3, 4]]), "rot90cw").tolist()
+    [[3, 1], [4, 2]]
+    """
+    img = np.asarray(image)
+    if orientation == "none":
+        return img
+    if orientation == "rot180":
+        out = img[::-1, ::-1]
+    elif orientation == "fliplr":
+        out = img[:, ::-1]
+    elif orientation == "flipud":
+        out = img[::-1, :]
+    elif orientation == "rot90cw":
+        out = np.rot90(img, k=-1)
+    elif orientation == "rot90ccw":
+        out = np.rot90(img, k=1)
+    else:
+        raise InputError(f"`orientation` (`bubbles.orientation`): {orientation!r} is not one of "
+                          "none, rot180, fliplr, flipud, rot90cw, rot90ccw")
+    return np.ascontiguousarray(out)
+
+
+class OrientedFrames:
+    """A frame source whose frames are turned by :func:`orient` as they are read
+    (``len``, ``[i]``, ``name(i)``, ``chunks``; picklable for the process executor)."""
+
+    def __init__(self, source, orientation: str):
+        self.source = source
+        self.orientation = orientation
+
+    def __len__(self) -> int:
+        return len(self.source)
+
+    def __getitem__(self, i: int) -> np.ndarray:
+        return orient(self.source[i], self.orientation)
+
+    def name(self, i: int) -> str:
+        return self.source.name(i)
+
+    def chunks(self, size: int = 64, *, start: int = 0, stop: int | None = None):
+        return frame_chunks(self, size, start=start, stop=stop)

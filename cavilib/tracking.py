@@ -32,7 +32,9 @@ from .errors import InputError
 
 log = logging.getLogger(__name__)
 
-__all__ = ["link", "classify_tracks", "tracking_scores", "TrackingScores", "PREDICTORS"]
+__all__ = ["link", "classify_tracks", "tracking_scores", "TrackingScores", "PREDICTORS",
+           "free_tracks", "border_tracks", "incomplete_tracks", "relabel_tracks", "kind_counts",
+           "track_isolation_px", "structure_table", "flow_prior"]
 
 PREDICTORS = ("last_displacement", "none")
 
@@ -318,6 +320,31 @@ def _gap_rows(sorted_df, gaps, t_column, id_column):
     gdf = pd.DataFrame({c: (v.to_numpy() if isinstance(v, pd.Series) else v)
                         for c, v in out.items()})
     return gdf
+
+
+def flow_prior(detections, gate_px, *, pos_columns=("x_px", "y_px"), t_column="frame"):
+    """The median displacement of the detections between consecutive frames [px/frame]: each
+    detection's nearest neighbour in the next frame within ``gate_px`` [px] (zeros with fewer
+    than 5 such neighbours). A prior velocity for :func:`link`'s ``initial_velocity_px``.
+
+    Examples
+    --------
+    >>> import pandas as pd
+    >>> det = pd.DataFrame({"frame": [0, 0, 1, 1, 2, 2, 3, 3],
+    ...                     "x_px": [0.0, 50, 2, 52, 4, 54, 6, 56], "y_px": [0.0] * 8})
+    >>> flow_prior(det, 5.0).tolist()
+    [2.0, 0.0]
+    """
+    f = detections[t_column].to_numpy()
+    P = detections[list(pos_columns)].to_numpy(float)
+    big = 10.0 * (np.ptp(P) + 10.0 * gate_px)
+    A = np.column_stack([P, f * big])
+    B = np.column_stack([P, (f - 1) * big])    # frame f+1 placed on top of frame f
+    d, j = cKDTree(B).query(A, distance_upper_bound=gate_px)
+    ok = np.isfinite(d)
+    if ok.sum() < 5:
+        return np.zeros(2)
+    return np.median(P[j[ok]] - P[ok], axis=0)
 
 
 def link(detections, *, search_range_px, memory=3, predictor="last_displacement",
@@ -688,6 +715,230 @@ def classify_tracks(tracks, *, min_length=8, max_area_jump=0.5, neighbour_px=30.
                         "last_frame": fr[last_i], "max_area": max_area})
     out.attrs["counts"] = {k: int((out["kind"] == k).sum())
                            for k in ("single", "merge", "split", "short")}
+    return out
+
+
+# ----------------------------------------------------------------------------- filters
+def _real_rows(tracks):
+    if "interpolated" in tracks.columns:
+        return tracks[~tracks["interpolated"].to_numpy(bool)]
+    return tracks
+
+
+def free_tracks(classes, tracks, *, min_max_area, area_column="area_mm2", id_column="bubble",
+                kind="single"):
+    """Tracks of kind ``kind`` whose largest area stays below ``min_max_area``: free bubbles off
+    the wall and clutter, which have no growth-collapse life cycle (§4.2).
+
+    A filter in the manner of ``trackpy.filter_stubs``, marking instead of dropping.
+
+    Parameters
+    ----------
+    classes : DataFrame
+        One row per track (:func:`classify_tracks`): ``id_column``, ``kind``.
+    tracks : DataFrame
+        Track rows (:func:`link`) with ``area_column``; ``interpolated`` rows are ignored.
+    min_max_area : float
+        Smallest accepted largest area [unit of ``area_column``].
+    area_column, id_column, kind : str
+        Column names and the kind the filter applies to.
+
+    Returns
+    -------
+    (len(classes),) bool ndarray
+        True for the rows of ``classes`` that are free bubbles.
+
+    Examples
+    --------
+    >>> import pandas as pd
+    >>> tr = pd.DataFrame({"bubble": [0, 0, 1, 1], "area_mm2": [1.0, 2.0, 5.0, 9.0]})
+    >>> cls = pd.DataFrame({"bubble": [0, 1], "kind": ["single", "single"]})
+    >>> free_tracks(cls, tr, min_max_area=3.0).tolist()
+    [True, False]
+    """
+    _check_columns(tracks, [id_column, area_column], "tracks")
+    amax = _real_rows(tracks).groupby(id_column)[area_column].max()
+    small = amax.index[amax < min_max_area]
+    return ((classes["kind"] == kind) & classes[id_column].isin(small)).to_numpy(bool)
+
+
+def border_tracks(classes, tracks, *, border_column="touches_border", id_column="bubble",
+                  kinds=("single", "short")):
+    """Tracks of ``kinds`` with a detection flagged in ``border_column`` (a bubble entering or
+    leaving the image: its areas are cut).
+
+    Returns
+    -------
+    (len(classes),) bool ndarray
+
+    Examples
+    --------
+    >>> import pandas as pd
+    >>> tr = pd.DataFrame({"bubble": [0, 0, 1], "touches_border": [False, True, False]})
+    >>> cls = pd.DataFrame({"bubble": [0, 1], "kind": ["single", "single"]})
+    >>> border_tracks(cls, tr).tolist()
+    [True, False]
+    """
+    _check_columns(tracks, [id_column, border_column], "tracks")
+    real = _real_rows(tracks)
+    ids = np.unique(real.loc[real[border_column].astype(bool).to_numpy(), id_column])
+    return (classes[id_column].isin(ids).to_numpy() & classes["kind"].isin(list(kinds)).to_numpy())
+
+
+def incomplete_tracks(classes, tracks, *, max_end_fraction, max_start_x_c=None,
+                      margin_frames=0, area_column="area_px", x_c_column="x_c",
+                      t_column="frame", id_column="bubble", kind="single"):
+    """Tracks of kind ``kind`` whose life was cut.
+
+    A bubble's life begins and ends below the detection limit (inception, final collapse), so
+    a track whose first or last detected area exceeds ``max_end_fraction`` x its largest one
+    was cut (by a merge or split the classification missed, a tracking loss); a life begins at
+    inception near the leading edge, so a track first seen downstream of ``max_start_x_c``
+    (when ``tracks`` has ``x_c_column``) is the continuation of a lost one; tracks seen within
+    ``margin_frames`` of the first or last frame of ``tracks`` may be cut by the video's ends.
+
+    Parameters
+    ----------
+    classes : DataFrame
+        One row per track: ``id_column``, ``kind``.
+    tracks : DataFrame
+        Track rows with ``t_column``, ``area_column`` (and ``x_c_column``); interpolated rows
+        are ignored.
+    max_end_fraction : float
+        Largest first or last area as a share of the track's largest [-].
+    max_start_x_c : float, optional
+        Most downstream first position [x/c] (None: not tested).
+    margin_frames : int
+        Frames at either end of the video whose tracks count as cut.
+
+    Returns
+    -------
+    (len(classes),) bool ndarray
+        True for the rows of ``classes`` whose life was cut.
+
+    Examples
+    --------
+    >>> import pandas as pd
+    >>> tr = pd.DataFrame({"bubble": [0, 0, 0, 1, 1, 1, 2, 2],
+    ...                    "frame": [5, 6, 7, 5, 6, 7, 0, 9],
+    ...                    "area_px": [1.0, 9.0, 1.0, 8.0, 9.0, 1.0, 3.0, 3.0]})
+    >>> cls = pd.DataFrame({"bubble": [0, 1, 2], "kind": ["single", "single", "merge"]})
+    >>> incomplete_tracks(cls, tr, max_end_fraction=0.35).tolist()
+    [False, True, False]
+    """
+    _check_columns(tracks, [id_column, t_column, area_column], "tracks")
+    real = _real_rows(tracks).sort_values([id_column, t_column])
+    g = real.groupby(id_column)[area_column]
+    amax, a0, a1 = g.max(), g.first(), g.last()
+    cut = set(amax.index[(a0 > max_end_fraction * amax) | (a1 > max_end_fraction * amax)])
+    if max_start_x_c is not None and x_c_column in real.columns:
+        x0 = real.groupby(id_column)[x_c_column].first()
+        cut |= set(x0.index[x0 > max_start_x_c])
+    first, last = int(real[t_column].min()), int(real[t_column].max())
+    fr = real.groupby(id_column)[t_column]
+    video_end = set(fr.min().index[(fr.min() <= first + margin_frames)
+                                   | (fr.max() >= last - margin_frames)])
+    return ((classes["kind"] == kind) & classes[id_column].isin(cut | video_end)).to_numpy(bool)
+
+
+def relabel_tracks(classes, tracks, mask, *, kind, reason, id_column="bubble"):
+    """Give the tracks of ``mask`` (rows of ``classes``) a new ``kind`` and ``reason``.
+
+    Returns
+    -------
+    (classes, tracks) : copies, the kind of every track row following its class.
+    """
+    cls = classes.copy()
+    m = np.asarray(mask, bool)
+    cls.loc[m, "kind"] = kind
+    cls.loc[m, "reason"] = reason
+    tr = tracks.copy()
+    tr["kind"] = tr[id_column].map(dict(zip(cls[id_column], cls["kind"]))).astype(str)
+    return cls, tr
+
+
+def kind_counts(classes, kinds) -> dict:
+    """``{kind: number of tracks}`` for each of ``kinds`` (0 when absent)."""
+    return {k: int((classes["kind"] == k).sum()) for k in kinds}
+
+
+# ----------------------------------------------------------------------------- per-track tables
+def track_isolation_px(tracks, ids, *, pos_columns=("x_px", "y_px"), area_column="area_px",
+                       t_column="frame", id_column="bubble") -> pd.Series:
+    """Per track of ``ids``: the smallest gap [px] between its detections and any other
+    detection of the same frame over its life (centre distance minus both equivalent radii;
+    the 8 nearest neighbours are searched).
+
+    Returns
+    -------
+    Series indexed by track id [px] (inf without a neighbour).
+    """
+    real = _real_rows(tracks)
+    P = real[list(pos_columns)].to_numpy(float)
+    r = np.sqrt(np.maximum(real[area_column].to_numpy(float), 1.0) / np.pi)
+    big = 1e6
+    tree = cKDTree(np.column_stack([P, real[t_column].to_numpy(float) * big]))
+    bub = real[id_column].to_numpy()
+    sel = np.flatnonzero(np.isin(bub, np.asarray(list(ids))))
+    gap = np.full(len(real), np.inf)
+    if sel.size and len(real) > 1:
+        q = np.column_stack([P[sel], real[t_column].to_numpy(float)[sel] * big])
+        d, k = tree.query(q, k=min(8, len(real)))
+        d, k = np.atleast_2d(d), np.atleast_2d(k)
+        ok = (k < len(real)) & (d < big / 2)
+        kk = np.where(ok, k, 0)
+        other = ok & (bub[kk] != bub[sel][:, None])
+        g = np.where(other, d - r[sel][:, None] - r[kk], np.inf)
+        gap[sel] = g.min(axis=1)
+    return pd.Series(gap[sel], index=bub[sel]).groupby(level=0).min()
+
+
+def structure_table(tracks: pd.DataFrame, *, fps: float) -> pd.DataFrame:
+    """One row per track, whatever its kind: the per-structure numbers of a video where few
+    objects are single bubbles (sheet and cloud cavitation), in the run's units.
+
+    Parameters
+    ----------
+    tracks : DataFrame
+        Stage 05's tracks (``bubble``, ``frame``, ``kind``, ``interpolated``, ``area_px``,
+        ``x_px``, ``y_px``, and ``area_mm2`` / ``x_mm`` / ``x_c`` when scaled).
+    fps : float
+        Frame rate [1/s].
+
+    Returns
+    -------
+    DataFrame indexed by ``bubble``: ``kind``, ``first_frame``, ``n_frames`` (detected),
+    ``lifetime_s`` [s], ``max_area_px`` [px2] (and ``max_area_mm2`` [mm2]),
+    ``frame_of_max``, ``x_first_px`` / ``x_last_px`` [px] (and ``x_c_first`` / ``x_c_last``
+    [-]), ``speed_px_s`` [px/s] (and ``speed_m_s`` [m/s]): the mean centroid speed from the
+    first to the last detection.
+    """
+    real = tracks[~tracks["interpolated"].to_numpy(bool)].sort_values(["bubble", "frame"])
+    if not len(real):
+        return pd.DataFrame(columns=["kind", "first_frame", "n_frames", "lifetime_s",
+                                     "max_area_px", "frame_of_max", "x_first_px", "x_last_px",
+                                     "speed_px_s"]).rename_axis("bubble")
+    g = real.groupby("bubble", sort=True)
+    first, last = g.first(), g.last()
+    dt = (last["frame"] - first["frame"]).to_numpy(float) / float(fps)
+    imax = g["area_px"].idxmax()
+    out = pd.DataFrame({
+        "kind": first["kind"], "first_frame": first["frame"].astype(int),
+        "n_frames": g.size(), "lifetime_s": dt,
+        "max_area_px": g["area_px"].max(),
+        "frame_of_max": real.loc[imax.values, "frame"].to_numpy(),
+        "x_first_px": first["x_px"], "x_last_px": last["x_px"]})
+    d_px = np.hypot(last["x_px"] - first["x_px"], last["y_px"] - first["y_px"]).to_numpy(float)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out["speed_px_s"] = np.where(dt > 0, d_px / np.where(dt > 0, dt, 1.0), np.nan)
+    if "area_mm2" in real.columns:
+        out["max_area_mm2"] = g["area_mm2"].max()
+    if "x_c" in real.columns:
+        out["x_c_first"], out["x_c_last"] = first["x_c"], last["x_c"]
+    if "x_mm" in real.columns:
+        d_mm = np.hypot(last["x_mm"] - first["x_mm"], last["y_mm"] - first["y_mm"]).to_numpy(float)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out["speed_m_s"] = np.where(dt > 0, 1e-3 * d_mm / np.where(dt > 0, dt, 1.0), np.nan)
     return out
 
 

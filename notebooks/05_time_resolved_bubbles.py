@@ -80,9 +80,10 @@ import matplotlib.pyplot as plt
 import pandas as pd
 
 from cavilib import features as feat
-from cavilib import plots
+from cavilib import plots, tracking
 from cavilib.stages import bubbles as stage
 from cavilib.stages._common import context
+from cavilib.synth import score
 
 ctx = context(params_path, runs_dir or None)
 b = ctx.params.bubbles
@@ -163,9 +164,9 @@ if result.scale is not None:
 # per-structure table below is what there is.)
 
 # %%
-bubble = stage.pick_bubble(result) if len(result.features) else None
+bubble = plots.pick_bubble(result) if len(result.features) else None
 if bubble is not None:
-    axes = plots.lifecycle_strip(stage.lifecycle_frames(result, bubble))
+    axes = plots.lifecycle_strip(plots.lifecycle_frames(result, bubble))
     ctx.save(axes[0].figure, "05_lifecycle")
 
 # %% [markdown]
@@ -176,7 +177,7 @@ if bubble is not None:
 
 # %%
 if bubble is not None:
-    life, speed, events = stage.bubble_life(result, bubble)
+    life, speed, events = plots.bubble_life(result, bubble)
     axes = plots.key_events_figure(life, speed, events, units=result.units,
                                    truth_life=stage.true_life(result, bubble))
     ctx.save(axes[0].figure, "05_key_events")
@@ -189,7 +190,7 @@ if bubble is not None:
 # %%
 if len(result.features):
     axes = plots.feature_distributions(result.features,
-                                       truth=stage.matched_true_features(result))
+                                       truth=score.matched_true_features(result.comparison))
     ctx.save(axes[0].figure, "05_distributions")
 
 # %%
@@ -230,7 +231,7 @@ ax = plots.track_overview(result.tracks) if result.scale is not None else None
 # the attached sheet, the shed clouds and their fragments rather than single bubbles.
 
 # %%
-structures = stage.structure_table(result.tracks, fps=ctx.params.bubbles.fps)
+structures = tracking.structure_table(result.tracks, fps=ctx.params.bubbles.fps)
 structures.sort_values("max_area_px", ascending=False).head(15).round(4)
 
 # %% [markdown]
@@ -258,6 +259,19 @@ print(s.get("true_life_definition", "no ground truth: user data"))
 # %%
 pd.DataFrame({"median |error| [%]": s.get("feature_error", {}),
               "median signed error [%]": s.get("feature_error_bias", {})}).round(1)
+
+# %% [markdown]
+# ## Against the paper (§4.1.1, §4.2)
+# Every number the paper gives on the time-resolved single bubbles of condition A, beside this
+# run's: the chordwise positions of inception, maximum, collapse and the rebounds' extent (here
+# from the single bubbles' own key events), the number of single bubbles, the smallest one and
+# the spread of the maximum extensions. `within` says whether this run's value lies in the
+# paper's stated range (`basis`: how the range was read from the text).
+
+# %%
+paper_table = plots.bubbles_paper_table(result)
+print(paper_table.attrs["note"])
+paper_table
 
 # %%
 # NBVAL_CHECK_OUTPUT

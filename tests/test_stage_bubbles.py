@@ -4,10 +4,12 @@ import pandas as pd
 import pytest
 
 from cavilib.errors import ChainError, InputError, ParamsError
+from cavilib.fastscale import fit_scale, pair_with_stereo
 from cavilib.io import write_table
 from cavilib.params import load
 from cavilib.stages import bubbles as stage
 from cavilib.stages._common import context
+from cavilib.synth import score
 from cavilib.synth.fastcam import stereo_cavities_standin
 
 
@@ -72,22 +74,6 @@ def test_features_close_to_truth(run05):
     assert r.summary["rebound_agreement"] >= 0.75
 
 
-def test_fit_scale_recovers_edge_offset():
-    # a rim of 1 px around every region: sqrt(A_px) = sqrt(A_true_px) + 1
-    rng = np.random.default_rng(1)
-    x, y = rng.uniform(0, 300, 300), rng.uniform(0, 200, 300)
-    true_px = rng.uniform(10, 400, 300)
-    a_px = (np.sqrt(true_px) + 1.0) ** 2
-    pairs = pd.DataFrame({"x_px": x, "y_px": y, "area_px": a_px,
-                          "area_mm2": 0.15 * true_px * (1 + 0.03 * rng.standard_normal(300))})
-    plain = stage.fit_scale(pairs, degree=0)
-    f = stage.fit_scale(pairs, degree=0, fit_edge=True)
-    assert f.edge_px == pytest.approx(1.0, abs=0.15)
-    assert f.coefficient_mm2_px == pytest.approx(0.15, rel=0.03)
-    assert f.scatter_pct < 4.0 < plain.scatter_pct
-    assert np.allclose(f.area_mm2(a_px, x, y), 0.15 * true_px, rtol=0.05)
-
-
 def test_isolated_bubbles_use_the_footprint_ellipses():
     # two bubbles 9 px apart along y: circles of r = 3 px would not touch, but their
     # footprints are stretched spanwise (semi-axis 4.5 px along y) and do
@@ -96,23 +82,9 @@ def test_isolated_bubbles_use_the_footprint_ellipses():
                       "area_px": [np.pi * 9] * 3,
                       "ax_px": [2.0] * 3, "ay_px": [0.0] * 3, "bx_px": [0.0] * 3,
                       "by_px": [4.5] * 3})
-    assert list(stage._isolated_bubbles(t, margin_px=1.0)) == [3]
+    assert list(score.isolated_bubbles(t, margin_px=1.0)) == [3]
     circles = t.drop(columns=["ax_px", "ay_px", "bx_px", "by_px"])
-    assert list(stage._isolated_bubbles(circles, margin_px=1.0)) == [1, 2, 3]
-
-
-def test_fit_scale_recovers_known_polynomial():
-    rng = np.random.default_rng(0)
-    x, y = rng.uniform(0, 300, 200), rng.uniform(0, 200, 200)
-    k = 0.15 * np.exp(0.1 * (x - 150) / 150)
-    a_px = rng.uniform(20, 200, 200)
-    pairs = pd.DataFrame({"x_px": x, "y_px": y, "area_px": a_px,
-                          "area_mm2": a_px * k * (1 + 0.02 * rng.standard_normal(200))})
-    pairs.loc[:9, "area_mm2"] *= 3.0                            # outliers (agglomerates)
-    f = stage.fit_scale(pairs, degree=1, centre_px=(150.0, 100.0), norm_px=150.0)
-    assert f.coefficient_mm2_px == pytest.approx(0.15, rel=0.01)
-    assert np.allclose(f.mm2_per_px(x, y), k, rtol=0.02)
-    assert f.scatter_pct < 3.0
+    assert list(score.isolated_bubbles(circles, margin_px=1.0)) == [1, 2, 3]
 
 
 def test_bad_inputs(tmp_path, run05):
@@ -122,14 +94,12 @@ def test_bad_inputs(tmp_path, run05):
     with pytest.raises(ChainError, match="notebook 04"):
         stage.read_cavities(ctx)
     with pytest.raises(InputError, match="too few"):
-        stage.fit_scale(r.pairs.head(3))
-    with pytest.raises(InputError, match="columns"):
-        stage.fit_scale(pd.DataFrame({"x_px": [1.0]}))
+        fit_scale(r.pairs.head(3))
     files = load("params/ci.yaml", source="files")
     with pytest.raises(ParamsError, match="bubbles.video"):
         stage.fast_source(context(files, str(tmp_path)))
     # stereo frames that never coincide with a fast frame
-    bad = load("params/ci.yaml", bubbles__stereo_offset=3)
     cav = pd.read_parquet(ctx0.data / "cavities.parquet")
     with pytest.raises(InputError, match="stereo_every"):
-        stage.pair_with_stereo(r.detections[r.detections["frame"] % 10 == 0], cav, bad)
+        pair_with_stereo(r.detections[r.detections["frame"] % 10 == 0], cav,
+                         stereo_every=p.bubbles.stereo_every, stereo_offset=3)

@@ -9,11 +9,16 @@ import numpy as np
 
 import pandas as pd
 
+from .. import features as feat
+from .. import paper
+from ..errors import InputError
+from ..tracking import track_isolation_px
 from ._style import live_kernel, mark_clipped, new_axes, robust_range
 
 __all__ = ["scale_fit_figure", "lifecycle_strip", "key_events_figure", "feature_distributions",
            "correlation_figure", "track_overview", "track_browser",
-           "FEATURE_LABELS"]
+           "pick_bubble", "lifecycle_frames", "bubble_life", "single_bubble_positions",
+           "bubbles_paper_table", "PAPER_KEYS_05", "FEATURE_LABELS"]
 
 FEATURE_LABELS = {
     "max_area_mm2": ("max cavity extension", "mm²", 1.0),
@@ -383,3 +388,174 @@ def track_browser(result, *, bubbles=None):
     _track_changed()
     display(box)
     return box
+
+
+# ----------------------------------------------------------------------------- choosing what to show
+def pick_bubble(result) -> int:
+    """A truly single, typical bubble for Figs. 8 and 14.
+
+    With the twin's truth: among the single tracks that follow one true bubble throughout
+    (``truth_share`` >= 0.95), whose true bubble never touches another footprint in the image
+    and whose measured maximum is within 15 % of its own true maximum (``result.showcase_ids``,
+    :func:`cavilib.synth.score.pure_single_tracks`), one with a rebound if any (Fig. 8 shows one), then the one whose maximum area is closest to the population's
+    median. Without truth (or when no track qualifies): among the single tracks whose maximum
+    lies between the population's 25th and 90th percentiles (with a rebound if any), the most
+    isolated one (largest smallest gap to any other detection over its life,
+    :func:`cavilib.tracking.track_isolation_px`). The length of the life plays no part.
+    """
+    f = result.features
+    if len(f) == 0:
+        raise InputError("no single bubble was tracked; nothing to show")
+    pure = getattr(result, "showcase_ids", None)
+    col = result.max_area_feature  # max_area_mm2, or max_area_px2 in a pixel-only run
+    med = float(f[col].median())
+    if pure is not None and len(pure):
+        cand = f.loc[f.index.intersection(pure)]
+        if cand["has_rebound"].any():
+            cand = cand[cand["has_rebound"].astype(bool)]
+        return int((cand[col] - med).abs().sort_index().idxmin())
+    lo, hi = f[col].quantile([0.25, 0.9])
+    cand = f[(f[col] >= lo) & (f[col] <= hi)]
+    cand = cand if len(cand) else f
+    if cand["has_rebound"].any():
+        cand = cand[cand["has_rebound"].astype(bool)]
+    gap = track_isolation_px(result.tracks, cand.index).reindex(cand.index).fillna(np.inf)
+    return int(gap.sort_index().idxmax())
+
+
+def lifecycle_frames(result, bubble: int, *, size_px: int | None = None) -> list:
+    """Crops of the six instants of Fig. 8 for one track: inception, growth, maximum,
+    collapse, rebound (or mid-collapse without one), final collapse.
+
+    Returns
+    -------
+    list of dict with ``label``, ``frame``, ``t_ms`` (since the first detection), ``area``
+    and ``area_unit`` (``area_mm2`` too in a mm2 run) and ``image`` (a square crop centred on
+    the bubble, uint8).
+    """
+    acol = result.area_column
+    life = result.tracks[(result.tracks["bubble"] == bubble) & ~result.tracks["interpolated"]]
+    if len(life) < 3:
+        raise InputError(f"track {bubble} has {len(life)} detections; pick a single bubble")
+    life = life.sort_values("frame")
+    ev = feat.key_events(life["t_s"].to_numpy(), life[acol].to_numpy(float),
+                         smooth=3, refine=False,
+                         rebound_prominence=0.08)
+    t = life["t_s"].to_numpy()
+    near = lambda tt: int(np.argmin(np.abs(t - tt)))
+    t_reb = ev.t_rebound_s if ev.has_rebound else 0.5 * (ev.t_collapse_s + ev.t_end_s)
+    marks = [("(a) inception", t[0]), ("(b) growth", 0.5 * (t[0] + ev.t_max_s)),
+             ("(c) maximum", ev.t_max_s),
+             ("(d) collapse", ev.t_collapse_s),
+             ("(e) rebound" if ev.has_rebound else "(e) late collapse", t_reb),
+             ("(f) final collapse", t[-1])]
+    if size_px is None:
+        size_px = int(np.clip(3.0 * np.sqrt(life["area_px"].max()), 24, 160))
+    h = size_px // 2
+    out = []
+    for label, tt in marks:
+        row = life.iloc[near(tt)]
+        img = result.source[int(row["frame"])]
+        pad = np.pad(img, h, mode="edge")
+        cx, cy = int(round(row["x_px"])) + h, int(round(row["y_px"])) + h
+        crop = {"label": label, "frame": int(row["frame"]),
+                "t_ms": 1e3 * (float(row["t_s"]) - t[0]), "area": float(row[acol]),
+                "area_unit": "mm²" if acol == "area_mm2" else "px²",
+                "image": pad[cy - h:cy + h, cx - h:cx + h].copy()}
+        if acol == "area_mm2":
+            crop["area_mm2"] = crop["area"]
+        out.append(crop)
+    return out
+
+
+def bubble_life(result, bubble: int):
+    """One track's detected samples, speed curve and key events (Fig. 14), with the stage's
+    feature options."""
+    p = result.summary["options"]
+    life = result.tracks[(result.tracks["bubble"] == bubble) & ~result.tracks["interpolated"]]
+    life = life.sort_values("t_s")
+    mm = result.units["area"] == "mm2"
+    acol = result.area_column
+    sp = feat.speed_curve(life, pos_columns=["x_mm", "y_mm"] if mm else ["x_px", "y_px"],
+                          area_column=acol,
+                          max_rel_area_rate_1_s=p["max_rel_area_rate_1_s"],
+                          rebound_prominence=p["rebound_prominence"])
+    if not mm:          # positions in px taken as mm: px/ms -> px/s
+        sp = sp.assign(speed_m_s=1e3 * sp["speed_m_s"]).rename(columns={"speed_m_s": "speed_px_s"})
+    ev = feat.key_events(life["t_s"].to_numpy(), life[acol].to_numpy(float), smooth=p["smooth"],
+                         rebound_prominence=p["rebound_prominence"])
+    return life, sp, ev
+
+
+# ----------------------------------------------------------------------------- against the paper
+#: paper keys of notebook 05's comparison table, in the order of §4.1.1 / §4.2
+PAPER_KEYS_05 = ("A.inception_x_c", "A.max_x_c", "A.collapse_x_c", "A.extent_end_x_c",
+                 "bubbles.n_single", "bubbles.smallest_max_area_mm2",
+                 "bubbles.max_over_mean_max_area")
+
+_SINGLE_BUBBLE_QUANTITY = {
+    "A.inception_x_c": "inception: median x/c of the single bubbles' first detection",
+    "A.max_x_c": "maximum: median x/c of the single bubbles at their largest area",
+    "A.collapse_x_c": "collapse: median x/c of the single bubbles at their first collapse",
+    "A.extent_end_x_c": "rebound extent: 95th percentile of the x/c where single bubbles "
+                        "with a rebound disappear",
+}
+
+
+def single_bubble_positions(tracks, features, *, smooth=3, rebound_prominence=0.08) -> dict:
+    """The chordwise positions of the single bubbles' key events, as the paper's §4.1.1 values.
+
+    Each single bubble's key events (:func:`cavilib.features.key_events` on its detected
+    ``area_mm2`` against ``t_s``) are located on its ``x_c`` path (linear interpolation in
+    time). Returns ``{paper key: value}``: the medians over the bubbles of x/c at the first
+    detection (``A.inception_x_c``), at the maximum (``A.max_x_c``) and at the first collapse
+    (``A.collapse_x_c``), and the 95th percentile of x/c at the disappearance of the bubbles
+    with a rebound (``A.extent_end_x_c``; NaN without one). Empty without ``x_c``.
+    """
+    if "x_c" not in tracks or "area_mm2" not in tracks or not len(features):
+        return {}
+    real = tracks[~tracks["interpolated"].to_numpy(bool) & tracks["bubble"].isin(features.index)]
+    rows = []
+    for _, life in real.sort_values(["bubble", "t_s"]).groupby("bubble", sort=True):
+        t, x = life["t_s"].to_numpy(float), life["x_c"].to_numpy(float)
+        if t.size < 3:
+            continue
+        ev = feat.key_events(t, life["area_mm2"].to_numpy(float), smooth=smooth,
+                             rebound_prominence=rebound_prominence)
+        rows.append((x[0], *np.interp([ev.t_max_s, ev.t_collapse_s], t, x),
+                     x[-1] if ev.has_rebound else np.nan))
+    if not rows:
+        return {}
+    r = np.array(rows, float)
+    ends = r[np.isfinite(r[:, 3]), 3]
+    return {"A.inception_x_c": float(np.median(r[:, 0])), "A.max_x_c": float(np.median(r[:, 1])),
+            "A.collapse_x_c": float(np.median(r[:, 2])),
+            "A.extent_end_x_c": float(np.percentile(ends, 95)) if ends.size else float("nan")}
+
+
+def bubbles_paper_table(result) -> pd.DataFrame:
+    """Notebook 05's closing table: every §4 number on time-resolved single bubbles, the
+    paper's value, this run's, the difference and whether it lies in the paper's range
+    (:func:`cavilib.paper.compare_to_paper`).
+
+    ``result`` is stage 05's :class:`~cavilib.stages.bubbles.BubblesRun`. The table's
+    ``attrs['note']`` says how the run's values were taken (and that a ``ci`` run is a tiny
+    twin, whose counts cannot reach the paper's).
+    """
+    s = result.summary
+    opts = s["options"]
+    vals = single_bubble_positions(result.tracks, result.features, smooth=opts["smooth"],
+                                   rebound_prominence=opts["rebound_prominence"])
+    vals |= paper.bubbles_values(s, result.features)
+    table = paper.compare_to_paper(vals, PAPER_KEYS_05)
+    for k, q in _SINGLE_BUBBLE_QUANTITY.items():
+        table.loc[k, "quantity"] = q
+    name = str(s["condition"])
+    note = ("The chordwise positions are those of this run's single bubbles (the paper reads "
+            "them from the distributions of condition A, §4.1.1); NaN: not measured.")
+    if name == "ci" or name.startswith("ci_"):
+        note += (f" `{name}` is a tiny twin ({s['n_fast_frames']} fast frames): the count of "
+                 "single bubbles cannot reach the paper's > 500, and the other values scatter "
+                 "more than at paper scale.")
+    table.attrs["note"] = note
+    return table
