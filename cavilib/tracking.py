@@ -32,7 +32,7 @@ from .errors import InputError
 
 log = logging.getLogger(__name__)
 
-__all__ = ["link", "classify_tracks", "tracking_scores", "TrackingScores", "PREDICTORS",
+__all__ = ["link", "Gate", "Predictor", "AreaRule", "FragmentRule", "classify_tracks", "tracking_scores", "TrackingScores", "PREDICTORS",
            "free_tracks", "border_tracks", "incomplete_tracks", "relabel_tracks", "kind_counts",
            "track_isolation_px", "structure_table", "flow_prior"]
 
@@ -130,30 +130,101 @@ FRAGMENT_AREA_RATIO = 3.0
 FRAGMENT_AREA_GROWTH = 1.5
 
 
-def _link_sorted(frames, pos, search, memory, predict, v0, radius=None, gate_min=None,
-                 gate_factor=1.0, max_area_ratio=None, radius_slack=0.0, velocity_jump=None,
-                 rebound_share=None, extent=None, frag_margin=None):
-    """Core linker on rows sorted by frame.
+# ----------------------------------------------------------------------------- behaviours
+@dataclass(frozen=True)
+class Gate:
+    """Where a track looks for its next detection (in the manner of trackpy's search range).
 
-    With ``radius`` (per row [px]) a track's gate is
-    ``min(search, (gate_min + gate_factor * r_last) * sqrt(frames elapsed))`` and candidate
-    costs are squared distances normalised by the squared gate; else the gate is ``search``.
-    The area check admits radii up to ``sqrt(max_area_ratio) * r_last + radius_slack``, or,
-    with ``rebound_share``, up to ``sqrt(rebound_share) * r_max`` (the track's largest radius so
-    far: a rebound regrows from a collapse minimum but stays below the bubble's maximum); with
-    ``velocity_jump`` a link whose relative area change exceeds it keeps the velocity of a
-    track that has measured one. With ``extent`` (per-row half length [px]) and
-    ``frag_margin``, an unmatched detection within ``extent_prev + r + frag_margin`` of a
-    matched detection (``extent_prev``: the track's previous half length) is a fragment of that
-    track's bubble: it gets the track's id and starts no track. Returns labels, gap records and
-    the fragment flags.
+    Unsized detections (no ``area_column``): within ``search_range_px`` of the prediction.
+    Sized: within ``min(search_range_px, (min_px + radius_factor * r_last) * sqrt(dt))`` [px],
+    ``r_last`` the track's last equivalent radius [px], ``dt`` the frames elapsed.
+    """
+
+    search_range_px: float
+    min_px: float = 3.0
+    radius_factor: float = 1.0
+
+    def radius_px(self, r_last, dt):
+        """The gate [px] of tracks of last radius ``r_last`` [px] seen ``dt`` frames ago."""
+        return np.minimum(self.search_range_px,
+                          (self.min_px + self.radius_factor * r_last) * np.sqrt(dt))
+
+
+@dataclass(frozen=True)
+class Predictor:
+    """Where a track is expected (as trackpy's predictors): ``kind`` ``'last_displacement'``
+    (last position + last displacement per frame x frames elapsed; newborns seeded from their
+    neighbours or ``initial_velocity_px`` [px/frame]) or ``'none'`` (the last position).
+    ``velocity_area_jump`` (sized links only): a link whose relative area change exceeds it
+    keeps the velocity of a track that has measured one."""
+
+    kind: str = "last_displacement"
+    initial_velocity_px: tuple | None = None
+    velocity_area_jump: float | None = None
+
+    @property
+    def moves(self) -> bool:
+        return self.kind == "last_displacement"
+
+    def predict(self, pos, vel, dt):
+        """Predicted positions [px] of tracks at ``pos`` with velocity ``vel``, ``dt`` frames on."""
+        return pos + vel * dt[:, None] if self.moves else pos
+
+    def updates_velocity(self, r_last, r_new, has_velocity):
+        """Which links update the track's velocity (radii [px] before and after the link)."""
+        if self.velocity_area_jump is None:
+            return np.ones(np.shape(r_last), bool)
+        a0 = np.maximum(r_last, 1e-9) ** 2
+        a1 = np.maximum(r_new, 1e-9) ** 2
+        return (np.abs(a1 - a0) / np.minimum(a0, a1) <= self.velocity_area_jump) | ~has_velocity
+
+
+@dataclass(frozen=True)
+class AreaRule:
+    """Which detections a sized track may take: an equivalent radius up to
+    ``sqrt(max_area_ratio) * r_last + radius_slack_px`` [px], or, with ``rebound_area_share``,
+    up to ``sqrt(rebound_area_share) * r_max`` (``r_max``: the track's largest radius so far)."""
+
+    max_area_ratio: float
+    radius_slack_px: float = 0.0
+    rebound_area_share: float | None = None
+
+    def admits(self, r_new, r_last, r_max):
+        """Bool mask of the candidate links (radii [px])."""
+        ok = r_new <= self.max_area_ratio ** 0.5 * r_last + self.radius_slack_px
+        if self.rebound_area_share is not None:
+            ok |= r_new <= self.rebound_area_share ** 0.5 * r_max
+        return ok
+
+
+@dataclass(frozen=True)
+class FragmentRule:
+    """Fragment absorption: a detection no track takes, within ``L/2 + r + margin_px`` of a
+    detection a track took (``L``: that track's previous major axis [px], ``r``: the
+    fragment's equivalent radius [px]), within a factor ``area_ratio`` in area of it and
+    together at most ``area_growth`` x the track's previous area, is a piece of that bubble."""
+
+    margin_px: float
+    area_ratio: float = FRAGMENT_AREA_RATIO
+    area_growth: float = FRAGMENT_AREA_GROWTH
+
+
+def _link_sorted(frames, pos, *, memory, gate, predictor, v0, area_rule=None, radius=None,
+                 fragments=None, extent=None):
+    """Core linker on rows sorted by frame, with the behaviours as objects.
+
+    ``gate`` (:class:`Gate`), ``predictor`` (:class:`Predictor`, with the prior velocity ``v0``
+    [px/frame]), ``area_rule`` (:class:`AreaRule`, sized only), ``fragments``
+    (:class:`FragmentRule`, with ``extent``: per-row half length [px]). With ``radius`` (per
+    row [px]) candidate costs are squared distances normalised by the squared gate. Returns
+    labels, gap records and the fragment flags.
     """
     n_rows, dim = pos.shape
     sized = radius is not None
     a_rad = np.empty(0)
     a_rmax = np.empty(0)
     a_ext = np.empty(0)
-    frags = extent is not None and frag_margin is not None and sized
+    frags = extent is not None and fragments is not None and sized
     fragment = np.zeros(n_rows, bool)
     labels = np.empty(n_rows, dtype=np.int64)
     uf, starts = np.unique(frames, return_index=True)
@@ -166,7 +237,8 @@ def _link_sorted(frames, pos, search, memory, predict, v0, radius=None, gate_min
     a_row = np.empty(0, np.int64)
     gaps = []  # (track id, row_from, row_to, frame_from, frame_to)
     next_id = 0
-    big = float(search) ** 2
+    search = float(gate.search_range_px)
+    big = search ** 2
     for f, s, e in zip(uf, starts, ends):
         alive = (f - a_last - 1) <= memory
         a_id, a_pos, a_vel, a_has, a_last, a_row = (v[alive] for v in
@@ -179,23 +251,19 @@ def _link_sorted(frames, pos, search, memory, predict, v0, radius=None, gate_min
         n_t, n_d = a_id.size, det.shape[0]
         if n_t:
             dt = (f - a_last).astype(float)
-            pred = a_pos + a_vel * dt[:, None] if predict else a_pos
+            pred = predictor.predict(a_pos, a_vel, dt)
             sdm = cKDTree(pred).sparse_distance_matrix(cKDTree(det), search,
                                                        output_type="ndarray")
             ti = sdm["i"].astype(np.int64)
             dj = sdm["j"].astype(np.int64)
             d2 = sdm["v"] ** 2
             if sized:
-                gate = np.minimum(search, (gate_min + gate_factor * a_rad) * np.sqrt(dt))
-                inside = sdm["v"] <= gate[ti]
-                if max_area_ratio is not None:      # radii ratio = sqrt(area ratio)
-                    r_new = radius[s + dj]
-                    ok = r_new <= max_area_ratio ** 0.5 * a_rad[ti] + radius_slack
-                    if rebound_share is not None:
-                        ok |= r_new <= rebound_share ** 0.5 * a_rmax[ti]
-                    inside &= ok
+                g = gate.radius_px(a_rad, dt)
+                inside = sdm["v"] <= g[ti]
+                if area_rule is not None:      # radii ratio = sqrt(area ratio)
+                    inside &= area_rule.admits(radius[s + dj], a_rad[ti], a_rmax[ti])
                 ti, dj = ti[inside], dj[inside]
-                d2 = d2[inside] / gate[ti] ** 2
+                d2 = d2[inside] / g[ti] ** 2
                 mt, md = _assign(ti, dj, d2, n_t, n_d, 1.0)
             else:
                 mt, md = _assign(ti, dj, d2, n_t, n_d, big)
@@ -212,6 +280,7 @@ def _link_sorted(frames, pos, search, memory, predict, v0, radius=None, gate_min
             uj = np.flatnonzero(new)
             r_u = radius[s + uj]
             ext_prev = a_ext[mt]
+            frag_margin = fragments.margin_px
             reach = float(ext_prev.max() + r_u.max() + frag_margin)
             sd = cKDTree(det[md]).sparse_distance_matrix(cKDTree(det[uj]), reach,
                                                          output_type="ndarray")
@@ -220,8 +289,8 @@ def _link_sorted(frames, pos, search, memory, predict, v0, radius=None, gate_min
             # bubble was (a small bubble passing a large region is no fragment of it)
             a_main = radius[s + md[sd["i"]]] ** 2
             a_frag = r_u[sd["j"]] ** 2
-            ok &= (a_frag <= FRAGMENT_AREA_RATIO * a_main) & (a_main <= FRAGMENT_AREA_RATIO * a_frag)
-            ok &= a_main + a_frag <= FRAGMENT_AREA_GROWTH * a_rad[mt[sd["i"]]] ** 2
+            ok &= (a_frag <= fragments.area_ratio * a_main) & (a_main <= fragments.area_ratio * a_frag)
+            ok &= a_main + a_frag <= fragments.area_growth * a_rad[mt[sd["i"]]] ** 2
             if ok.any():
                 ii, jj, vv = sd["i"][ok], sd["j"][ok], sd["v"][ok]
                 o = np.lexsort((vv, jj))                    # nearest matched lobe per fragment
@@ -246,13 +315,11 @@ def _link_sorted(frames, pos, search, memory, predict, v0, radius=None, gate_min
                 gaps.append(np.column_stack([a_id[mt][long], a_row[mt][long], s + md[long],
                                              a_last[mt][long], np.full(long.sum(), f)]))
             moved = np.ones(mt.size, bool)
-            if sized and velocity_jump is not None:
+            if sized:
                 # across an area jump (merge into a blob, collapse, rebound) the centroid's
                 # displacement is the shape change, not the bubble's motion: keep the velocity
                 # of a track that has measured one (a newborn's seed is only a prior)
-                a0 = np.maximum(a_rad[mt], 1e-9) ** 2
-                a1 = np.maximum(eff_rad, 1e-9) ** 2
-                moved = (np.abs(a1 - a0) / np.minimum(a0, a1) <= velocity_jump) | ~a_has[mt]
+                moved = predictor.updates_velocity(a_rad[mt], eff_rad, a_has[mt])
             a_vel[mt[moved]] = (eff_pos[moved] - a_pos[mt[moved]]) / gap[moved, None]
             a_has[mt[moved]] = True
             a_pos[mt] = eff_pos
@@ -271,7 +338,7 @@ def _link_sorted(frames, pos, search, memory, predict, v0, radius=None, gate_min
             nid = next_id + np.arange(nj.size)
             next_id += nj.size
             labels[s + nj] = nid
-            if predict:
+            if predictor.moves:
                 est = mt[a_has[mt]]
                 vel0 = _seed_velocity(det[nj], a_pos[est], a_vel[est], v0)
             else:
@@ -347,11 +414,11 @@ def flow_prior(detections, gate_px, *, pos_columns=("x_px", "y_px"), t_column="f
     return np.median(P[j[ok]] - P[ok], axis=0)
 
 
-def link(detections, *, search_range_px, memory=3, predictor="last_displacement",
+def link(detections, *, search_range_px=None, memory=3, predictor="last_displacement",
          pos_columns=("x", "y"), t_column="frame", id_column="bubble", fill_gaps=True,
          initial_velocity_px=None, area_column=None, gate_min_px=3.0, gate_radius_factor=1.0,
          max_area_ratio=None, radius_slack_px=0.0, velocity_area_jump=None, rebound_area_share=None,
-         extent_column=None, fragment_margin_px=None):
+         extent_column=None, fragment_margin_px=None, gate=None, area_rule=None, fragments=None):
     """Link per-frame detections into tracks, in the manner of ``trackpy.link``.
 
     Parameters
@@ -436,6 +503,18 @@ def link(detections, *, search_range_px, memory=3, predictor="last_displacement"
         with the flow; taking that jump as the velocity sends the prediction astray for the
         rest of a gap, where it can catch an unrelated bubble. Default None: every link
         updates it.
+    gate : Gate, optional
+        The gate as an object (``search_range_px``, ``gate_min_px``, ``gate_radius_factor``
+        together); overrides those keywords.
+    area_rule : AreaRule, optional
+        The area check as an object (``max_area_ratio``, ``radius_slack_px``,
+        ``rebound_area_share``); overrides those keywords. Only with ``area_column``.
+    fragments : FragmentRule, optional
+        Fragment absorption as an object (``fragment_margin_px`` and the area limits);
+        overrides ``fragment_margin_px``. Needs ``area_column`` and ``extent_column``.
+
+    ``predictor`` may also be a :class:`Predictor` (kind, ``initial_velocity_px`` and
+    ``velocity_area_jump`` together), which overrides those keywords.
 
     Returns
     -------
@@ -458,79 +537,112 @@ def link(detections, *, search_range_px, memory=3, predictor="last_displacement"
     InputError
         Missing columns, non-numeric or non-finite coordinates, non-integer frames, a
         non-positive ``search_range_px``, a negative ``memory`` or an unknown ``predictor``.
+
+    Examples
+    --------
+    Two bubbles convected at 5 px/frame, one missed in frame 2: the predictor keeps their
+    identities and the gap is filled.
+
+    >>> import pandas as pd
+    >>> det = pd.DataFrame({"frame": [0, 0, 1, 1, 2, 3, 3],
+    ...                     "x": [0.0, 3.0, 5.0, 8.0, 13.0, 15.0, 18.0],
+    ...                     "y": [0.0, 6.0, 0.0, 6.0, 6.0, 0.0, 6.0]})
+    >>> tr = link(det, search_range_px=4.0, memory=1, initial_velocity_px=(5.0, 0.0))
+    >>> tr.groupby("bubble")["y"].first().tolist(), int(tr["interpolated"].sum())
+    ([0.0, 6.0], 1)
+
+    The same with the behaviours as objects:
+
+    >>> tr2 = link(det, gate=Gate(4.0), memory=1,
+    ...            predictor=Predictor("last_displacement", initial_velocity_px=(5.0, 0.0)))
+    >>> tr2["bubble"].tolist() == tr["bubble"].tolist()
+    True
     """
     _check_frame(detections, "detections")
     pos_columns = list(pos_columns)
     if not pos_columns:
         raise InputError("`pos_columns` must name at least one coordinate column")
     _check_columns(detections, pos_columns + [t_column], "detections")
+    if gate is None:
+        gate = Gate(search_range_px, gate_min_px, gate_radius_factor)
     try:
-        search = float(search_range_px)
+        search = float(gate.search_range_px)
     except (TypeError, ValueError):
-        raise InputError(f"`search_range_px` must be a number [px], got {search_range_px!r}") \
-            from None
+        raise InputError(f"`search_range_px` must be a number [px], got "
+                         f"{gate.search_range_px!r}") from None
     if not np.isfinite(search) or search <= 0:
-        raise InputError(f"`search_range_px` must be > 0 and finite [px], got {search_range_px!r}")
+        raise InputError(f"`search_range_px` must be > 0 and finite [px], got "
+                         f"{gate.search_range_px!r}")
+    gate = Gate(search, gate.min_px, gate.radius_factor)
     if isinstance(memory, bool) or not isinstance(memory, (int, np.integer)) or memory < 0:
         raise InputError(f"`memory` must be an integer >= 0 [frames], got {memory!r}")
-    if predictor not in PREDICTORS:
-        raise InputError(f"`predictor` must be one of {PREDICTORS}, got {predictor!r}")
+    if not isinstance(predictor, Predictor):
+        if predictor not in PREDICTORS:
+            raise InputError(f"`predictor` must be one of {PREDICTORS}, got {predictor!r}")
+        predictor = Predictor(predictor, initial_velocity_px, velocity_area_jump)
+    elif predictor.kind not in PREDICTORS:
+        raise InputError(f"`predictor.kind` must be one of {PREDICTORS}, got {predictor.kind!r}")
     if id_column in detections.columns or "interpolated" in detections.columns:
         raise InputError(f"`detections` already has a '{id_column}' or 'interpolated' column; "
                          f"drop it or pass another `id_column`")
 
-    v0 = np.zeros(len(pos_columns)) if initial_velocity_px is None else \
-        np.asarray(initial_velocity_px, dtype=float).reshape(-1)
+    iv = predictor.initial_velocity_px
+    v0 = np.zeros(len(pos_columns)) if iv is None else np.asarray(iv, dtype=float).reshape(-1)
     if v0.shape != (len(pos_columns),) or not np.all(np.isfinite(v0)):
         raise InputError(f"`initial_velocity_px` must hold {len(pos_columns)} finite values "
-                         f"[px/frame], one per pos column, got {initial_velocity_px!r}")
+                         f"[px/frame], one per pos column, got {iv!r}")
     radius = None
     if area_column is not None:
         _check_columns(detections, [area_column], "detections")
         area = _finite_column(detections, area_column, "detections")
         if np.any(area < 0):
             raise InputError(f"column '{area_column}' of `detections` holds negative areas")
-        for name, v in (("gate_min_px", gate_min_px), ("gate_radius_factor", gate_radius_factor)):
+        for name, v in (("gate_min_px", gate.min_px), ("gate_radius_factor", gate.radius_factor)):
             if not np.isfinite(v) or v < 0:
                 raise InputError(f"`{name}` must be >= 0 and finite, got {v!r}")
-        if gate_min_px <= 0 and gate_radius_factor <= 0:
+        if gate.min_px <= 0 and gate.radius_factor <= 0:
             raise InputError("`gate_min_px` and `gate_radius_factor` cannot both be 0")
-        if max_area_ratio is not None and not (np.isfinite(max_area_ratio)
-                                               and max_area_ratio > 1):
-            raise InputError(f"`max_area_ratio` must be > 1, got {max_area_ratio!r}")
-        if not (np.isfinite(radius_slack_px) and radius_slack_px >= 0):
+        gate = Gate(search, float(gate.min_px), float(gate.radius_factor))
+        rule = area_rule or AreaRule(max_area_ratio, radius_slack_px, rebound_area_share)
+        if rule.max_area_ratio is not None and not (np.isfinite(rule.max_area_ratio)
+                                                    and rule.max_area_ratio > 1):
+            raise InputError(f"`max_area_ratio` must be > 1, got {rule.max_area_ratio!r}")
+        if not (np.isfinite(rule.radius_slack_px) and rule.radius_slack_px >= 0):
             raise InputError(f"`radius_slack_px` must be >= 0 and finite, got "
-                             f"{radius_slack_px!r}")
-        if velocity_area_jump is not None and not (np.isfinite(velocity_area_jump)
-                                                   and velocity_area_jump > 0):
-            raise InputError(f"`velocity_area_jump` must be > 0, got {velocity_area_jump!r}")
-        if rebound_area_share is not None and not (np.isfinite(rebound_area_share)
-                                                   and rebound_area_share > 0):
-            raise InputError(f"`rebound_area_share` must be > 0, got {rebound_area_share!r}")
+                             f"{rule.radius_slack_px!r}")
+        vj = predictor.velocity_area_jump
+        if vj is not None and not (np.isfinite(vj) and vj > 0):
+            raise InputError(f"`velocity_area_jump` must be > 0, got {vj!r}")
+        share = rule.rebound_area_share
+        if share is not None and not (np.isfinite(share) and share > 0):
+            raise InputError(f"`rebound_area_share` must be > 0, got {share!r}")
+        area_rule = None if rule.max_area_ratio is None else AreaRule(
+            float(rule.max_area_ratio), float(rule.radius_slack_px),
+            None if share is None else float(share))
+        predictor = Predictor(predictor.kind, predictor.initial_velocity_px,
+                              None if vj is None else float(vj))
         radius = np.sqrt(area / np.pi)
+    else:
+        predictor = Predictor(predictor.kind, predictor.initial_velocity_px, None)
     extent = None
-    if fragment_margin_px is not None:
+    margin = fragments.margin_px if fragments is not None else fragment_margin_px
+    if margin is not None:
         if area_column is None or extent_column is None:
             raise InputError("`fragment_margin_px` needs `area_column` and `extent_column` (the "
                              "detections' major-axis length [px])")
-        if not (np.isfinite(fragment_margin_px) and fragment_margin_px >= 0):
-            raise InputError(f"`fragment_margin_px` must be >= 0 and finite, got "
-                             f"{fragment_margin_px!r}")
+        if not (np.isfinite(margin) and margin >= 0):
+            raise InputError(f"`fragment_margin_px` must be >= 0 and finite, got {margin!r}")
         _check_columns(detections, [extent_column], "detections")
         extent = 0.5 * _finite_column(detections, extent_column, "detections")
+        fragments = fragments or FragmentRule(float(margin))
     frames = _frames_column(detections, t_column, "detections")
     pos = np.column_stack([_finite_column(detections, c, "detections") for c in pos_columns])
     order = np.lexsort(tuple(pos[:, k] for k in range(pos.shape[1] - 1, -1, -1)) + (frames,))
-    labels, gaps, frag = _link_sorted(frames[order], pos[order], search, int(memory),
-                                predictor == "last_displacement", v0,
-                                None if radius is None else radius[order],
-                                float(gate_min_px), float(gate_radius_factor),
-                                None if max_area_ratio is None else float(max_area_ratio),
-                                float(radius_slack_px),
-                                None if velocity_area_jump is None else float(velocity_area_jump),
-                                None if rebound_area_share is None else float(rebound_area_share),
-                                None if extent is None else extent[order],
-                                None if fragment_margin_px is None else float(fragment_margin_px))
+    labels, gaps, frag = _link_sorted(
+        frames[order], pos[order], memory=int(memory), gate=gate, predictor=predictor, v0=v0,
+        area_rule=area_rule if radius is not None else None,
+        radius=None if radius is None else radius[order],
+        fragments=fragments, extent=None if extent is None else extent[order])
     sorted_df = detections.iloc[order].copy()
     sorted_df[id_column] = labels
     sorted_df["interpolated"] = False

@@ -376,3 +376,30 @@ def test_newborn_seed_velocity_is_replaced_even_across_an_area_jump():
     tr = link(df, search_range_px=30.0, memory=3, area_column="area_px", gate_min_px=7.0,
               gate_radius_factor=1.0, velocity_area_jump=0.5)
     assert tr["bubble"].nunique() == 1 and tr["interpolated"].sum() == 2
+
+
+def test_behaviour_objects_are_the_keywords():
+    """Gate, Predictor, AreaRule and FragmentRule as objects give the keyword API's result; a
+    FragmentRule that forbids any area growth absorbs no lobe."""
+    from cavilib.tracking import AreaRule, FragmentRule, Gate, Predictor
+    df = _collapse_in_two_lobes()
+    kw = dict(_STAGE_LIKE, initial_velocity_px=(2.5, 0.0), radius_slack_px=1.0,
+              extent_column="major_px", fragment_margin_px=2.0)
+    ref = link(df, **kw)
+    objs = link(df, gate=Gate(kw["search_range_px"], kw["gate_min_px"], kw["gate_radius_factor"]),
+                predictor=Predictor("last_displacement", (2.5, 0.0), None),
+                area_rule=AreaRule(kw["max_area_ratio"], 1.0, None),
+                fragments=FragmentRule(2.0), memory=kw["memory"], area_column="area_px",
+                extent_column="major_px")
+    pd.testing.assert_frame_equal(ref, objs)
+    none = link(df, fragments=FragmentRule(2.0, area_growth=0.0),
+                **{k: v for k, v in kw.items() if k != "fragment_margin_px"})
+    assert none.attrs["n_fragments"] == 0
+    assert AreaRule(4.0, 0.0, 0.25).admits(np.array([5.0, 5.0]), np.array([2.0, 3.0]),
+                                             np.array([10.0, 10.0])).tolist() == [True, True]
+    assert AreaRule(4.0).admits(np.array([5.0]), np.array([2.0]), np.array([10.0])).tolist() \
+        == [False]                                   # 5 > sqrt(4) x 2
+    assert Gate(10.0, 2.0, 1.0).radius_px(np.array([3.0, 30.0]), np.array([4.0, 1.0])).tolist() \
+        == [10.0, 10.0] and Gate(10.0, 2.0, 1.0).radius_px(np.array([1.0]), np.array([1.0])) == 3.0
+    with pytest.raises(InputError, match="predictor"):
+        link(df, search_range_px=5.0, predictor=Predictor("kalman"))
