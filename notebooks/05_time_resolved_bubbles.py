@@ -164,7 +164,7 @@ if result.scale is not None:
 # per-structure table below is what there is.)
 
 # %%
-bubble = plots.pick_bubble(result) if len(result.features) else None
+bubble = stage.pick_bubble(result) if len(result.features) else None
 if bubble is not None:
     axes = plots.lifecycle_strip(plots.lifecycle_frames(result, bubble))
     ctx.save(axes[0].figure, "05_lifecycle")

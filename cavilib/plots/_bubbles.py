@@ -391,14 +391,15 @@ def track_browser(result, *, bubbles=None):
 
 
 # ----------------------------------------------------------------------------- choosing what to show
-def pick_bubble(result) -> int:
+def pick_bubble(result, *, pure=None) -> int:
     """A truly single, typical bubble for Figs. 8 and 14.
 
     With the twin's truth: among the single tracks that follow one true bubble throughout
     (``truth_share`` >= 0.95), whose true bubble never touches another footprint in the image
-    and whose measured maximum is within 15 % of its own true maximum (``result.showcase_ids``,
-    :func:`cavilib.synth.score.pure_single_tracks`), one with a rebound if any (Fig. 8 shows one), then the one whose maximum area is closest to the population's
-    median. Without truth (or when no track qualifies): among the single tracks whose maximum
+    and whose measured maximum is within 15 % of its own true maximum (``pure``: the track ids
+    of :func:`cavilib.synth.score.pure_single_tracks`), one with a rebound if any (Fig. 8
+    shows one), then the one whose maximum area is closest to the population's median.
+    Without truth (or when no track qualifies): among the single tracks whose maximum
     lies between the population's 25th and 90th percentiles (with a rebound if any), the most
     isolated one (largest smallest gap to any other detection over its life,
     :func:`cavilib.tracking.track_isolation_px`). The length of the life plays no part.
@@ -406,7 +407,6 @@ def pick_bubble(result) -> int:
     f = result.features
     if len(f) == 0:
         raise InputError("no single bubble was tracked; nothing to show")
-    pure = getattr(result, "showcase_ids", None)
     col = result.max_area_feature  # max_area_mm2, or max_area_px2 in a pixel-only run
     med = float(f[col].median())
     if pure is not None and len(pure):

@@ -42,7 +42,8 @@ from ..executor import run_frames
 from ..fastscale import (ImageScale, PositionFit, ScaleFit, apply_calibration, fit_position,
                          fit_scale, pair_with_stereo)
 from ..io import OrientedFrames, open_frames, orient, read_table, write_json, write_table
-from ..plots._bubbles import bubble_life, lifecycle_frames, pick_bubble  # noqa: F401 (notebook API)
+from ..plots import _bubbles as _figs
+from ..plots._bubbles import bubble_life, lifecycle_frames  # noqa: F401 (notebook API)
 from ..segment import prepare_reference, regionprops_table
 from ..summary import Summary, to_dict
 from ..synth import score
@@ -114,8 +115,7 @@ class BubblesRun:
     """Everything notebook 05 shows.
 
     ``scale`` / ``position`` are the stereo fits (None for a single-camera run, whose scale is
-    ``image_scale``); ``units`` says the units of the areas, positions and features;
-    ``showcase_ids`` (twin) the single tracks that follow one truly single bubble.
+    ``image_scale``); ``units`` says the units of the areas, positions and features.
     """
 
     detections: pd.DataFrame
@@ -135,7 +135,6 @@ class BubblesRun:
     comparison: pd.DataFrame | None = None   # twin: per single bubble, estimated and true
     image_scale: ImageScale | None = None    # single camera: the user-given scale
     units: dict = dataclasses.field(default_factory=lambda: dict(STEREO_UNITS))
-    showcase_ids: pd.Index | None = None
 
     @property
     def area_column(self) -> str:
@@ -477,7 +476,7 @@ def run(ctx: Context, *, progress: bool = True) -> BubblesRun:
     counts = classes.attrs["counts"]
     scale_d = scale.as_dict() if scale is not None else None
     position_d = position.as_dict() if position is not None else None
-    twin_scores = true_features = comp = showcase = None
+    twin_scores = true_features = comp = None
     if truth is not None:
         seg = b.segment
         twin_scores, true_features, comp = score.bubble_scores(
@@ -488,7 +487,6 @@ def run(ctx: Context, *, progress: bool = True) -> BubblesRun:
                                                    min_area_px=seg.min_area_px)
         scale_d.update(sc_err)
         position_d.update(pos_err)
-        showcase = score.pure_single_tracks(comp, truth)
     summary = BubblesSummary(
         condition=p.condition.name, n_fast_frames=int(det["frame"].max() + 1), fps=b.fps,
         n_detections=int(len(det)), n_tracks=int(len(classes)),
@@ -532,14 +530,21 @@ def run(ctx: Context, *, progress: bool = True) -> BubblesRun:
     files["summary"] = write_json(ctx.data / "05_summary.json", summary.to_dict(),
                                   provenance=prov)
     return BubblesRun(det, tracks, classes, features, pairs, scale, position, corr, dist,
-                      summary, files, source, truth, true_features, comp, image_scale, units,
-                      showcase)
+                      summary, files, source, truth, true_features, comp, image_scale, units)
 
 
 # ----------------------------------------------------------------------------- notebook helpers
 def true_life(result: BubblesRun, bubble: int):
     """The true area history of the bubble a track follows (twin), or None."""
     return score.true_life(result.comparison, result.truth, bubble)
+
+
+def pick_bubble(result) -> int:
+    """:func:`cavilib.plots.pick_bubble` with the twin's truly single tracks
+    (:func:`cavilib.synth.score.pure_single_tracks`) when ``result`` has a comparison."""
+    pure = score.pure_single_tracks(getattr(result, "comparison", None),
+                                    getattr(result, "truth", None))
+    return _figs.pick_bubble(result, pure=pure)
 
 
 def segmentation_detail(result: BubblesRun, params, frames) -> dict:
