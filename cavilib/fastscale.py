@@ -191,6 +191,14 @@ def assign_within(pred, target, gate):
     Returns
     -------
     (i, j, dist) : rows of ``pred``, rows of ``target`` and their distances.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> i, j, d = assign_within(np.array([[0.0, 0.0], [5.0, 0.0]]),
+    ...                         np.array([[5.5, 0.0], [0.2, 0.0], [40.0, 0.0]]), 1.0)
+    >>> i.tolist(), j.tolist(), np.round(d, 3).tolist()
+    ([0, 1], [1, 0], [0.2, 0.5])
     """
     if len(pred) == 0 or len(target) == 0:
         return np.zeros(0, int), np.zeros(0, int), np.zeros(0)
@@ -368,6 +376,23 @@ def pair_with_stereo(det: pd.DataFrame, cavities: pd.DataFrame, *, stereo_every:
     InputError
         No fast bubble at the stereo instants, no consistent mapping, or fewer than
         ``min_pairs`` pairs (the messages name the ``bubbles.*`` key to change).
+    Examples
+    --------
+    Twenty instants of four bubbles each, seen by the stereo rig through ``w = 0.3 z - 60``
+    (mm) with 0.1 mm2 per px:
+
+    >>> import numpy as np, pandas as pd
+    >>> rng = np.random.default_rng(0)
+    >>> k = np.repeat(np.arange(20), 4)
+    >>> xy = rng.uniform(20, 300, (80, 2)); a_px = rng.uniform(30, 300, 80)
+    >>> det = pd.DataFrame({"frame": 10 * k, "x_px": xy[:, 0], "y_px": xy[:, 1],
+    ...                     "area_px": a_px, "touches_border": False})
+    >>> cav = pd.DataFrame({"frame": k, "centroid_x_mm": 0.3 * xy[:, 0] - 60,
+    ...                     "centroid_y_mm": 0.3 * xy[:, 1], "area_mm2": 0.1 * a_px,
+    ...                     "x_c": (0.3 * xy[:, 0] - 60) / 200})
+    >>> pairs, report = pair_with_stereo(det, cav, stereo_every=10, position_degree=1)
+    >>> report["n_pairs"], bool(np.allclose(pairs["area_mm2"] / pairs["area_px"], 0.1))
+    (80, True)
     """
     every, off = int(stereo_every), int(stereo_offset)
     gate, min_pairs = float(pair_gate_mm), int(min_pairs)
@@ -504,7 +529,8 @@ def fit_scale(pairs: pd.DataFrame, *, degree: int = 1, centre_px=None, norm_px=N
     if not isinstance(pairs, pd.DataFrame) or any(c not in pairs for c in need):
         raise InputError(f"`pairs` must be a DataFrame with columns {need}")
     x, y = pairs["x_px"].to_numpy(float), pairs["y_px"].to_numpy(float)
-    lr = np.log(pairs["area_mm2"].to_numpy(float) / pairs["area_px"].to_numpy(float))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        lr = np.log(pairs["area_mm2"].to_numpy(float) / pairs["area_px"].to_numpy(float))
     if not np.all(np.isfinite(lr)):
         raise InputError("`pairs` holds non-positive areas; drop those rows first")
     n_coef = (degree + 1) * (degree + 2) // 2
@@ -607,6 +633,18 @@ def apply_calibration(tracks: pd.DataFrame, scale: ScaleFit, position: PositionF
     -------
     DataFrame
         A copy of ``tracks`` with ``area_mm2`` [mm2], ``x_c`` [-], ``x_mm``, ``y_mm`` [mm].
+
+    Examples
+    --------
+    >>> import numpy as np, pandas as pd
+    >>> x, y = np.meshgrid(np.arange(0.0, 300, 30), np.arange(0.0, 200, 40))
+    >>> pairs = pd.DataFrame({"x_px": x.ravel(), "y_px": y.ravel(), "area_px": 50.0,
+    ...                       "area_mm2": 10.0, "x_mm": 0.3 * x.ravel(), "y_mm": 0.3 * y.ravel(),
+    ...                       "x_c": 0.3 * x.ravel() / 200})
+    >>> rows = pd.DataFrame({"x_px": [100.0], "y_px": [20.0], "area_px": [80.0]})
+    >>> out = apply_calibration(rows, fit_scale(pairs, degree=0), fit_position(pairs, degree=1))
+    >>> out[["area_mm2", "x_mm", "y_mm"]].round(6).values.tolist()
+    [[16.0, 30.0, 6.0]]
     """
     x = tracks["x_px"].to_numpy(float)
     y = tracks["y_px"].to_numpy(float)

@@ -103,3 +103,37 @@ def test_bad_inputs(tmp_path, run05):
     with pytest.raises(InputError, match="stereo_every"):
         pair_with_stereo(r.detections[r.detections["frame"] % 10 == 0], cav,
                          stereo_every=p.bubbles.stereo_every, stereo_offset=3)
+
+
+def test_single_bubble_positions_for_the_paper_table():
+    # two bubbles convected at 0.01 x/c per frame, growing to a maximum at frame 8, collapsing
+    # at frame 16, rebounding to frame 19 and gone at frame 22 (symmetric peaks: the refined
+    # key events fall on the samples); the second starts 0.1 x/c further downstream
+    from cavilib.plots import single_bubble_positions
+    k = np.arange(23)
+    area = np.r_[110 - 13 * (8 - k[:9]), 110 - 13 * (k[9:17] - 8), 6 + 13 * (k[17:20] - 16),
+                 45 - 13 * (k[20:] - 19)].astype(float)
+    rows = [pd.DataFrame({"bubble": b, "t_s": 1e-4 * k, "x_c": 0.02 + 0.1 * b + 0.01 * k,
+                          "area_mm2": area, "interpolated": False}) for b in (0, 1)]
+    tracks = pd.concat(rows, ignore_index=True)
+    feats = pd.DataFrame(index=pd.Index([0, 1], name="bubble"))
+    v = single_bubble_positions(tracks, feats, smooth=1, rebound_prominence=0.08)
+    assert v["A.inception_x_c"] == pytest.approx(0.07)
+    assert v["A.max_x_c"] == pytest.approx(0.15)
+    assert v["A.collapse_x_c"] == pytest.approx(0.23)
+    assert v["A.extent_end_x_c"] == pytest.approx(0.24 + 0.95 * 0.1)
+    assert single_bubble_positions(tracks.drop(columns="x_c"), feats) == {}
+
+
+def test_summary_writes_the_twin_scores_last_and_reads_by_key(run05):
+    _, r = run05
+    d = r.summary.to_dict()
+    keys = list(d)
+    assert keys.index("segment") < keys.index("tracking") == keys.index("segment") + 1
+    assert "tracking" in r.summary and r.summary["n_single_bubbles"] == r.summary.n_single_bubbles
+    assert r.summary.twin.tracking == d["tracking"]
+    # the paper table of notebook 05 has every §4.2 row, and says ci is a tiny twin
+    from cavilib.plots import PAPER_KEYS_05, bubbles_paper_table
+    t = bubbles_paper_table(r)
+    assert list(t.index) == list(PAPER_KEYS_05) and "tiny twin" in t.attrs["note"]
+    assert t.loc["bubbles.n_single", "this run"] == r.summary.n_single_bubbles
