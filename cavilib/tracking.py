@@ -13,8 +13,16 @@ Every frame is segmented on its own; this module links the centroids frame to fr
    and when re-found its missing frames are filled with linearly interpolated rows,
 5. past ``memory`` missed frames the track has ended.
 
-Merges and splits are flagged by :func:`classify_tracks`; :func:`tracking_scores` rates a linking
-against ground-truth identities.
+The behaviours are small objects, as trackpy does with its predictors: :class:`Gate` (search
+radius, size-scaled gate), :class:`Predictor` (last displacement or none, prior velocity, velocity
+freeze across area jumps), :class:`AreaRule` (area ratio, radius slack, rebound share) and
+:class:`FragmentRule` (fragment absorption); :func:`link` builds them from its keywords or takes
+them directly.
+
+Merges and splits are flagged by :func:`classify_tracks`; the trackpy-style filters
+:func:`border_tracks`, :func:`free_tracks` and :func:`incomplete_tracks` (masks over the track
+classes, applied with :func:`relabel_tracks`) mark cut and free tracks; :func:`tracking_scores`
+rates a linking against ground-truth identities.
 """
 from __future__ import annotations
 
@@ -32,7 +40,8 @@ from .errors import InputError
 
 log = logging.getLogger(__name__)
 
-__all__ = ["link", "Gate", "Predictor", "AreaRule", "FragmentRule", "classify_tracks", "tracking_scores", "TrackingScores", "PREDICTORS",
+__all__ = ["link", "Gate", "Predictor", "AreaRule", "FragmentRule", "classify_tracks",
+           "tracking_scores", "TrackingScores", "PREDICTORS",
            "free_tracks", "border_tracks", "incomplete_tracks", "relabel_tracks", "kind_counts",
            "track_isolation_px", "structure_table", "flow_prior"]
 
@@ -289,7 +298,8 @@ def _link_sorted(frames, pos, *, memory, gate, predictor, v0, area_rule=None, ra
             # bubble was (a small bubble passing a large region is no fragment of it)
             a_main = radius[s + md[sd["i"]]] ** 2
             a_frag = r_u[sd["j"]] ** 2
-            ok &= (a_frag <= fragments.area_ratio * a_main) & (a_main <= fragments.area_ratio * a_frag)
+            ratio = fragments.area_ratio
+            ok &= (a_frag <= ratio * a_main) & (a_main <= ratio * a_frag)
             ok &= a_main + a_frag <= fragments.area_growth * a_rad[mt[sd["i"]]] ** 2
             if ok.any():
                 ii, jj, vv = sd["i"][ok], sd["j"][ok], sd["v"][ok]
