@@ -400,7 +400,7 @@ def _feature_options(p) -> dict:
                 max_rel_area_rate_1_s=b.max_rel_area_rate_1_s)
 
 
-def _calibrate(det, tracks, cav, b):
+def _calibrate(det, cav, b):
     """The stereo pairing and fits (:mod:`cavilib.fastscale`) with ``bubbles``' options."""
     pairs, report = pair_with_stereo(det, cav, stereo_every=b.stereo_every,
                                      stereo_offset=b.stereo_offset, pair_gate_mm=b.pair_gate_mm,
@@ -446,7 +446,7 @@ def run(ctx: Context, *, progress: bool = True) -> BubblesRun:
     tracks, classes, v0 = track(det, p)
     scale = position = image_scale = None
     if mode == "stereo":
-        pairs, pair_report, scale, position = _calibrate(det, tracks, cav, b)
+        pairs, pair_report, scale, position = _calibrate(det, cav, b)
         tracks = apply_calibration(tracks, scale, position)
         det = apply_calibration(det, scale, position)
         units = dict(STEREO_UNITS)
