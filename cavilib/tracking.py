@@ -13,8 +13,16 @@ Every frame is segmented on its own; this module links the centroids frame to fr
    and when re-found its missing frames are filled with linearly interpolated rows,
 5. past ``memory`` missed frames the track has ended.
 
-Merges and splits are flagged by :func:`classify_tracks`; :func:`tracking_scores` rates a linking
-against ground-truth identities.
+The behaviours are small objects, as trackpy does with its predictors: :class:`Gate` (search
+radius, size-scaled gate), :class:`Predictor` (last displacement or none, prior velocity, velocity
+freeze across area jumps), :class:`AreaRule` (area ratio, radius slack, rebound share) and
+:class:`FragmentRule` (fragment absorption); :func:`link` builds them from its keywords or takes
+them directly.
+
+Merges and splits are flagged by :func:`classify_tracks`; the trackpy-style filters
+:func:`border_tracks`, :func:`free_tracks` and :func:`incomplete_tracks` (masks over the track
+classes, applied with :func:`relabel_tracks`) mark cut and free tracks; :func:`tracking_scores`
+rates a linking against ground-truth identities.
 """
 from __future__ import annotations
 
@@ -32,7 +40,10 @@ from .errors import InputError
 
 log = logging.getLogger(__name__)
 
-__all__ = ["link", "classify_tracks", "tracking_scores", "TrackingScores", "PREDICTORS"]
+__all__ = ["link", "Gate", "Predictor", "AreaRule", "FragmentRule", "classify_tracks",
+           "tracking_scores", "TrackingScores", "PREDICTORS",
+           "free_tracks", "border_tracks", "incomplete_tracks", "relabel_tracks", "kind_counts",
+           "track_isolation_px", "structure_table", "flow_prior"]
 
 PREDICTORS = ("last_displacement", "none")
 
@@ -128,30 +139,101 @@ FRAGMENT_AREA_RATIO = 3.0
 FRAGMENT_AREA_GROWTH = 1.5
 
 
-def _link_sorted(frames, pos, search, memory, predict, v0, radius=None, gate_min=None,
-                 gate_factor=1.0, max_area_ratio=None, radius_slack=0.0, velocity_jump=None,
-                 rebound_share=None, extent=None, frag_margin=None):
-    """Core linker on rows sorted by frame.
+# ----------------------------------------------------------------------------- behaviours
+@dataclass(frozen=True)
+class Gate:
+    """Where a track looks for its next detection (in the manner of trackpy's search range).
 
-    With ``radius`` (per row [px]) a track's gate is
-    ``min(search, (gate_min + gate_factor * r_last) * sqrt(frames elapsed))`` and candidate
-    costs are squared distances normalised by the squared gate; else the gate is ``search``.
-    The area check admits radii up to ``sqrt(max_area_ratio) * r_last + radius_slack``, or,
-    with ``rebound_share``, up to ``sqrt(rebound_share) * r_max`` (the track's largest radius so
-    far: a rebound regrows from a collapse minimum but stays below the bubble's maximum); with
-    ``velocity_jump`` a link whose relative area change exceeds it keeps the velocity of a
-    track that has measured one. With ``extent`` (per-row half length [px]) and
-    ``frag_margin``, an unmatched detection within ``extent_prev + r + frag_margin`` of a
-    matched detection (``extent_prev``: the track's previous half length) is a fragment of that
-    track's bubble: it gets the track's id and starts no track. Returns labels, gap records and
-    the fragment flags.
+    Unsized detections (no ``area_column``): within ``search_range_px`` of the prediction.
+    Sized: within ``min(search_range_px, (min_px + radius_factor * r_last) * sqrt(dt))`` [px],
+    ``r_last`` the track's last equivalent radius [px], ``dt`` the frames elapsed.
+    """
+
+    search_range_px: float
+    min_px: float = 3.0
+    radius_factor: float = 1.0
+
+    def radius_px(self, r_last, dt):
+        """The gate [px] of tracks of last radius ``r_last`` [px] seen ``dt`` frames ago."""
+        return np.minimum(self.search_range_px,
+                          (self.min_px + self.radius_factor * r_last) * np.sqrt(dt))
+
+
+@dataclass(frozen=True)
+class Predictor:
+    """Where a track is expected (as trackpy's predictors): ``kind`` ``'last_displacement'``
+    (last position + last displacement per frame x frames elapsed; newborns seeded from their
+    neighbours or ``initial_velocity_px`` [px/frame]) or ``'none'`` (the last position).
+    ``velocity_area_jump`` (sized links only): a link whose relative area change exceeds it
+    keeps the velocity of a track that has measured one."""
+
+    kind: str = "last_displacement"
+    initial_velocity_px: tuple | None = None
+    velocity_area_jump: float | None = None
+
+    @property
+    def moves(self) -> bool:
+        return self.kind == "last_displacement"
+
+    def predict(self, pos, vel, dt):
+        """Predicted positions [px] of tracks at ``pos`` with velocity ``vel``, ``dt`` frames on."""
+        return pos + vel * dt[:, None] if self.moves else pos
+
+    def updates_velocity(self, r_last, r_new, has_velocity):
+        """Which links update the track's velocity (radii [px] before and after the link)."""
+        if self.velocity_area_jump is None:
+            return np.ones(np.shape(r_last), bool)
+        a0 = np.maximum(r_last, 1e-9) ** 2
+        a1 = np.maximum(r_new, 1e-9) ** 2
+        return (np.abs(a1 - a0) / np.minimum(a0, a1) <= self.velocity_area_jump) | ~has_velocity
+
+
+@dataclass(frozen=True)
+class AreaRule:
+    """Which detections a sized track may take: an equivalent radius up to
+    ``sqrt(max_area_ratio) * r_last + radius_slack_px`` [px], or, with ``rebound_area_share``,
+    up to ``sqrt(rebound_area_share) * r_max`` (``r_max``: the track's largest radius so far)."""
+
+    max_area_ratio: float
+    radius_slack_px: float = 0.0
+    rebound_area_share: float | None = None
+
+    def admits(self, r_new, r_last, r_max):
+        """Bool mask of the candidate links (radii [px])."""
+        ok = r_new <= self.max_area_ratio ** 0.5 * r_last + self.radius_slack_px
+        if self.rebound_area_share is not None:
+            ok |= r_new <= self.rebound_area_share ** 0.5 * r_max
+        return ok
+
+
+@dataclass(frozen=True)
+class FragmentRule:
+    """Fragment absorption: a detection no track takes, within ``L/2 + r + margin_px`` of a
+    detection a track took (``L``: that track's previous major axis [px], ``r``: the
+    fragment's equivalent radius [px]), within a factor ``area_ratio`` in area of it and
+    together at most ``area_growth`` x the track's previous area, is a piece of that bubble."""
+
+    margin_px: float
+    area_ratio: float = FRAGMENT_AREA_RATIO
+    area_growth: float = FRAGMENT_AREA_GROWTH
+
+
+def _link_sorted(frames, pos, *, memory, gate, predictor, v0, area_rule=None, radius=None,
+                 fragments=None, extent=None):
+    """Core linker on rows sorted by frame, with the behaviours as objects.
+
+    ``gate`` (:class:`Gate`), ``predictor`` (:class:`Predictor`, with the prior velocity ``v0``
+    [px/frame]), ``area_rule`` (:class:`AreaRule`, sized only), ``fragments``
+    (:class:`FragmentRule`, with ``extent``: per-row half length [px]). With ``radius`` (per
+    row [px]) candidate costs are squared distances normalised by the squared gate. Returns
+    labels, gap records and the fragment flags.
     """
     n_rows, dim = pos.shape
     sized = radius is not None
     a_rad = np.empty(0)
     a_rmax = np.empty(0)
     a_ext = np.empty(0)
-    frags = extent is not None and frag_margin is not None and sized
+    frags = extent is not None and fragments is not None and sized
     fragment = np.zeros(n_rows, bool)
     labels = np.empty(n_rows, dtype=np.int64)
     uf, starts = np.unique(frames, return_index=True)
@@ -164,7 +246,8 @@ def _link_sorted(frames, pos, search, memory, predict, v0, radius=None, gate_min
     a_row = np.empty(0, np.int64)
     gaps = []  # (track id, row_from, row_to, frame_from, frame_to)
     next_id = 0
-    big = float(search) ** 2
+    search = float(gate.search_range_px)
+    big = search ** 2
     for f, s, e in zip(uf, starts, ends):
         alive = (f - a_last - 1) <= memory
         a_id, a_pos, a_vel, a_has, a_last, a_row = (v[alive] for v in
@@ -177,23 +260,19 @@ def _link_sorted(frames, pos, search, memory, predict, v0, radius=None, gate_min
         n_t, n_d = a_id.size, det.shape[0]
         if n_t:
             dt = (f - a_last).astype(float)
-            pred = a_pos + a_vel * dt[:, None] if predict else a_pos
+            pred = predictor.predict(a_pos, a_vel, dt)
             sdm = cKDTree(pred).sparse_distance_matrix(cKDTree(det), search,
                                                        output_type="ndarray")
             ti = sdm["i"].astype(np.int64)
             dj = sdm["j"].astype(np.int64)
             d2 = sdm["v"] ** 2
             if sized:
-                gate = np.minimum(search, (gate_min + gate_factor * a_rad) * np.sqrt(dt))
-                inside = sdm["v"] <= gate[ti]
-                if max_area_ratio is not None:      # radii ratio = sqrt(area ratio)
-                    r_new = radius[s + dj]
-                    ok = r_new <= max_area_ratio ** 0.5 * a_rad[ti] + radius_slack
-                    if rebound_share is not None:
-                        ok |= r_new <= rebound_share ** 0.5 * a_rmax[ti]
-                    inside &= ok
+                g = gate.radius_px(a_rad, dt)
+                inside = sdm["v"] <= g[ti]
+                if area_rule is not None:      # radii ratio = sqrt(area ratio)
+                    inside &= area_rule.admits(radius[s + dj], a_rad[ti], a_rmax[ti])
                 ti, dj = ti[inside], dj[inside]
-                d2 = d2[inside] / gate[ti] ** 2
+                d2 = d2[inside] / g[ti] ** 2
                 mt, md = _assign(ti, dj, d2, n_t, n_d, 1.0)
             else:
                 mt, md = _assign(ti, dj, d2, n_t, n_d, big)
@@ -210,6 +289,7 @@ def _link_sorted(frames, pos, search, memory, predict, v0, radius=None, gate_min
             uj = np.flatnonzero(new)
             r_u = radius[s + uj]
             ext_prev = a_ext[mt]
+            frag_margin = fragments.margin_px
             reach = float(ext_prev.max() + r_u.max() + frag_margin)
             sd = cKDTree(det[md]).sparse_distance_matrix(cKDTree(det[uj]), reach,
                                                          output_type="ndarray")
@@ -218,8 +298,9 @@ def _link_sorted(frames, pos, search, memory, predict, v0, radius=None, gate_min
             # bubble was (a small bubble passing a large region is no fragment of it)
             a_main = radius[s + md[sd["i"]]] ** 2
             a_frag = r_u[sd["j"]] ** 2
-            ok &= (a_frag <= FRAGMENT_AREA_RATIO * a_main) & (a_main <= FRAGMENT_AREA_RATIO * a_frag)
-            ok &= a_main + a_frag <= FRAGMENT_AREA_GROWTH * a_rad[mt[sd["i"]]] ** 2
+            ratio = fragments.area_ratio
+            ok &= (a_frag <= ratio * a_main) & (a_main <= ratio * a_frag)
+            ok &= a_main + a_frag <= fragments.area_growth * a_rad[mt[sd["i"]]] ** 2
             if ok.any():
                 ii, jj, vv = sd["i"][ok], sd["j"][ok], sd["v"][ok]
                 o = np.lexsort((vv, jj))                    # nearest matched lobe per fragment
@@ -244,13 +325,11 @@ def _link_sorted(frames, pos, search, memory, predict, v0, radius=None, gate_min
                 gaps.append(np.column_stack([a_id[mt][long], a_row[mt][long], s + md[long],
                                              a_last[mt][long], np.full(long.sum(), f)]))
             moved = np.ones(mt.size, bool)
-            if sized and velocity_jump is not None:
+            if sized:
                 # across an area jump (merge into a blob, collapse, rebound) the centroid's
                 # displacement is the shape change, not the bubble's motion: keep the velocity
                 # of a track that has measured one (a newborn's seed is only a prior)
-                a0 = np.maximum(a_rad[mt], 1e-9) ** 2
-                a1 = np.maximum(eff_rad, 1e-9) ** 2
-                moved = (np.abs(a1 - a0) / np.minimum(a0, a1) <= velocity_jump) | ~a_has[mt]
+                moved = predictor.updates_velocity(a_rad[mt], eff_rad, a_has[mt])
             a_vel[mt[moved]] = (eff_pos[moved] - a_pos[mt[moved]]) / gap[moved, None]
             a_has[mt[moved]] = True
             a_pos[mt] = eff_pos
@@ -269,7 +348,7 @@ def _link_sorted(frames, pos, search, memory, predict, v0, radius=None, gate_min
             nid = next_id + np.arange(nj.size)
             next_id += nj.size
             labels[s + nj] = nid
-            if predict:
+            if predictor.moves:
                 est = mt[a_has[mt]]
                 vel0 = _seed_velocity(det[nj], a_pos[est], a_vel[est], v0)
             else:
@@ -320,11 +399,36 @@ def _gap_rows(sorted_df, gaps, t_column, id_column):
     return gdf
 
 
-def link(detections, *, search_range_px, memory=3, predictor="last_displacement",
+def flow_prior(detections, gate_px, *, pos_columns=("x_px", "y_px"), t_column="frame"):
+    """The median displacement of the detections between consecutive frames [px/frame]: each
+    detection's nearest neighbour in the next frame within ``gate_px`` [px] (zeros with fewer
+    than 5 such neighbours). A prior velocity for :func:`link`'s ``initial_velocity_px``.
+
+    Examples
+    --------
+    >>> import pandas as pd
+    >>> det = pd.DataFrame({"frame": [0, 0, 1, 1, 2, 2, 3, 3],
+    ...                     "x_px": [0.0, 50, 2, 52, 4, 54, 6, 56], "y_px": [0.0] * 8})
+    >>> flow_prior(det, 5.0).tolist()
+    [2.0, 0.0]
+    """
+    f = detections[t_column].to_numpy()
+    P = detections[list(pos_columns)].to_numpy(float)
+    big = 10.0 * (np.ptp(P) + 10.0 * gate_px)
+    A = np.column_stack([P, f * big])
+    B = np.column_stack([P, (f - 1) * big])    # frame f+1 placed on top of frame f
+    d, j = cKDTree(B).query(A, distance_upper_bound=gate_px)
+    ok = np.isfinite(d)
+    if ok.sum() < 5:
+        return np.zeros(2)
+    return np.median(P[j[ok]] - P[ok], axis=0)
+
+
+def link(detections, *, search_range_px=None, memory=3, predictor="last_displacement",
          pos_columns=("x", "y"), t_column="frame", id_column="bubble", fill_gaps=True,
          initial_velocity_px=None, area_column=None, gate_min_px=3.0, gate_radius_factor=1.0,
          max_area_ratio=None, radius_slack_px=0.0, velocity_area_jump=None, rebound_area_share=None,
-         extent_column=None, fragment_margin_px=None):
+         extent_column=None, fragment_margin_px=None, gate=None, area_rule=None, fragments=None):
     """Link per-frame detections into tracks, in the manner of ``trackpy.link``.
 
     Parameters
@@ -409,6 +513,18 @@ def link(detections, *, search_range_px, memory=3, predictor="last_displacement"
         with the flow; taking that jump as the velocity sends the prediction astray for the
         rest of a gap, where it can catch an unrelated bubble. Default None: every link
         updates it.
+    gate : Gate, optional
+        The gate as an object (``search_range_px``, ``gate_min_px``, ``gate_radius_factor``
+        together); overrides those keywords.
+    area_rule : AreaRule, optional
+        The area check as an object (``max_area_ratio``, ``radius_slack_px``,
+        ``rebound_area_share``); overrides those keywords. Only with ``area_column``.
+    fragments : FragmentRule, optional
+        Fragment absorption as an object (``fragment_margin_px`` and the area limits);
+        overrides ``fragment_margin_px``. Needs ``area_column`` and ``extent_column``.
+
+    ``predictor`` may also be a :class:`Predictor` (kind, ``initial_velocity_px`` and
+    ``velocity_area_jump`` together), which overrides those keywords.
 
     Returns
     -------
@@ -431,79 +547,112 @@ def link(detections, *, search_range_px, memory=3, predictor="last_displacement"
     InputError
         Missing columns, non-numeric or non-finite coordinates, non-integer frames, a
         non-positive ``search_range_px``, a negative ``memory`` or an unknown ``predictor``.
+
+    Examples
+    --------
+    Two bubbles convected at 5 px/frame, one missed in frame 2: the predictor keeps their
+    identities and the gap is filled.
+
+    >>> import pandas as pd
+    >>> det = pd.DataFrame({"frame": [0, 0, 1, 1, 2, 3, 3],
+    ...                     "x": [0.0, 3.0, 5.0, 8.0, 13.0, 15.0, 18.0],
+    ...                     "y": [0.0, 6.0, 0.0, 6.0, 6.0, 0.0, 6.0]})
+    >>> tr = link(det, search_range_px=4.0, memory=1, initial_velocity_px=(5.0, 0.0))
+    >>> tr.groupby("bubble")["y"].first().tolist(), int(tr["interpolated"].sum())
+    ([0.0, 6.0], 1)
+
+    The same with the behaviours as objects:
+
+    >>> tr2 = link(det, gate=Gate(4.0), memory=1,
+    ...            predictor=Predictor("last_displacement", initial_velocity_px=(5.0, 0.0)))
+    >>> tr2["bubble"].tolist() == tr["bubble"].tolist()
+    True
     """
     _check_frame(detections, "detections")
     pos_columns = list(pos_columns)
     if not pos_columns:
         raise InputError("`pos_columns` must name at least one coordinate column")
     _check_columns(detections, pos_columns + [t_column], "detections")
+    if gate is None:
+        gate = Gate(search_range_px, gate_min_px, gate_radius_factor)
     try:
-        search = float(search_range_px)
+        search = float(gate.search_range_px)
     except (TypeError, ValueError):
-        raise InputError(f"`search_range_px` must be a number [px], got {search_range_px!r}") \
-            from None
+        raise InputError(f"`search_range_px` must be a number [px], got "
+                         f"{gate.search_range_px!r}") from None
     if not np.isfinite(search) or search <= 0:
-        raise InputError(f"`search_range_px` must be > 0 and finite [px], got {search_range_px!r}")
+        raise InputError(f"`search_range_px` must be > 0 and finite [px], got "
+                         f"{gate.search_range_px!r}")
+    gate = Gate(search, gate.min_px, gate.radius_factor)
     if isinstance(memory, bool) or not isinstance(memory, (int, np.integer)) or memory < 0:
         raise InputError(f"`memory` must be an integer >= 0 [frames], got {memory!r}")
-    if predictor not in PREDICTORS:
-        raise InputError(f"`predictor` must be one of {PREDICTORS}, got {predictor!r}")
+    if not isinstance(predictor, Predictor):
+        if predictor not in PREDICTORS:
+            raise InputError(f"`predictor` must be one of {PREDICTORS}, got {predictor!r}")
+        predictor = Predictor(predictor, initial_velocity_px, velocity_area_jump)
+    elif predictor.kind not in PREDICTORS:
+        raise InputError(f"`predictor.kind` must be one of {PREDICTORS}, got {predictor.kind!r}")
     if id_column in detections.columns or "interpolated" in detections.columns:
         raise InputError(f"`detections` already has a '{id_column}' or 'interpolated' column; "
                          f"drop it or pass another `id_column`")
 
-    v0 = np.zeros(len(pos_columns)) if initial_velocity_px is None else \
-        np.asarray(initial_velocity_px, dtype=float).reshape(-1)
+    iv = predictor.initial_velocity_px
+    v0 = np.zeros(len(pos_columns)) if iv is None else np.asarray(iv, dtype=float).reshape(-1)
     if v0.shape != (len(pos_columns),) or not np.all(np.isfinite(v0)):
         raise InputError(f"`initial_velocity_px` must hold {len(pos_columns)} finite values "
-                         f"[px/frame], one per pos column, got {initial_velocity_px!r}")
+                         f"[px/frame], one per pos column, got {iv!r}")
     radius = None
     if area_column is not None:
         _check_columns(detections, [area_column], "detections")
         area = _finite_column(detections, area_column, "detections")
         if np.any(area < 0):
             raise InputError(f"column '{area_column}' of `detections` holds negative areas")
-        for name, v in (("gate_min_px", gate_min_px), ("gate_radius_factor", gate_radius_factor)):
+        for name, v in (("gate_min_px", gate.min_px), ("gate_radius_factor", gate.radius_factor)):
             if not np.isfinite(v) or v < 0:
                 raise InputError(f"`{name}` must be >= 0 and finite, got {v!r}")
-        if gate_min_px <= 0 and gate_radius_factor <= 0:
+        if gate.min_px <= 0 and gate.radius_factor <= 0:
             raise InputError("`gate_min_px` and `gate_radius_factor` cannot both be 0")
-        if max_area_ratio is not None and not (np.isfinite(max_area_ratio)
-                                               and max_area_ratio > 1):
-            raise InputError(f"`max_area_ratio` must be > 1, got {max_area_ratio!r}")
-        if not (np.isfinite(radius_slack_px) and radius_slack_px >= 0):
+        gate = Gate(search, float(gate.min_px), float(gate.radius_factor))
+        rule = area_rule or AreaRule(max_area_ratio, radius_slack_px, rebound_area_share)
+        if rule.max_area_ratio is not None and not (np.isfinite(rule.max_area_ratio)
+                                                    and rule.max_area_ratio > 1):
+            raise InputError(f"`max_area_ratio` must be > 1, got {rule.max_area_ratio!r}")
+        if not (np.isfinite(rule.radius_slack_px) and rule.radius_slack_px >= 0):
             raise InputError(f"`radius_slack_px` must be >= 0 and finite, got "
-                             f"{radius_slack_px!r}")
-        if velocity_area_jump is not None and not (np.isfinite(velocity_area_jump)
-                                                   and velocity_area_jump > 0):
-            raise InputError(f"`velocity_area_jump` must be > 0, got {velocity_area_jump!r}")
-        if rebound_area_share is not None and not (np.isfinite(rebound_area_share)
-                                                   and rebound_area_share > 0):
-            raise InputError(f"`rebound_area_share` must be > 0, got {rebound_area_share!r}")
+                             f"{rule.radius_slack_px!r}")
+        vj = predictor.velocity_area_jump
+        if vj is not None and not (np.isfinite(vj) and vj > 0):
+            raise InputError(f"`velocity_area_jump` must be > 0, got {vj!r}")
+        share = rule.rebound_area_share
+        if share is not None and not (np.isfinite(share) and share > 0):
+            raise InputError(f"`rebound_area_share` must be > 0, got {share!r}")
+        area_rule = None if rule.max_area_ratio is None else AreaRule(
+            float(rule.max_area_ratio), float(rule.radius_slack_px),
+            None if share is None else float(share))
+        predictor = Predictor(predictor.kind, predictor.initial_velocity_px,
+                              None if vj is None else float(vj))
         radius = np.sqrt(area / np.pi)
+    else:
+        predictor = Predictor(predictor.kind, predictor.initial_velocity_px, None)
     extent = None
-    if fragment_margin_px is not None:
+    margin = fragments.margin_px if fragments is not None else fragment_margin_px
+    if margin is not None:
         if area_column is None or extent_column is None:
             raise InputError("`fragment_margin_px` needs `area_column` and `extent_column` (the "
                              "detections' major-axis length [px])")
-        if not (np.isfinite(fragment_margin_px) and fragment_margin_px >= 0):
-            raise InputError(f"`fragment_margin_px` must be >= 0 and finite, got "
-                             f"{fragment_margin_px!r}")
+        if not (np.isfinite(margin) and margin >= 0):
+            raise InputError(f"`fragment_margin_px` must be >= 0 and finite, got {margin!r}")
         _check_columns(detections, [extent_column], "detections")
         extent = 0.5 * _finite_column(detections, extent_column, "detections")
+        fragments = fragments or FragmentRule(float(margin))
     frames = _frames_column(detections, t_column, "detections")
     pos = np.column_stack([_finite_column(detections, c, "detections") for c in pos_columns])
     order = np.lexsort(tuple(pos[:, k] for k in range(pos.shape[1] - 1, -1, -1)) + (frames,))
-    labels, gaps, frag = _link_sorted(frames[order], pos[order], search, int(memory),
-                                predictor == "last_displacement", v0,
-                                None if radius is None else radius[order],
-                                float(gate_min_px), float(gate_radius_factor),
-                                None if max_area_ratio is None else float(max_area_ratio),
-                                float(radius_slack_px),
-                                None if velocity_area_jump is None else float(velocity_area_jump),
-                                None if rebound_area_share is None else float(rebound_area_share),
-                                None if extent is None else extent[order],
-                                None if fragment_margin_px is None else float(fragment_margin_px))
+    labels, gaps, frag = _link_sorted(
+        frames[order], pos[order], memory=int(memory), gate=gate, predictor=predictor, v0=v0,
+        area_rule=area_rule if radius is not None else None,
+        radius=None if radius is None else radius[order],
+        fragments=fragments, extent=None if extent is None else extent[order])
     sorted_df = detections.iloc[order].copy()
     sorted_df[id_column] = labels
     sorted_df["interpolated"] = False
@@ -688,6 +837,230 @@ def classify_tracks(tracks, *, min_length=8, max_area_jump=0.5, neighbour_px=30.
                         "last_frame": fr[last_i], "max_area": max_area})
     out.attrs["counts"] = {k: int((out["kind"] == k).sum())
                            for k in ("single", "merge", "split", "short")}
+    return out
+
+
+# ----------------------------------------------------------------------------- filters
+def _real_rows(tracks):
+    if "interpolated" in tracks.columns:
+        return tracks[~tracks["interpolated"].to_numpy(bool)]
+    return tracks
+
+
+def free_tracks(classes, tracks, *, min_max_area, area_column="area_mm2", id_column="bubble",
+                kind="single"):
+    """Tracks of kind ``kind`` whose largest area stays below ``min_max_area``: free bubbles off
+    the wall and clutter, which have no growth-collapse life cycle (§4.2).
+
+    A filter in the manner of ``trackpy.filter_stubs``, marking instead of dropping.
+
+    Parameters
+    ----------
+    classes : DataFrame
+        One row per track (:func:`classify_tracks`): ``id_column``, ``kind``.
+    tracks : DataFrame
+        Track rows (:func:`link`) with ``area_column``; ``interpolated`` rows are ignored.
+    min_max_area : float
+        Smallest accepted largest area [unit of ``area_column``].
+    area_column, id_column, kind : str
+        Column names and the kind the filter applies to.
+
+    Returns
+    -------
+    (len(classes),) bool ndarray
+        True for the rows of ``classes`` that are free bubbles.
+
+    Examples
+    --------
+    >>> import pandas as pd
+    >>> tr = pd.DataFrame({"bubble": [0, 0, 1, 1], "area_mm2": [1.0, 2.0, 5.0, 9.0]})
+    >>> cls = pd.DataFrame({"bubble": [0, 1], "kind": ["single", "single"]})
+    >>> free_tracks(cls, tr, min_max_area=3.0).tolist()
+    [True, False]
+    """
+    _check_columns(tracks, [id_column, area_column], "tracks")
+    amax = _real_rows(tracks).groupby(id_column)[area_column].max()
+    small = amax.index[amax < min_max_area]
+    return ((classes["kind"] == kind) & classes[id_column].isin(small)).to_numpy(bool)
+
+
+def border_tracks(classes, tracks, *, border_column="touches_border", id_column="bubble",
+                  kinds=("single", "short")):
+    """Tracks of ``kinds`` with a detection flagged in ``border_column`` (a bubble entering or
+    leaving the image: its areas are cut).
+
+    Returns
+    -------
+    (len(classes),) bool ndarray
+
+    Examples
+    --------
+    >>> import pandas as pd
+    >>> tr = pd.DataFrame({"bubble": [0, 0, 1], "touches_border": [False, True, False]})
+    >>> cls = pd.DataFrame({"bubble": [0, 1], "kind": ["single", "single"]})
+    >>> border_tracks(cls, tr).tolist()
+    [True, False]
+    """
+    _check_columns(tracks, [id_column, border_column], "tracks")
+    real = _real_rows(tracks)
+    ids = np.unique(real.loc[real[border_column].astype(bool).to_numpy(), id_column])
+    return (classes[id_column].isin(ids).to_numpy() & classes["kind"].isin(list(kinds)).to_numpy())
+
+
+def incomplete_tracks(classes, tracks, *, max_end_fraction, max_start_x_c=None,
+                      margin_frames=0, area_column="area_px", x_c_column="x_c",
+                      t_column="frame", id_column="bubble", kind="single"):
+    """Tracks of kind ``kind`` whose life was cut.
+
+    A bubble's life begins and ends below the detection limit (inception, final collapse), so
+    a track whose first or last detected area exceeds ``max_end_fraction`` x its largest one
+    was cut (by a merge or split the classification missed, a tracking loss); a life begins at
+    inception near the leading edge, so a track first seen downstream of ``max_start_x_c``
+    (when ``tracks`` has ``x_c_column``) is the continuation of a lost one; tracks seen within
+    ``margin_frames`` of the first or last frame of ``tracks`` may be cut by the video's ends.
+
+    Parameters
+    ----------
+    classes : DataFrame
+        One row per track: ``id_column``, ``kind``.
+    tracks : DataFrame
+        Track rows with ``t_column``, ``area_column`` (and ``x_c_column``); interpolated rows
+        are ignored.
+    max_end_fraction : float
+        Largest first or last area as a share of the track's largest [-].
+    max_start_x_c : float, optional
+        Most downstream first position [x/c] (None: not tested).
+    margin_frames : int
+        Frames at either end of the video whose tracks count as cut.
+
+    Returns
+    -------
+    (len(classes),) bool ndarray
+        True for the rows of ``classes`` whose life was cut.
+
+    Examples
+    --------
+    >>> import pandas as pd
+    >>> tr = pd.DataFrame({"bubble": [0, 0, 0, 1, 1, 1, 2, 2],
+    ...                    "frame": [5, 6, 7, 5, 6, 7, 0, 9],
+    ...                    "area_px": [1.0, 9.0, 1.0, 8.0, 9.0, 1.0, 3.0, 3.0]})
+    >>> cls = pd.DataFrame({"bubble": [0, 1, 2], "kind": ["single", "single", "merge"]})
+    >>> incomplete_tracks(cls, tr, max_end_fraction=0.35).tolist()
+    [False, True, False]
+    """
+    _check_columns(tracks, [id_column, t_column, area_column], "tracks")
+    real = _real_rows(tracks).sort_values([id_column, t_column])
+    g = real.groupby(id_column)[area_column]
+    amax, a0, a1 = g.max(), g.first(), g.last()
+    cut = set(amax.index[(a0 > max_end_fraction * amax) | (a1 > max_end_fraction * amax)])
+    if max_start_x_c is not None and x_c_column in real.columns:
+        x0 = real.groupby(id_column)[x_c_column].first()
+        cut |= set(x0.index[x0 > max_start_x_c])
+    first, last = int(real[t_column].min()), int(real[t_column].max())
+    fr = real.groupby(id_column)[t_column]
+    video_end = set(fr.min().index[(fr.min() <= first + margin_frames)
+                                   | (fr.max() >= last - margin_frames)])
+    return ((classes["kind"] == kind) & classes[id_column].isin(cut | video_end)).to_numpy(bool)
+
+
+def relabel_tracks(classes, tracks, mask, *, kind, reason, id_column="bubble"):
+    """Give the tracks of ``mask`` (rows of ``classes``) a new ``kind`` and ``reason``.
+
+    Returns
+    -------
+    (classes, tracks) : copies, the kind of every track row following its class.
+    """
+    cls = classes.copy()
+    m = np.asarray(mask, bool)
+    cls.loc[m, "kind"] = kind
+    cls.loc[m, "reason"] = reason
+    tr = tracks.copy()
+    tr["kind"] = tr[id_column].map(dict(zip(cls[id_column], cls["kind"]))).astype(str)
+    return cls, tr
+
+
+def kind_counts(classes, kinds) -> dict:
+    """``{kind: number of tracks}`` for each of ``kinds`` (0 when absent)."""
+    return {k: int((classes["kind"] == k).sum()) for k in kinds}
+
+
+# ----------------------------------------------------------------------------- per-track tables
+def track_isolation_px(tracks, ids, *, pos_columns=("x_px", "y_px"), area_column="area_px",
+                       t_column="frame", id_column="bubble") -> pd.Series:
+    """Per track of ``ids``: the smallest gap [px] between its detections and any other
+    detection of the same frame over its life (centre distance minus both equivalent radii;
+    the 8 nearest neighbours are searched).
+
+    Returns
+    -------
+    Series indexed by track id [px] (inf without a neighbour).
+    """
+    real = _real_rows(tracks)
+    P = real[list(pos_columns)].to_numpy(float)
+    r = np.sqrt(np.maximum(real[area_column].to_numpy(float), 1.0) / np.pi)
+    big = 1e6
+    tree = cKDTree(np.column_stack([P, real[t_column].to_numpy(float) * big]))
+    bub = real[id_column].to_numpy()
+    sel = np.flatnonzero(np.isin(bub, np.asarray(list(ids))))
+    gap = np.full(len(real), np.inf)
+    if sel.size and len(real) > 1:
+        q = np.column_stack([P[sel], real[t_column].to_numpy(float)[sel] * big])
+        d, k = tree.query(q, k=min(8, len(real)))
+        d, k = np.atleast_2d(d), np.atleast_2d(k)
+        ok = (k < len(real)) & (d < big / 2)
+        kk = np.where(ok, k, 0)
+        other = ok & (bub[kk] != bub[sel][:, None])
+        g = np.where(other, d - r[sel][:, None] - r[kk], np.inf)
+        gap[sel] = g.min(axis=1)
+    return pd.Series(gap[sel], index=bub[sel]).groupby(level=0).min()
+
+
+def structure_table(tracks: pd.DataFrame, *, fps: float) -> pd.DataFrame:
+    """One row per track, whatever its kind: the per-structure numbers of a video where few
+    objects are single bubbles (sheet and cloud cavitation), in the run's units.
+
+    Parameters
+    ----------
+    tracks : DataFrame
+        Stage 05's tracks (``bubble``, ``frame``, ``kind``, ``interpolated``, ``area_px``,
+        ``x_px``, ``y_px``, and ``area_mm2`` / ``x_mm`` / ``x_c`` when scaled).
+    fps : float
+        Frame rate [1/s].
+
+    Returns
+    -------
+    DataFrame indexed by ``bubble``: ``kind``, ``first_frame``, ``n_frames`` (detected),
+    ``lifetime_s`` [s], ``max_area_px`` [px2] (and ``max_area_mm2`` [mm2]),
+    ``frame_of_max``, ``x_first_px`` / ``x_last_px`` [px] (and ``x_c_first`` / ``x_c_last``
+    [-]), ``speed_px_s`` [px/s] (and ``speed_m_s`` [m/s]): the mean centroid speed from the
+    first to the last detection.
+    """
+    real = tracks[~tracks["interpolated"].to_numpy(bool)].sort_values(["bubble", "frame"])
+    if not len(real):
+        return pd.DataFrame(columns=["kind", "first_frame", "n_frames", "lifetime_s",
+                                     "max_area_px", "frame_of_max", "x_first_px", "x_last_px",
+                                     "speed_px_s"]).rename_axis("bubble")
+    g = real.groupby("bubble", sort=True)
+    first, last = g.first(), g.last()
+    dt = (last["frame"] - first["frame"]).to_numpy(float) / float(fps)
+    imax = g["area_px"].idxmax()
+    out = pd.DataFrame({
+        "kind": first["kind"], "first_frame": first["frame"].astype(int),
+        "n_frames": g.size(), "lifetime_s": dt,
+        "max_area_px": g["area_px"].max(),
+        "frame_of_max": real.loc[imax.values, "frame"].to_numpy(),
+        "x_first_px": first["x_px"], "x_last_px": last["x_px"]})
+    d_px = np.hypot(last["x_px"] - first["x_px"], last["y_px"] - first["y_px"]).to_numpy(float)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out["speed_px_s"] = np.where(dt > 0, d_px / np.where(dt > 0, dt, 1.0), np.nan)
+    if "area_mm2" in real.columns:
+        out["max_area_mm2"] = g["area_mm2"].max()
+    if "x_c" in real.columns:
+        out["x_c_first"], out["x_c_last"] = first["x_c"], last["x_c"]
+    if "x_mm" in real.columns:
+        d_mm = np.hypot(last["x_mm"] - first["x_mm"], last["y_mm"] - first["y_mm"]).to_numpy(float)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out["speed_m_s"] = np.where(dt > 0, 1e-3 * d_mm / np.where(dt > 0, dt, 1.0), np.nan)
     return out
 
 
