@@ -27,7 +27,8 @@ from .errors import InputError
 
 __all__ = ["PAPER", "APPROX_TOL", "APPROX_TOL_X_C", "ERROR_FACTOR", "compare_to_paper",
            "calibration_values", "dewarp_values", "resolution_element_mm2", "cavities_values",
-           "bubbles_values", "rp_values", "table3", "TABLE3_KEYS", "condition_letter"]
+           "bubbles_values", "rp_values", "table3", "TABLE3_KEYS", "condition_letter",
+           "outside_reasons", "compared_summaries"]
 
 #: relative half-width of the range of an "approximately" value
 APPROX_TOL = 0.2
@@ -290,3 +291,112 @@ def table3(summary01: Mapping, summary02: Mapping, summary04: Mapping, *,
     vals = calibration_values(summary01) | dewarp_values(summary02)
     vals["table3.resolution_mm2"] = resolution_element_mm2(summary04)
     return compare_to_paper(vals, TABLE3_KEYS, digits=digits)
+
+
+# --------------------------------------------------------------------------------------------
+# why a value lies outside the paper's range
+# --------------------------------------------------------------------------------------------
+
+def _profile(summary04: Mapping) -> tuple[np.ndarray, np.ndarray]:
+    prof = summary04.get("occupancy_profile") or {}
+    x = np.asarray(prof.get("x_c_mid", []), float)
+    occ = np.array([np.nan if v is None else v for v in prof.get("occupancy", [])], float)
+    return x, occ
+
+
+def _extent_reason(summary04: Mapping, key: str, *, tail_fraction: float) -> str | None:
+    x, occ = _profile(summary04)
+    ext = summary04.get("extent_x_c")
+    if not x.size or not np.isfinite(occ).any() or not ext:
+        return None
+    ip = int(np.nanargmax(occ))
+    peak = float(occ[ip])
+    after = np.flatnonzero((np.arange(x.size) > ip) & (np.nan_to_num(occ) < tail_fraction * peak))
+    x_tail = float(x[after[0]]) if after.size else float("nan")
+    hi = float(PAPER.loc[key, "high"])
+    beyond = (x >= hi) & np.isfinite(occ)
+    occ_beyond = float(np.nanmax(occ[beyond])) if beyond.any() else 0.0
+    n = int(summary04.get("n_frames") or 0)
+    return (f"the extent ends at the last point covered in more than "
+            f"cavities.extent_min_fraction of the {n} frames: the tail of the largest, latest "
+            f"cavities and their rebound clouds or shed vortices. Beyond x/c {hi:.2f} "
+            f"the foil is covered in at most {100 * occ_beyond:.1f} % of the frames; the "
+            f"occupancy falls below {100 * tail_fraction:.0f} % of its peak "
+            f"({100 * peak:.1f} % at x/c {x[ip]:.2f}) at x/c {x_tail:.2f}")
+
+
+def _ica_bound_reason(summary04: Mapping, key: str) -> str | None:
+    x, occ = _profile(summary04)
+    if not x.size or not np.isfinite(occ).any():
+        return None
+    seen = np.isfinite(occ) & (occ > 0)
+    k = int(np.argmax(np.nan_to_num(occ) >= 0.5 * np.nanmax(occ)))
+    up = seen & (np.arange(x.size) < k)
+    rest = seen & ~up
+    if not up.any():
+        return None
+    # I_ca/T_ca over the bins of the cavitating region (equal-width bins, equal weights), with
+    # every bin from the agglomerate's start on covered in every frame
+    bound = float((occ[up].sum() + rest.sum()) / seen.sum())
+    return (f"upstream of the agglomerate (x/c < {x[k]:.2f}) the single bubbles cover on "
+            f"average {100 * float(np.mean(occ[up])):.0f} % of the foil, and that region is "
+            f"{100 * up.sum() / seen.sum():.0f} % of the cavitating chord: even an agglomerate "
+            f"covering the rest in every frame gives I_ca/T_ca <= {bound:.2f}, below the "
+            f"paper's {PAPER.loc[key, 'low']:.2f}; the twin's single bubbles are too sparse "
+            "there for the paper's value (the paper does not say how densely they cover it)")
+
+
+def outside_reasons(comparison: pd.DataFrame, summaries: Mapping[str, Mapping], *,
+                    tail_fraction: float = 0.05) -> pd.DataFrame:
+    """Why this run's values lie outside the paper's ranges, computed from the summaries.
+
+    Parameters
+    ----------
+    comparison : DataFrame
+        A :func:`compare_to_paper` table (index ``key``, column ``within``).
+    summaries : mapping
+        ``{condition letter: 04_summary.json dict}`` of the runs the comparison read.
+    tail_fraction : float
+        Share of the occupancy's peak below which its downstream tail is named [-].
+
+    Returns
+    -------
+    DataFrame
+        Index ``key`` (the rows with ``within`` False); columns ``this run``, ``range`` and
+        ``reason`` (text with the run's own numbers; "no computed explanation" when none
+        applies).
+    """
+    if "within" not in comparison.columns:
+        raise InputError("outside_reasons: `comparison` lacks the `within` column; pass the "
+                         "table of cavilib.paper.compare_to_paper()")
+    rows = []
+    for key, r in comparison.iterrows():
+        if r["within"] is not False:
+            continue
+        cond = key.split(".")[0]
+        s = summaries.get(cond)
+        reason = None
+        if s is not None and key.endswith(".extent_end_x_c"):
+            reason = _extent_reason(s, key, tail_fraction=tail_fraction)
+        elif s is not None and key == "C.ica_tca":
+            reason = _ica_bound_reason(s, key)
+        rows.append({"key": key, "this run": r["this run"], "range": r["range"],
+                     "reason": reason or "no computed explanation"})
+    return pd.DataFrame(rows, columns=["key", "this run", "range", "reason"]).set_index("key")
+
+
+def compared_summaries(ctx, summary04: Mapping) -> dict:
+    """``{condition letter: 04_summary.json dict}`` of this run and of the runs of the
+    conditions listed under ``compare`` whose notebook 04 has run (for :func:`outside_reasons`)."""
+    from .io import read_json
+    out = {condition_letter(summary04.get("condition", "A")): summary04}
+    try:
+        others = ctx.compare_params()
+    except Exception:  # noqa: BLE001 - a missing compared file is reported by global_table
+        others = []
+    for op in others:
+        path = op.run_dir(ctx.run.parent) / "data" / "04_summary.json"
+        if path.is_file():
+            s = read_json(path)
+            out.setdefault(condition_letter(s.get("condition", op.condition.name)), s)
+    return out

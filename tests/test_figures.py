@@ -1,6 +1,7 @@
 """The figure check: every figure of the plots functions, drawn on small synthetic inputs, has
 labelled axes with units and no text overlapping the axes' labels; outliers do not set the axes;
 the run index maps every figure file to the paper's figure or table (Figs. 4-16, Tables 2-4)."""
+import json
 import re
 from pathlib import Path
 from types import SimpleNamespace
@@ -15,137 +16,9 @@ import pytest  # noqa: E402
 
 from cavilib import features as feat  # noqa: E402
 from cavilib import plots, report  # noqa: E402
+from cavilib.figcheck import check_figure, figure_problems, legend_covers_data, placeholder_panels  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
-UNIT = re.compile(r"\[[^\]]+\]")
-NUMERIC = re.compile(r"^[\s−\-+0-9.,eE×^{}$\\mathdefault()%]*$")
-
-
-# ------------------------------------------------------------------ the check itself
-def _is_colorbar(ax):
-    return getattr(ax, "_colorbar", None) is not None or ax.get_label() == "<colorbar>"
-
-
-def _numeric_ticks(labels):
-    txt = [t.get_text() for t in labels if t.get_visible() and t.get_text()]
-    return bool(txt) and all(NUMERIC.match(t) for t in txt)
-
-
-def _bbox(artist, renderer):
-    if artist is None or not artist.get_visible() or not artist.get_text():
-        return None
-    bb = artist.get_window_extent(renderer)
-    return bb if bb.width > 0 and bb.height > 0 else None
-
-
-def _overlap(a, b, tol=1.0):
-    return (min(a.x1, b.x1) - max(a.x0, b.x0) > tol) and (min(a.y1, b.y1) - max(a.y0, b.y0) > tol)
-
-
-def figure_problems(fig):
-    """Missing axis labels/units and text overlapping the labels, as a list of strings."""
-    fig.canvas.draw()
-    r = fig.canvas.get_renderer()
-    problems = []
-    labels, titles, ticks = [], [], []
-    for k, ax in enumerate(fig.axes):
-        if not ax.get_visible() or not ax.axison:
-            titles += [(k, b) for b in (_bbox(t, r) for t in (ax.title, ax._left_title,
-                                                              ax._right_title)) if b]
-            continue
-        is3d = hasattr(ax, "get_zlabel")
-        axes_list = [("x", ax.xaxis), ("y", ax.yaxis)] + ([("z", ax.zaxis)] if is3d else [])
-        for name, axis in axes_list:
-            lab = axis.get_label()
-            ticklabels = axis.get_ticklabels()
-            if _is_colorbar(ax):
-                # a colour bar's label is on its long axis
-                if name == ("y" if ax.get_position().height > ax.get_position().width else "x") \
-                        and not UNIT.search(lab.get_text()):
-                    problems.append(f"axes {k} colour bar: label {lab.get_text()!r} without unit")
-                continue
-            if _numeric_ticks(ticklabels):
-                if not lab.get_text():
-                    problems.append(f"axes {k}: {name} axis has numbers but no label")
-                elif not UNIT.search(lab.get_text()):
-                    problems.append(f"axes {k}: {name} label {lab.get_text()!r} has no [unit]")
-            b = _bbox(lab, r)
-            if b is not None and not is3d:
-                labels.append((k, name, b))
-            if not is3d:
-                ab = ax.get_window_extent(r)
-                for bb in (_bbox(t, r) for t in ticklabels):
-                    # labels of ticks outside the view are not drawn
-                    c = 0.5 * (bb.x0 + bb.x1) if name == "x" else 0.5 * (bb.y0 + bb.y1) \
-                        if bb else None
-                    lo, hi = (ab.x0, ab.x1) if name == "x" else (ab.y0, ab.y1)
-                    if bb and lo - 1 <= c <= hi + 1:
-                        ticks.append((k, bb))
-        titles += [(k, b) for b in (_bbox(t, r) for t in (ax.title, ax._left_title,
-                                                          ax._right_title)) if b]
-        if not hasattr(ax, "get_zlabel"):   # free text (notes, annotations) counts as a title
-            titles += [(k, b) for b in (_bbox(t, r) for t in ax.texts) if b]
-    titles += [(-2, b) for b in (_bbox(t, r) for t in fig.texts
-                                 if t is not fig._suptitle and t is not fig._supxlabel) if b]
-    sup = _bbox(fig._suptitle, r) if fig._suptitle is not None else None
-    if sup is not None:
-        titles.append((-1, sup))
-    for k, name, b in labels:
-        for j, t in titles:
-            if _overlap(b, t):
-                problems.append(f"title of axes {j} overlaps the {name} label of axes {k}")
-        for j, t in ticks:
-            if j != k and _overlap(b, t):
-                problems.append(f"tick labels of axes {j} overlap the {name} label of axes {k}")
-        for j, name2, b2 in labels:
-            if (j, name2) != (k, name) and _overlap(b, b2):
-                problems.append(f"{name2} label of axes {j} overlaps the {name} label of axes {k}")
-    fb = fig.bbox
-    for k, t in titles + [(k, b) for k, _, b in labels]:
-        if t.x0 < fb.x0 - 1 or t.x1 > fb.x1 + 1 or t.y0 < fb.y0 - 1 or t.y1 > fb.y1 + 1:
-            problems.append(f"text of axes {k} runs off the figure")
-    for i, (k, t) in enumerate(titles):
-        for j, t2 in titles[i + 1:]:
-            if _overlap(t, t2):
-                problems.append(f"titles/notes of axes {k} and {j} overlap")
-    for k, t in titles:
-        for j, bb in ticks:
-            if _overlap(t, bb):
-                problems.append(f"title of axes {k} overlaps tick labels of axes {j}")
-    return sorted(set(problems))
-
-
-def legend_covers_data(fig):
-    """Number of drawn data points (lines, scatter) inside a legend that is inside its axes."""
-    fig.canvas.draw()
-    r = fig.canvas.get_renderer()
-    n = 0
-    for ax in fig.axes:
-        leg = ax.get_legend()
-        if leg is None or hasattr(ax, "get_zlabel"):
-            continue
-        lb = leg.get_window_extent(r)
-        if not _overlap(lb, ax.get_window_extent(r)):
-            continue
-        pts = []
-        for line in ax.lines:
-            xy = np.column_stack([line.get_xdata(orig=False), line.get_ydata(orig=False)])
-            if line.get_marker() not in (None, "None", "", " ") or line.get_linestyle() != "None":
-                pts.append(xy.astype(float))
-        for c in ax.collections:
-            off = c.get_offsets()
-            if len(off) and c.get_offset_transform() is ax.transData:
-                pts.append(np.asarray(off, float))
-        if not pts:
-            continue
-        P = np.concatenate([p for p in pts if p.size])
-        P = P[np.isfinite(P).all(axis=1)]
-        if not len(P):
-            continue
-        D = ax.transData.transform(P)
-        n += int(((D[:, 0] > lb.x0) & (D[:, 0] < lb.x1) & (D[:, 1] > lb.y0)
-                  & (D[:, 1] < lb.y1)).sum())
-    return n
 
 
 def _fig(ax_or_axes):
@@ -395,6 +268,51 @@ def test_no_placeholder_panels(rng):
         + [fig._supxlabel.get_text() if fig._supxlabel is not None else ""]
     assert not any(t == "no run" for t in texts)
     assert len(axes[0].get_xticks()) == 1 and any("ci_B" in t for t in texts)
+    plt.close("all")
+
+
+def _placeholder_figure():
+    fig, (a, b, c) = plt.subplots(1, 3, figsize=(9, 2.5))
+    a.plot([0.9, 0.97], [0.4, 0.5], "o")
+    a.set_xlabel("σv/σvi [-]")
+    a.set_ylabel("x/c [-]")
+    b.text(0.5, 0.5, "no run", ha="center", transform=b.transAxes)
+    b.set_axis_off()
+    c.set_xlabel("x/c [-]")                # an axes left empty
+    c.set_ylabel("area [mm²]")
+    return fig
+
+
+def test_placeholders_are_defects_at_paper_scale_only():
+    fig = _placeholder_figure()
+    found = placeholder_panels(fig)
+    assert any("'no run'" in s for s in found) and any("axes 2 is empty" in s for s in found)
+    assert not any("placeholder" in s or "empty" in s for s in check_figure(fig))
+    assert set(found) <= set(check_figure(fig, paper_scale=True))
+    plt.close("all")
+
+
+def test_saving_a_figure_records_its_check(tmp_path):
+    from cavilib.figcheck import CHECKS_FILE, is_paper_scale
+    from cavilib.params import load
+    from cavilib.stages._common import Context
+    ci, paper_a = load(ROOT / "params/ci.yaml"), load(ROOT / "params/condition_A.yaml")
+    assert not is_paper_scale(ci) and is_paper_scale(paper_a)
+    for params, run in ((ci, "ci"), (paper_a, "A")):
+        d = {k: tmp_path / run / k for k in ("data", "figures", "twin")}
+        for v in d.values():
+            v.mkdir(parents=True)
+        ctx = Context(params, tmp_path / run, d["data"], d["figures"], d["twin"])
+        good, ax = plt.subplots()
+        ax.plot([0, 1], [0, 1])
+        ax.set_xlabel("x/c [-]")
+        ax.set_ylabel("area [mm²]")
+        ctx.save(good, "04_good")
+        ctx.save(_placeholder_figure(), "04_global")
+        rec = json.loads((d["figures"] / CHECKS_FILE).read_text())
+        assert list(rec) == ["04_global", "04_good"] and rec["04_good"] == []
+        has_placeholder = any("placeholder" in s for s in rec["04_global"])
+        assert has_placeholder == (run == "A"), rec
     plt.close("all")
 
 

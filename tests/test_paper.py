@@ -68,3 +68,23 @@ def test_resolution_element_is_area_per_pixel_whatever_the_grid():
         area = np.full(x.size, d * d)
         r = resolution_element_mm2(px, x.shape, area, np.ones(x.size, bool))
         assert r == pytest.approx(0.04, rel=1e-9)
+
+
+def test_outside_reasons_computed_from_the_profiles():
+    x = [0.05, 0.15, 0.25, 0.35, 0.45, 0.55, 0.65]
+    sA = {"condition": "ci", "n_frames": 60, "extent_x_c": [0.02, 0.56],
+          "occupancy_profile": {"x_c_mid": x, "occupancy": [0.02, 0.1, 0.2, 0.1, 0.005, 0.001, 0.0]}}
+    # C: upstream bins cover 0.1 and 0.3; the agglomerate from 0.25 covers 1.0, 0.9, ...
+    sC = {"condition": "ci_C", "n_frames": 60, "extent_x_c": [0.02, 0.7],
+          "occupancy_profile": {"x_c_mid": x, "occupancy": [0.1, 0.3, 1.0, 1.0, 1.0, 0.9, 0.05]}}
+    cmp = paper.compare_to_paper({"A.extent_end_x_c": 0.56, "C.ica_tca": 0.62, "A.ica_tca": 0.1})
+    why = paper.outside_reasons(cmp, {"A": sA, "C": sC})
+    assert list(why.index) == ["A.extent_end_x_c", "C.ica_tca"]       # A.ica_tca is within
+    a = why.loc["A.extent_end_x_c", "reason"]
+    assert "60 frames" in a and "at most 0.1 %" in a and "below 5 % of its peak" in a
+    assert "x/c 0.45" in a                      # 0.005 < 5 % of 0.2 first at 0.45
+    c = why.loc["C.ica_tca", "reason"]
+    # bound: (0.1 + 0.3 + 5 bins at 1) / 7 = 0.7714
+    assert "<= 0.77" in c and "x/c < 0.25" in c and "20 %" in c
+    with pytest.raises(CavilibError, match="within"):
+        paper.outside_reasons(cmp.drop(columns="within"), {})

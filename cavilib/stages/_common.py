@@ -71,9 +71,14 @@ class Context:
     twin: Path
 
     def save(self, fig, name: str) -> list[Path]:
-        """Save a figure as figures/<name>.<fmt> for every format in ``output.figure_formats``."""
+        """Save a figure as figures/<name>.<fmt> for every format in ``output.figure_formats``,
+        and record its :func:`cavilib.figcheck.check_figure` in ``figures/figure_checks.json``."""
         out = self.params.output
-        return save_figure(fig, self.figures / name, formats=out.figure_formats, dpi=out.dpi)
+        paths = save_figure(fig, self.figures / name, formats=out.figure_formats, dpi=out.dpi)
+        # the figure check (labels with units, no overlaps, no placeholders at paper scale)
+        from ..figcheck import is_paper_scale, record_check
+        record_check(fig, self.figures, name, paper_scale=is_paper_scale(self.params))
+        return paths
 
     def provenance(self, stage: str, inputs=(), **extra) -> dict:
         """The provenance block of ``stage``'s results, with the hashes of the params sections
