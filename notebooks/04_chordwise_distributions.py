@@ -34,9 +34,10 @@
 # independently noisy edges, which shrinks every cavity by a strip of ~0.56 edge-noise s.d.
 # (about −2.5 % of area at ci size; `edge_join: intersection` restores the paper's rule).
 #
-# By default the frames come from the digital twin's bubble world: nuclei grown by the
-# Rayleigh–Plesset model along the panel-method Cp(x), filmed through the true lenses and the
-# window bulged by the condition's vacuum. Set `source: files` and `cavities.video` for your own
+# By default the frames come from the digital twin's bubble world: nuclei grown as Keller–Miksis
+# wall bubbles (not the Rayleigh–Plesset model that notebook 06 fits) along the panel-method
+# Cp(x) at the condition's cavitation number, filmed through the true lenses and the window
+# bulged by the condition's vacuum. Set `source: files` and `cavities.video` for your own
 # stereo frames.
 
 # %% tags=["parameters"]
@@ -47,7 +48,7 @@ runs_dir: str = ""  # parent folder of the run folders (empty: runs/ beside para
 import matplotlib.pyplot as plt
 import pandas as pd
 
-from cavilib import plots
+from cavilib import paper, plots
 from cavilib.stages import cavities as stage
 from cavilib.stages._common import context
 
@@ -198,12 +199,26 @@ t3
 # ## This run against the paper
 # Every number §4.1 gives for the conditions that have a run: the paper's value, this run's,
 # the difference and whether it lies in the paper's range (`basis`: *stated* — the paper's own
-# range; *approx* — "about" read as ±0.03 of the chord or ±20 %). The twin's conditions are
-# not yet tuned to the paper's (issue 16 item 3): where a value is outside, the twin's physics
-# (nuclei, pressure field) is the reason, not the measurement, as the truth comparison above shows.
+# range; *approx* — "about" read as ±0.03 of the chord or ±20 %).
+#
+# How the twin sets the conditions (`cavilib.synth.bubbles`): the cavitation number of each
+# condition drives the bubbles through the Cp(x) of the foil, so growth, maximum and collapse
+# follow from σ and the pressure recovery. The rebound after the first collapse is a cloud of
+# fragments that keeps a share (`_REBOUND_ENERGY`) of the energy of the spherical model's
+# rebound, which the asymmetric collapse on the wall (micro-jet, fragmentation) spends; it
+# sets where the rebounds end (A: "up to 43 %"). Condition C's agglomerate sheds a spanwise
+# vortex each shedding period; a Rankine vortex core stays below the vapour pressure until the
+# pressure recovery lifts it, at σ + Cp(x) = 2 (v_θ/V)², which places the end of the shed
+# vortices (the paper's 78 %). Nuclei are released more often as σ falls. The table after the
+# comparison gives, for every value outside the paper's range, the reason computed from this
+# run's own occupancy profile (`cavilib.paper.outside_reasons`).
 
 # %%
-stage.paper_comparison(ctx, result)
+comparison = stage.paper_comparison(ctx, result)
+comparison
+
+# %%
+paper.outside_reasons(comparison, paper.compared_summaries(ctx, result.summary))
 
 # %%
 # NBVAL_CHECK_OUTPUT

@@ -21,7 +21,11 @@ Physics
   per-bubble factor ``N(1, 0.05)``, inside the integration (the bubble feels the faster or slower
   pressure drop).
 * Rebounds: after its first collapse the bubble rebounds as a *cloud* of fragments (§4.1.1,
-  Franc & Michel 2004): its footprint covers ``_CLOUD_SPREAD`` times the projected area of the
+  Franc & Michel 2004) that keeps the share ``_REBOUND_ENERGY`` of the energy the spherical
+  model returns to its rebound (the asymmetric collapse on the wall spends the rest), so the
+  model's rebound is scaled by ``_REBOUND_ENERGY**(1/3)`` in radius and duration (Rayleigh
+  scaling, :func:`_wall_life`); this sets where condition A's rebounds end (paper: up to 43 % of
+  the chord). Its footprint covers ``_CLOUD_SPREAD`` times the projected area of the
   sphere with the rebound's vapour volume, stretched spanwise, and its life ends at the collapse
   that ends this first rebound (the cloud disintegrates): at most one rebound per bubble, the
   truth against which notebook 06 counts them.
@@ -38,7 +42,12 @@ Physics
   bubbles overlap and coalesce (B). Below ``twin.bubbles.sheet_below_ratio`` (condition C, §4.1.3)
   a single large agglomerate (``kind='agglomerate'``) covers the chord between a jagged,
   time-varying upstream edge around 22 % and a shedding downstream edge around 70 %; single
-  bubbles upstream are absorbed when they reach it.
+  bubbles upstream are absorbed when they reach it. Each shedding period detaches a spanwise
+  cavitating vortex from the downstream edge (:func:`_shed_bands`), convected at
+  ``_SHED_SPEED`` times the surface speed; a Rankine core swirling at ``_SHED_SWIRL * V`` stays
+  below the vapour pressure while ``sigma + Cp(x) < 2 _SHED_SWIRL**2``, so the vortices vanish
+  where the pressure recovery reaches that (paper: at most 78 % of the chord). They belong to
+  the agglomerate (same id) in the truth.
 
 Images
 ------
@@ -107,13 +116,18 @@ _SPEED_SPREAD = 0.05       # spread of the convection speed factor [-]
 _X0_RANGE_C = (0.02, 0.05)
 _X_END_C = 0.62
 _CLOUD_SPREAD = 1.5        # footprint of the rebound cloud / the sphere's of its vapour volume
+_REBOUND_ENERGY = 0.4       # share of the model rebound's energy the cloud keeps (see _wall_life);
+                           # twin constant: rebound radius ~0.5 R_max, A's rebounds end ~0.42-0.50
+_SHED_SWIRL = 0.44         # swirl speed at a shed vortex's core edge / V (Rankine core, see _sheet_for);
+                           # twin constant: with C's sigma the vortices end at the paper's 78 %
+_SHED_SPEED = 0.7          # convection speed of the shed vortices / the local surface speed [-]
 _SPAN_MARGIN_MM = 8.0
 _ALBEDO = 0.34             # diffuse foil
 _TUNNEL_DARK = 0.05
 _CELL_MM = 2.0             # cells of the (s, y) -> pixel bounding-box lookup
 _CHORD_MM = 200.0
 _THICK = 0.15
-_MODEL_VERSION = 4         # bump when the world's model changes: invalidates cached twin tables
+_MODEL_VERSION = 5         # bump when the world's model changes: invalidates cached twin tables
 
 
 def _tag(name: str) -> int:
@@ -240,6 +254,35 @@ def _sheet_edges(sheet: dict, y_mm, t_s) -> tuple[np.ndarray, np.ndarray]:
                                                        + sheet["p_d"]), axis=-1)
           + sheet["shed_mm"] * (phase - 0.5))
     return up, np.maximum(dn, up + 1.0)
+
+
+def _shed_bands(sheet: dict, y_mm, t_s) -> tuple[np.ndarray, np.ndarray]:
+    """Centre and half-length [mm of s] of the vortex shed last at span ``y``, at time ``t``.
+
+    Each period of the downstream edge's shedding (``f_shed``) detaches its last ``shed_mm``
+    as a spanwise cavitating vortex (§4.1.3: the re-entrant jet breaks the outer structure and
+    sheds vortices). It is convected at ``u_shed`` from the edge and shrinks as it enters the
+    pressure recovery, ``h = h0 sqrt((s_end - c) / (s_end - c0))``, vanishing where its core
+    reaches the vapour pressure (``s_end``, see :func:`_sheet_for`). Half-length 0: no vortex.
+    """
+    y, t = np.broadcast_arrays(np.asarray(y_mm, float), np.asarray(t_s, float))
+    base = sheet["s_dn"] + np.sum(sheet["a_d"] * np.sin(sheet["k_d"] * y[..., None]
+                                                       + sheet["w_d"] * t[..., None]
+                                                       + sheet["p_d"]), axis=-1)
+    age = ((sheet["f_shed"] * t + sheet["p_shed"] + 0.02 * y) % 1.0) / sheet["f_shed"]
+    c = base + sheet["u_shed_mm_s"] * age
+    room = sheet["s_shed_end"] - base
+    with np.errstate(invalid="ignore", divide="ignore"):
+        frac = np.where(room > 0, (sheet["s_shed_end"] - c) / room, 0.0)
+    h = 0.5 * sheet["shed_mm"] * np.sqrt(np.clip(frac, 0.0, 1.0))
+    return c, h
+
+
+def _sheet_inside(sheet: dict, s_mm, y_mm, t_s) -> np.ndarray:
+    """Points (s, y) inside the agglomerate or its shed vortex at ``t_s`` (bool)."""
+    up, dn = _sheet_edges(sheet, y_mm, t_s)
+    c, h = _shed_bands(sheet, y_mm, t_s)
+    return ((s_mm > up) & (s_mm < dn)) | (np.abs(s_mm - c) < h)
 
 
 # --------------------------------------------------------------------------------------------
@@ -395,6 +438,18 @@ def _sheet_for(params, rng=None):
     sheet = _sheet_params(rng)
     sheet["s_up"] = float(arc_length_mm(0.22))
     sheet["s_dn"] = float(arc_length_mm(0.70))
+    # shed vortices (§4.1.3): a Rankine vortex whose core edge swirls at _SHED_SWIRL * V has a
+    # core pressure 2 _SHED_SWIRL**2 q below its surroundings; it stays cavitating while
+    # sigma + Cp(x) < 2 _SHED_SWIRL**2 and collapses where the recovery lifts its core above
+    # the vapour pressure. It travels at _SHED_SPEED times the surface speed there.
+    cp, sig = _cp_and_sigma(params)
+    xs = np.linspace(0.70, 0.99, 2901)
+    above = np.flatnonzero(sig + cp(xs) >= 2.0 * _SHED_SWIRL ** 2)
+    x_end = float(xs[above[0]]) if above.size else float(xs[-1])
+    sheet["x_shed_end"] = x_end
+    sheet["s_shed_end"] = float(arc_length_mm(x_end))
+    sheet["u_shed_mm_s"] = float(1e3 * _SHED_SPEED * params.condition.velocity_m_s
+                                 * np.sqrt(max(1.0 - float(cp(np.array([0.70]))[0]), 0.0)))
     return sheet
 
 
@@ -406,6 +461,43 @@ def _assemble(params, bubbles, path, sig) -> BubbleWorld:
                        duration_s=float(duration), sigma_eff=float(sig), sheet=_sheet_for(params),
                        span_mm=(float(y0) - _SPAN_MARGIN_MM, float(y1) + _SPAN_MARGIN_MM),
                        seed=int(params.seed))
+
+
+def _wall_life(t_km, x_km, R_km, t_col, dt):
+    """Sample a wall bubble's Keller-Miksis life on the path grid, with its cloudy rebound.
+
+    Up to the first collapse ``t_col`` [s] the path is the model's. The rebound is a cloud of
+    fragments (§4.1.1, Franc & Michel 2004): the asymmetric collapse on the wall (re-entrant
+    micro-jet, fragmentation, the shear that twists the bubble) spends most of the energy that
+    the spherical model returns to its rebound. The cloud keeps the share ``_REBOUND_ENERGY`` of
+    that energy; as the rebound is an inertial (Rayleigh) oscillation, whose radius scales with
+    the cube root of its energy ``p R**3`` and whose duration with its radius at the same
+    pressure, the model's rebound is scaled by ``k = _REBOUND_ENERGY**(1/3)`` in radius *and*
+    time (``R(t_col + tau) = k R_KM(t_col + tau / k)``) while the cloud keeps travelling with the
+    flow (``x`` of the model at the same time). Its footprint covers ``_CLOUD_SPREAD`` times the
+    sphere's; the life ends when the rebound collapses.
+
+    Returns
+    -------
+    (tk, xk, Rk) : ndarrays
+        Time since release [s], x/c [-] and equivalent footprint radius [mm] every ``dt``.
+    """
+    if not np.isfinite(t_col):
+        tk = np.arange(0.0, t_km[-1], dt)
+        if tk.size < 2:
+            tk = np.array([0.0, dt])
+        return tk, np.interp(tk, t_km, x_km), np.interp(tk, t_km, R_km)
+    k = _REBOUND_ENERGY ** (1.0 / 3.0)
+    t_end = t_col + k * max(float(t_km[-1]) - t_col, 0.0)
+    tk = np.arange(0.0, t_end, dt)
+    if tk.size < 2:
+        tk = np.array([0.0, dt])
+    xk = np.interp(tk, t_km, x_km)
+    reb = tk > t_col
+    t_model = np.where(reb, t_col + (tk - t_col) / k, tk)
+    Rk = np.interp(t_model, t_km, R_km)
+    Rk = np.where(reb, np.sqrt(_CLOUD_SPREAD) * k * Rk, Rk)
+    return tk, xk, Rk
 
 
 def _make_world(params) -> BubbleWorld:
@@ -481,13 +573,7 @@ def _make_world(params) -> BubbleWorld:
         else:
             t_km, x_km, R_km = tabs[i]
             t_max, t_col = ev[i]
-            tk = np.arange(0.0, t_km[-1], dt)            # the life ends with the first rebound
-            if tk.size < 2:
-                tk = np.array([0.0, dt])
-            xk = np.interp(tk, t_km, x_km)
-            Rk = np.interp(tk, t_km, R_km)
-            if np.isfinite(t_col):                       # the rebound is a cloud of fragments
-                Rk = np.where(tk > t_col, np.sqrt(_CLOUD_SPREAD) * Rk, Rk)
+            tk, xk, Rk = _wall_life(t_km, x_km, R_km, t_col, dt)
             if sheet is not None:
                 # absorbed by the agglomerate when the bubble's front reaches its upstream edge
                 up, _ = _sheet_edges(sheet, np.full(tk.size, y[i]), t_rel[i] + tk)
@@ -522,7 +608,8 @@ def _make_world(params) -> BubbleWorld:
         tk = np.arange(t_lo, t_hi + dt, dt)
         ys = np.linspace(y0, y1, 81)
         up, dn = _sheet_edges(sheet, ys[None, :].repeat(tk.size, 0), tk[:, None])
-        length = dn - up
+        _, h_shed = _shed_bands(sheet, ys[None, :].repeat(tk.size, 0), tk[:, None])
+        length = dn - up + 2.0 * h_shed
         area = np.trapezoid(length, ys, axis=1)
         cen = x_c_of_arc(0.5 * (up + dn).mean(axis=1))
         m = tk.size
@@ -635,8 +722,7 @@ def footprint_index_sy(world: BubbleWorld, t_s: float, s_mm, y_mm, *, states=Non
     st = states_at(world, t_s) if states is None else states
     if world.sheet is not None and (st["kind"] == KIND_AGGLOMERATE).any():
         bid = int(st.loc[st["kind"] == KIND_AGGLOMERATE, "bubble_id"].iloc[0])
-        up, dn = _sheet_edges(world.sheet, y, t_s)
-        out[(s > up) & (s < dn)] = bid
+        out[_sheet_inside(world.sheet, s, y, t_s)] = bid
     wall = st[st["kind"] == KIND_SINGLE]
     if not len(wall):
         return out
@@ -695,8 +781,7 @@ def true_cavities(world: BubbleWorld, t_s: float, *, res_mm: float = 0.15,
     yv = yr[0] + (np.arange(ny) + 0.5) * res_mm
     ids = st["bubble_id"].to_numpy()
     if world.sheet is not None and (st["kind"] == KIND_AGGLOMERATE).any():
-        up, dn = _sheet_edges(world.sheet, yv, t_s)
-        m = (sv[None, :] > up[:, None]) & (sv[None, :] < dn[:, None])
+        m = _sheet_inside(world.sheet, sv[None, :], yv[:, None], t_s)
         bid = int(st.loc[st["kind"] == KIND_AGGLOMERATE, "bubble_id"].iloc[0])
         lab[m] = bid + 1
     wall = st[st["kind"] == KIND_SINGLE]
@@ -966,8 +1051,7 @@ def render_frame(world: BubbleWorld, t_s: float, camera: Camera, window: Window 
         ok = np.isfinite(view.s_mm)
         s = view.s_mm[ok]
         y = view.y_mm[ok]
-        up, dn = _sheet_edges(world.sheet, y, t_s)
-        m = (s > up) & (s < dn)
+        m = _sheet_inside(world.sheet, s, y, t_s)
         vals = rad[ok]
         vals[m] = _sheet_radiance(s[m], y[m], t_s, vals[m], world.seed)
         rad[ok] = vals
