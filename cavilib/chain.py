@@ -437,6 +437,10 @@ def run_chain(params_path: str | Path, *, only: str | None = None, out: str | Pa
                 summary = dirs["data"] / f"{step.key}_summary.json"  # stages 01/02: verdict
                 if step.key in ("01", "02") and summary.is_file():
                     progress(f"      verdict: {json.loads(summary.read_text()).get('verdict')}")
+                from .figcheck import check_summary
+                line = check_summary(dirs["figures"], f"{step.key}_")
+                if line:
+                    progress(f"      {line}")
             done.append(dst)
     if progress:
         progress(f"data: {dirs['data']}\nfigures: {dirs['figures']}")

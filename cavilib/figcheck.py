@@ -14,7 +14,7 @@ import re
 import numpy as np
 
 __all__ = ["figure_problems", "legend_covers_data", "placeholder_panels", "check_figure",
-           "is_paper_scale", "record_check", "CHECKS_FILE", "UNIT", "PLACEHOLDER"]
+           "is_paper_scale", "record_check", "check_summary", "CHECKS_FILE", "UNIT", "PLACEHOLDER"]
 
 #: an axis label's unit: "[mm]", "[-]", "[mm²]"
 UNIT = re.compile(r"\[[^\]]+\]")
@@ -282,3 +282,26 @@ def record_check(fig, figures_dir, name: str, *, paper_scale: bool = False) -> l
     if problems:
         logging.getLogger(__name__).warning("figure %s: %s", name, "; ".join(problems))
     return problems
+
+
+def check_summary(figures_dir, prefix: str = "") -> str | None:
+    """One line on the recorded checks of the figures whose names start with ``prefix``
+    (e.g. ``"04_"``): how many have problems and which; None when no check was recorded."""
+    import json
+    from pathlib import Path
+
+    path = Path(figures_dir) / CHECKS_FILE
+    if not path.is_file():
+        return None
+    try:
+        record = json.loads(path.read_text())
+    except ValueError:
+        return f"figure check: {path} is damaged; re-run the notebooks"
+    mine = {k: v for k, v in record.items() if k.startswith(prefix)}
+    if not mine:
+        return None
+    bad = sorted(k for k, v in mine.items() if v)
+    if not bad:
+        return f"figure check: {len(mine)} figures ok"
+    return (f"figure check: {len(bad)} of {len(mine)} figures with problems ({', '.join(bad)}; "
+            f"see {path})")

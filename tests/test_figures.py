@@ -272,7 +272,7 @@ def test_no_placeholder_panels(rng):
 
 
 def _placeholder_figure():
-    fig, (a, b, c) = plt.subplots(1, 3, figsize=(9, 2.5))
+    fig, (a, b, c) = plt.subplots(1, 3, figsize=(10, 3), layout="constrained")
     a.plot([0.9, 0.97], [0.4, 0.5], "o")
     a.set_xlabel("σv/σvi [-]")
     a.set_ylabel("x/c [-]")
@@ -293,7 +293,7 @@ def test_placeholders_are_defects_at_paper_scale_only():
 
 
 def test_saving_a_figure_records_its_check(tmp_path):
-    from cavilib.figcheck import CHECKS_FILE, is_paper_scale
+    from cavilib.figcheck import CHECKS_FILE, check_summary, is_paper_scale
     from cavilib.params import load
     from cavilib.stages._common import Context
     ci, paper_a = load(ROOT / "params/ci.yaml"), load(ROOT / "params/condition_A.yaml")
@@ -313,6 +313,11 @@ def test_saving_a_figure_records_its_check(tmp_path):
         assert list(rec) == ["04_global", "04_good"] and rec["04_good"] == []
         has_placeholder = any("placeholder" in s for s in rec["04_global"])
         assert has_placeholder == (run == "A"), rec
+        line = check_summary(d["figures"], "04_")
+        assert line == ("figure check: 2 figures ok" if run == "ci" else
+                        f"figure check: 1 of 2 figures with problems (04_global; see "
+                        f"{d['figures'] / CHECKS_FILE})")
+        assert check_summary(d["figures"], "05_") is None
     plt.close("all")
 
 

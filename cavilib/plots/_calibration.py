@@ -124,13 +124,20 @@ def pair_errors(pairs: pd.DataFrame, *, ax=None, threshold_px=None):
 
 
 def table_figure(df: pd.DataFrame, *, ax=None, title="", fontsize=8):
-    """A DataFrame drawn as a table (for the Table 3 rows)."""
-    fig, ax = new_axes(ax, figsize=(min(2 + 1.1 * (len(df.columns) + 1), 14), 0.6 + 0.3 * (len(df) + 1)))
+    """A DataFrame drawn as a table (for the Table 3 rows).
+
+    The index is the first column, and every column is as wide as its longest text, so that the
+    table lies inside its axes and the title is centred over it.
+    """
+    cells = [[str(i)] + [f"{v:.4g}" if isinstance(v, (float, np.floating)) else str(v)
+                         for v in row] for i, row in zip(df.index, df.itertuples(index=False))]
+    head = [str(df.index.name or "")] + [str(c) for c in df.columns]
+    chars = [max(len(r[j]) for r in cells + [head]) + 2 for j in range(len(head))]
+    width = min(1.0 + 0.0085 * fontsize * sum(chars), 16)
+    fig, ax = new_axes(ax, figsize=(width, 0.6 + 0.3 * (len(df) + 1)))
     ax.set_axis_off()
-    cells = [[f"{v:.4g}" if isinstance(v, (float, np.floating)) else str(v) for v in row]
-             for row in df.itertuples(index=False)]
-    t = ax.table(cellText=cells, colLabels=list(df.columns),
-                 rowLabels=[str(i) for i in df.index], loc="center")
+    t = ax.table(cellText=cells, colLabels=head, loc="center",
+                 colWidths=[c / sum(chars) for c in chars], cellLoc="left")
     t.auto_set_font_size(False)
     t.set_fontsize(fontsize)
     t.scale(1, 1.3)
