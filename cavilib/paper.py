@@ -346,6 +346,20 @@ def _ica_bound_reason(summary04: Mapping, key: str) -> str | None:
             "there for the paper's value (the paper does not say how densely they cover it)")
 
 
+def _inception_reason(summary04: Mapping, key: str) -> str | None:
+    ch = pd.DataFrame(summary04.get("chordwise") or [])
+    if not len(ch) or "n" not in ch.columns or not (ch["n"] > 0).any():
+        return None
+    r = ch[ch["n"] > 0].iloc[0]
+    med = r.get("median")
+    size = "" if med is None or not np.isfinite(float(med)) else f", median {float(med):.1f} mm²"
+    return (f"cavities are seen from the first x/c bin [{r['x_c_lo']:.2f}, {r['x_c_hi']:.2f}] "
+            f"on ({int(r['n'])} single cavities{size}): the twin's nuclei are large enough to be "
+            "segmented where they reach the wall, before they grow (the paper's onset is where "
+            f"the cavities become visible, {PAPER.loc[key, 'low']:.2f}-"
+            f"{PAPER.loc[key, 'high']:.2f})")
+
+
 def outside_reasons(comparison: pd.DataFrame, summaries: Mapping[str, Mapping], *,
                     tail_fraction: float = 0.05) -> pd.DataFrame:
     """Why this run's values lie outside the paper's ranges, computed from the summaries.
@@ -380,6 +394,8 @@ def outside_reasons(comparison: pd.DataFrame, summaries: Mapping[str, Mapping], 
             reason = _extent_reason(s, key, tail_fraction=tail_fraction)
         elif s is not None and key == "C.ica_tca":
             reason = _ica_bound_reason(s, key)
+        elif s is not None and key == "A.inception_x_c":
+            reason = _inception_reason(s, key)
         rows.append({"key": key, "this run": r["this run"], "range": r["range"],
                      "reason": reason or "no computed explanation"})
     return pd.DataFrame(rows, columns=["key", "this run", "range", "reason"]).set_index("key")

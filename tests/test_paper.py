@@ -88,3 +88,14 @@ def test_outside_reasons_computed_from_the_profiles():
     assert "<= 0.77" in c and "x/c < 0.25" in c and "20 %" in c
     with pytest.raises(CavilibError, match="within"):
         paper.outside_reasons(cmp.drop(columns="within"), {})
+
+
+def test_outside_reasons_names_the_first_bin_of_an_early_onset():
+    s = {"condition": "ci", "extent_x_c": [0.02, 0.45],
+         "chordwise": [{"x_c_lo": 0.0, "x_c_hi": 0.02, "n": 0, "median": None},
+                       {"x_c_lo": 0.02, "x_c_hi": 0.04, "n": 51, "median": 1.42}]}
+    cmp = paper.compare_to_paper({"A.inception_x_c": 0.02, "B.ica_tca": 0.1})
+    why = paper.outside_reasons(cmp, {"A": s})
+    assert "[0.02, 0.04]" in why.loc["A.inception_x_c", "reason"]
+    assert "51 single cavities, median 1.4 mm²" in why.loc["A.inception_x_c", "reason"]
+    assert why.loc["B.ica_tca", "reason"] == "no computed explanation"   # no B summary given
