@@ -318,8 +318,9 @@ def _extent_reason(summary04: Mapping, key: str, *, tail_fraction: float) -> str
     occ_beyond = float(np.nanmax(occ[beyond])) if beyond.any() else 0.0
     n = int(summary04.get("n_frames") or 0)
     return (f"the extent ends at the last point covered in more than "
-            f"cavities.extent_min_fraction of the {n} frames: the tail of the largest, latest "
-            f"cavities and their rebound clouds or shed vortices. Beyond x/c {hi:.2f} "
+            f"cavities.extent_min_fraction of the {n} frames, so single cavities of the tail set "
+            f"it: the largest, latest bubbles, their rebound clouds or shed vortices, and any "
+            f"false detection. Beyond x/c {hi:.2f} "
             f"the foil is covered in at most {100 * occ_beyond:.1f} % of the frames; the "
             f"occupancy falls below {100 * tail_fraction:.0f} % of its peak "
             f"({100 * peak:.1f} % at x/c {x[ip]:.2f}) at x/c {x_tail:.2f}")
@@ -360,6 +361,20 @@ def _inception_reason(summary04: Mapping, key: str) -> str | None:
             f"{PAPER.loc[key, 'high']:.2f})")
 
 
+def _max_reason(summary04: Mapping, key: str, *, plateau: float = 0.9) -> str | None:
+    ch = pd.DataFrame(summary04.get("chordwise") or [])
+    if not len(ch) or "median" not in ch.columns:
+        return None
+    med = ch["median"].astype(float)
+    if not np.isfinite(med).any():
+        return None
+    xc = ch["x_c_mid"] if "x_c_mid" in ch.columns else 0.5 * (ch["x_c_lo"] + ch["x_c_hi"])
+    top = xc[med >= plateau * med.max()]
+    return (f"the median area is within {100 * (1 - plateau):.0f} % of its peak "
+            f"({med.max():.1f} mm²) from x/c {top.min():.2f} to {top.max():.2f}: a plateau whose "
+            "highest bin is set by the scatter of the medians, not a distinct maximum")
+
+
 def outside_reasons(comparison: pd.DataFrame, summaries: Mapping[str, Mapping], *,
                     tail_fraction: float = 0.05) -> pd.DataFrame:
     """Why this run's values lie outside the paper's ranges, computed from the summaries.
@@ -396,6 +411,8 @@ def outside_reasons(comparison: pd.DataFrame, summaries: Mapping[str, Mapping], 
             reason = _ica_bound_reason(s, key)
         elif s is not None and key == "A.inception_x_c":
             reason = _inception_reason(s, key)
+        elif s is not None and key.endswith(".max_x_c"):
+            reason = _max_reason(s, key)
         rows.append({"key": key, "this run": r["this run"], "range": r["range"],
                      "reason": reason or "no computed explanation"})
     return pd.DataFrame(rows, columns=["key", "this run", "range", "reason"]).set_index("key")

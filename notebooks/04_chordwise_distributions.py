@@ -47,6 +47,7 @@ runs_dir: str = ""  # parent folder of the run folders (empty: runs/ beside para
 # %%
 import matplotlib.pyplot as plt
 import pandas as pd
+from IPython.display import display
 
 from cavilib import paper, plots
 from cavilib.stages import cavities as stage
@@ -218,7 +219,8 @@ comparison = stage.paper_comparison(ctx, result)
 comparison
 
 # %%
-paper.outside_reasons(comparison, paper.compared_summaries(ctx, result.summary))
+with pd.option_context("display.max_colwidth", None):
+    display(paper.outside_reasons(comparison, paper.compared_summaries(ctx, result.summary)))
 
 # %%
 # NBVAL_CHECK_OUTPUT

@@ -99,3 +99,16 @@ def test_outside_reasons_names_the_first_bin_of_an_early_onset():
     assert "[0.02, 0.04]" in why.loc["A.inception_x_c", "reason"]
     assert "51 single cavities, median 1.4 mm²" in why.loc["A.inception_x_c", "reason"]
     assert why.loc["B.ica_tca", "reason"] == "no computed explanation"   # no B summary given
+
+
+def test_outside_reasons_calls_a_flat_top_a_plateau():
+    s = {"condition": "ci", "chordwise": [
+        {"x_c_lo": 0.20, "x_c_hi": 0.22, "n": 80, "median": 18.0},
+        {"x_c_lo": 0.22, "x_c_hi": 0.24, "n": 80, "median": 26.9},
+        {"x_c_lo": 0.24, "x_c_hi": 0.26, "n": 80, "median": 24.6},
+        {"x_c_lo": 0.28, "x_c_hi": 0.30, "n": 80, "median": 26.4},
+        {"x_c_lo": 0.30, "x_c_hi": 0.32, "n": 80, "median": 19.9}]}
+    v = paper.cavities_values(s)
+    assert v["A.max_x_c"] == pytest.approx(0.23)
+    why = paper.outside_reasons(paper.compare_to_paper(v, ["A.max_x_c"]), {"A": s})
+    assert "from x/c 0.23 to 0.29" in why.loc["A.max_x_c", "reason"]
