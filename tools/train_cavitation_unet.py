@@ -4,12 +4,17 @@ Needs PyTorch (a development-only dependency, not a runtime one: ``pip install t
 labelled real frames of ``../shared/data/cavitation_labelled/`` (350 pairs, MIT licence,
 (c) 2024 Grigorios Hatzissawidis). Run from the repository root::
 
-    python tools/train_cavitation_unet.py --epochs 60 --out runs/unet_train
+    python tools/train_cavitation_unet.py                 # the whole RECIPE, runs A ... H
+    python tools/train_cavitation_unet.py --stage H       # only H, from runs/unet_train/G
+    python tools/train_cavitation_unet.py --epochs 10 --init x/ckpt.pt --out runs/try  # custom
 
-It writes ``<out>/ckpt.pt`` (every epoch), ``<out>/log.csv``, ``<out>/val_iou.csv`` (final
-per-frame validation IoU at full resolution, through cavilib's own pre-processing) and
-``<out>/cavitation_unet.onnx``; copy the latter to ``cavilib/models/`` and the numbers to
-``docs/model_card_cavitation_unet.md``.
+The shipped model is the last run (H) of ``RECIPE``: a chain of runs at growing input size, each
+fine-tuning the previous run's last weights. Each run writes ``<out>/<run>/ckpt.pt`` (every
+epoch), ``log.csv`` (loss and validation IoU every ``--eval-every`` epochs, watched, not used to
+pick an epoch), ``val_iou.csv`` (final per-frame validation IoU at full resolution, through
+cavilib's own pre-processing), ``cavitation_unet.onnx`` and ``cavitation_unet.json`` (the
+validation through ``cavilib.unet.segment_unet``); copy the last two to ``cavilib/models/`` and
+the numbers to ``docs/model_card_cavitation_unet.md``.
 
 Validation split: seven contiguous blocks of ten frame numbers, 41-50, 91-100, ..., 341-350
 (70 frames, spread over the campaign); the frame next to each block on either side is dropped
@@ -117,16 +122,26 @@ def normalise_t(x):
     return torch.clamp((x - lo) / span, *_CLIP)
 
 
-def augment(img, msk, g):
+#: augmentation ranges: "strong" (runs A-G), "mild" (the last fine-tuning run, H); same draws
+AUG = {
+    "strong": dict(scale=1.15, rot=4.0, shift=0.06, gamma=1.7, con=(0.6, 0.8), off=(-0.05, 0.25),
+                   ramp=(0.3, 0.2), blur=0.25, noise=0.04),
+    "mild": dict(scale=1.10, rot=3.0, shift=0.05, gamma=1.3, con=(0.8, 0.4), off=(-0.03, 0.13),
+                 ramp=(0.15, 0.1), blur=0.15, noise=0.02),
+}
+
+
+def augment(img, msk, g, strength="strong"):
     """img: (B,1,H,W) counts/255, msk: (B,1,H,W) soft mask; g: torch.Generator."""
+    A = AUG[strength]
     b, _, h, w = img.shape
     u = lambda *s: torch.rand(*s, generator=g)  # noqa: E731
-    # geometry: flips, scale 0.85-1.15, shift +-6 %, rotation +-4 deg (aspect-correct)
+    # geometry: flips, scale 1/s..s, shift, rotation (aspect-correct)
     sx = torch.where(u(b) < 0.5, -1.0, 1.0)
     sy = torch.where(u(b) < 0.5, -1.0, 1.0)
-    sc = torch.exp((u(b) * 2 - 1) * math.log(1.15))
-    th = (u(b) * 2 - 1) * math.radians(4.0)
-    tx, ty = (u(b) * 2 - 1) * 0.06 * 2, (u(b) * 2 - 1) * 0.06 * 2
+    sc = torch.exp((u(b) * 2 - 1) * math.log(A["scale"]))
+    th = (u(b) * 2 - 1) * math.radians(A["rot"])
+    tx, ty = (u(b) * 2 - 1) * A["shift"] * 2, (u(b) * 2 - 1) * A["shift"] * 2
     ar = w / h
     cos, sin = torch.cos(th) / sc, torch.sin(th) / sc
     theta = torch.zeros(b, 2, 3)
@@ -139,20 +154,21 @@ def augment(img, msk, g):
     img = F.grid_sample(img, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
     msk = F.grid_sample(msk, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
     # photometry: gamma, contrast, black level, illumination ramp, blur, noise
-    gam = torch.exp((u(b) * 2 - 1) * math.log(1.7)).view(-1, 1, 1, 1)
+    gam = torch.exp((u(b) * 2 - 1) * math.log(A["gamma"])).view(-1, 1, 1, 1)
     img = img.clamp(0, 1) ** gam
-    con = (0.6 + 0.8 * u(b)).view(-1, 1, 1, 1)
-    off = (-0.05 + 0.25 * u(b)).view(-1, 1, 1, 1)
+    con = (A["con"][0] + A["con"][1] * u(b)).view(-1, 1, 1, 1)
+    off = (A["off"][0] + A["off"][1] * u(b)).view(-1, 1, 1, 1)
     xs = torch.linspace(-1, 1, w).view(1, 1, 1, w)
     ys = torch.linspace(-1, 1, h).view(1, 1, h, 1)
-    ramp = 1 + (u(b) * 2 - 1).view(-1, 1, 1, 1) * 0.3 * xs + (u(b) * 2 - 1).view(-1, 1, 1, 1) * 0.2 * ys
+    ramp = (1 + (u(b) * 2 - 1).view(-1, 1, 1, 1) * A["ramp"][0] * xs
+            + (u(b) * 2 - 1).view(-1, 1, 1, 1) * A["ramp"][1] * ys)
     img = img * con * ramp + off
-    blur = u(b) < 0.25
+    blur = u(b) < A["blur"]
     if blur.any():
         k = torch.tensor([1.0, 2.0, 1.0]) / 4
         k2 = (k[:, None] * k[None, :]).view(1, 1, 3, 3)
         img = torch.where(blur.view(-1, 1, 1, 1), F.conv2d(img, k2, padding=1), img)
-    sig = (u(b) * 0.04).view(-1, 1, 1, 1)
+    sig = (u(b) * A["noise"]).view(-1, 1, 1, 1)
     img = img + sig * torch.randn(img.shape, generator=g)
     return normalise_t(img), msk
 
@@ -188,19 +204,27 @@ def finalize(out: Path, data: Path = DATA, args=None):
     val_n, train_n = split()
     imgs, masks, _, _ = load(val_n, data)
     model = out / "cavitation_unet.onnx"
-    ious = np.array([(p & m).sum() / max(1, (p | m).sum())
-                     for p, m in ((unet.segment_unet(im, model=model), m)
-                                  for im, m in zip(imgs, masks))])
+
+    def val_iou(flips):
+        return np.array([(p & m).sum() / max(1, (p | m).sum())
+                         for p, m in ((unet.segment_unet(im, model=model, flips=flips), m)
+                                      for im, m in zip(imgs, masks))])
+
+    ious = val_iou(False)        # cavilib's default (no test-time flips)
+    ious_flips = val_iou(True)
     sub = sorted(set(val_n[::10].tolist()) | set(val_n[9::10].tolist()))
     sub_iou = ious[np.isin(val_n, sub)]
     meta = {
         "model": "cavitation_unet.onnx", "input": {"cols": SHAPE[0], "rows": SHAPE[1]},
         "widths": list(args.widths) if args else None, "seed": SEED,
         "onnxruntime": onnxruntime.__version__, "torch": torch.__version__,
-        "flips": "test-time: mean logit of the 4 flipped copies (cavilib.unet default)",
+        "flips": "validation without test-time flips (cavilib.unet default flips=False); "
+                 "flips=True (mean logit of the 4 flipped copies) in validation.flips",
         "training": {"init": str(args.init) if args and args.init else None,
                      "frames": len(train_n), "epochs": args.epochs if args else None,
-                     "batch": args.batch if args else None, "lr": args.lr if args else None},
+                     "batch": args.batch if args else None, "lr": args.lr if args else None,
+                     "aug": {"name": args.aug, **AUG[args.aug]} if args and args.aug else None,
+                     "recipe": RECIPE},
         "data": "../shared/data/cavitation_labelled (MIT licence, (c) 2024 Grigorios Hatzissawidis)",
         "validation": {
             "rule": "frame numbers 41-50, 91-100, ..., 341-350 (blocks of 10, one every 50); "
@@ -208,6 +232,9 @@ def finalize(out: Path, data: Path = DATA, args=None):
             "frames": val_n.tolist(), "iou": [round(float(v), 5) for v in ious],
             "mean": round(float(ious.mean()), 4), "min": round(float(ious.min()), 4),
             "median": round(float(np.median(ious)), 4),
+            "flips": {"mean": round(float(ious_flips.mean()), 4),
+                      "min": round(float(ious_flips.min()), 4),
+                      "median": round(float(np.median(ious_flips)), 4)},
             "histogram_edges": [0, 0.5, 0.7, 0.8, 0.85, 0.9, 0.95, 1.0],
             "histogram": np.histogram(ious, [0, .5, .7, .8, .85, .9, .95, 1.0])[0].tolist(),
             # test floors on the 14-frame subset (first + last frame of each block)
@@ -219,23 +246,66 @@ def finalize(out: Path, data: Path = DATA, args=None):
     return meta
 
 
+#: the runs that made the shipped model, in order; each starts from the previous run's last
+#: weights (a new optimiser and one-cycle schedule each time). H is the shipped one.
+RECIPE = {
+    "A": dict(init=None, epochs=28, lr=3e-3, size=(160, 88), aug="strong"),
+    "B": dict(init="A", epochs=16, lr=1e-3, size=(160, 88), aug="strong"),
+    "E": dict(init="B", epochs=18, lr=1e-3, size=(256, 144), aug="strong"),
+    "F": dict(init="E", epochs=16, lr=5e-4, size=(256, 144), aug="strong"),
+    "G": dict(init="F", epochs=14, lr=3e-4, size=(256, 144), aug="strong"),
+    "H": dict(init="G", epochs=14, lr=1e-3, size=(384, 208), aug="mild"),
+}
+WIDTHS = (8, 16, 32, 64, 128)
+
+
 def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--epochs", type=int, default=60)
+    ap = argparse.ArgumentParser(
+        description=__doc__.splitlines()[0],
+        epilog="Without options: the whole RECIPE (A, B, E, F, G, H) under --out/<run>; the "
+               "last run's cavitation_unet.onnx/.json are the shipped ones. With --stage X: only "
+               "run X (from --out/<previous>/ckpt.pt). Any of --epochs/--lr/--size/--aug/--init/"
+               "--widths makes it one custom run in --out (defaults: run H's settings).")
+    ap.add_argument("--stage", choices=["all", *RECIPE], default=None)
+    ap.add_argument("--epochs", type=int, default=None)
     ap.add_argument("--batch", type=int, default=8)
-    ap.add_argument("--lr", type=float, default=3e-3)
+    ap.add_argument("--lr", type=float, default=None)
     ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--size", type=int, nargs=2, default=list(MODEL_SHAPE), metavar=("COLS", "ROWS"))
-    ap.add_argument("--widths", type=int, nargs="+", default=[8, 16, 32, 64, 128])
-    ap.add_argument("--eval-every", type=int, default=5)
+    ap.add_argument("--size", type=int, nargs=2, default=None, metavar=("COLS", "ROWS"))
+    ap.add_argument("--widths", type=int, nargs="+", default=None)
+    ap.add_argument("--eval-every", type=int, default=2)
     ap.add_argument("--out", type=Path, default=Path("runs/unet_train"))
     ap.add_argument("--data", type=Path, default=DATA)
+    ap.add_argument("--aug", choices=sorted(AUG), default=None,
+                    help="augmentation ranges (see AUG)")
     ap.add_argument("--resume", action="store_true")
     ap.add_argument("--init", type=Path, default=None,
                     help="start from the weights of this checkpoint (a new schedule: fine-tuning)")
     ap.add_argument("--finalize", action="store_true",
                     help="only evaluate <out>/cavitation_unet.onnx and write its .json")
     a = ap.parse_args(argv)
+    custom = any(v is not None for v in (a.epochs, a.lr, a.size, a.aug, a.init, a.widths))
+    if a.finalize or custom:
+        if a.stage not in (None, "all") and custom:
+            ap.error("--stage and custom run options exclude each other")
+        base = RECIPE[a.stage if a.stage not in (None, "all") else "H"]
+        for k in ("epochs", "lr", "size", "aug"):
+            if getattr(a, k) is None:
+                setattr(a, k, base[k])
+        a.widths = list(a.widths or WIDTHS)
+        train(a)
+        return
+    out = a.out
+    for name in (RECIPE if a.stage in (None, "all") else [a.stage]):
+        r = RECIPE[name]
+        a.epochs, a.lr, a.size, a.aug = r["epochs"], r["lr"], r["size"], r["aug"]
+        a.widths, a.out = list(WIDTHS), out / name
+        a.init = None if r["init"] is None else out / r["init"] / "ckpt.pt"
+        train(a)
+
+
+def train(a):
+    """One run (or, with ``a.finalize``, only the evaluation of its exported model)."""
     global SHAPE
     SHAPE = tuple(a.size)
     if a.finalize:
@@ -272,15 +342,17 @@ def main(argv=None):
     logf = open(a.out / "log.csv", "a")
     if start == 0:
         logf.write(f"# init={a.init} size={SHAPE} widths={a.widths} threads={a.threads} epochs={a.epochs} "
-                   f"batch={a.batch} lr={a.lr} params={n_par} train={len(train_n)} val={len(val_n)} seed={SEED}\n")
+                   f"batch={a.batch} lr={a.lr} aug={a.aug} params={n_par} train={len(train_n)} "
+                   f"val={len(val_n)} seed={SEED}\n")
         logf.write("epoch,loss,val_iou_mean,val_iou_min,seconds\n")
+        logf.flush()
     t0 = time.time()
     for ep in range(start, a.epochs):
         perm = torch.randperm(len(tr_i), generator=g)
         tot = 0.0
         for k in range(steps_per_epoch):
             idx = perm[k * a.batch:(k + 1) * a.batch]
-            x, y = augment(tr_i[idx], tr_m[idx], g)
+            x, y = augment(tr_i[idx], tr_m[idx], g, a.aug)
             loss = loss_fn(net(x), y)
             opt.zero_grad()
             loss.backward()
