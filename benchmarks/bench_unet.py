@@ -2,7 +2,8 @@
 
 Reads the validation frames of the shipped model (split in ``cavilib/models/cavitation_unet.json``)
 from ``../shared/data/cavitation_labelled/`` and prints a table: IoU against the hand-made masks
-(mean, min, quartiles) per method and the U-Net's frames/s at 1280x704 on one thread.
+(mean, min, quartiles) per method and the U-Net's CPU time and frames/s at 1280x704 on
+one thread (with and without the flip test-time augmentation and a roi).
 
     python benchmarks/bench_unet.py [--methods unet classical] [--repeat 20]
 """
@@ -51,14 +52,20 @@ def main(argv=None):
               f"{np.histogram(v, [0, .5, .7, .8, .85, .9, .95, 1.0])[0].tolist()}")
     load_session(None)
     img = imgs[0]
-    segment_unet(img)
-    t0 = time.process_time()
-    for _ in range(a.repeat):
-        segment(img)
-    dt = (time.process_time() - t0) / a.repeat
-    print(f"unet segment() at {img.shape[1]}x{img.shape[0]}, one thread: {1e3 * dt:.1f} ms CPU "
-          f"per frame = {1 / dt:.0f} frames/s")
-
+    print(f"\nCPU time per {img.shape[1]}x{img.shape[0]} frame, one onnxruntime thread "
+          f"(time.process_time, mean of {a.repeat}):")
+    print(f"{'call':34s} {'ms':>7s} {'frames/s':>9s}")
+    for label, fn in (("segment_unet(img)", lambda: segment_unet(img)),
+                      ("segment(img)  [default]", lambda: segment(img)),
+                      ("segment(img, roi=...)", lambda: segment(img, roi=(64, 48, 760, 548))),
+                      ("segment_unet(img, flips=True)", lambda: segment_unet(img, flips=True)),
+                      ("segment(img, flips=True)", lambda: segment(img, flips=True))):
+        fn()
+        t0 = time.process_time()
+        for _ in range(a.repeat):
+            fn()
+        dt = (time.process_time() - t0) / a.repeat
+        print(f"{label:34s} {1e3 * dt:7.1f} {1 / dt:9.1f}")
 
 if __name__ == "__main__":
     main()

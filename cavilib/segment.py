@@ -874,8 +874,9 @@ def segment(image: np.ndarray, *, method: str = "unet", polarity: str = "auto",
         Segmenter. ``"unet"`` (default): the learned model shipped for real front-lit sheet and
         cloud cavitation on a hydrofoil (:mod:`cavilib.unet`; options ``model`` = path of another
         ONNX model, ``threshold`` = probability threshold 0.5, ``flips`` = flip test-time
-        augmentation, True); each connected region of its mask is one object. Use
-        ``"classical"`` for backlit bubbles, strobe-lit bubble fields and the digital twin (whose
+        augmentation, False; ``roi`` = (x0, y0, x1, y1) [px]: black out the frame outside it
+        first, e.g. the foil's edges on raw footage); each connected region of its mask is one
+        object. Use ``"classical"`` for backlit bubbles, strobe-lit bubble fields and the digital twin (whose
         stages pass it explicitly). ``"sam"`` needs ``model=`` (a :class:`cavilib.sam.SamModel`);
         its other options are passed to :func:`cavilib.sam.generate_masks`, and masks are
         painted by decreasing area so that smaller masks lie on top (:func:`masks_to_labels`).
@@ -930,10 +931,10 @@ def segment(image: np.ndarray, *, method: str = "unet", polarity: str = "auto",
         raise ParamsError(f"`min_area_px`={min_area_px!r}; use a non-negative integer [px]")
     if method == "unet":
         from .unet import segment_unet
-        bad = sorted(set(options) - {"model", "threshold", "flips"})
+        bad = sorted(set(options) - {"model", "threshold", "flips", "roi"})
         if bad or polarity != "auto":
             raise ParamsError(f"option(s) {bad or ['polarity']} are not used by the default "
-                              f"method='unet' (allowed: model, threshold, flips); pass "
+                              f"method='unet' (allowed: model, threshold, flips, roi); pass "
                               f"method='classical' for the classical segmenter's options")
         mask = segment_unet(image, **options)
         _, lab = cv2.connectedComponents(mask.view(np.uint8), connectivity=8, ltype=cv2.CV_32S)

@@ -6,11 +6,12 @@ labelled real frames of ``../shared/data/cavitation_labelled/`` is shipped insid
 ``cavilib/models/cavitation_unet.onnx``. An image is
 
 1. made grey (:func:`cavilib.segment.as_gray`: uint8, uint16 or float; grey or BGR),
-2. area-downsampled to the training scale (``MODEL_SHAPE``, 256 x 144 px),
+2. area-downsampled to the model's input size (read from the file; the shipped model: 384 x 208
+   px, ``MODEL_SHAPE``),
 3. normalised per image to its 0.5 / 99.5 percentiles (so 8-bit, 12-bit-in-16-bit and float
    footage look alike to the model) -- :func:`normalise`, shared with the training script,
-4. run through the network (one intra-op thread: deterministic), by default on the frame and its
-   three flipped copies, whose unflipped logits are averaged,
+4. run through the network (one intra-op thread: deterministic); with ``flips=True`` also on its
+   three flipped copies, whose unflipped logits are averaged (4x the time),
 5. its cavitation logit upsampled bilinearly to the full size and thresholded (0.5).
 
 It is meant for front-lit sheet / cloud cavitation on a foil (bright vapour on a darker surface).
@@ -29,12 +30,12 @@ import numpy as np
 from .errors import InputError, ModelError
 
 __all__ = ["MODEL_SHAPE", "DEFAULT_MODEL", "normalise", "preprocess", "load_session",
-           "predict_proba", "segment_unet"]
+           "check_roi", "black_out", "predict_proba", "segment_unet"]
 
 log = logging.getLogger(__name__)
 
 #: network input size (cols, rows) [px]; images are area-resized to it
-MODEL_SHAPE = (256, 144)
+MODEL_SHAPE = (384, 208)
 #: the shipped model
 DEFAULT_MODEL = Path(__file__).resolve().parent / "models" / "cavitation_unet.onnx"
 _LO_PCT, _HI_PCT = 0.5, 99.5
@@ -117,7 +118,7 @@ def load_session(model: str | os.PathLike | None = None):
         An ONNX file with one input ``(batch, 1, rows, cols)`` (normalised grey image, see
         :func:`preprocess`; fixed ``rows, cols`` in the file set the scale, else ``MODEL_SHAPE``)
         and one output of the same spatial shape holding the cavitation *logit*. Default: the
-        shipped ``cavilib/models/cavitation_unet.onnx`` (144 x 256).
+        shipped ``cavilib/models/cavitation_unet.onnx`` (208 x 384).
 
     Returns
     -------
@@ -144,15 +145,78 @@ def _input_shape(sess) -> tuple[int, int]:
 _FLIPS = ((), (-1,), (-2,), (-2, -1))   # none, left-right, up-down, both (axes of (1,1,r,c))
 
 
-def _logit(image: np.ndarray, model, flips: bool = True) -> np.ndarray:
+def check_roi(roi, shape: tuple[int, int]) -> tuple[int, int, int, int] | None:
+    """The region of interest ``(x0, y0, x1, y1)`` [px] clipped to an image of ``shape``.
+
+    Parameters
+    ----------
+    roi : sequence of 4 int, or None
+        ``x0, y0, x1, y1`` [px] (x1, y1 exclusive), e.g. the foil's leading / trailing edge
+        columns and upper / lower edge rows of the dataset's ``edges.csv``.
+    shape : (int, int)
+        (rows, cols) of the image [px].
+
+    Returns
+    -------
+    roi : (x0, y0, x1, y1) or None
+
+    Raises
+    ------
+    InputError
+        Not four numbers, or an empty region after clipping.
+    """
+    if roi is None:
+        return None
+    try:
+        x0, y0, x1, y1 = (int(v) for v in roi)
+    except (TypeError, ValueError):
+        raise InputError(f"`roi` = {roi!r}; give (x0, y0, x1, y1) [px] or None") from None
+    rows, cols = int(shape[0]), int(shape[1])
+    x0, x1, y0, y1 = max(x0, 0), min(x1, cols), max(y0, 0), min(y1, rows)
+    if x1 - x0 < 2 or y1 - y0 < 2:
+        raise InputError(f"`roi` = {list(roi)} leaves no region of the {cols}x{rows} image; "
+                         "give (x0, y0, x1, y1) inside it with x1 > x0, y1 > y0")
+    return x0, y0, x1, y1
+
+
+def black_out(image: np.ndarray, roi) -> np.ndarray:
+    """Grey copy of ``image`` with everything outside ``roi`` set to the image's minimum.
+
+    The labelled training frames have the regions outside the foil blackened; a raw frame's
+    walls, window and shadow above and below the foil are otherwise taken for vapour.
+
+    Parameters
+    ----------
+    image : ndarray
+        Grey or BGR frame; uint8, uint16 or float [counts].
+    roi : (x0, y0, x1, y1)
+        Kept region [px] (checked by :func:`check_roi`).
+
+    Returns
+    -------
+    gray : ndarray, shape (rows, cols)
+        As :func:`cavilib.segment.as_gray` gives it (float32) [counts]; the input is not
+        modified.
+    """
+    from .segment import as_gray
+    gray = as_gray(image)
+    x0, y0, x1, y1 = check_roi(roi, gray.shape)
+    out = np.full_like(gray, gray.min())
+    out[y0:y1, x0:x1] = gray[y0:y1, x0:x1]
+    return out
+
+
+def _logit(image: np.ndarray, model, flips: bool = False, roi=None) -> np.ndarray:
     """Full-resolution logit of a frame (bilinear upsampling of the model-scale output).
 
     With ``flips`` the logits of the four flipped copies (none, left-right, up-down, both) are
-    unflipped and averaged (test-time augmentation; the training used the same flips).
+    unflipped and averaged (test-time augmentation; the training used the same flips). With a
+    ``roi`` the frame is blacked out outside it first and the logit there is -40.
     """
     sess = load_session(model)
     shape = _input_shape(sess)
-    x = preprocess(image, shape=shape)
+    roi = check_roi(roi, np.shape(image)[:2])
+    x = preprocess(image if roi is None else black_out(image, roi), shape=shape)
     name = sess.get_inputs()[0].name
     acc = np.zeros((shape[1], shape[0]), np.float32)
     try:
@@ -169,11 +233,17 @@ def _logit(image: np.ndarray, model, flips: bool = True) -> np.ndarray:
     acc /= len(_FLIPS) if flips else 1
     rows, cols = image.shape[0], image.shape[1]
     # the logit is upsampled (smooth, monotone in the probability), then thresholded
-    return cv2.resize(acc, (cols, rows), interpolation=cv2.INTER_LINEAR)
+    z = cv2.resize(acc, (cols, rows), interpolation=cv2.INTER_LINEAR)
+    if roi is not None:
+        x0, y0, x1, y1 = roi
+        keep = np.zeros(z.shape, bool)
+        keep[y0:y1, x0:x1] = True
+        z[~keep] = -40.0
+    return z
 
 
 def predict_proba(image: np.ndarray, *, model: str | os.PathLike | None = None,
-                  flips: bool = True) -> np.ndarray:
+                  flips: bool = False, roi=None) -> np.ndarray:
     """Cavitation probability of every pixel.
 
     Parameters
@@ -183,20 +253,24 @@ def predict_proba(image: np.ndarray, *, model: str | os.PathLike | None = None,
     model : path-like, optional
         ONNX model (default: the shipped one); see :func:`load_session`.
     flips : bool
-        Average the logits of the four flipped copies of the frame (default; +0.01 IoU on the
-        validation frames, 4x the network time).
+        Average the logits of the four flipped copies of the frame (4x the network time, below
+        10 frames/s at 1280 x 704; off by default: see the model card for its IoU effect).
+    roi : (x0, y0, x1, y1), optional
+        Region of interest [px] (x1, y1 exclusive): the frame is blacked out outside it before
+        the network, as the training frames are outside the foil, and nothing is marked there.
+        For raw footage give the foil's edges (e.g. ``edges.csv``); None: the whole frame.
 
     Returns
     -------
     proba : ndarray of float32, shape (rows, cols)
         Probability [1] at full resolution (sigmoid of the bilinearly upsampled logit).
     """
-    z = _logit(image, model, bool(flips))
+    z = _logit(image, model, bool(flips), roi)
     return (1.0 / (1.0 + np.exp(-np.clip(z, -40.0, 40.0)))).astype(np.float32)
 
 
 def segment_unet(image: np.ndarray, *, model: str | os.PathLike | None = None,
-                 threshold: float = 0.5, flips: bool = True) -> np.ndarray:
+                 threshold: float = 0.5, flips: bool = False, roi=None) -> np.ndarray:
     """Binary cavitation mask of a front-lit frame by the learned model.
 
     Parameters
@@ -209,6 +283,8 @@ def segment_unet(image: np.ndarray, *, model: str | os.PathLike | None = None,
         Probability threshold, in (0, 1) [1].
     flips : bool
         Flip test-time augmentation (see :func:`predict_proba`).
+    roi : (x0, y0, x1, y1), optional
+        Region of interest [px] (see :func:`predict_proba`).
 
     Returns
     -------
@@ -218,4 +294,4 @@ def segment_unet(image: np.ndarray, *, model: str | os.PathLike | None = None,
     if not (isinstance(threshold, (int, float)) and 0.0 < float(threshold) < 1.0):
         raise InputError(f"`threshold` = {threshold!r}; use a probability in (0, 1), e.g. 0.5")
     t = float(threshold)
-    return _logit(image, model, bool(flips)) > np.float32(np.log(t / (1.0 - t)))
+    return _logit(image, model, bool(flips), roi) > np.float32(np.log(t / (1.0 - t)))

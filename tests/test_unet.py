@@ -69,8 +69,8 @@ def test_deterministic_and_dtype_independent(real):
     a = unet.segment_unet(img)
     b = unet.segment_unet(img.copy())
     np.testing.assert_array_equal(a, b)
-    # without the flip test-time augmentation: a similar, not the same, mask
-    assert 0.8 < _iou(unet.segment_unet(img, flips=False), a) < 1.0
+    # with the flip test-time augmentation: a similar, not the same, mask
+    assert 0.8 < _iou(unet.segment_unet(img, flips=True), a) < 1.0
     # 16-bit (x257), float and BGR versions of the same frame: same normalised input
     for other in (img.astype(np.uint16) * 257, img.astype(np.float64) / 255.0,
                   np.dstack([img] * 3)):
@@ -171,6 +171,52 @@ def test_missing_corrupt_and_wrong_models(tmp_path):
         unet.segment_unet(img, model=bad)
     with pytest.raises(ModelError, match="expected one input"):
         unet.segment_unet(img, model=_tiny_model(tmp_path / "two.onnx", two_inputs=True))
+
+
+def test_roi_blacks_out_and_clears_outside(tmp_path):
+    path = _tiny_model(tmp_path / "tiny.onnx")
+    img = _steps()
+    before = img.copy()
+    # the bright right part, cut by the roi at column 1000 and rows 100 / 600
+    mask = unet.segment_unet(img, model=path, roi=(600, 100, 1000, 600))
+    np.testing.assert_array_equal(img, before)               # input not modified
+    truth = np.zeros(img.shape, bool)
+    truth[100:600, 640:1000] = True
+    assert not mask[:100].any() and not mask[600:].any() and not mask[:, 1000:].any()
+    assert mask[110:590, 650:990].all() and not mask[:, :630].any()
+    assert _iou(mask, truth) > 0.99
+    lab = segment(img, model=path, roi=(600, 100, 1000, 600))
+    assert lab.max() == 1 and (lab > 0).sum() == mask.sum()
+    # black-out: the image minimum outside, the frame inside, same dtype
+    b = unet.black_out(img.astype(np.uint16) * 257, (320, 0, 1280, 704))
+    assert b.shape == img.shape and (b[:, :320] == 20 * 257).all()
+    np.testing.assert_array_equal(b[:, 320:], img[:, 320:].astype(np.float32) * 257)
+    # a roi beyond the frame is clipped; an empty or malformed one is an error naming `roi`
+    assert unet.check_roi((-5, -5, 5000, 5000), img.shape) == (0, 0, 1280, 704)
+    for bad in ((700, 0, 600, 704), (0, 0, 1280), "foil"):
+        with pytest.raises(InputError, match="roi"):
+            unet.segment_unet(img, model=path, roi=bad)
+
+
+def test_roi_removes_the_walls_on_a_raw_video_frame():
+    """A raw 16-bit frame of the shared video (turned so the flow runs left to right): without a
+    roi the walls and window above the foil are taken for vapour; with the foil's edges from
+    the dataset's edges.csv nothing lies outside, and inside the mask is still the cavity."""
+    video = ROOT.parent / "shared" / "data" / "cavitation_video_hssa1002"
+    raw = cv2.imread(str(video / "hssa1002_C001H001S0001000020.tif"), cv2.IMREAD_UNCHANGED)
+    assert raw is not None and raw.dtype == np.uint16
+    img = raw[::-1, ::-1]
+    import pandas as pd
+    e = pd.read_csv(video / "edges.csv").set_index("label").loc["hssa1002"]
+    roi = (int(e.leading_edge), int(e.upper_edge), int(e.trailing_edge), int(e.lower_edge))
+    inside = np.zeros(img.shape, bool)
+    inside[roi[1]:roi[3], roi[0]:roi[2]] = True
+    m0 = unet.segment_unet(img)
+    m1 = unet.segment_unet(img, roi=roi)
+    assert (m0 & ~inside).sum() > 0.1 * (~inside).sum()     # walls taken for vapour
+    assert not (m1 & ~inside).any()
+    frac = m1[inside].mean()
+    assert 0.2 < frac < 0.8, frac                             # a large sheet + cloud, not all
 
 
 def test_normalise_closed_form():

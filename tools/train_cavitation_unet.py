@@ -254,7 +254,7 @@ RECIPE = {
     "E": dict(init="B", epochs=18, lr=1e-3, size=(256, 144), aug="strong"),
     "F": dict(init="E", epochs=16, lr=5e-4, size=(256, 144), aug="strong"),
     "G": dict(init="F", epochs=14, lr=3e-4, size=(256, 144), aug="strong"),
-    "H": dict(init="G", epochs=14, lr=1e-3, size=(384, 208), aug="mild"),
+    "H": dict(init="G", epochs=10, lr=1e-3, size=(384, 208), aug="mild"),
 }
 WIDTHS = (8, 16, 32, 64, 128)
 

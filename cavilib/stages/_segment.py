@@ -109,7 +109,9 @@ def segment_roi(image: np.ndarray, roi=None, **kwargs):
     image : (rows, cols) ndarray
         The frame [counts].
     roi : (x0, y0, x1, y1) or None
-        Checked region (:func:`check_roi`) [px]; None segments the whole image.
+        Checked region (:func:`check_roi`) [px]; None segments the whole image. The classical
+        and SAM segmenters get the cropped region; the U-Net (``method="unet"``) the whole frame
+        blacked out outside it (``segment(..., roi=)``), at the scale it was trained at.
     **kwargs
         :func:`cavilib.segment.segment` keywords (:func:`segment_kwargs`); a ``background``
         (array or :class:`cavilib.segment.Reference`) of the full image is cropped alike.
@@ -120,6 +122,10 @@ def segment_roi(image: np.ndarray, roi=None, **kwargs):
     """
     if roi is None:
         return segment(image, **kwargs)
+    if kwargs.get("method", "unet") == "unet":
+        # the learned model sees the whole frame, blacked out outside the roi (as its training
+        # frames): a crop would change the scale it was trained at
+        return segment(image, roi=roi, **kwargs)
     x0, y0, x1, y1 = roi
     kw = dict(kwargs)
     if kw.get("background") is not None:
