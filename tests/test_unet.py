@@ -187,6 +187,14 @@ def test_roi_blacks_out_and_clears_outside(tmp_path):
     assert _iou(mask, truth) > 0.99
     lab = segment(img, model=path, roi=(600, 100, 1000, 600))
     assert lab.max() == 1 and (lab > 0).sum() == mask.sum()
+    # the stages' roi: the U-Net gets the whole frame blacked out, not a crop (another scale)
+    from cavilib.stages._segment import segment_roi
+    np.testing.assert_array_equal(
+        segment_roi(img, (600, 100, 1000, 600), method="unet", model=str(path), min_area_px=12),
+        lab)
+    crop = np.zeros(img.shape, np.int32)
+    crop[100:600, 600:1000] = segment(np.ascontiguousarray(img[100:600, 600:1000]), model=path)
+    assert not np.array_equal(crop > 0, lab > 0)        # normalised on the crop: it differs
     # black-out: the image minimum outside, the frame inside, same dtype
     b = unet.black_out(img.astype(np.uint16) * 257, (320, 0, 1280, 704))
     assert b.shape == img.shape and (b[:, :320] == 20 * 257).all()
