@@ -23,7 +23,8 @@ from cavilib.foil import surface_grid  # noqa: E402
 from cavilib.matching import match_points  # noqa: E402
 from cavilib.params import load  # noqa: E402
 from cavilib.segment import consistent_margin, sample_margin  # noqa: E402
-from cavilib.silhouette import cavity_areas, joint_edge_labels, project_surface  # noqa: E402
+from cavilib.silhouette import (cavity_areas, joint_edge_labels, project_surface,  # noqa: E402
+                                relabel_in_order)
 from cavilib.stages import cavities as S  # noqa: E402
 from cavilib.stages._common import context  # noqa: E402
 from cavilib.synth.campaign import twin_rig  # noqa: E402
@@ -52,7 +53,7 @@ def main(n=8):
     ctx = context(p, tempfile.mkdtemp())
     job = S.make_job(ctx, calibration=cal, dewarp=dw, surface=g)
     t0 = time.perf_counter()
-    st = S._setup(job)
+    st = S.frame_setup(job)
     t_setup = time.perf_counter() - t0
     frames = [[st.src[k].render(i)[0] for k in range(2)] for i in range(n)]
     t = {"correct": 0.0, "segment+filter": 0.0, "matching": 0.0, "silhouette": 0.0}
@@ -63,7 +64,7 @@ def main(n=8):
         labs, margins, kept = [], [], []
         for k, c in enumerate((ca, cb)):
             lab_all, kp, _, mg = S._segment_filter(c, st, seed=[0, i, k], cam=k)
-            lab = S._lut_relabel(lab_all, kp["label"].to_numpy(np.int64))   # kept: 1..n
+            lab = relabel_in_order(lab_all, kp["label"].to_numpy(np.int64))   # kept: 1..n
             labs.append(lab)
             margins.append(consistent_margin(lab, mg))
             kept.append(kp)
@@ -76,7 +77,7 @@ def main(n=8):
         (c1, m1), (c2, m2) = (sample_margin(lab, mg, pr.px)
                               for lab, mg, pr in zip(labs, margins, st.proj))
         pl1, pl2 = joint_edge_labels(c1, m1, c2, m2)
-        pp = st.extra["point_proj"]
+        pp = st.point_proj
         cavity_areas(pl1[None, :].astype(np.int32), pl2[None, :].astype(np.int32), idx + 1, pp, pp,
                      g["area_mm2"], g["x_c"], g["points_mm"])
         t4 = time.perf_counter()
@@ -91,7 +92,6 @@ def main(n=8):
     for kind in ("serial", "process"):   # (foil views, references) are made once, then read
         q = dataclasses.replace(p, executor=dataclasses.replace(p.executor, kind=kind, workers=2))
         c = context(q, out)
-        S._SETUP.clear()         # each run builds its setup in the parent, as a fresh kernel
         t0 = time.perf_counter()
         S.run(c, calibration=cal, dewarp=dw, surface=g, progress=False)
         runs[kind] = time.perf_counter() - t0

@@ -22,12 +22,19 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+import pandas as pd
+
+from . import calibration as cal
 from .errors import InputError, ParamsError
+from .io import read_image
+from .matching import estimate_homography_between_cameras, undistorted_pixels
 from .optics import Camera, distort_normalized
 
 __all__ = [
     "HomographyResiduals", "RemapMaps", "fit_homography", "apply_homography", "dewarp_points",
     "homography_residuals", "dewarp_map", "undistort_dewarp_map", "dewarp_image",
+    "detect_board", "detect_pairs", "board_corner_deviation", "fit_dewarp",
+    "reprojection_check", "camera_to_camera_homography", "residual_rows", "ESTIMATORS",
 ]
 
 log = logging.getLogger(__name__)
@@ -401,3 +408,229 @@ def dewarp_image(image, maps: RemapMaps, *, interpolation: int = cv2.INTER_LINEA
         raise InputError("`image` is boolean; convert it to uint8 before remapping")
     return cv2.remap(img, maps.map_x, maps.map_y, interpolation=interpolation,
                      borderMode=cv2.BORDER_CONSTANT, borderValue=border_value)
+
+
+# --------------------------------------------------------------------------------------------
+# pattern pairs, the fit of Eq. 4 and its checks (paper §3.3, Table 3)
+# --------------------------------------------------------------------------------------------
+
+#: the estimators of Eq. 4 fitted side by side
+ESTIMATORS = ("ransac", "lstsq")
+
+
+def _read_sized(path, size: list) -> np.ndarray:
+    img = read_image(path)
+    s = (int(img.shape[1]), int(img.shape[0]))
+    if not size:
+        size.append(s)
+    elif s != size[0]:
+        raise InputError(f"{path}: image is {s[0]}x{s[1]} px but the other dewarp images are "
+                         f"{size[0][0]}x{size[0][1]} px (width x height); every pattern image of "
+                         "both cameras must come from the same sensor size")
+    return img
+
+
+def detect_board(path, inner_corners, size: list, *, required: bool, subpix_window=None):
+    """Chessboard corners of one image file (board order) [px], or None when not found.
+
+    ``size`` is the shared [(width, height)] of the images seen so far (filled on the first);
+    ``required``: raise :class:`InputError` naming the file when the board is not found.
+    """
+    c = cal.detect_corners(_read_sized(path, size), inner_corners=inner_corners,
+                           subpix_window=subpix_window)
+    if c is None and required:
+        nc, nr = inner_corners
+        raise InputError(f"{path}: no chessboard of {nc}x{nr} inner corners found; every dewarp "
+                         "pattern image must show the whole board (check the file, or "
+                         "`calibration.board.inner_corners`)")
+    return c
+
+
+def detect_pairs(atm_files, vac_files, *, inner_corners, size: list | None = None,
+                 camera: str = "cam1", corner_tol: float = cal.CORNER_TOL_SQUARES,
+                 dropped: list | None = None, subpix_window=None) -> tuple[list, list]:
+    """Corners of atmospheric/vacuum pairs of one camera, matched corner by corner.
+
+    Parameters
+    ----------
+    atm_files, vac_files : list of path
+        The k-th atmospheric image and the k-th vacuum image show the same board pose.
+    inner_corners : (int, int)
+    size : list, optional
+        Shared [(width, height)] of the images seen so far (filled on the first image); every
+        image must have this size.
+    camera : str
+        Label used in messages.
+    corner_tol : float
+        Per-corner check (:func:`cavilib.calibration.corner_model_residuals`): a pair with a
+        corner further than this from the board model [squares] is dropped.
+    dropped : list, optional
+        Filled with one line per dropped pair (files and reason).
+
+    Returns
+    -------
+    m_atm, m_vac : lists of (N, 2) ndarray [px]
+
+    Raises
+    ------
+    InputError
+        Unequal counts, the board not found in an image, images of different size, or corners of
+        a pair that do not correspond (different board poses).
+    """
+    size = [] if size is None else size
+    if len(atm_files) != len(vac_files):
+        raise InputError(f"{camera}: {len(atm_files)} atmospheric but {len(vac_files)} vacuum "
+                         "images; pairs are matched by frame number or sorted file name")
+    m_atm, m_vac = [], []
+    for fa, fv in zip(atm_files, vac_files):
+        a = detect_board(fa, inner_corners, size, required=True, subpix_window=subpix_window)
+        v = detect_board(fv, inner_corners, size, required=True, subpix_window=subpix_window)
+        spacing = float(np.median(np.linalg.norm(np.diff(a, axis=0), axis=1)))
+        if np.median(np.linalg.norm(v - a, axis=1)) > 0.25 * spacing:
+            if np.median(np.linalg.norm(v[::-1] - a, axis=1)) <= 0.25 * spacing:
+                v = v[::-1].copy()
+            else:
+                raise InputError(f"{camera}: the corners of {fa} and {fv} are more than a quarter "
+                                 "square apart; an atmospheric/vacuum pair must show the same "
+                                 "board pose (check the file names: pairs are matched by frame "
+                                 "number)")
+        worst = max(board_corner_deviation(a, inner_corners), board_corner_deviation(v, inner_corners))
+        if worst > corner_tol:
+            msg = (f"{fa.name if hasattr(fa, 'name') else fa} / "
+                   f"{fv.name if hasattr(fv, 'name') else fv}: a corner lies {worst:.2f} squares "
+                   f"from the board model (> {corner_tol}); pair dropped")
+            log.warning("%s: %s", camera, msg)
+            if dropped is not None:
+                dropped.append(f"{camera}: {msg}")
+            continue
+        m_atm.append(a)
+        m_vac.append(v)
+    if not m_atm:
+        raise InputError(f"{camera}: every atmospheric/vacuum pair failed the per-corner check "
+                         f"(first {atm_files[0]}); check the images or raise "
+                         "`calibration.corners.max_model_squares`")
+    return m_atm, m_vac
+
+
+def board_corner_deviation(c, inner_corners) -> float:
+    """Worst corner's distance from the board model, in median square spacings [-]."""
+    nc, nr = inner_corners
+    g = np.asarray(c, float).reshape(nr, nc, 2)
+    spacing = float(np.median(np.r_[np.linalg.norm(np.diff(g, axis=1), axis=2).ravel(),
+                                    np.linalg.norm(np.diff(g, axis=0), axis=2).ravel()]))
+    return float(cal.corner_model_residuals(c, inner_corners).max()) / spacing
+
+
+def fit_dewarp(m_atm, m_vac, *, camera: str = "cam1", ransac_threshold_px: float = 1.0) -> dict:
+    """Fit Eq. 4, m = H m', to all corners of a camera's fit pairs, by RANSAC and least squares.
+
+    Parameters
+    ----------
+    m_atm, m_vac : list of (N, 2) ndarray, or (N, 2) ndarray
+        Atmospheric corners m' and vacuum corners m [px], same order.
+    camera : str
+        Label used in messages.
+    ransac_threshold_px : float
+        RANSAC inlier threshold [px].
+
+    Returns
+    -------
+    dict
+        {"ransac"|"lstsq": (H, HomographyResiduals)}.
+    """
+    a = np.vstack(m_atm) if isinstance(m_atm, (list, tuple)) else np.asarray(m_atm, float)
+    v = np.vstack(m_vac) if isinstance(m_vac, (list, tuple)) else np.asarray(m_vac, float)
+    if len(a) < 4 or len(v) < 4:
+        raise InputError(f"{camera}: only {min(len(a), len(v))} matched corners in the dewarp fit "
+                         "pairs; the homography of Eq. 4 needs at least 4 (give pattern images "
+                         "where the board is found, `dewarp.images`)")
+    if a.shape != v.shape:
+        raise InputError(f"{camera}: {len(a)} atmospheric corners but {len(v)} vacuum corners")
+    return {m: fit_homography(a, v, method=m, ransac_threshold_px=ransac_threshold_px)
+            for m in ESTIMATORS}
+
+
+def _table3_stats(errors: pd.DataFrame, square_mm: float) -> dict:
+    s = cal.heldout_statistics(errors)
+    return {"mean_mm": s["mean_abs_mm"], "max_mm": s["max_mm"],
+            "mean_pct": 100.0 * s["mean_abs_mm"] / square_mm, "max_pct": s["max_pct"],
+            "mean_signed_mm": s["mean_mm"], "std_mm": s["std_mm"], "n": s["n"]}
+
+
+def reprojection_check(calib, H: dict, px1_list, px2_list, *, inner_corners,
+                       square_mm: float) -> tuple[dict, dict]:
+    """The total reprojection rows of Table 3: held-out errors with and without dewarping.
+
+    Parameters
+    ----------
+    calib : StereoCalibration
+        Calibration valid at atmospheric pressure (stage 01).
+    H : dict
+        {"cam1": H1, "cam2": H2} with m = H m'.
+    px1_list, px2_list : list of (N, 2) ndarray
+        Corners of stereo pattern pairs taken under vacuum [px], board order.
+    inner_corners : (int, int)
+    square_mm : float
+        Square of the board [mm].
+
+    Returns
+    -------
+    stats : dict
+        {"with_dewarp"|"without_dewarp": {mean_mm (mean |e|), max_mm (max |e|), mean_pct,
+        max_pct, mean_signed_mm, std_mm, n}}.
+    errors : dict
+        {"with_dewarp"|"without_dewarp": DataFrame of adjacent-corner errors}.
+    """
+    obj = cal.board_object_points(inner_corners, square_mm)
+    d1 = [dewarp_points(p, H["cam1"]) for p in px1_list]
+    d2 = [dewarp_points(p, H["cam2"]) for p in px2_list]
+    errors = {"with_dewarp": cal.heldout_errors(calib, obj, d1, d2, square_mm=square_mm),
+              "without_dewarp": cal.heldout_errors(calib, obj, px1_list, px2_list,
+                                                   square_mm=square_mm)}
+    return {k: _table3_stats(e, square_mm) for k, e in errors.items()}, errors
+
+
+def camera_to_camera_homography(calib, H: dict, px1_list, px2_list, *,
+                                ransac_px: float = 10.0) -> tuple[np.ndarray, dict]:
+    """The rough homography ideal cam1 px -> ideal cam2 px used to match points (§3.4).
+
+    Corners of the vacuum stereo pairs are dewarped (m' = H⁻¹ m) and undistorted to ideal pinhole
+    pixels of the calibrated cameras (K [undistort(m'), 1]), then ``cv2.findHomography`` (RANSAC,
+    ``ransac_px``) maps camera 1 onto camera 2. The pattern moves through a volume, so no single
+    homography is exact: the transfer residuals are reported with it.
+
+    Returns
+    -------
+    H12 : (3, 3) ndarray
+    report : dict
+        ``n_points``, ``n_inliers``, ``median_transfer_px``, ``p95_transfer_px``,
+        ``max_transfer_px`` (over all points).
+    """
+    q1 = np.vstack([undistorted_pixels(dewarp_points(p, H["cam1"]), calib.cam1) for p in px1_list])
+    q2 = np.vstack([undistorted_pixels(dewarp_points(p, H["cam2"]), calib.cam2) for p in px2_list])
+    if len(q1) < 4:
+        raise InputError(f"only {len(q1)} stereo corners under vacuum; the camera-to-camera "
+                         "homography needs at least 4")
+    H12, inl = estimate_homography_between_cameras(q1, q2, ransac_px=ransac_px,
+                                                   return_inliers=True)
+    t = np.hstack([q1, np.ones((len(q1), 1))]) @ H12.T
+    d = np.linalg.norm(t[:, :2] / t[:, 2:3] - q2, axis=1)
+    return H12, {"n_points": int(len(q1)), "n_inliers": int(inl.sum()),
+                 "median_transfer_px": float(np.median(d)),
+                 "p95_transfer_px": float(np.percentile(d, 95)), "max_transfer_px": float(d.max()),
+                 "ransac_px": float(ransac_px)}
+
+
+def residual_rows(camera, set_name, estimator, m_atm_list, m_vac_list, H, inliers=None):
+    """One row per corner: the displacement m - m' before and m - H m' after dewarping [px]."""
+    a, v = np.vstack(m_atm_list), np.vstack(m_vac_list)
+    pair = np.concatenate([np.full(len(x), k) for k, x in enumerate(m_atm_list)])
+    Ha = np.hstack([a, np.ones((len(a), 1))]) @ H.T
+    Ha = Ha[:, :2] / Ha[:, 2:3]
+    before, after = v - a, v - Ha
+    return pd.DataFrame({
+        "camera": camera, "set": set_name, "estimator": estimator, "pair": pair,
+        "x_px": a[:, 0], "y_px": a[:, 1], "dx_before_px": before[:, 0],
+        "dy_before_px": before[:, 1], "dx_after_px": after[:, 0], "dy_after_px": after[:, 1],
+        "before_px": np.linalg.norm(before, axis=1), "after_px": np.linalg.norm(after, axis=1),
+        "inlier": np.ones(len(a), bool) if inliers is None else inliers})

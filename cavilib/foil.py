@@ -38,7 +38,8 @@ __all__ = [
     "foil_surface_points", "foil_normal_distance", "detect_dots", "detect_dots_video",
     "fit_naca_pose", "SmoothSurface", "fit_smoothing_surface", "surface_grid",
     "smoothing_surface_grid", "grid_area_elements", "surface_rms_to_truth", "pose_error",
-    "save_surface", "load_surface", "SURFACE_KEYS",
+    "save_surface", "load_surface", "SURFACE_KEYS", "register_rigid", "nearest_rotation",
+    "align_and_fit", "spline_surface_grid",
 ]
 
 log = logging.getLogger(__name__)
@@ -937,3 +938,194 @@ def load_surface(path) -> dict:
     if "pose_offset_mm" in d and "pose_angles_deg" in d:
         out["pose"] = FoilPose(d["pose_offset_mm"], d["pose_angles_deg"])
     return out
+
+
+# --------------------------------------------------------------------------------------------
+# Rigid registration and the fit of a cloud in an arbitrary frame (the calibrated frame)
+# --------------------------------------------------------------------------------------------
+
+def register_rigid(a, b):
+    """The rigid motion best mapping points ``a`` onto ``b`` (Kabsch, least squares).
+
+    Parameters
+    ----------
+    a, b : (N, 3) ndarray
+        Corresponding points [mm], N >= 3 not collinear.
+
+    Returns
+    -------
+    R : (3, 3) ndarray
+        Proper rotation.
+    t : (3,) ndarray
+        Translation [mm]: ``R @ a_i + t`` is nearest ``b_i``.
+    rms : float
+        RMS distance |R a + t - b| [mm].
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> a = np.array([[0., 0, 0], [1, 0, 0], [0, 2, 0], [0, 0, 3]])
+    >>> Rz = np.array([[0., -1, 0], [1, 0, 0], [0, 0, 1]])       # 90 deg about z
+    >>> R, t, rms = register_rigid(a, a @ Rz.T + [1.0, 2.0, 3.0])
+    >>> bool(np.allclose(R, Rz)), np.round(t, 9).tolist(), rms < 1e-12
+    (True, [1.0, 2.0, 3.0], True)
+    """
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    if a.ndim != 2 or a.shape[1] != 3 or a.shape != b.shape or len(a) < 3:
+        raise InputError(f"register_rigid: `a` and `b` must be (N, 3) arrays of the same shape "
+                         f"with N >= 3; got {a.shape} and {b.shape}")
+    ca, cb = a.mean(0), b.mean(0)
+    U, _, Vt = np.linalg.svd((a - ca).T @ (b - cb))
+    D = np.diag([1, 1, np.sign(np.linalg.det(Vt.T @ U.T))])
+    R = Vt.T @ D @ U.T
+    t = cb - R @ ca
+    rms = float(np.sqrt(np.mean(np.sum((a @ R.T + t - b) ** 2, axis=1))))
+    return R, t, rms
+
+
+def nearest_rotation(M) -> np.ndarray:
+    """The proper rotation nearest a 3 x 3 matrix (Frobenius norm, by SVD)."""
+    U, _, Vt = np.linalg.svd(np.asarray(M, float))
+    return U @ np.diag([1, 1, np.sign(np.linalg.det(U @ Vt))]) @ Vt
+
+
+def _coarse_le(q, chord_mm, t):
+    """Score leading-edge positions of a cloud aligned to rough foil axes.
+
+    For candidate LE positions u0 the residual ``w - naca(u - u0)`` is fitted by a line (height
+    and pitch); returns (median |residual|, u0, z0, slope) of the best.
+    """
+    u, w = q[:, 0], q[:, 2]
+    u0s = np.arange(u.min() - 25.0, u.min() + 25.0, 0.5)
+    best = (np.inf, 0.0, 0.0, 0.0)
+    for u0 in u0s:  # 100 candidates, each vectorised over the points
+        x = (u - u0) / chord_mm
+        ok = (x >= 0) & (x <= 1)
+        if ok.sum() < 0.8 * len(u):
+            continue
+        r = w[ok] - naca_section(x[ok], t=t, chord_mm=chord_mm)
+        A = np.column_stack([np.ones(ok.sum()), u[ok] - u0])
+        coef, *_ = np.linalg.lstsq(A, r, rcond=None)
+        score = float(np.median(np.abs(r - A @ coef)))
+        if score < best[0]:
+            best = (score, float(u0), float(coef[0]), float(coef[1]))
+    return best
+
+
+def align_and_fit(points, *, chord_mm: float = 200.0, t: float = 0.15, viewpoint=(0.0, 0.0, 0.0),
+                  method: str = "naca_pose", outlier_k: float = 3.5):
+    """Fit the foil to a cloud expressed in an arbitrary frame (the calibrated camera-1 frame).
+
+    :func:`fit_naca_pose` expects the body frame to be roughly the world frame (it fixes the
+    spanwise offset, which is unobservable, to zero). So the cloud is first brought to a rough
+    foil frame: principal axes (the normal is the axis of least spread, oriented towards
+    ``viewpoint``, the camera); the chordwise axis is whichever of the four in-plane directions
+    best matches the NACA section (coarse search of the leading edge, the height and the pitch);
+    the span origin is the middle of the cloud. The pose is then fitted there (5 dof, robust)
+    and composed back into the input frame.
+
+    Parameters
+    ----------
+    points : (N, 3) ndarray
+        Triangulated surface points [mm], N >= 15.
+    chord_mm : float
+        Chord [mm].
+    t : float
+        Thickness ratio of the symmetric section [-].
+    viewpoint : (3,) array_like
+        A point on the measured side (the camera centre) [mm].
+    method : {"naca_pose", "spline"}
+        The known section's pose only, or also a smoothing spline in the body frame.
+    outlier_k : float
+        MAD rejection threshold [robust sigmas].
+
+    Returns
+    -------
+    pose : FoilPose
+        Body -> input frame.
+    residuals_mm : (N,) ndarray
+        Signed normal distance of every point to the fitted surface [mm].
+    inlier : (N,) ndarray of bool
+        Points kept by the MAD rejection (``outlier_k`` robust sigmas).
+    extra : dict
+        ``spline`` (SmoothSurface in the body frame) and ``data_range_mm`` for
+        ``method="spline"``.
+
+    Raises
+    ------
+    InputError
+        Fewer than 15 points, or no leading-edge position fits the section.
+    """
+    p = np.asarray(points, float)
+    if len(p) < 15:
+        raise InputError(f"foil fit: only {len(p)} triangulated laser dots; at least 15 are needed "
+                         "(more frames, or check the matching tolerances `foil.matching`)")
+    c = np.median(p, axis=0)
+    X = p - c
+    _, _, Vt = np.linalg.svd(X - X.mean(0), full_matrices=False)
+    e3 = Vt[2] * (1.0 if (np.asarray(viewpoint) - c) @ Vt[2] > 0 else -1.0)
+    best = None
+    for e1 in (Vt[0], -Vt[0], Vt[1], -Vt[1]):
+        e2 = np.cross(e3, e1)
+        B = np.vstack([e1, e2, e3])  # rows: aligned axes in the input frame
+        q = X @ B.T
+        score, u0, z0, slope = _coarse_le(q, chord_mm, t)
+        if best is None or score < best[0]:
+            best = (score, B, u0, z0, slope, q)
+    score, B, u0, z0, slope, q = best
+    if not np.isfinite(score):
+        raise InputError("foil fit: the triangulated dots do not look like a NACA upper surface "
+                         "(no leading-edge position fits); check the calibration and matching")
+    lo, hi = np.percentile(q[:, 1], [1, 99])
+    shift = np.array([u0, 0.5 * (lo + hi), z0])
+    qa = q - shift
+    init = FoilPose((0.0, 0.0, 0.0), (0.0, -np.degrees(np.arctan(slope)), 0.0))
+    pose_a, res = fit_naca_pose(qa, t=t, chord_mm=chord_mm, dof=5, initial=init,
+                                outlier_k=outlier_k)
+    med = np.median(res)
+    sig = max(_MAD * np.median(np.abs(res - med)), 0.005)
+    inl = np.abs(res - med) <= outlier_k * sig
+    # compose: x_in = B^T (x_a + shift) + c,  x_a = R_a x_body + o_a
+    R = B.T @ pose_a.matrix
+    o = B.T @ (pose_a.offset_mm + shift) + c
+    pose = FoilPose.from_matrix(nearest_rotation(R), o)
+    extra = {}
+    if method == "spline":
+        body = pose.to_body(p)
+        # knots no closer than 20 mm and with ~20 points per knot cell: a sparse cloud gets a
+        # stiffer spline rather than wild coefficients where it has no data
+        ext = np.ptp(body[inl, :2], axis=0)
+        spacing = max(20.0, float(np.sqrt(ext[0] * ext[1] * 20.0 / max(inl.sum(), 1))))
+        surf, _ = fit_smoothing_surface(body[inl], knot_spacing_mm=(spacing, spacing),
+                                        outlier_k=outlier_k)
+        lo, hi = np.percentile(body[inl, :2], [2, 98], axis=0)
+        extra["data_range_mm"] = (lo, hi)
+        extra["spline"] = surf
+        res = body[:, 2] - surf.z(body[:, 0], body[:, 1])
+        inl2 = inl.copy()
+        inl2[np.nonzero(inl)[0][~surf.inliers]] = False
+        inl = inl2
+    return pose, res, inl, extra
+
+
+def spline_surface_grid(surface: SmoothSurface, pose: FoilPose, *, chord_mm: float,
+                        x_range_c, y_range_mm, dx_mm: float, dy_mm: float, data_range_mm):
+    """The grid of a body-frame smoothing spline, in the pose's frame, restricted to the data.
+
+    The x / y ranges are cut to where the dots are (``data_range_mm`` = (lo, hi) of the body
+    x, y [mm], e.g. their 2-98 % extent): a spline is not extrapolated.
+
+    Returns
+    -------
+    dict as :func:`smoothing_surface_grid`, points and normals mapped by ``pose``.
+    """
+    lo, hi = data_range_mm
+    lo_x = max(x_range_c[0] * chord_mm, lo[0])
+    hi_x = min(x_range_c[1] * chord_mm, hi[0])
+    lo_y = max(y_range_mm[0], lo[1])
+    hi_y = min(y_range_mm[1], hi[1])
+    g = smoothing_surface_grid(surface, x_le_mm=0.0, chord_mm=chord_mm, x_range_mm=(lo_x, hi_x),
+                               y_range_mm=(lo_y, hi_y), dx_mm=dx_mm, dy_mm=dy_mm)
+    g["points_mm"] = pose.apply(g["points_mm"])
+    g["normals"] = g["normals"] @ pose.matrix.T
+    return g

@@ -22,6 +22,7 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 import pandas as pd
 
@@ -29,7 +30,9 @@ from .errors import InputError
 from .optics import N_DIST, Camera, project_points
 
 __all__ = ["SurfaceProjection", "project_surface", "surface_projection", "point_cavity_index",
-           "silhouette_mask", "cavity_areas", "joint_edge_labels", "CAVITY_COLUMNS"]
+           "silhouette_mask", "cavity_areas", "joint_edge_labels", "foil_mask", "outlier_kind",
+           "rescue_flagged", "relabel_in_order", "stereo_objects", "object_columns",
+           "resolution_element_mm2", "CAVITY_COLUMNS"]
 
 log = logging.getLogger(__name__)
 
@@ -411,3 +414,290 @@ def cavity_areas(labels1, labels2, pairs, surf_idx1: SurfaceProjection,
             log.debug("%d matched pairs cover no surface point and are dropped", int(empty.sum()))
         df = df.loc[~empty].reset_index(drop=True)
     return df
+
+
+# --------------------------------------------------------------------------------------------
+# the foil in the image, flagged objects (paper §3.5.1: which outliers are cavitation)
+# --------------------------------------------------------------------------------------------
+
+def foil_mask(px, *, grid_shape, image_shape) -> np.ndarray:
+    """Pixels inside the outline of the projected surface grid (the foil in the image).
+
+    Parameters
+    ----------
+    px : (N, 2) ndarray
+        Projected pixels (x, y) of the grid's points, row-major over ``grid_shape`` [px]
+        (``SurfaceProjection.px``); non-finite points are left out of the outline.
+    grid_shape : (int, int)
+        (rows, cols) of the surface grid, rows * cols = N.
+    image_shape : (int, int)
+        (rows, cols) of the image [px].
+
+    Returns
+    -------
+    (rows, cols) bool ndarray: True inside the polygon of the grid's border points.
+    """
+    rows, cols = (int(v) for v in image_shape)
+    shape = tuple(int(v) for v in grid_shape)
+    p = np.asarray(px, float)
+    if p.shape != (shape[0] * shape[1], 2):
+        raise InputError(f"foil_mask: `px` has shape {p.shape} but `grid_shape` {shape} needs "
+                         f"({shape[0] * shape[1]}, 2); pass the projection of the same grid")
+    g = p.reshape(shape + (2,))
+    ring = np.concatenate([g[0, :], g[1:, -1], g[-1, -2::-1], g[-2:0:-1, 0]])
+    ring = ring[np.all(np.isfinite(ring), axis=1)]
+    mask = np.zeros((rows, cols), np.uint8)
+    if len(ring) >= 3:
+        lim = 4.0 * max(rows, cols)
+        cv2.fillPoly(mask, [np.round(np.clip(ring, -lim, lim)).astype(np.int32)], 1)
+    return mask.astype(bool)
+
+
+def outlier_kind(flagged: pd.DataFrame, *, z_max: float) -> np.ndarray:
+    """The kind of each flagged object kept as cavitation: size / shape outlier or border-cut.
+
+    Parameters
+    ----------
+    flagged : DataFrame
+        Flagged objects with ``reason`` (e.g. ``"border"``, ``"zscore+ransac"``) and
+        ``z_log_area`` (size z-score, NaN where not computed), as from
+        :func:`cavilib.segment.filter_objects`.
+    z_max : float
+        The size z-score threshold of the filter [-].
+
+    Returns
+    -------
+    (M,) object ndarray: ``"cavity"`` for objects flagged only for touching the image border
+    (unless their size score is itself above ``z_max``), ``"agglomerate"`` otherwise.
+    """
+    if not len(flagged):
+        return np.zeros(0, dtype=object)
+    r = flagged["reason"].astype(str).to_numpy()
+    z = flagged["z_log_area"].to_numpy(float)
+    only_border = (r == "border") & ~(np.nan_to_num(z, nan=0.0) > z_max)
+    return np.where(only_border, "cavity", "agglomerate").astype(object)
+
+
+def rescue_flagged(labels, kept_labels, flagged_labels, pairs, *, flat_index, visible,
+                   foil_masks, min_surface_fraction: float, min_shared_points: int,
+                   min_shared_fraction: float) -> tuple[list, np.ndarray]:
+    """Flagged objects that are cavitation on the foil: stereo-matched and on the surface.
+
+    A flagged object (size z-score / RANSAC / elongated / border) is kept iff (a) its pixels
+    lie on the projected foil in its view (share >= ``min_surface_fraction``: reflections on
+    the window and the region off the foil fail) and (b) it has a partner in the other view
+    covering the same foil area: the surface points inside both objects (the points are the
+    calibrated geometry, so this is the homography + the epipolar constraint applied to every
+    point of the object, robust for extended or border-cut objects whose centroids do not
+    correspond) are >= ``min_shared_fraction`` of the smaller object's points and >=
+    ``min_shared_points``; mutual best partners, one-to-one. Partners are the objects left
+    unmatched by the centroid matching (flagged or kept), at least one side flagged.
+
+    Parameters
+    ----------
+    labels : (label image 1, label image 2)
+        Every segmented object of each corrected view, (rows, cols) int, 0 = background.
+    kept_labels, flagged_labels : (array 1, array 2)
+        Labels of the kept (single-cavity) objects, in increasing order, and of the flagged
+        objects of each view.
+    pairs : (K, 2) int ndarray
+        The centroid matches as row indices into ``kept_labels`` (cam1, cam2).
+    flat_index : (flat index 1, flat index 2)
+        ``SurfaceProjection.flat_index`` of the surface points in each view.
+    visible : (N,) bool ndarray
+        Surface points inside both images.
+    foil_masks : (mask 1, mask 2)
+        :func:`foil_mask` of each view.
+    min_surface_fraction, min_shared_points, min_shared_fraction
+        The thresholds above ([-], [points], [-]).
+
+    Returns
+    -------
+    rescued : [array 1, array 2]
+        Per view, the flagged labels rescued (increasing).
+    rescued_pairs : (M, 2) int64 ndarray
+        The rescued stereo objects as (label 1, label 2), by increasing label 1.
+
+    Examples
+    --------
+    One flagged object in each view covering the same four surface points:
+
+    >>> import numpy as np
+    >>> lab = np.zeros((1, 6), np.int32); lab[0, 1:5] = 1
+    >>> flat = np.arange(6); mask = np.ones((1, 6), bool); vis = np.ones(6, bool)
+    >>> none = np.zeros(0, np.int64)
+    >>> r, pr = rescue_flagged((lab, lab), (none, none), (np.array([1]), np.array([1])),
+    ...                        np.zeros((0, 2), np.int64), flat_index=(flat, flat), visible=vis,
+    ...                        foil_masks=(mask, mask), min_surface_fraction=0.5,
+    ...                        min_shared_points=3, min_shared_fraction=0.5)
+    >>> pr.tolist(), [v.tolist() for v in r]
+    ([[1, 1]], [[1], [1]])
+    """
+    both = np.asarray(visible, bool)
+    empty = ([np.zeros(0, np.int64), np.zeros(0, np.int64)], np.zeros((0, 2), np.int64))
+    kept_labels = [np.asarray(k, np.int64).reshape(-1) for k in kept_labels]
+    flagged_labels = [np.asarray(f, np.int64).reshape(-1) for f in flagged_labels]
+    pairs = np.asarray(pairs, np.int64).reshape(-1, 2)
+    if not (len(flagged_labels[0]) or len(flagged_labels[1])):
+        return empty
+    samp, ok_obj, is_flag = [], [], []
+    for k in range(2):
+        lab = np.asarray(labels[k])
+        nl = int(max([lab.max()] + [d.max() for d in (kept_labels[k], flagged_labels[k])
+                                    if len(d)])) + 1
+        s = np.zeros(len(both), np.int64)
+        s[both] = lab.ravel()[np.asarray(flat_index[k], np.int64)[both]]
+        samp.append(s)
+        area = np.bincount(lab.ravel(), minlength=nl).astype(float)
+        on = np.bincount(lab[np.asarray(foil_masks[k], bool)], minlength=nl).astype(float)
+        frac = on / np.maximum(area, 1.0)
+        flag = np.zeros(nl, bool)
+        flag[flagged_labels[k]] = True
+        avail = flag.copy()
+        avail[kept_labels[k]] = True
+        avail[kept_labels[k][pairs[:, k]]] = False
+        avail[0] = False
+        ok_obj.append(avail & (frac >= min_surface_fraction))
+        is_flag.append(flag)
+    s1, s2 = samp
+    sel = (s1 > 0) & (s2 > 0)
+    if not sel.any():
+        return empty
+    n1 = np.bincount(s1[s1 > 0], minlength=len(ok_obj[0]))
+    n2 = np.bincount(s2[s2 > 0], minlength=len(ok_obj[1]))
+    m2 = len(ok_obj[1])
+    code, cnt = np.unique(s1[sel] * m2 + s2[sel], return_counts=True)
+    l1, l2 = code // m2, code % m2
+    good = (ok_obj[0][l1] & ok_obj[1][l2] & (is_flag[0][l1] | is_flag[1][l2])
+            & (cnt >= min_shared_points)
+            & (cnt >= min_shared_fraction * np.minimum(n1[l1], n2[l2])))
+    df = pd.DataFrame({"l1": l1[good], "l2": l2[good], "n": cnt[good]})
+    if not len(df):
+        return empty
+    df = df.sort_values(["n", "l1", "l2"], ascending=[False, True, True], kind="stable")
+    best1 = df.drop_duplicates("l1")            # each object's best partner, then mutual
+    best2 = df.drop_duplicates("l2")
+    mutual = best1.merge(best2, on=["l1", "l2", "n"]).sort_values("l1")
+    pr_ = mutual[["l1", "l2"]].to_numpy(np.int64)
+    out = [np.setdiff1d(np.unique(pr_[:, k]), kept_labels[k]).astype(np.int64) for k in range(2)]
+    return out, pr_
+
+
+def relabel_in_order(labels, order) -> np.ndarray:
+    """Label image with the old labels ``order`` renumbered 1..len(order), others 0.
+
+    Parameters
+    ----------
+    labels : (rows, cols) int ndarray
+        Label image (0 = background).
+    order : (K,) int ndarray
+        Old labels in their new order (new label of ``order[j]`` is j + 1).
+
+    Returns
+    -------
+    (rows, cols) int32 ndarray (input unchanged).
+    """
+    lab = np.asarray(labels)
+    order = np.asarray(order, np.int64).reshape(-1)
+    lut = np.zeros(int(max(lab.max(initial=0), order.max() if len(order) else 0)) + 1, np.int32)
+    lut[order] = np.arange(1, len(order) + 1, dtype=np.int32)
+    return lut[lab]
+
+
+def stereo_objects(labels, kept, flagged, pairs, rescued, rescued_pairs, *, z_max: float):
+    """The objects of both views after the rescue: kept cavities, then the rescued ones.
+
+    Parameters
+    ----------
+    labels : (label image 1, label image 2)
+        Every segmented object of each view.
+    kept, flagged : (DataFrame 1, DataFrame 2)
+        The filter's single cavities (sorted by ``label``) and flagged objects (``reason``,
+        ``z_log_area``) of each view, as from :func:`cavilib.segment.filter_objects`.
+    pairs : (K, 2) int ndarray
+        Centroid matches as row indices into ``kept``.
+    rescued, rescued_pairs
+        :func:`rescue_flagged`'s output.
+    z_max : float
+        The filter's size z-score threshold (:func:`outlier_kind`).
+
+    Returns
+    -------
+    objects : [DataFrame 1, DataFrame 2]
+        Per view the kept rows (``kind="cavity"``) then the rescued ones (their
+        :func:`outlier_kind`); row j is the new label j + 1.
+    labels : [image 1, image 2]
+        The label images renumbered accordingly (others 0).
+    pairs : (K + M, 2) int64 ndarray
+        Every stereo pair in new labels: the centroid matches, then the rescued pairs.
+    """
+    objs, labs, new_of = [], [], []
+    for k in range(2):
+        kk = kept[k].assign(kind="cavity", reason="")
+        fl = flagged[k].assign(kind=outlier_kind(flagged[k], z_max=z_max))
+        extra = (fl.set_index("label").loc[rescued[k]].reset_index() if len(rescued[k])
+                 else fl.iloc[:0])
+        obj = pd.concat([kk, extra], ignore_index=True)
+        order = obj["label"].to_numpy(np.int64)
+        labs.append(relabel_in_order(labels[k], order))
+        objs.append(obj)
+        new_of.append(dict(zip(order.tolist(), range(1, len(order) + 1))))
+    out = np.asarray(pairs, np.int64).reshape(-1, 2) + 1   # kept objects: 1..k in label order
+    if len(rescued_pairs):
+        rp = np.array([[new_of[0][a], new_of[1][b]] for a, b in rescued_pairs], np.int64)
+        out = np.concatenate([out, rp]) if len(out) else rp
+    return objs, labs, out
+
+
+def object_columns(cavities: pd.DataFrame, objects) -> pd.DataFrame:
+    """Per-view object columns of a cavity table (from :func:`cavity_areas` on the labels of
+    :func:`stereo_objects`): ``area1_px``, ``area2_px``, ``kind`` ("agglomerate" when either
+    view's object is one) and ``touches_border`` (either view's object touches the image edge).
+    Returns a new table."""
+    cav = cavities.copy()
+    o1, o2 = objects
+    r1 = cav["label1"].to_numpy(np.int64) - 1 if len(cav) else np.zeros(0, np.int64)
+    r2 = cav["label2"].to_numpy(np.int64) - 1 if len(cav) else np.zeros(0, np.int64)
+    cav["area1_px"] = o1["area_px"].to_numpy()[r1]
+    cav["area2_px"] = o2["area_px"].to_numpy()[r2]
+    agg = (o1["kind"].to_numpy(object)[r1] == "agglomerate") | \
+          (o2["kind"].to_numpy(object)[r2] == "agglomerate")
+    cav["kind"] = np.where(agg, "agglomerate", "cavity").astype(object)
+    cav["touches_border"] = (o1["touches_border"].to_numpy(bool)[r1]
+                             | o2["touches_border"].to_numpy(bool)[r2])
+    return cav
+
+
+def resolution_element_mm2(px, grid_shape, area_mm2, visible) -> float | None:
+    """The foil area imaged by one pixel [mm²] (Table 3's resolution element).
+
+    Per cell of the surface grid, the cell's area on the foil over the area of its image (the
+    quadrilateral of its four projected corners) [px²], median over the cells whose corners are
+    all ``visible``. Independent of the grid's spacing (unlike the area per distinct pixel hit,
+    which a grid coarser than the pixels caps at the grid element).
+
+    Parameters
+    ----------
+    px : (N, 2) ndarray
+        Projected grid points [px], row-major over ``grid_shape``.
+    grid_shape : (int, int)
+    area_mm2 : (N,) ndarray
+        Area element of each point [mm²].
+    visible : (N,) bool ndarray
+
+    Returns
+    -------
+    float or None (no visible cell).
+    """
+    ny, nx = grid_shape
+    if ny < 2 or nx < 2:
+        return None
+    P = np.asarray(px, float).reshape(ny, nx, 2)
+    A = np.asarray(area_mm2, float).reshape(ny, nx)
+    V = np.asarray(visible, bool).reshape(ny, nx)
+    a, b, c, d = P[:-1, :-1], P[:-1, 1:], P[1:, 1:], P[1:, :-1]
+    u, v = c - a, d - b
+    img = 0.5 * np.abs(u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0])   # quadrilateral [px²]
+    cell = 0.25 * (A[:-1, :-1] + A[:-1, 1:] + A[1:, 1:] + A[1:, :-1])
+    ok = V[:-1, :-1] & V[:-1, 1:] & V[1:, 1:] & V[1:, :-1] & (img > 0)
+    return float(np.median(cell[ok] / img[ok])) if ok.any() else None

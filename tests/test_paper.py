@@ -59,7 +59,7 @@ def test_cavities_values_reads_summary():
 
 
 def test_resolution_element_is_area_per_pixel_whatever_the_grid():
-    from cavilib.stages.cavities import resolution_element_mm2
+    from cavilib.silhouette import resolution_element_mm2
     # a plane imaged at 0.2 mm per pixel (0.04 mm² per pixel), sampled by grids coarser and
     # finer than the pixels
     for d in (0.05, 0.4, 1.0):

@@ -12,7 +12,7 @@ from cavilib.errors import InputError
 from cavilib.foil import surface_grid
 from cavilib.io import read_json
 from cavilib.params import load
-from cavilib.silhouette import project_surface
+from cavilib.silhouette import foil_mask, outlier_kind, project_surface, rescue_flagged
 from cavilib.stages import cavities as S
 from cavilib.stages._common import context
 from cavilib.synth.campaign import twin_rig
@@ -174,9 +174,10 @@ def test_populations_in_table_and_summary(run_a):
         assert (c >= 0).sum() > 0 and (kinds == "agglomerate").any()
 
 
-def _fake_setup(shift2=(3, 0), **filt):
+def _rescue_inputs(shift2=(3, 0)):
     """A 60 x 80 px stereo pair seeing a foil grid covering cols 10..69, rows 10..49; camera 2
-    sees the same foil shifted by ``shift2`` px (the 'homography')."""
+    sees the same foil shifted by ``shift2`` px (the 'homography'): the keywords of
+    :func:`silhouette.rescue_flagged`."""
     from cavilib.silhouette import SurfaceProjection
     gy, gx = np.mgrid[10:50:0.5, 10:70:0.5]
     shape = gx.shape
@@ -185,23 +186,19 @@ def _fake_setup(shift2=(3, 0), **filt):
         px = np.column_stack([gx.ravel() + dx, gy.ravel() + dy])
         flat = (np.round(px[:, 1]).astype(np.int64) * 80 + np.round(px[:, 0]).astype(np.int64))
         projs.append(SurfaceProjection(px=px, flat_index=flat, image_shape=(60, 80)))
-    fp = dict(rescue=True, min_surface_fraction=0.6, min_shared_fraction=0.5,
-              min_shared_points=8)
-    fp.update(filt)
-    params = SimpleNamespace(cavities=SimpleNamespace(filter=SimpleNamespace(**fp)))
-    st = S._Setup(job=SimpleNamespace(params=params), maps=None, proj=tuple(projs), src=None,
-                  F=None, seg_kw={})
-    st.extra["foil_mask"] = tuple(S._foil_mask(pr, shape) for pr in projs)
-    st.extra["both"] = projs[0].in_image & projs[1].in_image
-    return st
+    return dict(flat_index=[pr.flat_index for pr in projs],
+                visible=projs[0].in_image & projs[1].in_image,
+                foil_masks=[foil_mask(pr.px, grid_shape=shape, image_shape=pr.image_shape)
+                            for pr in projs],
+                min_surface_fraction=0.6, min_shared_fraction=0.5, min_shared_points=8)
 
 
 def _objs(labels):
-    return pd.DataFrame({"label": np.asarray(labels, np.int64)})
+    return np.asarray(labels, np.int64)
 
 
 def test_rescue_keeps_stereo_matched_outliers_on_the_foil():
-    st = _fake_setup()
+    kw = _rescue_inputs()
     lab1 = np.zeros((60, 80), np.int32)
     lab2 = np.zeros_like(lab1)
     lab1[15:35, 15:45] = 1          # agglomerate on the foil, seen by both (shifted by 3 px)
@@ -213,24 +210,26 @@ def test_rescue_keeps_stereo_matched_outliers_on_the_foil():
     lab2[20:24, 58:62] = 7
     flagged = (_objs([1, 2, 4]), _objs([3, 5]))
     kept = (_objs([6]), _objs([7]))
-    resc, pairs = S._rescue(st, (lab1, lab2), kept, flagged, np.array([[0, 0]]))
+    resc, pairs = rescue_flagged((lab1, lab2), kept, flagged, np.array([[0, 0]]), **kw)
     assert pairs.tolist() == [[1, 3]]
     assert resc[0].tolist() == [1] and resc[1].tolist() == [3]
     # the same scene with the cameras disagreeing (cam 2 object elsewhere): nothing rescued
     lab2b = np.zeros_like(lab2)
     lab2b[40:48, 10:30] = 3
-    _, pairs_b = S._rescue(st, (lab1, lab2b), kept, flagged, np.array([[0, 0]]))
+    _, pairs_b = rescue_flagged((lab1, lab2b), kept, flagged, np.array([[0, 0]]), **kw)
     assert len(pairs_b) == 0
-    # rescue off: the flags remove every outlier (the paper's plain filter)
-    _, pairs_off = S._rescue(_fake_setup(rescue=False), (lab1, lab2), kept, flagged,
-                             np.array([[0, 0]]))
-    assert len(pairs_off) == 0
+    # an object mostly off the foil (a window reflection) is not rescued
+    lab1c, lab2c = lab1.copy(), lab2.copy()
+    lab1c[0:10, :] = 1
+    lab2c[0:10, :] = 3
+    _, pairs_c = rescue_flagged((lab1c, lab2c), kept, flagged, np.array([[0, 0]]), **kw)
+    assert [1, 3] not in pairs_c.tolist()
 
 
 def test_outlier_kind():
     fl = pd.DataFrame({"label": [1, 2, 3, 4], "reason": ["border", "zscore", "border", "elongated"],
                        "z_log_area": [0.5, 4.0, 5.0, np.nan]})
-    assert S._outlier_kind(fl, 3.0).tolist() == ["cavity", "agglomerate", "agglomerate",
+    assert outlier_kind(fl, z_max=3.0).tolist() == ["cavity", "agglomerate", "agglomerate",
                                                  "agglomerate"]
 
 

@@ -186,7 +186,7 @@ def test_align_and_fit_in_an_arbitrary_frame():
     tf = np.array([-85.0, 30.0, 300.0])
     Q = P @ Rf.T + tf
     view = Rf @ np.array([85.0, -50.0, 300.0]) + tf
-    pose, res, inl, _ = stage.align_and_fit(Q, viewpoint=view)
+    pose, res, inl, _ = fl.align_and_fit(Q, viewpoint=view)
     back = fl.FoilPose.from_matrix(Rf.T @ pose.matrix, Rf.T @ (pose.offset_mm - tf))
     err = fl.pose_error(back, true)
     assert err["offset_mm"] < 0.03 and err["angle_deg"] < 0.03

@@ -34,12 +34,12 @@ import pandas as pd
 
 from .. import calibration as cal
 from ..errors import CalibrationError, InputError, ParamsError
-from ..io import list_frames, pair_stereo_files, read_json, write_json, write_table
+from ..io import list_frames, pair_stereo_files, write_json, write_table
+from ..synth import score
 from ..synth.campaign import ensure_calibration
 from ._common import Context
 
-__all__ = ["CalibrationRun", "run", "image_sources", "summary_table", "twin_truth_errors",
-           "load_selected", "enforce_verdict", "verdict_markdown", "pair_table",
+__all__ = ["CalibrationRun", "run", "image_sources", "summary_table", "load_selected", "enforce_verdict", "verdict_markdown", "pair_table",
            "calibration_labels", "example_pair", "check_facts", "table3_rows"]
 
 log = logging.getLogger(__name__)
@@ -112,55 +112,6 @@ def image_sources(ctx: Context) -> tuple[tuple[list, list], tuple[list, list] | 
         pr = pair_stereo_files(*sets[key])
         out.append((pr["files1"], pr["files2"]))
     return out[0], out[1]
-
-
-def _kabsch_rms(a, b) -> float:
-    """RMS distance between point sets after the best rigid motion mapping a onto b [mm]."""
-    ca, cb = a.mean(0), b.mean(0)
-    U, _, Vt = np.linalg.svd((a - ca).T @ (b - cb))
-    D = np.diag([1, 1, np.sign(np.linalg.det(Vt.T @ U.T))])
-    R = Vt.T @ D @ U.T
-    return float(np.sqrt(np.mean(np.sum(((a - ca) @ R.T + cb - b) ** 2, axis=1))))
-
-
-def twin_truth_errors(calib, ctx: Context, det_test) -> dict:
-    """The selected model against the twin's truth.
-
-    ``focal_length_pct`` and ``baseline_mm`` compare the calibrated pinhole with the true lens
-    and camera centres; with refraction on, the calibrated camera is the *virtual* camera that the
-    window makes (longer focal length, shifted centre, §3.1 and Fig. 3), so those two numbers are
-    reported for information and ``corner_3d_rms_mm`` is the measure of accuracy: the RMS distance
-    of the triangulated held-out corners to their true positions after one rigid registration.
-    """
-    from ..optics import camera_center, triangulate
-    truth = read_json(Path(ctx.twin) / "calibration" / "truth.json")
-    from ..optics import Camera
-    c1, c2 = Camera.from_dict(truth["rig"]["cam1"]), Camera.from_dict(truth["rig"]["cam2"])
-    f_true = np.array([c1.K[0, 0], c1.K[1, 1], c2.K[0, 0], c2.K[1, 1]])
-    f_cal = np.array([calib.cam1.K[0, 0], calib.cam1.K[1, 1], calib.cam2.K[0, 0], calib.cam2.K[1, 1]])
-    base_true = float(np.linalg.norm(camera_center(c2) - camera_center(c1)))
-    npz = np.load(Path(ctx.twin) / "calibration" / "truth.npz")
-    from ..synth.pattern import BoardPose, board_corners_mm, pose_to_world
-    n_cal = truth["sets"]["calib"]
-    board = ctx.params.calibration.board
-    obj = board_corners_mm(board.inner_corners, board.square_mm)
-    tri, true_pts = [], []
-    for k, idx in enumerate(det_test["pairs"]):
-        pose = BoardPose(npz["pose_origin_mm"][n_cal + idx], npz["pose_R"][n_cal + idx])
-        pts = pose_to_world(pose, obj)
-        # the detector's corner labels may be the board's flipped or reversed order: pair each
-        # detected corner with the true corner it images
-        true_px = npz["test_cam1_corners_px"][idx]
-        px1, px2 = det_test["px1"][k], det_test["px2"][k]
-        nearest = np.argmin(((px1[:, None, :] - true_px[None]) ** 2).sum(-1), axis=1)
-        true_pts.append(pts[nearest])
-        tri.append(triangulate(px1, px2, calib.cam1, calib.cam2))
-    rms = _kabsch_rms(np.vstack(tri), np.vstack(true_pts)) if tri else float("nan")
-    return {"refraction": truth["rig"]["window"] is not None,
-            "focal_length_pct": float(np.mean(100 * (f_cal - f_true) / f_true)),
-            "baseline_mm": calib.baseline_mm - base_true,
-            "baseline_true_mm": base_true,
-            "corner_3d_rms_mm": rms}
 
 
 def _detect(ctx: Context, files, *, min_pairs: int) -> dict:
@@ -362,7 +313,10 @@ def run(ctx: Context, *, enforce: bool = True) -> CalibrationRun:
                "image_size": list(size), "board_type": board.type,
                "square_mm": board.square_mm}
     if p.is_twin:
-        summary["twin_truth"] = twin_truth_errors(calibs[selected], ctx, det_test)
+        summary["twin_truth"] = score.calibration_truth(
+            calibs[selected], twin_dir=ctx.twin, inner_corners=board.inner_corners,
+            square_mm=board.square_mm, test_pairs=det_test["pairs"], px1=det_test["px1"],
+            px2=det_test["px2"])
     files["summary"] = write_json(ctx.data / "01_summary.json", summary, provenance=prov)
     result = CalibrationRun(calibs, errors, stats, ranking, selected,
                             {"calib": det_cal, "test": det_test}, summary, files,

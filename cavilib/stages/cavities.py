@@ -13,7 +13,7 @@ process pool or on Dask with identical results):
    :func:`segment.filter_objects`);
 3. match the single cavities between the cameras by their centroids (ideal pixels; epipolar
    constraint + the camera-to-camera homography of stage 02, :func:`matching.match_points`),
-   then decide on the flagged objects by geometric evidence, not size (:func:`_rescue`);
+   then decide on the flagged objects by geometric evidence, not size (:func:`cavilib.silhouette.rescue_flagged`);
 4. shape-by-silhouette on the foil surface of stage 03, projected once per camera with the
    pinhole model (the images are already corrected): cavity area = sum of the area elements of
    the surface points inside the cavity in both views, centroid x/c. Edges and points are
@@ -52,8 +52,7 @@ the true footprints on the surface points) and the segmentation IoU.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
-from pathlib import Path
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -67,14 +66,16 @@ from ..io import open_frames, write_json, write_table
 from ..matching import match_points
 from ..optics import fundamental_matrix
 from ..segment import (consistent_margin, filter_objects, prepare_reference, regionprops_table,
-                       relabel, sample_margin)
-from ..silhouette import (SurfaceProjection, cavity_areas, joint_edge_labels, point_cavity_index,
-                          surface_projection)
+                       sample_margin)
+from ..silhouette import (SurfaceProjection, cavity_areas, foil_mask, joint_edge_labels,
+                          object_columns, point_cavity_index, rescue_flagged,
+                          resolution_element_mm2, stereo_objects, surface_projection)
+from ..synth import score
 from ._segment import check_roi, mark_roi_border, segment_kwargs, segment_roi
 from ._common import Context
 
-__all__ = ["CavitiesRun", "FrameJob", "run", "frame_sources", "reference_images", "make_job",
-           "process_frame",
+__all__ = ["CavitiesRun", "FrameJob", "FrameSetup", "run", "frame_sources", "reference_images",
+           "make_job", "frame_setup", "process_frame",
            "frame_detail", "check_facts", "summary_table", "global_table", "CAVITY_TABLE_COLUMNS"]
 
 log = logging.getLogger(__name__)
@@ -114,11 +115,18 @@ class FrameJob:
     key: str = ""
 
 
-_SETUP: dict = {}
-
-
 @dataclass(eq=False)
-class _Setup:
+class FrameSetup:
+    """What every frame of a job reuses, built once by :func:`frame_setup` and passed along.
+
+    ``maps``: (cam1, cam2) undistort + dewarp remap maps; ``proj``: the surface projected into
+    each corrected view; ``src``: the frame sources; ``F``: fundamental matrix of the ideal
+    pixels; ``seg_kw``: segmenter keywords; ``world``: the twin's bubble world (or None);
+    ``reference``: prepared reference backgrounds (or None each); ``point_proj``: the points as
+    a 1 x N "image"; ``foil_mask``: per view, the pixels inside the projected grid;
+    ``both``: (N,) points inside both images.
+    """
+
     job: FrameJob
     maps: tuple
     proj: tuple
@@ -126,7 +134,10 @@ class _Setup:
     F: np.ndarray
     seg_kw: dict
     world: object = None
-    extra: dict = field(default_factory=dict)
+    reference: tuple = (None, None)
+    point_proj: SurfaceProjection | None = None
+    foil_mask: tuple = ()
+    both: np.ndarray | None = None
 
 
 def frame_sources(params, *, twin_dir=None):
@@ -156,11 +167,9 @@ def _seg_kwargs(params) -> dict:
                           return_margin=True)
 
 
-def _setup(job: FrameJob) -> _Setup:
-    """Per-process setup of a job (maps, projections, sources), built once and cached."""
-    key = job.key or str(id(job))
-    if key in _SETUP:
-        return _SETUP[key]
+def frame_setup(job: FrameJob) -> FrameSetup:
+    """Build what every frame of ``job`` reuses: remap maps, surface projections, the frame
+    sources, the prepared reference backgrounds and the foil masks (once per run or worker)."""
     p = job.params
     cam1, cam2 = job.cams
     H1, H2 = (None, None) if job.H is None else job.H
@@ -171,28 +180,23 @@ def _setup(job: FrameJob) -> _Setup:
         s1, s2 = _open_pair(job.video)
     else:
         s1, s2 = frame_sources(p, twin_dir=job.twin_dir)
-    world = getattr(s1, "world", None)
-    setup = _Setup(job, maps, proj, (s1, s2), fundamental_matrix(cam1, cam2), _seg_kwargs(p),
-                   world)
+    seg_kw = _seg_kwargs(p)
     # filtered once here, not per frame (segment.prepare_reference)
-    opts = {k: setup.seg_kw[k] for k in ("smooth_px", "psf_sigma_px", "psf_regularisation")
-            if k in setup.seg_kw}
-    setup.extra["reference"] = tuple(
-        None if r is None else prepare_reference(r, **opts)
-        for r in reference_images(p, (s1, s2), maps, twin=job.video is None))
+    opts = {k: seg_kw[k] for k in ("smooth_px", "psf_sigma_px", "psf_regularisation")
+            if k in seg_kw}
+    refs = tuple(None if r is None else prepare_reference(r, **opts)
+                 for r in reference_images(p, (s1, s2), maps, twin=job.video is None))
     # the points as a 1 x N "image": per-point labels sampled at sub-pixel positions go through
     # the silhouette functions unchanged (identity projection)
     n_pts = len(pts)
-    setup.extra["point_proj"] = SurfaceProjection(px=np.zeros((n_pts, 2)),
-                                                  flat_index=np.arange(n_pts, dtype=np.int64),
-                                                  image_shape=(1, n_pts), name="points")
-    setup.extra["foil_mask"] = tuple(_foil_mask(pr, tuple(job.surface["grid_shape"]))
-                                     for pr in proj)
-    setup.extra["both"] = proj[0].in_image & proj[1].in_image
-    if len(_SETUP) > 3:
-        _SETUP.pop(next(iter(_SETUP)))
-    _SETUP[key] = setup
-    return setup
+    point_proj = SurfaceProjection(px=np.zeros((n_pts, 2)),
+                                   flat_index=np.arange(n_pts, dtype=np.int64),
+                                   image_shape=(1, n_pts), name="points")
+    grid = tuple(job.surface["grid_shape"])
+    masks = tuple(foil_mask(pr.px, grid_shape=grid, image_shape=pr.image_shape) for pr in proj)
+    return FrameSetup(job, maps, proj, (s1, s2), fundamental_matrix(cam1, cam2), seg_kw,
+                      world=getattr(s1, "world", None), reference=refs, point_proj=point_proj,
+                      foil_mask=masks, both=proj[0].in_image & proj[1].in_image)
 
 
 def reference_images(params, sources, maps, *, twin: bool) -> tuple:
@@ -252,19 +256,6 @@ def reference_images(params, sources, maps, *, twin: bool) -> tuple:
     return (None, None)
 
 
-def _foil_mask(proj: SurfaceProjection, grid_shape) -> np.ndarray:
-    """(rows, cols) bool: pixels inside the outline of the projected surface grid (the foil)."""
-    rows, cols = proj.image_shape
-    px = np.asarray(proj.px, float).reshape(tuple(grid_shape) + (2,))
-    ring = np.concatenate([px[0, :], px[1:, -1], px[-1, -2::-1], px[-2:0:-1, 0]])
-    ring = ring[np.all(np.isfinite(ring), axis=1)]
-    mask = np.zeros((rows, cols), np.uint8)
-    if len(ring) >= 3:
-        lim = 4.0 * max(rows, cols)
-        cv2.fillPoly(mask, [np.round(np.clip(ring, -lim, lim)).astype(np.int32)], 1)
-    return mask.astype(bool)
-
-
 def _read(src, i, maps, cam_name):
     """Frame i of a source (image and, for the twin, truth labels), checked against the maps."""
     truth = None
@@ -283,22 +274,21 @@ def _read(src, i, maps, cam_name):
     return img, truth
 
 
-def _segment_filter(img, setup: _Setup, seed, cam: int):
+def _segment_filter(img, setup: FrameSetup, seed, cam: int):
     """Segment + filter one corrected image of camera ``cam`` (0, 1): (all labels, kept, flagged,
     raw margin).
 
     The classical segmenter gets the camera's corrected reference background when there is one
-    (:func:`reference_images`, prepared once in :func:`_setup`).
+    (:func:`reference_images`, prepared once in :func:`frame_setup`).
 
     ``kept``: the single-cavity population (sorted by label); ``flagged``: the objects the
     z-score / RANSAC / shape / border tests flag (with ``reason``), candidates for the rescue of
-    :func:`_rescue`. ``margin`` (classical segmenter) is the raw sub-pixel edge margin or None.
+    :func:`cavilib.silhouette.rescue_flagged`. ``margin`` (classical segmenter) is the raw sub-pixel edge margin or None.
     """
     p = setup.job.params.cavities
     kw = setup.seg_kw
-    refs = setup.extra.get("reference", (None, None))
-    if refs[cam] is not None:
-        kw = dict(kw, background=refs[cam])
+    if setup.reference[cam] is not None:
+        kw = dict(kw, background=setup.reference[cam])
     roi = check_roi(p.segment.roi, np.shape(img), key="cavities.segment",
                     path=setup.job.params.path)
     out = segment_roi(img, roi, **kw)
@@ -310,93 +300,6 @@ def _segment_filter(img, setup: _Setup, seed, cam: int):
                                    ransac_tol=p.filter.ransac_tol, seed=seed)
     kept = kept.sort_values("label").reset_index(drop=True)
     return lab, kept, removed.sort_values("label").reset_index(drop=True), margin
-
-
-def _outlier_kind(flagged: pd.DataFrame, z_max: float) -> np.ndarray:
-    """'agglomerate' for size / shape outliers, 'cavity' for objects flagged only as border-cut
-    (unless their size score is itself an outlier)."""
-    if not len(flagged):
-        return np.zeros(0, dtype=object)
-    r = flagged["reason"].astype(str).to_numpy()
-    z = flagged["z_log_area"].to_numpy(float)
-    only_border = (r == "border") & ~(np.nan_to_num(z, nan=0.0) > z_max)
-    return np.where(only_border, "cavity", "agglomerate").astype(object)
-
-
-def _rescue(st: _Setup, labs, kept, flagged, pairs1) -> tuple[list, np.ndarray]:
-    """Flagged objects that are cavitation on the foil: stereo-matched and on the surface.
-
-    Population 1 of the module docstring. A flagged object (size z-score / RANSAC / elongated /
-    border) is kept iff (a) its pixels lie on the projected foil grid in its view (share >=
-    ``min_surface_fraction``: reflections on the window and the region off the foil fail) and
-    (b) it has a partner in the other view covering the same foil area: the surface points inside
-    both silhouettes (the points are the calibrated geometry, so this is the homography + the
-    epipolar constraint applied to every point of the object, robust for extended or border-cut
-    objects whose centroids do not correspond) are >= ``min_shared_fraction`` of the smaller
-    silhouette's points and >= ``min_shared_points``; mutual best partners, one-to-one. Partners
-    are the objects left unmatched by the centroid matching (flagged or kept), at least one side
-    flagged.
-
-    Returns (per camera: the old labels rescued, in new-label order), and the (M, 2) old-label
-    pairs of the rescued stereo objects.
-    """
-    fp = st.job.params.cavities.filter
-    both = st.extra["both"]
-    empty = ([np.zeros(0, np.int64), np.zeros(0, np.int64)], np.zeros((0, 2), np.int64))
-    if not fp.rescue or not (len(flagged[0]) or len(flagged[1])):
-        return empty
-    samp, ok_obj, is_flag = [], [], []
-    for k in range(2):
-        lab, pr, mask = labs[k], st.proj[k], st.extra["foil_mask"][k]
-        nl = int(max([lab.max()] + [d["label"].max() for d in (kept[k], flagged[k]) if len(d)])) + 1
-        s = np.zeros(len(both), np.int64)
-        s[both] = lab.ravel()[pr.flat_index[both]]
-        samp.append(s)
-        area = np.bincount(lab.ravel(), minlength=nl).astype(float)
-        on = np.bincount(lab[mask], minlength=nl).astype(float)
-        frac = on / np.maximum(area, 1.0)
-        flag = np.zeros(nl, bool)
-        flag[flagged[k]["label"].to_numpy(np.int64)] = True
-        avail = np.zeros(nl, bool)
-        avail[flagged[k]["label"].to_numpy(np.int64)] = True
-        avail[kept[k]["label"].to_numpy(np.int64)] = True
-        used = kept[k]["label"].to_numpy(np.int64)[pairs1[:, k]] if len(pairs1) else []
-        avail[np.asarray(used, np.int64)] = False
-        avail[0] = False
-        ok_obj.append(avail & (frac >= fp.min_surface_fraction))
-        is_flag.append(flag)
-    s1, s2 = samp
-    sel = (s1 > 0) & (s2 > 0)
-    if not sel.any():
-        return empty
-    n1 = np.bincount(s1[s1 > 0], minlength=len(ok_obj[0]))
-    n2 = np.bincount(s2[s2 > 0], minlength=len(ok_obj[1]))
-    m2 = len(ok_obj[1])
-    code, cnt = np.unique(s1[sel] * m2 + s2[sel], return_counts=True)
-    l1, l2 = code // m2, code % m2
-    good = (ok_obj[0][l1] & ok_obj[1][l2] & (is_flag[0][l1] | is_flag[1][l2])
-            & (cnt >= fp.min_shared_points)
-            & (cnt >= fp.min_shared_fraction * np.minimum(n1[l1], n2[l2])))
-    df = pd.DataFrame({"l1": l1[good], "l2": l2[good], "n": cnt[good]})
-    if not len(df):
-        return empty
-    df = df.sort_values(["n", "l1", "l2"], ascending=[False, True, True], kind="stable")
-    best1 = df.drop_duplicates("l1")            # each object's best partner, then mutual
-    best2 = df.drop_duplicates("l2")
-    mutual = best1.merge(best2, on=["l1", "l2", "n"]).sort_values("l1")
-    pr_ = mutual[["l1", "l2"]].to_numpy(np.int64)
-    out = []
-    for k in range(2):
-        kept_lab = set(kept[k]["label"].tolist())
-        out.append(np.array([v for v in np.unique(pr_[:, k]) if v not in kept_lab], np.int64))
-    return out, pr_
-
-
-def _lut_relabel(lab: np.ndarray, order: np.ndarray) -> np.ndarray:
-    """Label image with old labels ``order`` renumbered 1..len(order) (others -> 0)."""
-    lut = np.zeros(int(max(lab.max(), order.max() if len(order) else 0)) + 1, np.int32)
-    lut[order] = np.arange(1, len(order) + 1, dtype=np.int32)
-    return lut[lab]
 
 
 def _reasons(removed: pd.DataFrame, n_rescued: int = 0) -> dict:
@@ -413,8 +316,12 @@ def _reasons(removed: pd.DataFrame, n_rescued: int = 0) -> dict:
     return out
 
 
-def process_frame(job: FrameJob, i: int, *, detail: bool = False) -> dict:
+def process_frame(job: FrameJob, i: int, *, setup: FrameSetup | None = None,
+                  detail: bool = False) -> dict:
     """Measure stereo frame ``i``: segmentation, filter, matching, silhouette areas (+ truth).
+
+    ``setup``: :func:`frame_setup` of ``job`` (built here when None: pass it for more than one
+    frame).
 
     Returns
     -------
@@ -423,51 +330,44 @@ def process_frame(job: FrameJob, i: int, *, detail: bool = False) -> dict:
     twin, ``true_member`` ((N,) bool). With ``detail``, also the corrected images, the label
     images before / after the filter, the pairs and the per-point cavity index (for figures).
     """
-    st = _setup(job)
+    st = setup if setup is not None else frame_setup(job)
     p = job.params
     i = int(i)
-    imgs, segs, truths, margins = [], [], [], []
+    imgs, labs_all, kept, flagged, truths, margins = [], [], [], [], [], []
     for k, (src, maps, name) in enumerate(zip(st.src, st.maps, ("cam1", "cam2"))):
         img, truth = _read(src, i, maps, name)
         c = dewarp_image(img, maps)
-        lab_all, kept, flagged, margin = _segment_filter(c, st, seed=[p.seed, i, k], cam=k)
+        lab_all, kp, fl, margin = _segment_filter(c, st, seed=[p.seed, i, k], cam=k)
         imgs.append(c)
-        segs.append([lab_all, None, kept, flagged])
+        labs_all.append(lab_all)
+        kept.append(kp)
+        flagged.append(fl)
         margins.append(margin)
         if truth is not None:
             truths.append(cv2.remap(truth, maps.map_x, maps.map_y, cv2.INTER_NEAREST,
                                     borderMode=cv2.BORDER_CONSTANT, borderValue=0))
-    k1, k2 = segs[0][2], segs[1][2]
-    pts1 = k1[["x_px", "y_px"]].to_numpy(float)
-    pts2 = k2[["x_px", "y_px"]].to_numpy(float)
+    k1, k2 = kept
     m = p.cavities.matching
-    idx, mrep = match_points(pts1, pts2, F=st.F, H=job.H12, epipolar_tol_px=m.epipolar_tol_px,
+    idx, mrep = match_points(k1[["x_px", "y_px"]].to_numpy(float),
+                             k2[["x_px", "y_px"]].to_numpy(float), F=st.F, H=job.H12,
+                             epipolar_tol_px=m.epipolar_tol_px,
                              homography_tol_px=m.homography_tol_px)
     idx = np.asarray(idx, np.int64).reshape(-1, 2)
     # population 1: flagged objects that are stereo-matched cavitation on the foil are kept
-    resc, rpairs = _rescue(st, (segs[0][0], segs[1][0]), (k1, k2), (segs[0][3], segs[1][3]), idx)
-    z_max = p.cavities.filter.z_max
-    objs, new_of = [], []
-    for k in range(2):
-        kept, flagged = segs[k][2], segs[k][3]
-        kk = kept.assign(kind="cavity", reason="")
-        fl = flagged.assign(kind=_outlier_kind(flagged, z_max))
-        extra = fl.set_index("label").loc[resc[k]].reset_index() if len(resc[k]) else fl.iloc[:0]
-        obj = pd.concat([kk, extra], ignore_index=True)
-        order = obj["label"].to_numpy(np.int64)
-        lab = _lut_relabel(segs[k][0], order)
-        segs[k][1] = lab
-        if margins[k] is not None:
-            margins[k] = consistent_margin(lab, margins[k])
-        lut = dict(zip(order.tolist(), range(1, len(order) + 1)))
-        objs.append(obj)
-        new_of.append(lut)
-    pairs = idx + 1                           # the kept objects are numbered 1..k in label order
-    if len(rpairs):
-        rp = np.array([[new_of[0][a], new_of[1][b]] for a, b in rpairs], np.int64)
-        pairs = np.concatenate([pairs, rp]) if len(pairs) else rp
+    fp = p.cavities.filter
+    resc, rpairs = ([np.zeros(0, np.int64)] * 2, np.zeros((0, 2), np.int64))
+    if fp.rescue:
+        resc, rpairs = rescue_flagged(
+            labs_all, [d["label"].to_numpy(np.int64) for d in kept],
+            [d["label"].to_numpy(np.int64) for d in flagged], idx,
+            flat_index=[pr.flat_index for pr in st.proj], visible=st.both,
+            foil_masks=st.foil_mask, min_surface_fraction=fp.min_surface_fraction,
+            min_shared_points=fp.min_shared_points, min_shared_fraction=fp.min_shared_fraction)
+    objs, (lab1, lab2), pairs = stereo_objects(labs_all, kept, flagged, idx, resc, rpairs,
+                                               z_max=fp.z_max)
+    margins = [None if mg is None else consistent_margin(lab, mg)
+               for lab, mg in zip((lab1, lab2), margins)]
     surf = job.surface
-    lab1, lab2 = segs[0][1], segs[1][1]
     if p.cavities.subpixel_edges and margins[0] is not None:
         # each surface point against ONE sub-pixel edge placed from both views' margins
         # (cavities.edge_join; silhouette.joint_edge_labels explains the bias it removes)
@@ -475,108 +375,53 @@ def process_frame(job: FrameJob, i: int, *, detail: bool = False) -> dict:
                               for lab, mg, pr in zip((lab1, lab2), margins, st.proj))
         pl1, pl2 = joint_edge_labels(c1, m1, c2, m2, rule=p.cavities.edge_join)
         args = (pl1[None, :].astype(np.int32), pl2[None, :].astype(np.int32), pairs,
-                st.extra["point_proj"], st.extra["point_proj"])
+                st.point_proj, st.point_proj)
     else:
         args = (lab1, lab2, pairs, st.proj[0], st.proj[1])
     cav = cavity_areas(*args, surf["area_mm2"], surf["x_c"], surf["points_mm"])
     kpt = point_cavity_index(*args)
-    member = kpt >= 0
     cav.insert(0, "frame", i)
-    o1, o2 = objs
-    r1 = cav["label1"].to_numpy(np.int64) - 1 if len(cav) else np.zeros(0, np.int64)
-    r2 = cav["label2"].to_numpy(np.int64) - 1 if len(cav) else np.zeros(0, np.int64)
-    cav["area1_px"] = o1["area_px"].to_numpy()[r1]
-    cav["area2_px"] = o2["area_px"].to_numpy()[r2]
-    agg = (o1["kind"].to_numpy(object)[r1] == "agglomerate") | \
-          (o2["kind"].to_numpy(object)[r2] == "agglomerate")
-    cav["kind"] = np.where(agg, "agglomerate", "cavity").astype(object)
-    cav["touches_border"] = (o1["touches_border"].to_numpy(bool)[r1]
-                             | o2["touches_border"].to_numpy(bool)[r2])
+    cav = object_columns(cav, objs)
     for c, v in (("matched", False), ("true_cavity", -1), ("true_area_mm2", np.nan),
                  ("true_kind", ""), ("true_complete", False)):
         cav[c] = v
     cav = cav.astype({"true_cavity": np.int64, "matched": bool, "true_complete": bool,
                       "touches_border": bool})
-    n_resc = [len(resc[0]), len(resc[1])]
-    report = {"frame": i, "n_segments": [int(segs[0][0].max()), int(segs[1][0].max())],
+    report = {"frame": i, "n_segments": [int(labs_all[0].max()), int(labs_all[1].max())],
               "n_kept": [len(k1), len(k2)], "n_pairs": int(len(pairs)),
               "n_cavities": int(len(cav)),
-              "filter": {n: _reasons(s[3], r)
-                         for n, s, r in zip(("cam1", "cam2"), segs, n_resc)},
+              "filter": {n: _reasons(f, len(r)) for n, f, r in zip(("cam1", "cam2"), flagged, resc)},
               "kinds": {"cavity": int(((cav["kind"] == "cavity") & ~cav["touches_border"]).sum()),
                         "agglomerate": int((cav["kind"] == "agglomerate").sum()),
                         "touches_border": int(cav["touches_border"].sum())},
               "n_rescued_pairs": int(len(rpairs)),
               "removed_epipolar": int(mrep["removed_epipolar"]),
               "removed_homography": int(mrep["removed_homography"])}
-    out = {"cavities": cav, "member": member, "report": report, "iou": None}
+    out = {"cavities": cav, "member": kpt >= 0, "report": report, "iou": None}
     if truths and job.truth_sy is not None and st.world is not None:
-        out.update(_truth(job, st, i, cav, kpt, segs, truths))
-        cav = out["cavities"]
+        out.update(score.cavity_frame_truth(cav, kpt, (lab1, lab2), truths, world=st.world,
+                                            time_s=st.src[0].time_s(i), surface_sy=job.truth_sy,
+                                            domain=job.truth_domain,
+                                            area_mm2=surf["area_mm2"]))
     if detail:
-        out.update(images=imgs, labels_all=[s[0] for s in segs], labels=[lab1, lab2],
-                   kept=[k1, k2], removed=[segs[0][3], segs[1][3]], objects=objs,
-                   pairs=pairs, point_cavity=kpt,
+        out.update(images=imgs, labels_all=labs_all, labels=[lab1, lab2], kept=kept,
+                   removed=flagged, objects=objs, pairs=pairs, point_cavity=kpt,
                    truth_labels=truths or None)
     return out
 
 
-def _truth(job, st, i, cav, kpt, segs, truths) -> dict:
-    """Twin only: segmentation IoU and the measured cavities matched to the true cavities."""
-    from ..synth.bubbles import footprint_index_sy, true_cavities
-    world = st.world
-    t = st.src[0].time_s(i)
-    iou = []
-    for (lab_all, lab, _, _), tr in zip(segs, truths):
-        a, b = lab > 0, tr != 0
-        u = np.count_nonzero(a | b)
-        iou.append(float(np.count_nonzero(a & b) / u) if u else 1.0)
-    s, y = job.truth_sy
-    fp = footprint_index_sy(world, t, s, y)
-    true_member = fp >= 0
-    groups, b2c = true_cavities(world, t)
-    cav = cav.copy()
-    if len(cav) and len(groups):
-        lut = np.full(int(world.bubbles["bubble_id"].max()) + 2, -1, np.int64)
-        for b, c in b2c.items():
-            lut[b] = c
-        tc = np.where(fp >= 0, lut[np.maximum(fp, 0)], -1)
-        sel = (kpt >= 0) & (tc >= 0)
-        w = np.asarray(job.surface["area_mm2"], float)[sel]
-        code = kpt[sel] * (len(groups) + 1) + tc[sel]
-        uc, inv = np.unique(code, return_inverse=True)
-        ov = np.bincount(inv, weights=w)
-        mk, mt = uc // (len(groups) + 1), uc % (len(groups) + 1)
-        # mutual best overlap: each measured cavity to one true cavity and back
-        ov_df = pd.DataFrame({"k": mk, "t": mt, "ov": ov})
-        best_k = ov_df.loc[ov_df.groupby("k")["ov"].idxmax()]
-        best_t = ov_df.loc[ov_df.groupby("t")["ov"].idxmax()]
-        mutual = best_k.merge(best_t, on=["k", "t", "ov"])
-        s0, s1, y0, y1 = job.truth_domain
-        g = groups.set_index("true_cavity")
-        rows = cav.index[cav["cavity"].isin(mutual["k"])]
-        kmap = dict(zip(mutual["k"], mutual["t"]))
-        for r in rows:                       # a few dozen cavities
-            tcv = kmap[int(cav.at[r, "cavity"])]
-            gr = g.loc[tcv]
-            cav.at[r, "matched"] = True
-            cav.at[r, "true_cavity"] = int(tcv)
-            cav.at[r, "true_area_mm2"] = float(gr["area_mm2"])
-            cav.at[r, "true_kind"] = str(gr["kind"])
-            cav.at[r, "true_complete"] = bool(gr["s0_mm"] > s0 + 0.5 and gr["s1_mm"] < s1 - 0.5
-                                              and gr["y0_mm"] > y0 + 0.5 and gr["y1_mm"] < y1 - 0.5)
-    return {"cavities": cav, "iou": iou, "true_member": true_member,
-            "n_true": int(len(groups))}
-
-
 def _measure_chunk(item) -> dict:
-    """Worker task: frames [a, b) of a job -> cavity rows, reports, occupancies."""
-    job, a, b = item
+    """Worker task: frames [a, b) of a job -> cavity rows, reports, occupancies.
+
+    ``item``: (job, a, b[, setup]); without a setup (a worker process) it is built here, once
+    for the chunk."""
+    job, a, b = item[:3]
+    setup = item[3] if len(item) > 3 and item[3] is not None else frame_setup(job)
     occ = stats.occupancy_init(job.surface["area_mm2"])
     occ_true = stats.occupancy_init(job.surface["area_mm2"]) if job.truth_sy is not None else None
     cavs, reports, ious = [], [], []
     for i in range(a, b):
-        r = process_frame(job, i)
+        r = process_frame(job, i, setup=setup)
         cavs.append(r["cavities"])
         reports.append(r["report"])
         occ = stats.occupancy_update(occ, r["member"])
@@ -604,6 +449,7 @@ class CavitiesRun:
     job: FrameJob
     reports: list
     true_occupancy: object = None
+    setup: FrameSetup | None = None
 
 
 def _check_surface(surface: dict, proj, path) -> None:
@@ -686,7 +532,7 @@ def run(ctx: Context, *, calibration=None, dewarp: dict | None = None,
     """Run stage 04 and write ``data/cavities.parquet`` and ``data/04_summary.json``."""
     p = ctx.params
     job = job or make_job(ctx, calibration=calibration, dewarp=dewarp, surface=surface)
-    st = _setup(job)
+    st = frame_setup(job)
     n = min(len(st.src[0]), len(st.src[1]))
     if n == 0:
         raise InputError(f"{st.src[0].name(0) if len(st.src[0]) else 'cavities.video'}: the "
@@ -694,7 +540,9 @@ def run(ctx: Context, *, calibration=None, dewarp: dict | None = None,
     if p.cavities.max_frames:
         n = min(n, int(p.cavities.max_frames))
     cs = int(p.cavities.chunk_frames)
-    items = [(job, a, min(a + cs, n)) for a in range(0, n, cs)]
+    # serially the chunks share this process's setup; a worker process builds its own per chunk
+    shared = st if p.executor.kind == "serial" else None
+    items = [(job, a, min(a + cs, n), shared) for a in range(0, n, cs)]
     ex = {"kind": p.executor.kind, "workers": p.executor.workers}
     if p.executor.address:
         ex["address"] = p.executor.address
@@ -782,12 +630,9 @@ def run(ctx: Context, *, calibration=None, dewarp: dict | None = None,
         "executor": p.executor.kind,
     }
     if job.truth_sy is not None:
-        summary["twin_truth"] = _truth_summary(p, cavs, parts, occ_true)
-        if occ_true is not None and occ_true.total_mm2 > 0:
-            ct = _safe(stats.collapse_region, distribution=stats.occupancy_profile(
-                occ_true, surf["x_c"], bins=bins), value_column="occupancy")
-            summary["twin_truth"]["collapse_region_true"] = (None if ct is None
-                                                             else [float(ct[0]), float(ct[1])])
+        summary["twin_truth"] = score.cavity_truth_summary(
+            cavs, [v for part in parts for pair in part["iou"] for v in pair], occ_true,
+            single=single, min_area_mm2=p.cavities.min_area_mm2, x_c=surf["x_c"], bins=bins)
         summary["area_error"] = summary["twin_truth"]["area_error"]
         summary["segmentation_iou"] = summary["twin_truth"]["segmentation_iou"]
         summary["ica_tca_truth"] = summary["twin_truth"].get("ica_tca_true")
@@ -797,32 +642,7 @@ def run(ctx: Context, *, calibration=None, dewarp: dict | None = None,
                                               ctx.data / "foil_surface.npz") if f.is_file()])
     files = {"cavities": write_table(ctx.data / "cavities.parquet", cavs, provenance=prov),
              "summary": write_json(ctx.data / "04_summary.json", summary, provenance=prov)}
-    return CavitiesRun(cavs, dist, occ, summary, files, job, reports, occ_true)
-
-
-def resolution_element_mm2(px, grid_shape, area_mm2, visible) -> float | None:
-    """The foil area imaged by one pixel [mm²]: per cell of the surface grid, the cell's area
-    on the foil over the area of its image (the quadrilateral of its four projected corners)
-    [px²], median over the cells whose corners are all ``visible``. Independent of the grid's
-    spacing (unlike the area per distinct pixel hit, which a grid coarser than the pixels
-    caps at the grid element).
-    """
-    ny, nx = grid_shape
-    if ny < 2 or nx < 2:
-        return None
-    P = np.asarray(px, float).reshape(ny, nx, 2)
-    A = np.asarray(area_mm2, float).reshape(ny, nx)
-    V = np.asarray(visible, bool).reshape(ny, nx)
-    a, b, c, d = P[:-1, :-1], P[:-1, 1:], P[1:, 1:], P[1:, :-1]
-    cross = lambda u, v: u[..., 0] * v[..., 1] - u[..., 1] * v[..., 0]
-    img = 0.5 * np.abs(cross(c - a, d - b))           # quadrilateral area [px²]
-    cell = 0.25 * (A[:-1, :-1] + A[:-1, 1:] + A[1:, 1:] + A[1:, :-1])
-    ok = V[:-1, :-1] & V[:-1, 1:] & V[1:, 1:] & V[1:, :-1] & (img > 0)
-    return float(np.median(cell[ok] / img[ok])) if ok.any() else None
-
-
-#: image area [px] from which the classical segmenter's edge is unbiased (radius ~4 px)
-RESOLVED_PX = 50
+    return CavitiesRun(cavs, dist, occ, summary, files, job, reports, occ_true, st)
 
 
 def _single(cavs: pd.DataFrame) -> pd.Series:
@@ -832,66 +652,13 @@ def _single(cavs: pd.DataFrame) -> pd.Series:
     return (cavs["kind"] == "cavity") & ~cavs["touches_border"].astype(bool)
 
 
-def _truth_summary(p, cavs, parts, occ_true) -> dict:
-    ious = [v for part in parts for pair in part["iou"] for v in pair]
-    sel = (cavs["matched"] & cavs["true_complete"] & (cavs["true_area_mm2"] > p.cavities.min_area_mm2)
-           & _single(cavs) if len(cavs) else pd.Series(dtype=bool))
-    err = (100.0 * (cavs.loc[sel, "area_mm2"] - cavs.loc[sel, "true_area_mm2"])
-           / cavs.loc[sel, "true_area_mm2"]) if len(cavs) else pd.Series(dtype=float)
-    single = cavs.loc[sel, "true_kind"] == "single" if len(cavs) else pd.Series(dtype=bool)
-    area_error = {"n": int(sel.sum()),
-                  "median_abs_pct": float(np.median(np.abs(err))) if len(err) else None,
-                  "bias_pct": float(np.median(err)) if len(err) else None,
-                  "mean_pct": float(np.mean(err)) if len(err) else None,
-                  "p90_abs_pct": float(np.quantile(np.abs(err), 0.9)) if len(err) else None,
-                  "min_area_mm2": p.cavities.min_area_mm2}
-    # isolated bubbles vs true agglomerates (touching / overlapping footprints, the sheet):
-    # the latter include merged neighbours, which inflate the distribution (paper §4.1.1)
-    for tag, m in (("single", single), ("merged", ~single)):
-        e = err[m] if len(err) else err
-        area_error[f"n_{tag}"] = int(len(e))
-        area_error[f"median_abs_pct_{tag}"] = float(np.median(np.abs(e))) if len(e) else None
-        area_error[f"bias_pct_{tag}"] = float(np.median(e)) if len(e) else None
-        area_error[f"p90_abs_pct_{tag}"] = float(np.quantile(np.abs(e), 0.9)) if len(e) else None
-    # the segmenter's resolution limit: a front-lit bubble of radius < ~4 px has a bright rim
-    # thinner than the blur, whose half-contrast edge lies outside the footprint (+12 % area at
-    # r = 2.7 px, +4 % at 3.5 px, < 1 % from 4.5 px for one view of a synthetic disk); the error
-    # by size and over the cavities of >= RESOLVED_PX px in both views show it
-    if len(err):
-        px_min = np.minimum(cavs.loc[sel, "area1_px"], cavs.loc[sel, "area2_px"]).to_numpy(float)
-        res = px_min >= RESOLVED_PX
-        area_error["resolved_px"] = RESOLVED_PX
-        area_error["n_resolved"] = int(res.sum())
-        area_error["bias_pct_resolved"] = float(np.median(err[res])) if res.any() else None
-        area_error["median_abs_pct_resolved"] = (float(np.median(np.abs(err[res])))
-                                                 if res.any() else None)
-        edges = [p.cavities.min_area_mm2, 2.0, 5.0, 10.0, 30.0, np.inf]
-        cls = pd.cut(cavs.loc[sel, "true_area_mm2"], edges)
-        tab = pd.DataFrame({"err": err.to_numpy(), "px": px_min, "cls": cls.to_numpy()})
-        g = tab.groupby("cls", observed=True)
-        area_error["by_size"] = [{"true_area_mm2": [float(iv.left), float(iv.right)],
-                                  "n": int(len(d)), "bias_pct": float(np.median(d["err"])),
-                                  "median_abs_pct": float(np.median(np.abs(d["err"]))),
-                                  "median_image_px": float(np.median(d["px"]))}
-                                 for iv, d in g]
-    n_meas = int(len(cavs))
-    out = {"area_error": area_error,
-           "segmentation_iou": float(np.median(ious)) if ious else None,
-           "matched_fraction": float(cavs["matched"].mean()) if n_meas else None,
-           "n_unmatched_cavities": int((~cavs["matched"]).sum()) if n_meas else 0}
-    if occ_true is not None and occ_true.total_mm2 > 0:
-        out["ica_tca_true"] = stats.ica_tca(occ_true)
-        out["total_cavitation_area_true_mm2"] = occ_true.total_mm2
-    return out
-
-
 # --------------------------------------------------------------------------------------------
 # notebook helpers
 # --------------------------------------------------------------------------------------------
 
 def frame_detail(result: CavitiesRun, i: int) -> dict:
     """Everything about one frame for the figures (images, labels, pairs, per-point index)."""
-    return process_frame(result.job, int(i), detail=True)
+    return process_frame(result.job, int(i), setup=result.setup, detail=True)
 
 
 def busiest_frame(result: CavitiesRun) -> int:
@@ -918,7 +685,7 @@ def summary_table(result: CavitiesRun, *, digits: int = 3) -> pd.DataFrame:
         rows.update({"area error median |%|": t["area_error"]["median_abs_pct"],
                      "area error bias %": t["area_error"]["bias_pct"],
                      "cavities compared": t["area_error"]["n"],
-                     f"resolved (>= {RESOLVED_PX} px in both views): bias %":
+                     f"resolved (>= {score.RESOLVED_PX} px in both views): bias %":
                          t["area_error"].get("bias_pct_resolved"),
                      "isolated: median |%|": t["area_error"].get("median_abs_pct_single"),
                      "isolated: bias %": t["area_error"].get("bias_pct_single"),

@@ -29,21 +29,22 @@ import numpy as np
 import pandas as pd
 
 from .. import calibration as cal
-from ..dewarp import dewarp_points, fit_homography, homography_residuals
+from ..dewarp import (ESTIMATORS, board_corner_deviation, camera_to_camera_homography,
+                      detect_board, detect_pairs, fit_dewarp, homography_residuals,
+                      reprojection_check, residual_rows)
 from ..errors import ChainError, InputError, ParamsError
-from ..io import list_frames, pair_stereo_files, read_image, read_json, write_json, write_table
-from ..matching import estimate_homography_between_cameras, undistorted_pixels
+from ..io import list_frames, pair_stereo_files, read_json, write_json, write_table
+from ..synth import score
 from ._common import Context
 
 __all__ = ["DewarpRun", "run", "image_sources", "detect_pairs", "fit_dewarp",
            "reprojection_check", "camera_to_camera_homography", "load_dewarp",
-           "compare_conditions", "table3_rows", "residual_table", "check_facts", "twin_truth",
+           "compare_conditions", "table3_rows", "residual_table", "check_facts",
            "PAPER_TABLE3", "dewarp_verdict", "verdict_markdown", "DEWARP_VERDICT_LIMITS"]
 
 log = logging.getLogger(__name__)
 
 CAMS = ("cam1", "cam2")
-ESTIMATORS = ("ransac", "lstsq")
 
 #: Table 3 of the paper, total reprojection rows: (mean, max) [mm] and [%]
 PAPER_TABLE3 = {"with_dewarp": {"mean_mm": 0.016, "max_mm": 0.098, "mean_pct": 0.32,
@@ -175,256 +176,10 @@ def image_sources(ctx: Context) -> dict:
             "test_source": "test" if test else "fit", "stereo_source": source, "twin": None}
 
 
-def _read_sized(path, size: list) -> np.ndarray:
-    img = read_image(path)
-    s = (int(img.shape[1]), int(img.shape[0]))
-    if not size:
-        size.append(s)
-    elif s != size[0]:
-        raise InputError(f"{path}: image is {s[0]}x{s[1]} px but the other dewarp images are "
-                         f"{size[0][0]}x{size[0][1]} px (width x height); every pattern image of "
-                         "both cameras must come from the same sensor size")
-    return img
-
-
-def _detect(path, inner_corners, size: list, *, required: bool, subpix_window=None):
-    c = cal.detect_corners(_read_sized(path, size), inner_corners=inner_corners,
-                           subpix_window=subpix_window)
-    if c is None and required:
-        nc, nr = inner_corners
-        raise InputError(f"{path}: no chessboard of {nc}x{nr} inner corners found; every dewarp "
-                         "pattern image must show the whole board (check the file, or "
-                         "`calibration.board.inner_corners`)")
-    return c
-
-
-def detect_pairs(atm_files, vac_files, *, inner_corners, size: list | None = None,
-                 camera: str = "cam1", corner_tol: float = cal.CORNER_TOL_SQUARES,
-                 dropped: list | None = None, subpix_window=None) -> tuple[list, list]:
-    """Corners of atmospheric/vacuum pairs of one camera, matched corner by corner.
-
-    Parameters
-    ----------
-    atm_files, vac_files : list of path
-        The k-th atmospheric image and the k-th vacuum image show the same board pose.
-    inner_corners : (int, int)
-    size : list, optional
-        Shared [(width, height)] of the images seen so far (filled on the first image); every
-        image must have this size.
-    camera : str
-        Label used in messages.
-    corner_tol : float
-        Per-corner check (:func:`cavilib.calibration.corner_model_residuals`): a pair with a
-        corner further than this from the board model [squares] is dropped.
-    dropped : list, optional
-        Filled with one line per dropped pair (files and reason).
-
-    Returns
-    -------
-    m_atm, m_vac : lists of (N, 2) ndarray [px]
-
-    Raises
-    ------
-    InputError
-        Unequal counts, the board not found in an image, images of different size, or corners of
-        a pair that do not correspond (different board poses).
-    """
-    size = [] if size is None else size
-    if len(atm_files) != len(vac_files):
-        raise InputError(f"{camera}: {len(atm_files)} atmospheric but {len(vac_files)} vacuum "
-                         "images; pairs are matched by frame number or sorted file name")
-    m_atm, m_vac = [], []
-    for fa, fv in zip(atm_files, vac_files):
-        a = _detect(fa, inner_corners, size, required=True, subpix_window=subpix_window)
-        v = _detect(fv, inner_corners, size, required=True, subpix_window=subpix_window)
-        spacing = float(np.median(np.linalg.norm(np.diff(a, axis=0), axis=1)))
-        if np.median(np.linalg.norm(v - a, axis=1)) > 0.25 * spacing:
-            if np.median(np.linalg.norm(v[::-1] - a, axis=1)) <= 0.25 * spacing:
-                v = v[::-1].copy()
-            else:
-                raise InputError(f"{camera}: the corners of {fa} and {fv} are more than a quarter "
-                                 "square apart; an atmospheric/vacuum pair must show the same "
-                                 "board pose (check the file names: pairs are matched by frame "
-                                 "number)")
-        worst = max(_corner_check(a, inner_corners), _corner_check(v, inner_corners))
-        if worst > corner_tol:
-            msg = (f"{fa.name if hasattr(fa, 'name') else fa} / "
-                   f"{fv.name if hasattr(fv, 'name') else fv}: a corner lies {worst:.2f} squares "
-                   f"from the board model (> {corner_tol}); pair dropped")
-            log.warning("%s: %s", camera, msg)
-            if dropped is not None:
-                dropped.append(f"{camera}: {msg}")
-            continue
-        m_atm.append(a)
-        m_vac.append(v)
-    if not m_atm:
-        raise InputError(f"{camera}: every atmospheric/vacuum pair failed the per-corner check "
-                         f"(first {atm_files[0]}); check the images or raise "
-                         "`calibration.corners.max_model_squares`")
-    return m_atm, m_vac
-
-
-def _corner_check(c, inner_corners) -> float:
-    """Worst corner's distance from the board model, in median square spacings [-]."""
-    nc, nr = inner_corners
-    g = np.asarray(c, float).reshape(nr, nc, 2)
-    spacing = float(np.median(np.r_[np.linalg.norm(np.diff(g, axis=1), axis=2).ravel(),
-                                    np.linalg.norm(np.diff(g, axis=0), axis=2).ravel()]))
-    return float(cal.corner_model_residuals(c, inner_corners).max()) / spacing
-
-
-# --------------------------------------------------------------------------------------------
-# the homographies and their checks
-# --------------------------------------------------------------------------------------------
-
-def fit_dewarp(m_atm, m_vac, *, camera: str = "cam1", ransac_threshold_px: float = 1.0) -> dict:
-    """Fit Eq. 4, m = H m', to all corners of a camera's fit pairs, by RANSAC and least squares.
-
-    Parameters
-    ----------
-    m_atm, m_vac : list of (N, 2) ndarray, or (N, 2) ndarray
-        Atmospheric corners m' and vacuum corners m [px], same order.
-    camera : str
-        Label used in messages.
-    ransac_threshold_px : float
-        RANSAC inlier threshold [px].
-
-    Returns
-    -------
-    dict
-        {"ransac"|"lstsq": (H, HomographyResiduals)}.
-    """
-    a = np.vstack(m_atm) if isinstance(m_atm, (list, tuple)) else np.asarray(m_atm, float)
-    v = np.vstack(m_vac) if isinstance(m_vac, (list, tuple)) else np.asarray(m_vac, float)
-    if len(a) < 4 or len(v) < 4:
-        raise InputError(f"{camera}: only {min(len(a), len(v))} matched corners in the dewarp fit "
-                         "pairs; the homography of Eq. 4 needs at least 4 (give pattern images "
-                         "where the board is found, `dewarp.images`)")
-    if a.shape != v.shape:
-        raise InputError(f"{camera}: {len(a)} atmospheric corners but {len(v)} vacuum corners")
-    return {m: fit_homography(a, v, method=m, ransac_threshold_px=ransac_threshold_px)
-            for m in ESTIMATORS}
-
-
 def _stats(res) -> dict:
     return {"before": {"mean": res.mean_before_px, "max": res.max_before_px},
             "after": {"mean": res.mean_after_px, "max": res.max_after_px},
             "n_points": int(len(res.before_px)), "n_inliers": res.n_inliers}
-
-
-def _table3_stats(errors: pd.DataFrame, square_mm: float) -> dict:
-    s = cal.heldout_statistics(errors)
-    return {"mean_mm": s["mean_abs_mm"], "max_mm": s["max_mm"],
-            "mean_pct": 100.0 * s["mean_abs_mm"] / square_mm, "max_pct": s["max_pct"],
-            "mean_signed_mm": s["mean_mm"], "std_mm": s["std_mm"], "n": s["n"]}
-
-
-def reprojection_check(calib, H: dict, px1_list, px2_list, *, inner_corners,
-                       square_mm: float) -> tuple[dict, dict]:
-    """The total reprojection rows of Table 3: held-out errors with and without dewarping.
-
-    Parameters
-    ----------
-    calib : StereoCalibration
-        Calibration valid at atmospheric pressure (stage 01).
-    H : dict
-        {"cam1": H1, "cam2": H2} with m = H m'.
-    px1_list, px2_list : list of (N, 2) ndarray
-        Corners of stereo pattern pairs taken under vacuum [px], board order.
-    inner_corners : (int, int)
-    square_mm : float
-        Square of the board [mm].
-
-    Returns
-    -------
-    stats : dict
-        {"with_dewarp"|"without_dewarp": {mean_mm (mean |e|), max_mm (max |e|), mean_pct,
-        max_pct, mean_signed_mm, std_mm, n}}.
-    errors : dict
-        {"with_dewarp"|"without_dewarp": DataFrame of adjacent-corner errors}.
-    """
-    obj = cal.board_object_points(inner_corners, square_mm)
-    d1 = [dewarp_points(p, H["cam1"]) for p in px1_list]
-    d2 = [dewarp_points(p, H["cam2"]) for p in px2_list]
-    errors = {"with_dewarp": cal.heldout_errors(calib, obj, d1, d2, square_mm=square_mm),
-              "without_dewarp": cal.heldout_errors(calib, obj, px1_list, px2_list,
-                                                   square_mm=square_mm)}
-    return {k: _table3_stats(e, square_mm) for k, e in errors.items()}, errors
-
-
-def camera_to_camera_homography(calib, H: dict, px1_list, px2_list, *,
-                                ransac_px: float = 10.0) -> tuple[np.ndarray, dict]:
-    """The rough homography ideal cam1 px -> ideal cam2 px used to match points (§3.4).
-
-    Corners of the vacuum stereo pairs are dewarped (m' = H⁻¹ m) and undistorted to ideal pinhole
-    pixels of the calibrated cameras (K [undistort(m'), 1]), then ``cv2.findHomography`` (RANSAC,
-    ``ransac_px``) maps camera 1 onto camera 2. The pattern moves through a volume, so no single
-    homography is exact: the transfer residuals are reported with it.
-
-    Returns
-    -------
-    H12 : (3, 3) ndarray
-    report : dict
-        ``n_points``, ``n_inliers``, ``median_transfer_px``, ``p95_transfer_px``,
-        ``max_transfer_px`` (over all points).
-    """
-    q1 = np.vstack([undistorted_pixels(dewarp_points(p, H["cam1"]), calib.cam1) for p in px1_list])
-    q2 = np.vstack([undistorted_pixels(dewarp_points(p, H["cam2"]), calib.cam2) for p in px2_list])
-    if len(q1) < 4:
-        raise InputError(f"only {len(q1)} stereo corners under vacuum; the camera-to-camera "
-                         "homography needs at least 4")
-    H12, inl = estimate_homography_between_cameras(q1, q2, ransac_px=ransac_px,
-                                                   return_inliers=True)
-    t = np.hstack([q1, np.ones((len(q1), 1))]) @ H12.T
-    d = np.linalg.norm(t[:, :2] / t[:, 2:3] - q2, axis=1)
-    return H12, {"n_points": int(len(q1)), "n_inliers": int(inl.sum()),
-                 "median_transfer_px": float(np.median(d)),
-                 "p95_transfer_px": float(np.percentile(d, 95)), "max_transfer_px": float(d.max()),
-                 "ransac_px": float(ransac_px)}
-
-
-def _residual_rows(camera, set_name, estimator, m_atm_list, m_vac_list, H, inliers=None):
-    a, v = np.vstack(m_atm_list), np.vstack(m_vac_list)
-    pair = np.concatenate([np.full(len(x), k) for k, x in enumerate(m_atm_list)])
-    Ha = np.hstack([a, np.ones((len(a), 1))]) @ H.T
-    Ha = Ha[:, :2] / Ha[:, 2:3]
-    before, after = v - a, v - Ha
-    return pd.DataFrame({
-        "camera": camera, "set": set_name, "estimator": estimator, "pair": pair,
-        "x_px": a[:, 0], "y_px": a[:, 1], "dx_before_px": before[:, 0],
-        "dy_before_px": before[:, 1], "dx_after_px": after[:, 0], "dy_after_px": after[:, 1],
-        "before_px": np.linalg.norm(before, axis=1), "after_px": np.linalg.norm(after, axis=1),
-        "inlier": np.ones(len(a), bool) if inliers is None else inliers})
-
-
-def _nearest(det, true):
-    idx = np.argmin(((det[:, None, :] - true[None]) ** 2).sum(-1), axis=1)
-    return true[idx]
-
-
-def twin_truth(ctx: Context, src: dict, corners: dict, H: dict, calib) -> dict:
-    """The run against the twin's truth: what the homography can represent, detection error,
-    and the Table 3 rows on noise-free corners (the vacuum's own effect on the 3-D error)."""
-    part = src["twin"]
-    z = np.load(part["truth"])
-    ic, sq = src["board"]
-    out = {"per_camera": {}}
-    for c in CAMS:
-        ta, tv = z[f"test_atm_{c}_corners_px"], z[f"test_vacuum_{c}_corners_px"]
-        model = homography_residuals(ta.reshape(-1, 2), tv.reshape(-1, 2), H[c])
-        det = np.concatenate([np.linalg.norm(d - _nearest(d, t), axis=1)
-                              for d, t in zip(corners["test"]["vacuum"][c], tv)])
-        out["per_camera"][c] = {
-            "true_displacement_px": {"mean": model.mean_before_px, "max": model.max_before_px},
-            "homography_model_error_px": {"mean": model.mean_after_px,
-                                          "max": model.max_after_px},
-            "detection_error_px": {"mean": float(det.mean()), "max": float(det.max())}}
-    if calib is not None:
-        s, _ = reprojection_check(calib, H, list(z["stereo_vacuum_cam1_corners_px"]),
-                                  list(z["stereo_vacuum_cam2_corners_px"]), inner_corners=ic,
-                                  square_mm=sq)
-        out["reprojection_true_corners"] = s
-    return out
 
 
 # --------------------------------------------------------------------------------------------
@@ -472,9 +227,9 @@ def run(ctx: Context) -> DewarpRun:
             res_test = homography_residuals(np.vstack(corners["test"]["atm"][c]),
                                             np.vstack(corners["test"]["vacuum"][c]), H)
             per[m] = {"test": _stats(res_test), "fit": _stats(res_fit)}
-            rows.append(_residual_rows(c, "fit", m, corners["fit"]["atm"][c],
+            rows.append(residual_rows(c, "fit", m, corners["fit"]["atm"][c],
                                        corners["fit"]["vacuum"][c], H, res_fit.inliers))
-            rows.append(_residual_rows(c, "test", m, corners["test"]["atm"][c],
+            rows.append(residual_rows(c, "test", m, corners["test"]["atm"][c],
                                        corners["test"]["vacuum"][c], H))
         sel = per[p.dewarp.method]
         residual_px[c] = {"before": sel["test"]["before"], "after": sel["test"]["after"],
@@ -485,13 +240,13 @@ def run(ctx: Context) -> DewarpRun:
     # the 3-D check on the vacuum stereo pairs
     px1, px2, n_missing, names = [], [], 0, []
     for f1, f2 in zip(src["stereo"]["cam1"], src["stereo"]["cam2"]):
-        a = _detect(f1, ic, size, required=False, subpix_window=win)
-        b = _detect(f2, ic, size, required=False, subpix_window=win)
+        a = detect_board(f1, ic, size, required=False, subpix_window=win)
+        b = detect_board(f2, ic, size, required=False, subpix_window=win)
         if a is None or b is None:
             n_missing += 1
             log.warning("board not found in the stereo pair %s / %s; pair skipped", f1, f2)
             continue
-        worst = max(_corner_check(a, ic), _corner_check(b, ic))
+        worst = max(board_corner_deviation(a, ic), board_corner_deviation(b, ic))
         if worst > tol:
             dropped.append(f"stereo {Path(f1).name} / {Path(f2).name}: a corner lies "
                            f"{worst:.2f} squares from the board model (> {tol}); pair dropped")
@@ -556,7 +311,9 @@ def run(ctx: Context) -> DewarpRun:
     verdict = dewarp_verdict(summary, upstream_verdict=_upstream_verdict(ctx))
     summary = {"verdict": verdict["verdict"], "verdict_reasons": verdict["reasons"], **summary}
     if p.is_twin:
-        summary["twin_truth"] = twin_truth(ctx, src, corners, H, calib)
+        summary["twin_truth"] = score.dewarp_truth(
+            src["twin"]["truth"], H=H, test_vacuum_corners=corners["test"]["vacuum"],
+            calib=calib, inner_corners=ic, square_mm=sq)
     files["residuals"] = write_table(ctx.data / "02_residuals.csv", residuals, provenance=prov)
     files["summary"] = write_json(ctx.data / "02_summary.json", summary, provenance=prov)
     return DewarpRun(H, H_by, H12, residuals, heldout, summary, files)

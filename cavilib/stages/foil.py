@@ -38,21 +38,21 @@ import pandas as pd
 
 from .. import foil as fl
 from ..dewarp import apply_homography, dewarp_points
-from ..errors import ChainError, CavilibError, InputError, ParamsError
+from ..errors import InputError, ParamsError
 from ..io import open_frames, write_json, write_table
 from ..matching import (estimate_homography_between_cameras, match_points, mismatch_rate,
                         undistorted_pixels)
 from ..optics import distort_normalized, fundamental_matrix, project_points, triangulate
+from ..synth import score
 from ._common import Context
 
 __all__ = ["FoilRun", "run", "frame_sources", "check_pair", "detect_all", "match_all",
-           "align_and_fit", "register_rigid", "summary_table", "check_facts", "pose_table",
+           "summary_table", "check_facts", "pose_table",
            "matching_example", "CAMS"]
 
 log = logging.getLogger(__name__)
 
 CAMS = ("cam1", "cam2")
-_TRUTH_MATCH_PX = 3.0   # a detection is the truth spot nearest to it within this distance
 
 
 @dataclass(frozen=True)
@@ -142,7 +142,7 @@ def detect_all(sources: dict, detection, *, truth: pd.DataFrame | None = None,
     ----------
     sources : {"cam1": frame source, "cam2": frame source}
     detection : FoilDetection params (method, tophat_px, k_mad, max_dots).
-    truth : twin truth table, optional: adds ``truth_id`` (nearest visible true spot within 3 px,
+    truth : twin truth table, optional: adds ``truth_id`` (nearest visible true spot within :data:`cavilib.synth.score.DOT_MATCH_PX`,
         -1 for none, a glint's negative id) and ``truth_kind`` to each detection.
 
     Returns
@@ -173,28 +173,10 @@ def detect_all(sources: dict, detection, *, truth: pd.DataFrame | None = None,
               else pd.DataFrame({c: np.zeros(0) for c in cols}))
         df["frame"] = df["frame"].astype(int)
         if truth is not None:
-            df = _attach_truth(df, truth, k)
+            df = score.label_dots(df, truth, camera=k)
         df.attrs["n_frames_without_dots"] = empty
         out[cam] = df
     return out
-
-
-def _attach_truth(df: pd.DataFrame, truth: pd.DataFrame, k: int) -> pd.DataFrame:
-    vis = truth[truth[f"visible_cam{k + 1}"].to_numpy()]
-    tx, ty = vis[f"x{k + 1}_px"].to_numpy(), vis[f"y{k + 1}_px"].to_numpy()
-    tf = vis["frame"].to_numpy()
-    ids = np.full(len(df), -1, int)
-    kinds = np.full(len(df), "none", object)
-    if len(df) and len(vis):
-        from scipy.spatial import cKDTree
-        # frame as a far-apart third coordinate: one KD query for all frames
-        tree = cKDTree(np.column_stack([tx, ty, tf * 1e4]))
-        d, j = tree.query(np.column_stack([df.x_px, df.y_px, df.frame.to_numpy() * 1e4]),
-                          distance_upper_bound=_TRUTH_MATCH_PX)
-        ok = np.isfinite(d)
-        ids[ok] = vis["dot_id"].to_numpy()[j[ok]]
-        kinds[ok] = vis["kind"].to_numpy()[j[ok]]
-    return df.assign(truth_id=ids, truth_kind=kinds)
 
 
 # --------------------------------------------------------------------------------------------
@@ -248,143 +230,6 @@ def match_all(det: dict, F, H12, matching, *, truth: bool = False) -> tuple[pd.D
         report["mismatch_rate"] = mismatch_rate(pr, d1["truth_id"].to_numpy(),
                                                 d2["truth_id"].to_numpy())
     return m, report
-
-
-# --------------------------------------------------------------------------------------------
-# Fit in the calibrated frame
-# --------------------------------------------------------------------------------------------
-
-def _coarse_le(q, chord_mm, t):
-    """Score chordwise-axis hypotheses and leading-edge positions of an aligned cloud.
-
-    For candidate LE positions u0 the residual ``w - naca(u - u0)`` is fitted by a line (height and
-    pitch); returns (median |residual|, u0, z0, slope) of the best.
-    """
-    u, w = q[:, 0], q[:, 2]
-    u0s = np.arange(u.min() - 25.0, u.min() + 25.0, 0.5)
-    best = (np.inf, 0.0, 0.0, 0.0)
-    for u0 in u0s:  # 100 candidates, each vectorised over the points
-        x = (u - u0) / chord_mm
-        ok = (x >= 0) & (x <= 1)
-        if ok.sum() < 0.8 * len(u):
-            continue
-        r = w[ok] - fl.naca_section(x[ok], t=t, chord_mm=chord_mm)
-        A = np.column_stack([np.ones(ok.sum()), u[ok] - u0])
-        coef, *_ = np.linalg.lstsq(A, r, rcond=None)
-        score = float(np.median(np.abs(r - A @ coef)))
-        if score < best[0]:
-            best = (score, float(u0), float(coef[0]), float(coef[1]))
-    return best
-
-
-def _rot_to(M):
-    """Nearest proper rotation."""
-    U, _, Vt = np.linalg.svd(M)
-    return U @ np.diag([1, 1, np.sign(np.linalg.det(U @ Vt))]) @ Vt
-
-
-def align_and_fit(points, *, chord_mm: float = 200.0, t: float = 0.15, viewpoint=(0.0, 0.0, 0.0),
-                  method: str = "naca_pose", outlier_k: float = 3.5):
-    """Fit the foil to a cloud expressed in an arbitrary frame (the calibrated camera-1 frame).
-
-    :func:`cavilib.foil.fit_naca_pose` expects the body frame to be roughly the world frame (it
-    fixes the spanwise offset, which is unobservable, to zero). So the cloud is first brought to a
-    rough foil frame: principal axes (the normal is the axis of least spread, oriented towards
-    ``viewpoint``, the camera); the chordwise axis is whichever of the four in-plane directions
-    best matches the NACA section (coarse search of the leading edge, the height and the pitch);
-    the span origin is the middle of the cloud. The pose is then fitted there (5 dof, robust) and
-    composed back into the input frame.
-
-    Returns
-    -------
-    pose : FoilPose
-        Body -> input frame.
-    residuals_mm : (N,) ndarray
-        Signed normal distance of every point to the fitted surface [mm].
-    inlier : (N,) ndarray of bool
-        Points kept by the MAD rejection (``outlier_k`` robust sigmas).
-    extra : dict
-        ``spline`` (SmoothSurface in the body frame, for ``method="spline"``).
-    """
-    p = np.asarray(points, float)
-    if len(p) < 15:
-        raise InputError(f"foil fit: only {len(p)} triangulated laser dots; at least 15 are needed "
-                         "(more frames, or check the matching tolerances `foil.matching`)")
-    c = np.median(p, axis=0)
-    X = p - c
-    _, _, Vt = np.linalg.svd(X - X.mean(0), full_matrices=False)
-    e3 = Vt[2] * (1.0 if (np.asarray(viewpoint) - c) @ Vt[2] > 0 else -1.0)
-    best = None
-    for e1 in (Vt[0], -Vt[0], Vt[1], -Vt[1]):
-        e2 = np.cross(e3, e1)
-        B = np.vstack([e1, e2, e3])  # rows: aligned axes in the input frame
-        q = X @ B.T
-        score, u0, z0, slope = _coarse_le(q, chord_mm, t)
-        if best is None or score < best[0]:
-            best = (score, B, u0, z0, slope, q)
-    score, B, u0, z0, slope, q = best
-    if not np.isfinite(score):
-        raise InputError("foil fit: the triangulated dots do not look like a NACA upper surface "
-                         "(no leading-edge position fits); check the calibration and matching")
-    lo, hi = np.percentile(q[:, 1], [1, 99])
-    shift = np.array([u0, 0.5 * (lo + hi), z0])
-    qa = q - shift
-    init = fl.FoilPose((0.0, 0.0, 0.0), (0.0, -np.degrees(np.arctan(slope)), 0.0))
-    pose_a, res = fl.fit_naca_pose(qa, t=t, chord_mm=chord_mm, dof=5, initial=init,
-                                   outlier_k=outlier_k)
-    med = np.median(res)
-    sig = max(1.4826 * np.median(np.abs(res - med)), 0.005)
-    inl = np.abs(res - med) <= outlier_k * sig
-    # compose: x_in = B^T (x_a + shift) + c,  x_a = R_a x_body + o_a
-    R = B.T @ pose_a.matrix
-    o = B.T @ (pose_a.offset_mm + shift) + c
-    pose = fl.FoilPose.from_matrix(_rot_to(R), o)
-    extra = {}
-    if method == "spline":
-        body = pose.to_body(p)
-        # knots no closer than 20 mm and with ~20 points per knot cell: a sparse cloud gets a
-        # stiffer spline rather than wild coefficients where it has no data
-        ext = np.ptp(body[inl, :2], axis=0)
-        spacing = max(20.0, float(np.sqrt(ext[0] * ext[1] * 20.0 / max(inl.sum(), 1))))
-        surf, res_s = fl.fit_smoothing_surface(body[inl], knot_spacing_mm=(spacing, spacing),
-                                               outlier_k=outlier_k)
-        lo, hi = np.percentile(body[inl, :2], [2, 98], axis=0)
-        extra["data_range_mm"] = (lo, hi)
-        extra["spline"] = surf
-        res = np.full(len(p), np.nan)
-        res_all = body[:, 2] - surf.z(body[:, 0], body[:, 1])
-        res[:] = res_all
-        inl2 = inl.copy()
-        inl2[np.nonzero(inl)[0][~surf.inliers]] = False
-        inl = inl2
-    return pose, res, inl, extra
-
-
-def _spline_grid(surf, pose, sp, chord_mm, data_range):
-    """The spline's grid, restricted to where the dots are (2-98 % of their extent): a spline
-    is not extrapolated."""
-    lo, hi = data_range
-    lo_x = max(sp.x_range_c[0] * chord_mm, lo[0])
-    hi_x = min(sp.x_range_c[1] * chord_mm, hi[0])
-    lo_y = max(sp.y_range_mm[0], lo[1])
-    hi_y = min(sp.y_range_mm[1], hi[1])
-    g = fl.smoothing_surface_grid(surf, x_le_mm=0.0, chord_mm=chord_mm, x_range_mm=(lo_x, hi_x),
-                                  y_range_mm=(lo_y, hi_y), dx_mm=sp.dx_mm, dy_mm=sp.dy_mm)
-    g["points_mm"] = pose.apply(g["points_mm"])
-    g["normals"] = g["normals"] @ pose.matrix.T
-    return g
-
-
-def register_rigid(a, b):
-    """Rigid motion (R, t) minimising |R a + t - b| (Kabsch); returns R, t, rms [mm]."""
-    a, b = np.asarray(a, float), np.asarray(b, float)
-    ca, cb = a.mean(0), b.mean(0)
-    U, _, Vt = np.linalg.svd((a - ca).T @ (b - cb))
-    D = np.diag([1, 1, np.sign(np.linalg.det(Vt.T @ U.T))])
-    R = Vt.T @ D @ U.T
-    t = cb - R @ ca
-    rms = float(np.sqrt(np.mean(np.sum((a @ R.T + t - b) ** 2, axis=1))))
-    return R, t, rms
 
 
 # --------------------------------------------------------------------------------------------
@@ -494,14 +339,17 @@ def run(ctx: Context, *, calibration=None, dewarp: dict | None = None, sources: 
     sp = fp.surface
     sel = np.nonzero(ok_reproj)[0]
     viewpoint = calibration.cam1.center
-    pose, res, inl, extra = align_and_fit(X[sel], chord_mm=fp.chord_mm, t=t, viewpoint=viewpoint,
-                                          method=sp.method)
+    pose, res, inl, extra = fl.align_and_fit(X[sel], chord_mm=fp.chord_mm, t=t,
+                                             viewpoint=viewpoint, method=sp.method)
     cloud["residual_mm"] = np.nan
     cloud.loc[sel, "residual_mm"] = res
     cloud["inlier"] = False
     cloud.loc[sel[inl], "inlier"] = True
     if sp.method == "spline":
-        grid = _spline_grid(extra["spline"], pose, sp, fp.chord_mm, extra["data_range_mm"])
+        grid = fl.spline_surface_grid(extra["spline"], pose, chord_mm=fp.chord_mm,
+                                      x_range_c=sp.x_range_c, y_range_mm=sp.y_range_mm,
+                                      dx_mm=sp.dx_mm, dy_mm=sp.dy_mm,
+                                      data_range_mm=extra["data_range_mm"])
         grid["pose"] = pose
     else:
         grid = fl.surface_grid(pose, x_range_c=sp.x_range_c, y_range_mm=sp.y_range_mm,
@@ -515,7 +363,8 @@ def run(ctx: Context, *, calibration=None, dewarp: dict | None = None, sources: 
     truth_out = None
     inl_res = cloud.loc[cloud.inlier, "residual_mm"].to_numpy()
     if truth is not None:
-        truth_out = _twin_validation(cloud, truth, tw["pose"], pose, grid, t, fp.chord_mm)
+        truth_out = score.foil_truth(cloud, truth, true_pose=tw["pose"], pose=pose, grid=grid,
+                                     t=t, chord_mm=fp.chord_mm)
         surface_rms = truth_out["surface_rms_mm"]
     else:
         surface_rms = float(np.sqrt(np.mean(inl_res ** 2)))
@@ -556,33 +405,10 @@ def run(ctx: Context, *, calibration=None, dewarp: dict | None = None, sources: 
     }
     if truth_out is not None:
         summary["pose_error"] = truth_out["pose_error"]
-        summary["twin_truth"] = {k: v for k, v in truth_out.items()
-                                 if k not in ("pose_error", "R", "t", "pose_tunnel", "pose_true")}
-        summary["twin_truth"]["pose_true"] = truth_out["pose_true"].to_dict()
-        summary["twin_truth"]["pose_fitted_tunnel"] = truth_out["pose_tunnel"].to_dict()
+        summary["twin_truth"] = score.foil_truth_summary(truth_out)
     files["summary"] = write_json(ctx.data / "03_summary.json", summary, provenance=prov)
     return FoilRun(summary, det, matches, cloud, pose, grid, reports, homs, calibration,
                    dewarp, sources, truth_out, files)
-
-
-def _twin_validation(cloud, truth, true_pose, pose, grid, t, chord_mm) -> dict:
-    """Register the calibrated frame to the tunnel frame with the dots' truth; compare."""
-    dots = truth[truth["kind"] == "dot"]
-    key = dict(zip(zip(dots.frame, dots.dot_id), zip(dots.x_mm, dots.y_mm, dots.z_mm)))
-    good = cloud[cloud.inlier & (cloud.truth_kind == "dot")]
-    true_xyz = np.array([key[(f, i)] for f, i in zip(good.frame, good.truth_id)])
-    meas = good[["x_mm", "y_mm", "z_mm"]].to_numpy()
-    R, tr, rms = register_rigid(meas, true_xyz)
-    pts_t = grid["points_mm"] @ R.T + tr
-    pose_t = fl.FoilPose.from_matrix(_rot_to(R @ pose.matrix), R @ pose.offset_mm + tr)
-    kinds = cloud.truth_kind.value_counts().to_dict()
-    kept = cloud[cloud.inlier].truth_kind.value_counts().to_dict()
-    return {"surface_rms_mm": fl.surface_rms_to_truth(pts_t, true_pose, t=t, chord_mm=chord_mm),
-            "pose_error": fl.pose_error(pose_t, true_pose),
-            "dot_3d_rms_mm": rms, "n_registration_points": int(len(good)),
-            "matched_kinds": {str(k): int(v) for k, v in kinds.items()},
-            "inlier_kinds": {str(k): int(v) for k, v in kept.items()},
-            "R": R, "t": tr, "pose_tunnel": pose_t, "pose_true": true_pose}
 
 
 # --------------------------------------------------------------------------------------------
