@@ -22,7 +22,7 @@ from cavilib.dewarp import dewarp_image  # noqa: E402
 from cavilib.foil import surface_grid  # noqa: E402
 from cavilib.matching import match_points  # noqa: E402
 from cavilib.params import load  # noqa: E402
-from cavilib.segment import consistent_margin, sample_margin  # noqa: E402
+from cavilib.segment import consistent_margin, filter_objects, sample_margin  # noqa: E402
 from cavilib.silhouette import (cavity_areas, joint_edge_labels, project_surface,  # noqa: E402
                                 relabel_in_order)
 from cavilib.stages import cavities as S  # noqa: E402
@@ -59,25 +59,30 @@ def main(n=8):
     t = {"correct": 0.0, "segment+filter": 0.0, "matching": 0.0, "silhouette": 0.0}
     for i, (a, b) in enumerate(frames):
         t0 = time.perf_counter()
-        ca, cb = dewarp_image(a, st.maps[0]), dewarp_image(b, st.maps[1])
+        ca, cb = dewarp_image(a, st.geometry.maps[0]), dewarp_image(b, st.geometry.maps[1])
         t1 = time.perf_counter()
         labs, margins, kept = [], [], []
         for k, c in enumerate((ca, cb)):
-            lab_all, kp, _, mg = S._segment_filter(c, st, seed=[0, i, k], cam=k)
+            lab_all, props, mg = S.segment_view(c, st, k)
+            o = st.options
+            kp, _ = filter_objects(props, z_max=o.z_max, ransac=o.ransac,
+                                   drop_border=o.drop_border, max_elongation=o.max_elongation,
+                                   ransac_tol=o.ransac_tol, seed=[0, i, k])
+            kp = kp.sort_values("label").reset_index(drop=True)
             lab = relabel_in_order(lab_all, kp["label"].to_numpy(np.int64))   # kept: 1..n
             labs.append(lab)
             margins.append(consistent_margin(lab, mg))
             kept.append(kp)
         t2 = time.perf_counter()
         idx, _ = match_points(kept[0][["x_px", "y_px"]].to_numpy(),
-                              kept[1][["x_px", "y_px"]].to_numpy(), F=st.F, H=job.H12)
+                              kept[1][["x_px", "y_px"]].to_numpy(), F=st.geometry.F, H=job.H12)
         idx = np.asarray(idx, np.int64).reshape(-1, 2)
         t3 = time.perf_counter()
         # as the stage: sub-pixel margins sampled at the projected points, one joint edge
         (c1, m1), (c2, m2) = (sample_margin(lab, mg, pr.px)
-                              for lab, mg, pr in zip(labs, margins, st.proj))
+                              for lab, mg, pr in zip(labs, margins, st.geometry.projections))
         pl1, pl2 = joint_edge_labels(c1, m1, c2, m2)
-        pp = st.point_proj
+        pp = st.geometry.point_projection
         cavity_areas(pl1[None, :].astype(np.int32), pl2[None, :].astype(np.int32), idx + 1, pp, pp,
                      g["area_mm2"], g["x_c"], g["points_mm"])
         t4 = time.perf_counter()
