@@ -21,6 +21,7 @@ import numpy as np
 import pandas as pd
 
 from .errors import InputError, PhysicsError
+from .foil import naca_half_thickness, parse_naca
 
 __all__ = ["naca4_thickness", "naca4_coordinates", "panel_solve", "pressure_distribution",
            "load_cp_table", "cp_function", "cp_min", "cp_convergence"]
@@ -32,19 +33,15 @@ A4_CLOSED_TE = -0.1036
 
 
 def naca4_thickness(x_c, t, *, closed_te=True):
-    """Half-thickness of a NACA 4-digit section.
-
-    ``y_t = 5 t (0.2969 sqrt(x) - 0.1260 x - 0.3516 x**2 + 0.2843 x**3 + a4 x**4)`` with
-    ``a4 = -0.1036`` (closed trailing edge, the default) or ``-0.1015`` (the original series,
-    which leaves a trailing-edge thickness of about 0.0021 t/0.15 ... i.e. 0.126 % of chord per
-    side for t = 0.15 ... exactly ``5 t * 0.0021``).
+    """Half-thickness of a NACA 4-digit section: :func:`cavilib.foil.naca_half_thickness`
+    (the one NACA model; ``a4`` = :data:`A4_CLOSED_TE` or :data:`A4_OPEN_TE`).
 
     Parameters
     ----------
     x_c : array_like
         Chordwise positions [-], in [0, 1].
     t : float
-        Maximum thickness as a fraction of chord [-] (0.15 for NACA 0015).
+        Maximum thickness as a fraction of chord [-] (0.15 for NACA 0015), in (0, 1).
     closed_te : bool, optional
         Use the closed-trailing-edge coefficient a4 = -0.1036.
 
@@ -53,25 +50,7 @@ def naca4_thickness(x_c, t, *, closed_te=True):
     ndarray
         Half-thickness as a fraction of chord [-], same shape as ``x_c``.
     """
-    x = np.asarray(x_c, dtype=float)
-    if not np.all(np.isfinite(x)) or np.any(x < 0) or np.any(x > 1):
-        raise InputError("naca4_thickness: x_c must be finite and within [0, 1]")
-    if not (0 < t < 1):
-        raise InputError(f"naca4_thickness: t={t!r} must be a thickness ratio in (0, 1)")
-    a4 = A4_CLOSED_TE if closed_te else A4_OPEN_TE
-    return 5.0 * t * (0.2969 * np.sqrt(x) + x * (-0.1260 + x * (-0.3516 + x * (0.2843 + x * a4))))
-
-
-def _parse_naca4(code):
-    code = str(code).strip().upper().removeprefix("NACA").strip()
-    if len(code) != 4 or not code.isdigit():
-        raise InputError(f"naca code {code!r}: expected four digits such as '0015'")
-    m, p, t = int(code[0]) / 100.0, int(code[1]) / 10.0, int(code[2:]) / 100.0
-    if t <= 0:
-        raise InputError(f"naca code {code!r}: the thickness digits must be > 00")
-    if (m > 0) != (p > 0):
-        raise InputError(f"naca code {code!r}: camber and its position must both be zero or not")
-    return m, p, t
+    return naca_half_thickness(x_c, t, closed_te=closed_te)
 
 
 def naca4_coordinates(code="0015", *, n_points=101, closed_te=True, chord=1.0):
@@ -95,7 +74,7 @@ def naca4_coordinates(code="0015", *, n_points=101, closed_te=True, chord=1.0):
         leading edge, then along the lower surface back to the trailing edge. With a closed TE
         the first and last nodes coincide.
     """
-    m, p, t = _parse_naca4(code)
+    m, p, t = parse_naca(code)
     if int(n_points) < 5:
         raise InputError(f"naca4_coordinates: n_points={n_points!r} must be >= 5")
     if not chord > 0:

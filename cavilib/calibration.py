@@ -50,7 +50,7 @@ __all__ = [
     "board_is_symmetric", "subpix_window_px", "corner_model_residuals", "orient_pairs",
     "reject_outlier_pairs", "model_spread_pct", "calibration_verdict", "VERDICT_LIMITS",
     "CORNER_TOL_SQUARES", "EPIPOLAR_TOL_PX", "OUTLIER_PAIR_K", "OUTLIER_PAIR_FLOOR_PX",
-    "detect_charuco", "charuco_object_points",
+    "detect_charuco", "charuco_object_points", "split_pairs", "broken_statistics",
 ]
 
 log = logging.getLogger(__name__)
@@ -868,6 +868,29 @@ def calibrate_stereo(obj_points_list, px1_list, px2_list, image_size, *, model=1
     Returns
     -------
     StereoCalibration
+
+    Examples
+    --------
+    Two pinhole cameras 60 mm apart see a 9 x 6 board in twelve poses; the calibration
+    recovers the baseline and the focal length:
+
+    >>> import cv2
+    >>> import numpy as np
+    >>> from cavilib.optics import Camera, project_points
+    >>> K = np.array([[800.0, 0, 320], [0, 800.0, 200], [0, 0, 1]])
+    >>> cam1 = Camera(K, np.zeros(14), np.eye(3), np.zeros(3), (640, 400))
+    >>> cam2 = Camera(K, np.zeros(14), np.eye(3), np.array([-60.0, 0, 0]), (640, 400))
+    >>> obj = board_object_points((9, 6), 5.0)
+    >>> rng = np.random.default_rng(0)
+    >>> px1, px2 = [], []
+    >>> for k in range(12):
+    ...     R = cv2.Rodrigues(rng.uniform(-0.4, 0.4, 3))[0]
+    ...     X = (obj - obj.mean(0)) @ R.T + [30.0 + rng.uniform(-5, 5), rng.uniform(-5, 5), 250.0]
+    ...     px1.append(project_points(X, cam1))
+    ...     px2.append(project_points(X, cam2))
+    >>> calib = calibrate_stereo(obj, px1, px2, (640, 400), model=1)
+    >>> round(calib.baseline_mm, 2), round(float(calib.cam1.K[0, 0]), 1)
+    (60.0, 800.0)
     """
     m = _model(model)
     if stereo_intrinsics not in ("refine", "fix"):
@@ -1388,3 +1411,31 @@ def export_opencv_yaml(calib: StereoCalibration, path_yml) -> Path:
         if tmp.exists():
             tmp.unlink()
     return path
+
+
+def split_pairs(n: int, fraction: float, *, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """A random split of ``n`` checked pairs into calibration and held-out pairs.
+
+    ``round(fraction * n)`` pairs (at least 1, at most n - 1) calibrate, by a permutation of
+    ``default_rng(seed)``; when that leaves fewer than :data:`MIN_PAIRS`, the first
+    ``MIN_PAIRS`` of the same permutation calibrate instead.
+
+    Returns
+    -------
+    (calibration indices, held-out indices), each sorted.
+    """
+    order = np.random.default_rng(seed).permutation(n)
+    k = min(max(1, int(round(fraction * n))), n - 1)
+    if k < MIN_PAIRS:
+        k = MIN_PAIRS
+    return np.sort(order[:k]), np.sort(order[k:])
+
+
+def broken_statistics(n: int) -> dict:
+    """Held-out statistics of a calibration whose triangulation fails (non-finite points): every
+    size infinite, so the ranking rule refuses it and the verdict fails."""
+    inf = float("inf")
+    return {"n": n, "mean_mm": inf, "std_mm": inf, "max_mm": inf, "mean_abs_mm": inf,
+            "mean_pct": inf, "mean_abs_pct": inf, "max_pct": inf, "skewness": float("nan"),
+            "kurtosis": float("nan"), "outlier_share": 1.0, "outlier_threshold_mm": float("nan"),
+            "bimodality": float("nan")}

@@ -298,9 +298,6 @@ class CavitiesSummary(Summary):
             d["ica_tca_truth"] = d["twin_truth"].get("ica_tca_true")
         return d
 
-    def __contains__(self, key) -> bool:
-        return key in self.to_dict()
-
 
 def _chordwise_json(dist: pd.DataFrame) -> list:
     rows = []

@@ -26,7 +26,6 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pandas as pd
-from scipy.integrate import quad
 from scipy.interpolate import LSQBivariateSpline
 from scipy.optimize import least_squares
 from scipy.spatial import cKDTree
@@ -34,7 +33,8 @@ from scipy.spatial import cKDTree
 from .errors import InputError
 
 __all__ = [
-    "naca_half_thickness", "naca_section", "naca_arc_length_mm", "FoilPose",
+    "parse_naca", "naca_half_thickness", "naca_section", "naca_arc_length_mm", "naca_x_c_of_arc",
+    "FoilPose",
     "foil_surface_points", "foil_normal_distance", "detect_dots", "detect_dots_video",
     "fit_naca_pose", "SmoothSurface", "fit_smoothing_surface", "surface_grid",
     "smoothing_surface_grid", "grid_area_elements", "surface_rms_to_truth", "pose_error",
@@ -64,8 +64,45 @@ def _check_xc(x_c, name="x_c") -> np.ndarray:
 
 
 def _check_t(t):
-    if not (0 < t < 0.5):
-        raise InputError(f"thickness ratio t must be in (0, 0.5) (0.15 for NACA 0015); got {t}")
+    if not (0 < t < 1):
+        raise InputError(f"thickness ratio t must be in (0, 1) (0.15 for NACA 0015), as a NACA "
+                         f"4-digit code gives it; got {t}")
+
+
+def parse_naca(code) -> tuple[float, float, float]:
+    """The NACA 4-digit code, parsed once for every user (the foil fit, the twin, the panels).
+
+    Parameters
+    ----------
+    code : str
+        Four digits, e.g. ``"0015"`` or ``"NACA 2412"``.
+
+    Returns
+    -------
+    (m, p, t) : maximum camber, its chordwise position and the maximum thickness, as chord
+    fractions [-].
+
+    Raises
+    ------
+    InputError
+        Not four digits, thickness 00, or a camber without its position (or the reverse).
+
+    Examples
+    --------
+    >>> parse_naca("0015")
+    (0.0, 0.0, 0.15)
+    >>> parse_naca("NACA 2412")
+    (0.02, 0.4, 0.12)
+    """
+    digits = str(code).strip().upper().removeprefix("NACA").strip()
+    if len(digits) != 4 or not digits.isdigit():
+        raise InputError(f"naca code {code!r}: expected four digits such as '0015'")
+    m, p, t = int(digits[0]) / 100.0, int(digits[1]) / 10.0, int(digits[2:]) / 100.0
+    if t <= 0:
+        raise InputError(f"naca code {code!r}: the thickness digits must be > 00")
+    if (m > 0) != (p > 0):
+        raise InputError(f"naca code {code!r}: camber and its position must both be zero or not")
+    return m, p, t
 
 
 def naca_half_thickness(x_c, t: float = 0.15, *, closed_te: bool = True):
@@ -87,6 +124,16 @@ def naca_half_thickness(x_c, t: float = 0.15, *, closed_te: bool = True):
     -------
     ndarray
         Half-thickness / chord [-].
+
+    Examples
+    --------
+    The maximum of NACA 0015 is 0.15 c in all (0.075 c a side) at x/c = 0.30:
+
+    >>> import numpy as np
+    >>> x = np.linspace(0.0, 1.0, 100001)
+    >>> yt = naca_half_thickness(x, 0.15)
+    >>> round(2 * float(yt.max()), 4), round(float(x[yt.argmax()]), 2)
+    (0.15, 0.3)
     """
     x = _check_xc(x_c)
     _check_t(t)
@@ -126,21 +173,61 @@ def naca_section(x_c, *, t: float = 0.15, chord_mm: float = 200.0, side: str = "
     return sign * chord_mm * naca_half_thickness(x_c, t, closed_te=closed_te)
 
 
-def naca_arc_length_mm(x0_c: float = 0.0, x1_c: float = 1.0, *, t: float = 0.15,
-                       chord_mm: float = 200.0, closed_te: bool = True) -> float:
-    """Arc length of the upper surface between two chord fractions [mm] (adaptive quadrature).
+#: nodes of the cosine-spaced polyline behind the arc length (within 1e-8 of the exact
+#: integral over the chord, 4e-6 mm anywhere on a 200 mm chord)
+_ARC_NODES = 6001
 
-    The substitution ``x = s^2`` removes the square-root singularity at the leading edge.
+
+@lru_cache(maxsize=8)
+def _arc_table(chord_mm: float, t: float, closed_te: bool):
+    beta = np.linspace(0.0, np.pi, _ARC_NODES)
+    x = 0.5 * (1.0 - np.cos(beta))
+    z = naca_section(x, t=t, chord_mm=chord_mm, closed_te=closed_te)
+    s = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(x) * chord_mm, np.diff(z)))])
+    for a in (x, s):
+        a.setflags(write=False)
+    return x, s
+
+
+def naca_arc_length_mm(x0_c=0.0, x1_c=1.0, *, t: float = 0.15, chord_mm: float = 200.0,
+                       closed_te: bool = True):
+    """Arc length of the upper surface between two chord fractions [mm] (vectorised).
+
+    From a cosine-spaced polyline of the section (dense at both ends), tabulated once per
+    chord and thickness; chord fractions outside [0, 1] are clamped to the ends.
+
+    Parameters
+    ----------
+    x0_c, x1_c : float or array_like
+        Chord fractions [-] (broadcast together).
+    t : float
+        Thickness ratio [-] (:func:`parse_naca`).
+    chord_mm : float
+        Chord [mm].
+    closed_te : bool
+        Closed trailing edge.
+
+    Returns
+    -------
+    float or ndarray
+        Arc length from ``x0_c`` to ``x1_c`` [mm] (negative when x1_c < x0_c).
+
+    Examples
+    --------
+    >>> round(float(naca_arc_length_mm(0.0, 1.0)), 4)       # NACA 0015, 200 mm chord
+    205.7004
     """
-    _check_xc([x0_c, x1_c])
-    a4 = _A4_CLOSED if closed_te else _A4_OPEN
+    _check_t(t)
+    x, s = _arc_table(float(chord_mm), float(t), bool(closed_te))
+    return np.interp(np.asarray(x1_c, float), x, s) - np.interp(np.asarray(x0_c, float), x, s)
 
-    def integrand(s):  # d(arc)/ds with x = s^2, in chord units
-        return np.hypot(2.0 * s, 2.0 * _sqrt_x_slope(s * s, t, a4))
 
-    val, _ = quad(integrand, np.sqrt(x0_c), np.sqrt(x1_c), epsabs=1e-12, epsrel=1e-12,
-                  limit=200)
-    return float(val * chord_mm)
+def naca_x_c_of_arc(s_mm, *, t: float = 0.15, chord_mm: float = 200.0, closed_te: bool = True):
+    """Inverse of :func:`naca_arc_length_mm` from the leading edge: the chord fraction at arc
+    length ``s_mm`` [mm] along the upper surface [-] (clamped to [0, 1])."""
+    _check_t(t)
+    x, s = _arc_table(float(chord_mm), float(t), bool(closed_te))
+    return np.interp(np.asarray(s_mm, float), s, x)
 
 
 # --------------------------------------------------------------------------------------------

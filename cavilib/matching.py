@@ -29,6 +29,7 @@ import warnings
 
 import cv2
 import numpy as np
+import pandas as pd
 from scipy.optimize import linear_sum_assignment
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
@@ -45,7 +46,7 @@ except ImportError:  # pragma: no cover - depends on errors.py
 __all__ = [
     "CavilibWarning", "match_points", "match_points_cameras", "epipolar_distance_matrix",
     "transfer_distances", "plane_homography", "estimate_homography_between_cameras",
-    "refine_homography", "mismatch_rate", "undistorted_pixels",
+    "refine_homography", "mismatch_rate", "undistorted_pixels", "match_frames",
 ]
 
 log = logging.getLogger(__name__)
@@ -469,3 +470,57 @@ def mismatch_rate(pairs, truth_ids1, truth_ids2) -> float:
     a, b = t1[pr[:, 0]], t2[pr[:, 1]]
     bad = (a != b) | (a < 0) | (b < 0)
     return float(np.mean(bad))
+
+
+#: the summed counts of :func:`match_frames`' report
+MATCH_REPORT_KEYS = ("n_candidates", "removed_epipolar", "removed_homography",
+                     "removed_one_to_one", "n_matches")
+
+
+def match_frames(frames1, pts1, frames2, pts2, *, F, H=None, epipolar_tol_px: float = 2.0,
+                 homography_tol_px: float = 40.0):
+    """:func:`match_points` frame by frame, for point sets that hold a few points per frame
+    (the laser dots of §3.4): candidates only within a frame.
+
+    Parameters
+    ----------
+    frames1, frames2 : (N1,), (N2,) int ndarray
+        Frame of each point of camera 1 / 2.
+    pts1, pts2 : (N1, 2), (N2, 2) ndarray
+        Ideal (undistorted) pixels [px].
+    F, H, epipolar_tol_px, homography_tol_px
+        As :func:`match_points` (one camera-to-camera homography for every frame).
+
+    Returns
+    -------
+    matches : DataFrame
+        ``frame``, ``i1``, ``i2`` (row numbers into the point sets).
+    report : dict
+        The summed per-frame counts (:data:`MATCH_REPORT_KEYS`), ``n_frames_matched``,
+        ``n_frames_fallback`` (frames whose homography was judged poor and matched by the
+        epipolar constraint alone) and ``median_transfer_px`` (median over the frames).
+    """
+    u1, u2 = np.asarray(pts1, float), np.asarray(pts2, float)
+    g1 = {f: np.asarray(ix) for f, ix in pd.Series(frames1).groupby(frames1).indices.items()}
+    g2 = {f: np.asarray(ix) for f, ix in pd.Series(frames2).groupby(frames2).indices.items()}
+    tot = dict.fromkeys(MATCH_REPORT_KEYS, 0)
+    fallback, transfer, rows = 0, [], []
+    frames = sorted(set(g1) & set(g2))
+    for f in frames:  # a few points per frame: one small problem each
+        a, b = g1[f], g2[f]
+        with warnings.catch_warnings(record=True):
+            warnings.simplefilter("always")
+            pairs, rep = match_points(u1[a], u2[b], F=F, H=H, epipolar_tol_px=epipolar_tol_px,
+                                      homography_tol_px=homography_tol_px)
+        fallback += int(rep["fallback_epipolar"])
+        for key in MATCH_REPORT_KEYS:
+            tot[key] += int(rep[key])
+        if len(pairs):
+            rows.append(np.column_stack([np.full(len(pairs), f), a[pairs[:, 0]], b[pairs[:, 1]]]))
+            if rep["median_transfer_px"] is not None:
+                transfer.append(rep["median_transfer_px"])
+    m = (pd.DataFrame(np.vstack(rows), columns=["frame", "i1", "i2"]) if rows
+         else pd.DataFrame({"frame": [], "i1": [], "i2": []}, dtype=int))
+    report = {**tot, "n_frames_matched": len(frames), "n_frames_fallback": fallback,
+              "median_transfer_px": float(np.median(transfer)) if transfer else None}
+    return m, report

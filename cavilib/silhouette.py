@@ -378,6 +378,21 @@ def cavity_areas(labels1, labels2, pairs, surf_idx1: SurfaceProjection,
         ``cavity`` (index into ``pairs``), ``label1``, ``label2``, ``area_mm2`` [mm2],
         ``x_c`` (area-weighted centroid [chord fraction]), ``centroid_x_mm``,
         ``centroid_y_mm``, ``centroid_z_mm`` (area-weighted [mm]), ``n_points``.
+
+    Examples
+    --------
+    Six surface points of 0.5 mm2 each, seen by two 1 x 6 px views; one cavity covers points
+    1-4 in camera 1 and points 2-5 in camera 2, so three points (2, 3, 4) are inside both:
+
+    >>> import numpy as np
+    >>> proj = SurfaceProjection(px=np.zeros((6, 2)), flat_index=np.arange(6),
+    ...                          image_shape=(1, 6))
+    >>> lab1 = np.array([[0, 1, 1, 1, 1, 0]]); lab2 = np.array([[0, 0, 7, 7, 7, 7]])
+    >>> pts = np.column_stack([np.arange(6.0), np.zeros(6), np.zeros(6)])
+    >>> cav = cavity_areas(lab1, lab2, [(1, 7)], proj, proj, np.full(6, 0.5),
+    ...                    np.linspace(0.0, 0.5, 6), pts)
+    >>> cav[["label1", "label2", "area_mm2", "n_points", "centroid_x_mm"]].to_dict("records")
+    [{'label1': 1, 'label2': 7, 'area_mm2': 1.5, 'n_points': 3, 'centroid_x_mm': 3.0}]
     """
     idx, ks, p = _matched_points(labels1, labels2, pairs, surf_idx1, surf_idx2)
     n = surf_idx1.n_points

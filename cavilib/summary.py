@@ -68,3 +68,6 @@ class Summary:
 
     def get(self, key: str, default=None):
         return self.to_dict().get(key, default)
+
+    def __contains__(self, key) -> bool:
+        return key in self.to_dict()

@@ -9,7 +9,8 @@ from cavilib.errors import InputError
 from cavilib.foil import (FoilPose, detect_dots, detect_dots_video, fit_naca_pose,
                           fit_smoothing_surface, foil_normal_distance, foil_surface_points,
                           grid_area_elements, load_surface, naca_arc_length_mm,
-                          naca_half_thickness, naca_section, pose_error, save_surface,
+                          naca_half_thickness, naca_section, naca_x_c_of_arc, parse_naca,
+                          pose_error, save_surface,
                           smoothing_surface_grid, surface_grid, surface_rms_to_truth)
 
 TRUE_POSE = FoilPose((0.3, 0.4, -0.2), (0.15, 0.2, -0.1))
@@ -39,6 +40,66 @@ def test_arc_length_against_fine_polyline():
     poly = np.sum(np.hypot(np.diff(x * 200.0), np.diff(z)))
     assert naca_arc_length_mm() == pytest.approx(poly, rel=1e-7)
     assert naca_arc_length_mm(0.0, 1.0) > 200.0
+
+
+@pytest.mark.parametrize("chord_mm, code", [(200.0, "0015"), (120.0, "0012"), (300.0, "0021")])
+def test_arc_length_everywhere_against_the_exact_integral(chord_mm, code):
+    from scipy.integrate import quad
+    t = parse_naca(code)[2]
+    a0, a1, a2, a3, a4 = 0.2969, -0.1260, -0.3516, 0.2843, -0.1036   # closed trailing edge
+
+    def ds(u):   # d(arc)/du with x = u^2: the 4-digit polynomial's derivative, no singularity
+        dz = 5 * t * chord_mm * (a0 + 2 * u * (a1 + 2 * a2 * u**2 + 3 * a3 * u**4 + 4 * a4 * u**6))
+        return np.hypot(2 * u * chord_mm, dz)
+
+    xs = np.array([0.0, 0.003, 0.05, 0.3, 0.62, 1.0])
+    exact = np.array([quad(ds, 0.0, np.sqrt(x), epsabs=1e-10, limit=400)[0] for x in xs])
+    got = naca_arc_length_mm(0.0, xs, t=t, chord_mm=chord_mm)
+    np.testing.assert_allclose(got, exact, rtol=0, atol=2e-5 * chord_mm / 200.0 + 1e-5)
+    # between two stations, and the inverse
+    assert naca_arc_length_mm(0.05, 0.3, t=t, chord_mm=chord_mm) == pytest.approx(
+        exact[3] - exact[2], abs=3e-5)
+    np.testing.assert_allclose(naca_x_c_of_arc(got, t=t, chord_mm=chord_mm), xs, atol=1e-9)
+    # a thicker or longer section has a longer upper surface
+    assert naca_arc_length_mm(t=t, chord_mm=chord_mm) > chord_mm
+
+
+def test_one_naca_model_and_one_parser():
+    from cavilib import aero
+    # NACA 0015: maximum thickness 0.15 c at x/c = 0.30 (closed form of the 4-digit series)
+    x = np.linspace(0.0, 1.0, 200001)
+    for t in (0.12, 0.15, 0.6):        # aero and foil accept the same thickness range
+        np.testing.assert_array_equal(aero.naca4_thickness(x, t), naca_half_thickness(x, t))
+        assert 2 * naca_half_thickness(x, t).max() == pytest.approx(t, rel=2e-4)
+        assert x[np.argmax(naca_half_thickness(x, t))] == pytest.approx(0.2998, abs=2e-3)
+    assert parse_naca("0015") == (0.0, 0.0, 0.15)
+    assert parse_naca("naca 2412") == (0.02, 0.4, 0.12)
+    for bad in ("0000", "15", "2015", "00a5"):
+        with pytest.raises(InputError, match="naca code"):
+            parse_naca(bad)
+    with pytest.raises(InputError, match="thickness ratio"):
+        naca_half_thickness(0.3, 1.2)
+
+
+def test_the_twin_honours_foil_chord_and_naca():
+    from pathlib import Path
+    from cavilib.params import load
+    from cavilib.synth import bubbles as B
+    root = Path(__file__).resolve().parents[1]
+    p = load(root / "params/ci.yaml", foil__chord_mm=150.0, foil__naca="0012",
+             twin__bubbles__n_frames=4)
+    world = B.bubble_world(p)
+    assert (world.chord_mm, world.t) == (150.0, 0.12)
+    # the surface coordinate s of a world point on the true foil is its arc length on THAT foil
+    xc = np.array([0.1, 0.4, 0.7])
+    body = np.column_stack([xc * 150.0, np.zeros(3), naca_section(xc, t=0.12, chord_mm=150.0)])
+    s, y = B.surface_sy(world.pose.apply(body), world.pose, chord_mm=world.chord_mm, t=world.t)
+    np.testing.assert_allclose(s, naca_arc_length_mm(0.0, xc, t=0.12, chord_mm=150.0), atol=1e-9)
+    np.testing.assert_allclose(B.x_c_of_arc(s, chord_mm=150.0, t=0.12), xc, atol=1e-9)
+    # and its bubbles' footprints are on it: the states' x_mm is x/c times the chord
+    st = B.states_at(world, 0.5 * world.duration_s)
+    if len(st):
+        np.testing.assert_allclose(st["x_mm"], st["x_c"] * 150.0, rtol=1e-9)
 
 
 def test_pose_apply_inverse_roundtrip():

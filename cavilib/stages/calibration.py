@@ -126,12 +126,6 @@ def _detect(ctx: Context, files, *, min_pairs: int) -> dict:
                                charuco=charuco, min_pairs=min_pairs)
 
 
-def _split_indices(n: int, fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    order = np.random.default_rng(seed).permutation(n)
-    k = min(max(1, int(round(fraction * n))), n - 1)
-    return np.sort(order[:k]), np.sort(order[k:])
-
-
 def _set(det: dict, idx, obj_of) -> dict:
     t = det["table"]
     rows = det["pairs"][idx]
@@ -139,16 +133,6 @@ def _set(det: dict, idx, obj_of) -> dict:
             "obj": [obj_of(det["ids"][i]) for i in idx],
             "files1": list(t.loc[rows, "file1"]), "files2": list(t.loc[rows, "file2"]),
             "pairs": rows, "table": t}
-
-
-def _broken_statistics(n: int) -> dict:
-    """Held-out statistics of a calibration whose triangulation fails (non-finite points): every
-    size infinite, so the ranking rule refuses it and the verdict fails."""
-    inf = float("inf")
-    return {"n": n, "mean_mm": inf, "std_mm": inf, "max_mm": inf, "mean_abs_mm": inf,
-            "mean_pct": inf, "mean_abs_pct": inf, "max_pct": inf, "skewness": float("nan"),
-            "kurtosis": float("nan"), "outlier_share": 1.0, "outlier_threshold_mm": float("nan"),
-            "bimodality": float("nan")}
 
 
 def run(ctx: Context, *, enforce: bool = True) -> CalibrationRun:
@@ -210,10 +194,7 @@ def run(ctx: Context, *, enforce: bool = True) -> CalibrationRun:
         if len(idx) < cal.MIN_PAIRS + 1:
             raise InputError(f"only {len(idx)} checked stereo pairs; the split needs at least "
                              f"{cal.MIN_PAIRS + 1} ({cal.MIN_PAIRS} to calibrate, 1 held out)")
-        ci, ti = _split_indices(len(idx), c.split.calibration_fraction, c.split.seed)
-        if len(ci) < cal.MIN_PAIRS:
-            order = np.random.default_rng(c.split.seed).permutation(len(idx))
-            ci, ti = np.sort(order[:cal.MIN_PAIRS]), np.sort(order[cal.MIN_PAIRS:])
+        ci, ti = cal.split_pairs(len(idx), c.split.calibration_fraction, seed=c.split.seed)
         det_cal, det_test = _set(dets["calib"], idx[ci], obj_of), _set(dets["calib"], idx[ti], obj_of)
         tables[0].loc[det_cal["pairs"], "set"] = "calib"
         tables[0].loc[det_test["pairs"], "set"] = "test"
@@ -234,7 +215,7 @@ def run(ctx: Context, *, enforce: bool = True) -> CalibrationRun:
                                square_mm=board.square_mm)
         calibs[model], errors[model] = cm, e
         stats[model] = cal.heldout_statistics(e) if np.isfinite(e["error_mm"]).all() \
-            else _broken_statistics(len(e))
+            else cal.broken_statistics(len(e))
     ranking = cal.rank_models(stats)
     selected = cal.select_model(ranking, c.select)
     # a separate test set stays held out (on the twin, refitting on its test pairs too moved

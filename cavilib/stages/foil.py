@@ -30,7 +30,6 @@ surface with the true one (``surface_rms_mm``) and the fitted pose with the true
 from __future__ import annotations
 
 import logging
-import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -40,9 +39,9 @@ from .. import foil as fl
 from ..dewarp import apply_homography, dewarp_points
 from ..errors import InputError, ParamsError
 from ..io import open_frames, write_json, write_table
-from ..matching import (estimate_homography_between_cameras, match_points, mismatch_rate,
-                        undistorted_pixels)
+from ..matching import estimate_homography_between_cameras, match_frames, undistorted_pixels
 from ..optics import distort_normalized, fundamental_matrix, project_points, triangulate
+from ..summary import Summary
 from ..synth import score
 from ._common import Context
 
@@ -55,11 +54,49 @@ log = logging.getLogger(__name__)
 CAMS = ("cam1", "cam2")
 
 
+def _twin_only():
+    return field(default=None, metadata={"omit_none": True})
+
+
+@dataclass
+class FoilSummary(Summary):
+    """What ``03_summary.json`` holds; ``pose_error`` and ``twin_truth`` on the twin only
+    (:func:`cavilib.synth.score.foil_truth`)."""
+
+    condition: str
+    source: str
+    n_frames: int
+    n_frames_without_dots: int
+    n_frames_without_dots_per_camera: dict
+    n_dots: dict
+    n_matches: int
+    matching: dict
+    matching_tolerances_px: dict
+    mismatch_rate: float | None
+    n_rejected_reprojection: int
+    n_rejected_outliers: int
+    n_points_fitted: int
+    residual_rms_mm: float
+    residual_mad_sigma_mm: float
+    surface_rms_mm: float
+    surface_rms_reference: str
+    pose_calibrated_frame: dict
+    min_area_element_mm2: float
+    min_area_element_edge_mm2: float
+    total_area_mm2: float
+    grid_shape: list
+    method: str
+    x_c_range: list
+    paper_min_area_element_mm2: float = 0.036
+    pose_error: dict | None = _twin_only()
+    twin_truth: dict | None = _twin_only()
+
+
 @dataclass(frozen=True)
 class FoilRun:
     """Everything notebook 03 shows."""
 
-    summary: dict
+    summary: FoilSummary
     detections: dict        # {cam: DataFrame frame, x_px, y_px (raw), xd_px, yd_px (dewarped), ...}
     matches: pd.DataFrame   # final pass: frame, i1, i2 (row in detections), pass
     cloud: pd.DataFrame     # triangulated matches, calibrated frame, residual_mm, inlier
@@ -161,20 +198,12 @@ def detect_all(sources: dict, detection, *, truth: pd.DataFrame | None = None,
         if progress:
             from tqdm.auto import tqdm
             it = tqdm(it, desc=f"dots {cam}", leave=False)
-        parts, empty = [], 0
-        for i in it:  # per-frame work is independent (pool-friendly)
-            d = fl.detect_dots(src[i], **kw, **extra)
-            if len(d) == 0:
-                empty += 1
-                continue
-            parts.append(d.assign(frame=i))
-        cols = ["frame", "x_px", "y_px", "peak", "area_px", "eccentricity"]
-        df = (pd.concat(parts, ignore_index=True)[cols] if parts
-              else pd.DataFrame({c: np.zeros(0) for c in cols}))
+        df = fl.detect_dots_video((src[i] for i in it), **kw, **extra)
+        empty = df.attrs["n_frames_without_dots"]
         df["frame"] = df["frame"].astype(int)
         if truth is not None:
             df = score.label_dots(df, truth, camera=k)
-        df.attrs["n_frames_without_dots"] = empty
+        df.attrs = {"n_frames_without_dots": empty}
         out[cam] = df
     return out
 
@@ -183,52 +212,23 @@ def detect_all(sources: dict, detection, *, truth: pd.DataFrame | None = None,
 # Matching
 # --------------------------------------------------------------------------------------------
 
-_REPORT_KEYS = ("n_candidates", "removed_epipolar", "removed_homography", "removed_one_to_one",
-                "n_matches")
-
-
 def match_all(det: dict, F, H12, matching, *, truth: bool = False) -> tuple[pd.DataFrame, dict]:
-    """Match the undistorted dots frame by frame with one camera-to-camera homography.
+    """Match the undistorted dots frame by frame with one camera-to-camera homography
+    (:func:`cavilib.matching.match_frames`, ``foil.matching``).
 
     Returns
     -------
     matches : DataFrame ``frame``, ``i1``, ``i2`` (row numbers in ``det[cam]``)
-    report : dict of the summed per-frame reports (``n_candidates``, ``removed_epipolar``,
-        ``removed_homography``, ``removed_one_to_one``, ``n_matches``), ``n_frames_matched``,
-        ``n_frames_fallback`` (frames whose homography was judged poor), ``median_transfer_px``
-        and, with ``truth``, ``mismatch_rate``.
+    report : dict of :func:`cavilib.matching.match_frames` and, with ``truth``, the twin's
+        ``mismatch_rate`` (:func:`cavilib.synth.score.dot_mismatch_rate`).
     """
     d1, d2 = det["cam1"], det["cam2"]
-    u1 = d1[["xu_px", "yu_px"]].to_numpy()
-    u2 = d2[["xu_px", "yu_px"]].to_numpy()
-    g1 = {f: np.asarray(ix) for f, ix in d1.groupby("frame").indices.items()}
-    g2 = {f: np.asarray(ix) for f, ix in d2.groupby("frame").indices.items()}
-    tot = dict.fromkeys(_REPORT_KEYS, 0)
-    fallback, transfer, rows = 0, [], []
-    frames = sorted(set(g1) & set(g2))
-    for f in frames:  # a few dots per frame: one small problem each
-        a, b = g1[f], g2[f]
-        with warnings.catch_warnings(record=True) as wlist:
-            warnings.simplefilter("always")
-            pairs, rep = match_points(u1[a], u2[b], F=F, H=H12,
-                                      epipolar_tol_px=matching.epipolar_tol_px,
-                                      homography_tol_px=matching.homography_tol_px)
-        fallback += int(rep["fallback_epipolar"])
-        for key in _REPORT_KEYS:
-            tot[key] += int(rep[key])
-        if len(pairs):
-            rows.append(np.column_stack([np.full(len(pairs), f), a[pairs[:, 0]], b[pairs[:, 1]]]))
-            if rep["median_transfer_px"] is not None:
-                transfer.append(rep["median_transfer_px"])
-    m = (pd.DataFrame(np.vstack(rows), columns=["frame", "i1", "i2"]) if rows
-         else pd.DataFrame({"frame": [], "i1": [], "i2": []}, dtype=int))
-    # candidate pairs only exist within a frame: count those, not N1 * N2 over the video
-    report = {**tot, "n_frames_matched": len(frames), "n_frames_fallback": fallback,
-              "median_transfer_px": float(np.median(transfer)) if transfer else None}
+    m, report = match_frames(d1["frame"].to_numpy(), d1[["xu_px", "yu_px"]].to_numpy(),
+                             d2["frame"].to_numpy(), d2[["xu_px", "yu_px"]].to_numpy(), F=F,
+                             H=H12, epipolar_tol_px=matching.epipolar_tol_px,
+                             homography_tol_px=matching.homography_tol_px)
     if truth and "truth_id" in d1:
-        pr = m[["i1", "i2"]].to_numpy(int)
-        report["mismatch_rate"] = mismatch_rate(pr, d1["truth_id"].to_numpy(),
-                                                d2["truth_id"].to_numpy())
+        report["mismatch_rate"] = score.dot_mismatch_rate(m, d1, d2)
     return m, report
 
 
@@ -266,8 +266,11 @@ def run(ctx: Context, *, calibration=None, dewarp: dict | None = None, sources: 
     """
     p = ctx.params
     fp = p.foil
-    t = int(fp.naca[2:]) / 100.0
-    if fp.naca[:2] != "00":
+    try:
+        camber, _, t = fl.parse_naca(fp.naca)
+    except InputError as exc:
+        raise ParamsError(f"{p.path}: `foil.naca`: {exc}") from None
+    if camber > 0:
         raise ParamsError(f"{p.path}: `foil.naca`: {fp.naca!r} is cambered; the surface fit "
                           "handles symmetric 4-digit sections (00tt)")
     if calibration is None or dewarp is None:
@@ -376,37 +379,31 @@ def run(ctx: Context, *, calibration=None, dewarp: dict | None = None, sources: 
              "cloud": write_table(ctx.data / "03_cloud.parquet", cloud, provenance=prov)}
     area = np.asarray(grid["area_mm2"]).reshape(grid["grid_shape"])
     interior = area[1:-1, 1:-1] if min(area.shape) > 2 else area
-    summary = {
-        "condition": p.condition.name, "source": p.source, "n_frames": n_frames,
-        "n_frames_without_dots": int(n_without),
-        "n_frames_without_dots_per_camera": {c: int(det[c].attrs["n_frames_without_dots"])
-                                             for c in CAMS},
-        "n_dots": {c: int(len(det[c])) for c in CAMS},
-        "n_matches": int(len(matches)),
-        "matching": reports,
-        "matching_tolerances_px": {"epipolar": fp.matching.epipolar_tol_px,
-                                   "homography": fp.matching.homography_tol_px,
-                                   "refine_homography": fp.matching.refine_homography},
-        "mismatch_rate": reports[list(reports)[-1]].get("mismatch_rate"),
-        "n_rejected_reprojection": int((~ok_reproj).sum()),
-        "n_rejected_outliers": int(len(sel) - inl.sum()),
-        "n_points_fitted": int(inl.sum()),
-        "residual_rms_mm": float(np.sqrt(np.mean(inl_res ** 2))),
-        "residual_mad_sigma_mm": float(1.4826 * np.median(np.abs(inl_res - np.median(inl_res)))),
-        "surface_rms_mm": surface_rms,
-        "surface_rms_reference": "truth" if truth is not None else "fitted surface (residuals)",
-        "pose_calibrated_frame": pose.to_dict(),
-        "min_area_element_mm2": float(interior.min()),
-        "min_area_element_edge_mm2": float(area.min()),
-        "total_area_mm2": float(area.sum()),
-        "grid_shape": list(grid["grid_shape"]), "method": sp.method,
-        "x_c_range": [float(np.min(grid["x_c"])), float(np.max(grid["x_c"]))],
-        "paper_min_area_element_mm2": 0.036,
-    }
-    if truth_out is not None:
-        summary["pose_error"] = truth_out["pose_error"]
-        summary["twin_truth"] = score.foil_truth_summary(truth_out)
-    files["summary"] = write_json(ctx.data / "03_summary.json", summary, provenance=prov)
+    summary = FoilSummary(
+        condition=p.condition.name, source=p.source, n_frames=n_frames,
+        n_frames_without_dots=int(n_without),
+        n_frames_without_dots_per_camera={c: int(det[c].attrs["n_frames_without_dots"])
+                                          for c in CAMS},
+        n_dots={c: int(len(det[c])) for c in CAMS}, n_matches=int(len(matches)),
+        matching=reports,
+        matching_tolerances_px={"epipolar": fp.matching.epipolar_tol_px,
+                                "homography": fp.matching.homography_tol_px,
+                                "refine_homography": fp.matching.refine_homography},
+        mismatch_rate=reports[list(reports)[-1]].get("mismatch_rate"),
+        n_rejected_reprojection=int((~ok_reproj).sum()),
+        n_rejected_outliers=int(len(sel) - inl.sum()), n_points_fitted=int(inl.sum()),
+        residual_rms_mm=float(np.sqrt(np.mean(inl_res ** 2))),
+        residual_mad_sigma_mm=float(1.4826 * np.median(np.abs(inl_res - np.median(inl_res)))),
+        surface_rms_mm=surface_rms,
+        surface_rms_reference="truth" if truth is not None else "fitted surface (residuals)",
+        pose_calibrated_frame=pose.to_dict(), min_area_element_mm2=float(interior.min()),
+        min_area_element_edge_mm2=float(area.min()), total_area_mm2=float(area.sum()),
+        grid_shape=list(grid["grid_shape"]), method=sp.method,
+        x_c_range=[float(np.min(grid["x_c"])), float(np.max(grid["x_c"]))],
+        pose_error=None if truth_out is None else truth_out["pose_error"],
+        twin_truth=None if truth_out is None else score.foil_truth_summary(truth_out))
+    files["summary"] = write_json(ctx.data / "03_summary.json", summary.to_dict(),
+                                  provenance=prov)
     return FoilRun(summary, det, matches, cloud, pose, grid, reports, homs, calibration,
                    dewarp, sources, truth_out, files)
 
@@ -446,16 +443,16 @@ def pose_table(result: FoilRun, *, digits: int = 3) -> pd.DataFrame:
 def check_facts(result: FoilRun) -> dict:
     """Facts for nbval: counts and tolerance booleans that do not depend on last digits."""
     s = result.summary
-    facts = {"n_frames": s["n_frames"], "method": s["method"], "grid_shape": s["grid_shape"],
+    facts = {"n_frames": s.n_frames, "method": s.method, "grid_shape": s.grid_shape,
              "passes": list(result.reports),
-             "has_frames_without_dots": s["n_frames_without_dots"] > 0,
-             "residual_rms_below_0.3mm": s["residual_rms_mm"] < 0.3,
-             "area_elements_positive": s["min_area_element_edge_mm2"] > 0}
-    if "pose_error" in s:
-        facts["mismatch_rate_below_5pct"] = s["mismatch_rate"] < 0.05
-        facts["surface_rms_below_0.2mm"] = s["surface_rms_mm"] < 0.2
-        facts["pose_offset_error_below_0.3mm"] = s["pose_error"]["offset_mm"] < 0.3
-        facts["pose_angle_error_below_0.25deg"] = s["pose_error"]["angle_deg"] < 0.25
+             "has_frames_without_dots": s.n_frames_without_dots > 0,
+             "residual_rms_below_0.3mm": s.residual_rms_mm < 0.3,
+             "area_elements_positive": s.min_area_element_edge_mm2 > 0}
+    if s.pose_error is not None:
+        facts["mismatch_rate_below_5pct"] = s.mismatch_rate < 0.05
+        facts["surface_rms_below_0.2mm"] = s.surface_rms_mm < 0.2
+        facts["pose_offset_error_below_0.3mm"] = s.pose_error["offset_mm"] < 0.3
+        facts["pose_angle_error_below_0.25deg"] = s.pose_error["angle_deg"] < 0.25
     return facts
 
 
@@ -516,7 +513,7 @@ def matching_example(result: FoilRun, *, frame: int | None = None, dot: int = 0)
             "epipolar_px": curve, "epipolar_distance_px": epi,
             "homography_px": pred,
             "transfer_px": np.linalg.norm(u2 - apply_homography(u1[None], Hm), axis=1),
-            "epipolar_tol_px": result.summary["matching_tolerances_px"]["epipolar"],
-            "homography_tol_px": result.summary["matching_tolerances_px"]["homography"],
+            "epipolar_tol_px": result.summary.matching_tolerances_px["epipolar"],
+            "homography_tol_px": result.summary.matching_tolerances_px["homography"],
             "chosen": (d2.loc[chosen[0], ["x_px", "y_px"]].to_numpy(float) if len(chosen)
                        else None)}

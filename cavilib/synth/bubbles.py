@@ -62,7 +62,6 @@ from __future__ import annotations
 import hashlib
 import logging
 from dataclasses import dataclass, field
-from functools import lru_cache
 from pathlib import Path
 
 import cv2
@@ -72,7 +71,7 @@ import pandas as pd
 from .. import aero
 from ..fluid import Fluid, effective_sigma, fluid_from_params
 from . import bubble_physics
-from ..foil import FoilPose, naca_section
+from ..foil import FoilPose, naca_arc_length_mm, naca_section, naca_x_c_of_arc, parse_naca
 from ..io import read_json, read_table, write_json, write_table
 from ..optics import Camera, Window
 from .foilpose import foil_hits, true_foil_pose
@@ -124,25 +123,21 @@ def _tag(name: str) -> int:
 # surface-intrinsic coordinates
 # --------------------------------------------------------------------------------------------
 
-@lru_cache(maxsize=4)
-def _arc_table(chord_mm: float = _CHORD_MM, t: float = _THICK, n: int = 6001):
-    beta = np.linspace(0.0, np.pi, n)
-    x = 0.5 * (1.0 - np.cos(beta))
-    z = naca_section(x, t=t, chord_mm=chord_mm)
-    s = np.concatenate([[0.0], np.cumsum(np.hypot(np.diff(x) * chord_mm, np.diff(z)))])
-    return x, s
-
-
 def arc_length_mm(x_c, *, chord_mm: float = _CHORD_MM, t: float = _THICK) -> np.ndarray:
-    """Arc length of the upper surface from the leading edge to chord fraction ``x_c`` [mm]."""
-    x, s = _arc_table(chord_mm, t)
-    return np.interp(np.asarray(x_c, float), x, s)
+    """Arc length of the upper surface from the leading edge to chord fraction ``x_c`` [mm]
+    (:func:`cavilib.foil.naca_arc_length_mm`; the world's ``chord_mm`` and ``t`` come from
+    ``foil.chord_mm`` and ``foil.naca``)."""
+    return naca_arc_length_mm(0.0, x_c, chord_mm=chord_mm, t=t)
 
 
 def x_c_of_arc(s_mm, *, chord_mm: float = _CHORD_MM, t: float = _THICK) -> np.ndarray:
     """Inverse of :func:`arc_length_mm`: chord fraction at arc length ``s_mm`` [-]."""
-    x, s = _arc_table(chord_mm, t)
-    return np.interp(np.asarray(s_mm, float), s, x)
+    return naca_x_c_of_arc(s_mm, chord_mm=chord_mm, t=t)
+
+
+def _foil_shape(params) -> dict:
+    """``chord_mm`` and thickness ``t`` of the params' foil (``foil.chord_mm``, ``foil.naca``)."""
+    return {"chord_mm": float(params.foil.chord_mm), "t": parse_naca(params.foil.naca)[2]}
 
 
 def _body_normal(x_c, t: float = _THICK, chord_mm: float = _CHORD_MM) -> np.ndarray:
@@ -182,6 +177,7 @@ def surface_true_sy(params, cams, H, points_mm, projections):
     rig = twin_rig(params)
     win = condition_window(params, rig)
     pose = true_foil_pose(params)
+    shape = _foil_shape(params)
     true_cams = (rig.cam1, rig.cam2)
     n = len(points_mm)
     acc_s, acc_y = np.zeros(n), np.zeros(n)
@@ -197,9 +193,9 @@ def surface_true_sy(params, cams, H, points_mm, projections):
         m = m_atm if H is None else apply_homography(m_atm, H[k])
         o, d = pixel_rays(m, true_cams[k])
         o, d = trace_to_water(o, d, win)
-        hit, _, _ = foil_hits(o, d, pose)
+        hit, _, _ = foil_hits(o, d, pose, **shape)
         ok_all &= np.all(np.isfinite(hit), axis=1)
-        s, y = surface_sy(np.nan_to_num(hit.astype(np.float64)), pose)
+        s, y = surface_sy(np.nan_to_num(hit.astype(np.float64)), pose, **shape)
         acc_s += s
         acc_y += y
     s, y = acc_s / 2, acc_y / 2
@@ -275,6 +271,8 @@ class BubbleWorld:
         Edge model of the agglomerate (condition C), else None.
     span_mm : (float, float)
         Spanwise range in which nuclei are released [mm].
+    chord_mm, t : float
+        The foil's chord [mm] and thickness ratio [-] (``foil.chord_mm``, ``foil.naca``).
     """
 
     bubbles: pd.DataFrame
@@ -285,6 +283,8 @@ class BubbleWorld:
     sheet: dict | None = None
     span_mm: tuple = (-48.0, 48.0)
     seed: int = 0
+    chord_mm: float = _CHORD_MM
+    t: float = _THICK
     _arrays: dict = field(default_factory=dict, repr=False)
 
     def __post_init__(self):
@@ -393,8 +393,8 @@ def _sheet_for(params, rng=None):
         return None
     rng = rng or np.random.default_rng([params.seed, _tag("bubbles-sheet")])
     sheet = _sheet_params(rng)
-    sheet["s_up"] = float(arc_length_mm(0.22))
-    sheet["s_dn"] = float(arc_length_mm(0.70))
+    sheet["s_up"] = float(arc_length_mm(0.22, **_foil_shape(params)))
+    sheet["s_dn"] = float(arc_length_mm(0.70, **_foil_shape(params)))
     return sheet
 
 
@@ -405,7 +405,7 @@ def _assemble(params, bubbles, path, sig) -> BubbleWorld:
     return BubbleWorld(bubbles=bubbles, path=path, pose=true_foil_pose(params),
                        duration_s=float(duration), sigma_eff=float(sig), sheet=_sheet_for(params),
                        span_mm=(float(y0) - _SPAN_MARGIN_MM, float(y1) + _SPAN_MARGIN_MM),
-                       seed=int(params.seed))
+                       seed=int(params.seed), **_foil_shape(params))
 
 
 def _make_world(params) -> BubbleWorld:
@@ -491,7 +491,7 @@ def _make_world(params) -> BubbleWorld:
             if sheet is not None:
                 # absorbed by the agglomerate when the bubble's front reaches its upstream edge
                 up, _ = _sheet_edges(sheet, np.full(tk.size, y[i]), t_rel[i] + tk)
-                front = arc_length_mm(xk) + Rk
+                front = arc_length_mm(xk, **_foil_shape(params)) + Rk
                 hit = np.flatnonzero(front >= up)
                 if hit.size:
                     tk, xk, Rk = tk[:hit[0] + 1], xk[:hit[0] + 1], Rk[:hit[0] + 1]
@@ -524,7 +524,7 @@ def _make_world(params) -> BubbleWorld:
         up, dn = _sheet_edges(sheet, ys[None, :].repeat(tk.size, 0), tk[:, None])
         length = dn - up
         area = np.trapezoid(length, ys, axis=1)
-        cen = x_c_of_arc(0.5 * (up + dn).mean(axis=1))
+        cen = x_c_of_arc(0.5 * (up + dn).mean(axis=1), **_foil_shape(params))
         m = tk.size
         a = 0.5 * length.mean(axis=1)
         b = np.full(m, 0.5 * (y1 - y0))
@@ -584,9 +584,9 @@ def _shape_rows(world, ids):
     return world._arrays["shape"][ids]
 
 
-def _inside_q(s, y, st, shape):
+def _inside_q(s, y, st, shape, *, chord_mm: float = _CHORD_MM, t: float = _THICK):
     """Normalised radius q (inside where q < 1) of points (s, y) for one footprint state."""
-    s_c = arc_length_mm(st["x_c"])
+    s_c = arc_length_mm(st["x_c"], chord_mm=chord_mm, t=t)
     u = (s - s_c) / st["a_mm"]
     v = (y - st["y_mm"]) / st["b_mm"]
     r = np.hypot(u, v)
@@ -644,7 +644,7 @@ def footprint_index_sy(world: BubbleWorld, t_s: float, s_mm, y_mm, *, states=Non
     ss = s[order]
     for row in wall.itertuples(index=False):     # a few dozen bubbles; each on its s-window
         r = max(row.a_mm, row.b_mm) * 1.2
-        s_c = float(arc_length_mm(row.x_c))
+        s_c = float(arc_length_mm(row.x_c, chord_mm=world.chord_mm, t=world.t))
         lo, hi = np.searchsorted(ss, [s_c - r, s_c + r])
         if hi <= lo:
             continue
@@ -652,7 +652,8 @@ def footprint_index_sy(world: BubbleWorld, t_s: float, s_mm, y_mm, *, states=Non
         sel = sel[np.abs(y[sel] - row.y_mm) <= r]
         if not sel.size:
             continue
-        q, _, _ = _inside_q(s[sel], y[sel], row._asdict(), _shape_rows(world, row.bubble_id))
+        q, _, _ = _inside_q(s[sel], y[sel], row._asdict(), _shape_rows(world, row.bubble_id),
+                            chord_mm=world.chord_mm, t=world.t)
         out[sel[q < 1.0]] = row.bubble_id
     return out
 
@@ -665,7 +666,7 @@ def truth_footprints(world: BubbleWorld, t_s: float, surface_points_mm_world) ->
     surface_points_mm_world : (N, 3) ndarray
         Points on the true foil in the twin's world frame [mm].
     """
-    s, y = surface_sy(surface_points_mm_world, world.pose)
+    s, y = surface_sy(surface_points_mm_world, world.pose, chord_mm=world.chord_mm, t=world.t)
     return footprint_index_sy(world, t_s, s, y)
 
 
@@ -702,13 +703,14 @@ def true_cavities(world: BubbleWorld, t_s: float, *, res_mm: float = 0.15,
     wall = st[st["kind"] == KIND_SINGLE]
     for row in wall.itertuples(index=False):
         r = max(row.a_mm, row.b_mm) * 1.2
-        s_c = float(arc_length_mm(row.x_c))
+        s_c = float(arc_length_mm(row.x_c, chord_mm=world.chord_mm, t=world.t))
         i0, i1 = np.searchsorted(sv, [s_c - r, s_c + r])
         j0, j1 = np.searchsorted(yv, [row.y_mm - r, row.y_mm + r])
         if i1 <= i0 or j1 <= j0:
             continue
         S, Y = np.meshgrid(sv[i0:i1], yv[j0:j1])
-        q, _, _ = _inside_q(S, Y, row._asdict(), _shape_rows(world, row.bubble_id))
+        q, _, _ = _inside_q(S, Y, row._asdict(), _shape_rows(world, row.bubble_id),
+                            chord_mm=world.chord_mm, t=world.t)
         patch = lab[j0:j1, i0:i1]
         patch[q < 1.0] = row.bubble_id + 1
     fg = (lab > 0).astype(np.uint8)
@@ -745,7 +747,7 @@ def true_cavities(world: BubbleWorld, t_s: float, *, res_mm: float = 0.15,
         "s0_mm": s_range_mm[0] + stats[:, 0] * res_mm,
         "s1_mm": s_range_mm[0] + (stats[:, 0] + stats[:, 2]) * res_mm,
         "y0_mm": yr[0] + stats[:, 1] * res_mm, "y1_mm": yr[0] + (stats[:, 1] + stats[:, 3]) * res_mm,
-        "x_c": x_c_of_arc(sx), "kind": kind_c})
+        "x_c": x_c_of_arc(sx, chord_mm=world.chord_mm, t=world.t), "kind": kind_c})
     return groups, b2c
 
 
@@ -778,26 +780,29 @@ class FoilView:
 _VIEW_CACHE: dict = {}
 
 
-def foil_view(camera: Camera, window: Window | None, pose: FoilPose, ss: int = 2) -> FoilView:
+def foil_view(camera: Camera, window: Window | None, pose: FoilPose, ss: int = 2, *,
+              chord_mm: float = _CHORD_MM, t: float = _THICK) -> FoilView:
     """The foil seen by ``camera`` through ``window``: per-pixel surface coordinates (cached).
 
     Uses :func:`cavilib.synth.imaging.ray_table` and
-    :func:`cavilib.synth.foilpose.foil_hits` once per camera, window, pose and ``ss``.
+    :func:`cavilib.synth.foilpose.foil_hits` once per camera, window, pose, ``ss`` and foil
+    (``chord_mm`` [mm], thickness ratio ``t``).
     """
-    key = (_ray_key(camera, window, ss), hash(pose))
+    key = (_ray_key(camera, window, ss), hash(pose), float(chord_mm), float(t))
     if key in _VIEW_CACHE:
         return _VIEW_CACHE[key]
-    disk = _view_dir(camera, window, pose, ss)
+    disk = _view_dir(camera, window, pose, ss, (float(chord_mm), float(t)))
     view = _load_view(disk) if disk is not None else None
     if view is not None:
         _remember_view(key, view)
         return view
     table = ray_table(camera, window, ss=ss)
-    hit, x_c, cos_inc = foil_hits(table.origin, table.direction, pose)
+    hit, x_c, cos_inc = foil_hits(table.origin, table.direction, pose, t=t, chord_mm=chord_mm)
     H, W = x_c.shape
     ok = np.isfinite(x_c)
     body = (hit.reshape(-1, 3).astype(np.float64) - pose.offset_mm) @ pose.matrix
-    s = np.where(ok.ravel(), arc_length_mm(np.nan_to_num(x_c.ravel())), np.nan)
+    s = np.where(ok.ravel(), arc_length_mm(np.nan_to_num(x_c.ravel()), chord_mm=chord_mm, t=t),
+                 np.nan)
     y = np.where(ok.ravel(), body[:, 1], np.nan)
     s = s.reshape(H, W).astype(np.float32)
     y = y.reshape(H, W).astype(np.float32)
@@ -847,14 +852,15 @@ def set_view_cache(folder) -> None:
     _VIEW_DISK["dir"] = None if folder is None else Path(folder)
 
 
-def _view_dir(camera, window, pose, ss):
+def _view_dir(camera, window, pose, ss, foil=(_CHORD_MM, _THICK)):
     if _VIEW_DISK["dir"] is None:
         return None
     from .campaign import TWIN_VERSION
     blob = repr((camera.K.tobytes(), camera.dist.tobytes(), camera.R.tobytes(),
                  camera.T.tobytes(), tuple(camera.image_size), camera.name, repr(window),
                  int(ss), np.asarray(pose.offset_mm, float).tobytes(),
-                 np.asarray(pose.angles_deg, float).tobytes(), TWIN_VERSION))
+                 np.asarray(pose.angles_deg, float).tobytes(), TWIN_VERSION)
+                + (() if tuple(foil) == (_CHORD_MM, _THICK) else (tuple(foil),)))
     return _VIEW_DISK["dir"] / f"foilview_{hashlib.sha256(blob.encode()).hexdigest()[:16]}"
 
 
@@ -956,7 +962,8 @@ def render_frame(world: BubbleWorld, t_s: float, camera: Camera, window: Window 
         (majority of the pixel's samples), ``-(bubble_id + 1)`` where a free bubble (off the
         wall, not on the surface) hides it.
     """
-    view = foil if foil is not None else foil_view(camera, window, world.pose, ss)
+    view = foil if foil is not None else foil_view(camera, window, world.pose, ss,
+                                                   chord_mm=world.chord_mm, t=world.t)
     ss = view.ss
     rad = view.background.copy()
     lab = np.zeros(rad.shape, np.int32)
@@ -977,7 +984,7 @@ def render_frame(world: BubbleWorld, t_s: float, camera: Camera, window: Window 
     shape_all = world._arrays["shape"]
     for row in st[st["kind"] == KIND_SINGLE].itertuples(index=False):
         r = max(row.a_mm, row.b_mm) * 1.15
-        s_c = float(arc_length_mm(row.x_c))
+        s_c = float(arc_length_mm(row.x_c, chord_mm=world.chord_mm, t=world.t))
         box = _box(view, s_c - r, s_c + r, row.y_mm - r, row.y_mm + r)
         if box is None:
             continue
@@ -985,7 +992,8 @@ def render_frame(world: BubbleWorld, t_s: float, camera: Camera, window: Window 
         S = view.s_mm[r0:r1, c0:c1]
         Y = view.y_mm[r0:r1, c0:c1]
         with np.errstate(invalid="ignore"):
-            q, u, v = _inside_q(S, Y, row._asdict(), shape_all[row.bubble_id])
+            q, u, v = _inside_q(S, Y, row._asdict(), shape_all[row.bubble_id],
+                                chord_mm=world.chord_mm, t=world.t)
             inside = q < 1.0
         if not inside.any():
             continue
@@ -1008,7 +1016,8 @@ def _expose(view: FoilView, rad: np.ndarray, rng: np.random.Generator, noise: di
 @twin_time
 def render_reference(camera: Camera, window: Window | None, pose: FoilPose, *,
                      rng: np.random.Generator, ss: int = 2, foil: FoilView | None = None,
-                     noise: dict | None = None) -> np.ndarray:
+                     noise: dict | None = None, chord_mm: float = _CHORD_MM,
+                     t: float = _THICK) -> np.ndarray:
     """One frame of the foil WITHOUT bubbles (a reference / background frame).
 
     The same optics, foil, light (with its flicker) and sensor as :func:`render_frame`, so the
@@ -1016,7 +1025,8 @@ def render_reference(camera: Camera, window: Window | None, pose: FoilPose, *,
     below inception at the run's tunnel pressure (same window bulge, same strobes). Returns the
     (rows, cols) uint8 image.
     """
-    view = foil if foil is not None else foil_view(camera, window, pose, ss)
+    view = foil if foil is not None else foil_view(camera, window, pose, ss, chord_mm=chord_mm,
+                                                   t=t)
     return _expose(view, view.background.copy(), rng, noise)
 
 
@@ -1027,11 +1037,11 @@ def _render_free(world, free, view, rad, lab):
     o_all, d_all = view.table.origin, view.table.direction
     for row in free.itertuples(index=False):
         x_c = row.x_c
-        nb = _body_normal(x_c)
-        zb = float(naca_section(x_c, t=_THICK, chord_mm=_CHORD_MM))
+        nb = _body_normal(x_c, t=world.t, chord_mm=world.chord_mm)
+        zb = float(naca_section(x_c, t=world.t, chord_mm=world.chord_mm))
         cb = np.array([row.x_mm, row.y_mm, zb]) + nb * (row.z_off_mm + row.R_mm)
         c = R @ cb + pose.offset_mm
-        s_c = float(arc_length_mm(x_c))
+        s_c = float(arc_length_mm(x_c, chord_mm=world.chord_mm, t=world.t))
         m = row.z_off_mm * 1.2 + 2 * row.R_mm + 1.0
         box = _box(view, s_c - m, s_c + m, row.y_mm - m, row.y_mm + m)
         if box is None:
@@ -1141,7 +1151,8 @@ class BubbleVideo:
         ``default_rng([seed, tag('<part>-reference'), cam_index, j])``: its own noise and flicker."""
         rng = np.random.default_rng([self.params.seed, _tag(f"{self.part}-reference"),
                                      self.cam_index, int(j)])
-        return render_reference(self.camera, self.window, self.world.pose, rng=rng, ss=self.ss)
+        return render_reference(self.camera, self.window, self.world.pose, rng=rng, ss=self.ss,
+                                chord_mm=self.world.chord_mm, t=self.world.t)
 
     def reference(self, n_frames: int = 8) -> np.ndarray:
         """The twin's reference background: the per-pixel median of ``n_frames`` bubble-free

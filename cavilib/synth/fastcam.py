@@ -189,13 +189,14 @@ def _surface_points(st: pd.DataFrame, world: BubbleWorld, ds_mm: float = 0.0,
                     dy_mm: float = 0.0) -> np.ndarray:
     """World points of the footprint centres (offset ds along the chord, dy along the span);
     free bubbles at their sphere centre off the wall."""
-    x_c = st["x_c"].to_numpy(float) + ds_mm / 200.0
+    chord, t = world.chord_mm, world.t
+    x_c = st["x_c"].to_numpy(float) + ds_mm / chord
     y = st["y_mm"].to_numpy(float) + dy_mm
-    z = naca_section(x_c, t=0.15, chord_mm=200.0)
-    body = np.column_stack([x_c * 200.0, y, z])
+    z = naca_section(x_c, t=t, chord_mm=chord)
+    body = np.column_stack([x_c * chord, y, z])
     off = (st["z_off_mm"].to_numpy(float) + np.where(st["kind"].to_numpy() == KIND_FREE,
                                                      st["R_mm"].to_numpy(float), 0.0))
-    body = body + _body_normal(x_c) * off[:, None]
+    body = body + _body_normal(x_c, t=t, chord_mm=chord) * off[:, None]
     return world.pose.apply(body)
 
 

@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ..foil import FoilPose, naca_section
+from ..foil import FoilPose, naca_section, parse_naca
 from ..io import read_json, read_table, write_json, write_table
 from ..optics import project_through_window
 from .foilpose import true_foil_pose
@@ -257,7 +257,7 @@ def laser_scene(params) -> LaserScene:
     rig = twin_rig(params)
     window = condition_window(params, rig)
     pose = true_foil_pose(params)
-    chord, t = params.foil.chord_mm, float(int(params.foil.naca[2:]) / 100.0)
+    chord, t = params.foil.chord_mm, parse_naca(params.foil.naca)[2]
     ss = params.twin.supersample
     rng_bg = np.random.default_rng([params.seed, _tag("laser-background")])
     cams = (rig.cam1, rig.cam2)

@@ -160,6 +160,16 @@ def label_dots(detections: pd.DataFrame, truth: pd.DataFrame, *, camera: int) ->
     return df.assign(truth_id=ids, truth_kind=kinds)
 
 
+def dot_mismatch_rate(matches: pd.DataFrame, detections1: pd.DataFrame,
+                      detections2: pd.DataFrame) -> float:
+    """Share of the dot matches (``i1``, ``i2`` rows) whose two detections image different
+    true spots (or a glint / nothing): :func:`cavilib.matching.mismatch_rate` on the
+    ``truth_id`` of :func:`label_dots`."""
+    from ..matching import mismatch_rate
+    return mismatch_rate(matches[["i1", "i2"]].to_numpy(int), detections1["truth_id"].to_numpy(),
+                         detections2["truth_id"].to_numpy())
+
+
 def foil_truth(cloud: pd.DataFrame, truth: pd.DataFrame, *, true_pose, pose, grid: dict, t: float,
                chord_mm: float) -> dict:
     """The fitted foil against the twin's truth (``03_summary.json: twin_truth, pose_error``).
