@@ -533,3 +533,15 @@ def test_export_opencv_yaml(tmp_path, water):
     assert tuple(fs.getNode("image_size").mat().ravel()) == SIZE
     assert int(fs.getNode("model").real()) == 3
     fs.release()
+
+
+def test_split_pairs_fraction_and_minimum():
+    ci, ti = cal.split_pairs(20, 0.7, seed=5)
+    assert len(ci) == 14 and len(ti) == 6
+    assert sorted(np.r_[ci, ti].tolist()) == list(range(20))
+    assert np.array_equal(ci, np.sort(np.random.default_rng(5).permutation(20)[:14]))
+    # too few for the fraction: MIN_PAIRS calibrate, the rest is held out
+    ci, ti = cal.split_pairs(6, 0.3, seed=1)
+    assert len(ci) == cal.MIN_PAIRS and len(ti) == 6 - cal.MIN_PAIRS
+    s = cal.broken_statistics(7)
+    assert s["n"] == 7 and np.isinf(s["mean_abs_mm"]) and s["outlier_share"] == 1.0

@@ -173,3 +173,29 @@ def test_empty_and_bad_inputs():
                      epipolar_tol_px=1e9)
     with pytest.raises(InputError, match="at least 4"):
         estimate_homography_between_cameras(np.ones((3, 2)), np.ones((3, 2)))
+
+
+def test_match_frames_pairs_only_within_a_frame():
+    from cavilib.matching import match_frames, plane_homography
+    cam1, cam2 = _rig()
+    rng = np.random.default_rng(3)
+    f1, f2, u1, u2, truth = [], [], [], [], []
+    for f in range(6):                      # five dots a frame, listed in another order in cam 2
+        X = np.column_stack([rng.uniform(20, 180, 5), rng.uniform(-30, 30, 5), np.zeros(5)])
+        perm = rng.permutation(5)
+        base1, base2 = len(u1), len(u2)
+        u1 += list(project_points(X, cam1))
+        u2 += list(project_points(X, cam2)[perm])
+        f1 += [f] * 5
+        f2 += [f] * 5
+        truth += [(base1 + perm[j], base2 + j) for j in range(5)]
+    u1, u2 = np.array(u1), np.array(u2)
+    H = plane_homography(cam1, cam2)
+    m, rep = match_frames(np.array(f1), u1, np.array(f2), u2, F=fundamental_matrix(cam1, cam2),
+                          H=H, epipolar_tol_px=1.0, homography_tol_px=5.0)
+    assert sorted(map(tuple, m[["i1", "i2"]].to_numpy().tolist())) == sorted(truth)
+    assert rep["n_matches"] == 30 and rep["n_frames_matched"] == 6
+    # a frame seen by one camera only gives no candidates
+    m2, rep2 = match_frames(np.array(f1), u1, np.array(f2) + 100, u2,
+                            F=fundamental_matrix(cam1, cam2), H=H)
+    assert len(m2) == 0 and rep2["n_frames_matched"] == 0

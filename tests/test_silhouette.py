@@ -235,3 +235,29 @@ def test_joint_edge_keeps_the_carving_and_checks_inputs():
         joint_edge_labels(l1, m1, l2, m2, rule="union")
     with pytest.raises(InputError, match="one entry per point"):
         joint_edge_labels(l1[:2], m1, l2, m2)
+
+
+def test_stereo_objects_and_object_columns():
+    from cavilib.silhouette import object_columns, relabel_in_order, stereo_objects
+    lab = np.array([[0, 3, 3, 0, 5, 5, 9]])
+    np.testing.assert_array_equal(relabel_in_order(lab, np.array([5, 3])),
+                                  [[0, 2, 2, 0, 1, 1, 0]])
+    kept = (pd.DataFrame({"label": [3], "area_px": [2], "touches_border": [False]}),
+            pd.DataFrame({"label": [4], "area_px": [3], "touches_border": [False]}))
+    flagged = (pd.DataFrame({"label": [5, 9], "area_px": [2, 1], "touches_border": [False, True],
+                             "reason": ["zscore", "border"], "z_log_area": [4.0, 0.1]}),
+               pd.DataFrame({"label": [6], "area_px": [4], "touches_border": [True],
+                             "reason": ["border"], "z_log_area": [0.2]}))
+    lab2 = np.array([[4, 4, 4, 0, 6, 6, 6]])
+    objs, (l1, l2), pairs = stereo_objects((lab, lab2), kept, flagged, np.array([[0, 0]]),
+                                           [np.array([5]), np.array([6])], np.array([[5, 6]]),
+                                           z_max=3.0)
+    assert pairs.tolist() == [[1, 1], [2, 2]]            # the centroid match, then the rescued
+    assert objs[0]["kind"].tolist() == ["cavity", "agglomerate"]
+    assert objs[1]["kind"].tolist() == ["cavity", "cavity"]     # border-cut only: a cavity
+    np.testing.assert_array_equal(l1, [[0, 1, 1, 0, 2, 2, 0]])
+    cav = pd.DataFrame({"label1": [1, 2], "label2": [1, 2]})
+    out = object_columns(cav, objs)
+    assert out["kind"].tolist() == ["cavity", "agglomerate"]
+    assert out["touches_border"].tolist() == [False, True]
+    assert out["area2_px"].tolist() == [3, 4] and "kind" not in cav
