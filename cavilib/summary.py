@@ -54,8 +54,9 @@ def to_dict(obj: Any) -> Any:
 class Summary:
     """Mixin for summary dataclasses: ``to_dict()`` and dict-style reading.
 
-    ``summary["key"]`` keeps working for callers (and notebooks) that read a summary by key
-    while the stages move to fields.
+    ``summary["key"]``, ``get``, ``in``, iteration, ``keys()`` and ``items()`` keep working for
+    callers (and notebooks) that read a summary as the dict of its JSON while the stages move to
+    fields.
     """
 
     def to_dict(self) -> dict:
@@ -71,3 +72,15 @@ class Summary:
 
     def __contains__(self, key) -> bool:
         return key in self.to_dict()
+
+    def __iter__(self):
+        return iter(self.to_dict())
+
+    def __len__(self) -> int:
+        return len(self.to_dict())
+
+    def keys(self):
+        return self.to_dict().keys()
+
+    def items(self):
+        return self.to_dict().items()

@@ -22,7 +22,7 @@ Files: ``data/dewarp.json`` (homographies, read back by :func:`load_dewarp`),
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -34,6 +34,7 @@ from ..dewarp import (ESTIMATORS, board_corner_deviation, camera_to_camera_homog
                       reprojection_check, residual_rows)
 from ..errors import ChainError, InputError, ParamsError
 from ..io import list_frames, pair_stereo_files, read_json, write_json, write_table
+from ..summary import Summary
 from ..synth import score
 from ._common import Context
 
@@ -51,6 +52,34 @@ PAPER_TABLE3 = {"with_dewarp": {"mean_mm": 0.016, "max_mm": 0.098, "mean_pct": 0
                                 "max_pct": 1.97},
                 "without_dewarp": {"mean_mm": 0.021, "max_mm": 0.106, "mean_pct": 0.41,
                                    "max_pct": 2.12}}
+
+
+@dataclass
+class DewarpSummary(Summary):
+    """What ``02_summary.json`` holds (the verdict first; ``twin_truth`` on the twin only,
+    :func:`cavilib.synth.score.dewarp_truth`)."""
+
+    verdict: str
+    verdict_reasons: list
+    condition: str
+    sigma_ratio: float
+    sigma_v: float
+    p_inf_pa: float
+    delta_p_pa: float
+    bulge_mm: float | None
+    method: str
+    residual_px: dict
+    reprojection: dict
+    paper_table3: dict
+    H_cam1_to_cam2: dict
+    n_pairs: dict
+    test_set: str
+    stereo_set: str
+    board: dict
+    image_size: list
+    dropped_pairs: list
+    reoriented_stereo_pairs: list
+    twin_truth: dict | None = field(default=None, metadata={"omit_none": True})
 
 
 @dataclass(frozen=True)
@@ -73,7 +102,7 @@ class DewarpRun:
     heldout : dict
         {"with_dewarp"|"without_dewarp": DataFrame of :func:`cavilib.calibration.heldout_errors`}
         (empty dict without stereo pairs).
-    summary : dict
+    summary : DewarpSummary
         The content of ``02_summary.json``.
     files : dict
         {name: Path} of the written files.
@@ -84,7 +113,7 @@ class DewarpRun:
     H_cam1_to_cam2: np.ndarray
     residuals: pd.DataFrame
     heldout: dict
-    summary: dict
+    summary: DewarpSummary
     files: dict
 
 
@@ -309,13 +338,15 @@ def run(ctx: Context) -> DewarpRun:
         "board": {"inner_corners": list(ic), "square_mm": sq}, "image_size": list(image_size),
         "dropped_pairs": dropped, "reoriented_stereo_pairs": reoriented}
     verdict = dewarp_verdict(summary, upstream_verdict=_upstream_verdict(ctx))
-    summary = {"verdict": verdict["verdict"], "verdict_reasons": verdict["reasons"], **summary}
+    summary = DewarpSummary(verdict=verdict["verdict"], verdict_reasons=verdict["reasons"],
+                            **summary)
     if p.is_twin:
-        summary["twin_truth"] = score.dewarp_truth(
+        summary.twin_truth = score.dewarp_truth(
             src["twin"]["truth"], H=H, test_vacuum_corners=corners["test"]["vacuum"],
             calib=calib, inner_corners=ic, square_mm=sq)
     files["residuals"] = write_table(ctx.data / "02_residuals.csv", residuals, provenance=prov)
-    files["summary"] = write_json(ctx.data / "02_summary.json", summary, provenance=prov)
+    files["summary"] = write_json(ctx.data / "02_summary.json", summary.to_dict(),
+                                  provenance=prov)
     return DewarpRun(H, H_by, H12, residuals, heldout, summary, files)
 
 
@@ -474,7 +505,7 @@ def compare_conditions(ctx: Context, result: DewarpRun | None = None) -> pd.Data
     with ``available`` False (its pressure and bulge from its params). Rows sorted by sigma ratio
     (descending: the vacuum grows down the table).
     """
-    own = result.summary if result is not None else read_json(
+    own = result.summary.to_dict() if result is not None else read_json(
         ctx.data / "02_summary.json", what="02_summary.json", produced_by="notebook 02")
     rows = [_summary_row(own, ctx.params)]
     runs = ctx.run.parent
@@ -488,18 +519,18 @@ def compare_conditions(ctx: Context, result: DewarpRun | None = None) -> pd.Data
 def check_facts(result: DewarpRun) -> dict:
     """Facts for nbval: counts and comparisons that do not depend on last digits."""
     s = result.summary
-    rp, rr = s["residual_px"], s["reprojection"]
-    facts = {"n_fit_pairs": s["n_pairs"]["fit"], "n_test_pairs": s["n_pairs"]["test"],
-             "n_stereo_pairs": s["n_pairs"]["stereo"],
+    rp, rr = s.residual_px, s.reprojection
+    facts = {"n_fit_pairs": s.n_pairs["fit"], "n_test_pairs": s.n_pairs["test"],
+             "n_stereo_pairs": s.n_pairs["stereo"],
              "H_is_3x3": all(np.shape(h) == (3, 3) for h in result.H.values()),
              "after_below_before": {c: rp[c]["after"]["mean"] < rp[c]["before"]["mean"]
                                     for c in CAMS},
              "with_dewarp_bias_below_without": abs(rr["with_dewarp"]["mean_signed_mm"])
              < abs(rr["without_dewarp"]["mean_signed_mm"]),
-             "H12_inlier_share_above_half": s["H_cam1_to_cam2"]["n_inliers"]
-             > 0.5 * s["H_cam1_to_cam2"]["n_points"],
-             "verdict": s["verdict"], "n_pairs_dropped": len(s["dropped_pairs"])}
-    tt = s.get("twin_truth", {}).get("reprojection_true_corners")
+             "H12_inlier_share_above_half": s.H_cam1_to_cam2["n_inliers"]
+             > 0.5 * s.H_cam1_to_cam2["n_points"],
+             "verdict": s.verdict, "n_pairs_dropped": len(s.dropped_pairs)}
+    tt = (s.twin_truth or {}).get("reprojection_true_corners")
     if tt:
         facts["true_corners_with_below_without"] = (tt["with_dewarp"]["mean_mm"]
                                                     < tt["without_dewarp"]["mean_mm"])
