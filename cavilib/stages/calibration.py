@@ -26,7 +26,7 @@ reprojection error, why it was dropped) and ``data/01_summary.json``.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -35,6 +35,7 @@ import pandas as pd
 from .. import calibration as cal
 from ..errors import CalibrationError, InputError, ParamsError
 from ..io import list_frames, pair_stereo_files, write_json, write_table
+from ..summary import Summary
 from ..synth import score
 from ..synth.campaign import ensure_calibration
 from ._common import Context
@@ -43,6 +44,34 @@ __all__ = ["CalibrationRun", "run", "image_sources", "summary_table", "load_sele
            "calibration_labels", "example_pair", "check_facts", "table3_rows"]
 
 log = logging.getLogger(__name__)
+
+
+@dataclass
+class CalibrationSummary(Summary):
+    """What ``01_summary.json`` holds (the verdict first; ``twin_truth`` on the twin only,
+    :func:`cavilib.synth.score.calibration_truth`)."""
+
+    verdict: str
+    verdict_reasons: list
+    verdict_measures: dict
+    accepted: bool
+    condition: str
+    delivered: dict
+    models: dict
+    selected_model: int
+    selection: str
+    n_pairs_used: int
+    n_test_pairs_used: int
+    n_board_not_found: dict
+    dropped_pairs: list
+    reoriented_pairs: list
+    pairing: dict
+    unpaired: dict
+    reject_threshold_px: float
+    image_size: list
+    board_type: str
+    square_mm: float
+    twin_truth: dict | None = field(default=None, metadata={"omit_none": True})
 
 
 @dataclass(frozen=True)
@@ -55,7 +84,7 @@ class CalibrationRun:
     ranking: pd.DataFrame
     selected: int
     detections: dict            # {"calib": {px1, px2, obj, files1, files2}, "test": ...}
-    summary: dict
+    summary: CalibrationSummary
     files: dict
     delivered: object = None    # StereoCalibration written to calibration.json
     pairs: pd.DataFrame | None = None  # one row per pair (01_pairs.csv)
@@ -268,11 +297,10 @@ def run(ctx: Context, *, enforce: bool = True) -> CalibrationRun:
     d = delivered
     dropped = [{"file1": r.file1, "file2": r.file2, "reason": r.reason}
                for r in pairs.itertuples() if not r.used]
-    summary = {"verdict": verdict["verdict"], "verdict_reasons": verdict["reasons"],
-               "verdict_measures": verdict["measures"],
-               "accepted": not failed,
-               "condition": p.condition.name,
-               "delivered": {"fitted_on": "all checked pairs" if final == "all"
+    summary = CalibrationSummary(
+        verdict=verdict["verdict"], verdict_reasons=verdict["reasons"],
+        verdict_measures=verdict["measures"], accepted=not failed, condition=p.condition.name,
+        delivered={"fitted_on": "all checked pairs" if final == "all"
                              else "calibration pairs", "model": int(d.model),
                              "n_pairs": int(d.n_pairs),
                              "rms_px": {"cam1": d.rms_px[0], "cam2": d.rms_px[1]},
@@ -280,25 +308,23 @@ def run(ctx: Context, *, enforce: bool = True) -> CalibrationRun:
                              "baseline_squares": d.baseline_mm / board.square_mm,
                              "focal_px": {"cam1": [d.cam1.K[0, 0], d.cam1.K[1, 1]],
                                           "cam2": [d.cam2.K[0, 0], d.cam2.K[1, 1]]}},
-               "models": per_model, "selected_model": selected,
-               "selection": "override" if c.select else "ranking rule",
-               "n_pairs_used": int(len(det_cal["px1"])),
-               "n_test_pairs_used": int(len(det_test["px1"])),
-               "n_board_not_found": {k: v["n_missing"] for k, v in dets.items()},
-               "dropped_pairs": dropped,
-               "reoriented_pairs": [{"file1": r.file1, "file2": r.file2}
-                                    for r in pairs.itertuples() if r.reoriented],
-               "pairing": {k: v["pairing"] for k, v in dets.items()},
-               "unpaired": {k: v["unpaired"] for k, v in dets.items()},
-               "reject_threshold_px": scr["threshold_px"],
-               "image_size": list(size), "board_type": board.type,
-               "square_mm": board.square_mm}
+        models=per_model, selected_model=selected,
+        selection="override" if c.select else "ranking rule",
+        n_pairs_used=int(len(det_cal["px1"])), n_test_pairs_used=int(len(det_test["px1"])),
+        n_board_not_found={k: v["n_missing"] for k, v in dets.items()}, dropped_pairs=dropped,
+        reoriented_pairs=[{"file1": r.file1, "file2": r.file2}
+                          for r in pairs.itertuples() if r.reoriented],
+        pairing={k: v["pairing"] for k, v in dets.items()},
+        unpaired={k: v["unpaired"] for k, v in dets.items()},
+        reject_threshold_px=scr["threshold_px"], image_size=list(size), board_type=board.type,
+        square_mm=board.square_mm)
     if p.is_twin:
-        summary["twin_truth"] = score.calibration_truth(
+        summary.twin_truth = score.calibration_truth(
             calibs[selected], twin_dir=ctx.twin, inner_corners=board.inner_corners,
             square_mm=board.square_mm, test_pairs=det_test["pairs"], px1=det_test["px1"],
             px2=det_test["px2"])
-    files["summary"] = write_json(ctx.data / "01_summary.json", summary, provenance=prov)
+    files["summary"] = write_json(ctx.data / "01_summary.json", summary.to_dict(),
+                                  provenance=prov)
     result = CalibrationRun(calibs, errors, stats, ranking, selected,
                             {"calib": det_cal, "test": det_test}, summary, files,
                             delivered=delivered, pairs=pairs, accept_poor=c.accept_poor)
@@ -395,18 +421,18 @@ def example_pair(result: CalibrationRun, *, which: str = "test"):
 def check_facts(result: CalibrationRun) -> dict:
     """Facts for nbval: counts and tolerance checks that do not depend on last digits."""
     s = result.summary
-    sel = s["models"][str(result.selected)]["heldout"]
-    facts = {"n_models": len(s["models"]), "n_pairs_used": s["n_pairs_used"],
-             "n_test_pairs_used": s["n_test_pairs_used"],
+    sel = s.models[str(result.selected)]["heldout"]
+    facts = {"n_models": len(s.models), "n_pairs_used": s.n_pairs_used,
+             "n_test_pairs_used": s.n_test_pairs_used,
              "selected_model_in_1_8": 1 <= result.selected <= 8,
-             "mean_abs_error_below_1pct_of_square": sel["mean_abs_mm"] < 0.01 * s["square_mm"],
+             "mean_abs_error_below_1pct_of_square": sel["mean_abs_mm"] < 0.01 * s.square_mm,
              "bimodal": sel["bimodality"] > 5 / 9,
-             "verdict": s["verdict"], "rank_1_is_selected":
+             "verdict": s.verdict, "rank_1_is_selected":
                  int(result.ranking.loc[result.ranking["rank"] == 1, "model"].iloc[0])
                  == result.selected,
-             "n_pairs_dropped": len(s["dropped_pairs"])}
-    if "twin_truth" in s:
-        facts["corner_3d_rms_below_0.5mm"] = s["twin_truth"]["corner_3d_rms_mm"] < 0.5
+             "n_pairs_dropped": len(s.dropped_pairs)}
+    if s.twin_truth is not None:
+        facts["corner_3d_rms_below_0.5mm"] = s.twin_truth["corner_3d_rms_mm"] < 0.5
     return facts
 
 
