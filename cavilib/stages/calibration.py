@@ -26,7 +26,7 @@ reprojection error, why it was dropped) and ``data/01_summary.json``.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -34,15 +34,44 @@ import pandas as pd
 
 from .. import calibration as cal
 from ..errors import CalibrationError, InputError, ParamsError
-from ..io import list_frames, pair_stereo_files, read_json, write_json, write_table
+from ..io import list_frames, pair_stereo_files, write_json, write_table
+from ..summary import Summary
+from ..synth import score
 from ..synth.campaign import ensure_calibration
 from ._common import Context
 
-__all__ = ["CalibrationRun", "run", "image_sources", "summary_table", "twin_truth_errors",
-           "load_selected", "enforce_verdict", "verdict_markdown", "pair_table",
+__all__ = ["CalibrationRun", "run", "image_sources", "summary_table", "load_selected", "enforce_verdict", "verdict_markdown", "pair_table",
            "calibration_labels", "example_pair", "check_facts", "table3_rows"]
 
 log = logging.getLogger(__name__)
+
+
+@dataclass
+class CalibrationSummary(Summary):
+    """What ``01_summary.json`` holds (the verdict first; ``twin_truth`` on the twin only,
+    :func:`cavilib.synth.score.calibration_truth`)."""
+
+    verdict: str
+    verdict_reasons: list
+    verdict_measures: dict
+    accepted: bool
+    condition: str
+    delivered: dict
+    models: dict
+    selected_model: int
+    selection: str
+    n_pairs_used: int
+    n_test_pairs_used: int
+    n_board_not_found: dict
+    dropped_pairs: list
+    reoriented_pairs: list
+    pairing: dict
+    unpaired: dict
+    reject_threshold_px: float
+    image_size: list
+    board_type: str
+    square_mm: float
+    twin_truth: dict | None = field(default=None, metadata={"omit_none": True})
 
 
 @dataclass(frozen=True)
@@ -55,7 +84,7 @@ class CalibrationRun:
     ranking: pd.DataFrame
     selected: int
     detections: dict            # {"calib": {px1, px2, obj, files1, files2}, "test": ...}
-    summary: dict
+    summary: CalibrationSummary
     files: dict
     delivered: object = None    # StereoCalibration written to calibration.json
     pairs: pd.DataFrame | None = None  # one row per pair (01_pairs.csv)
@@ -114,55 +143,6 @@ def image_sources(ctx: Context) -> tuple[tuple[list, list], tuple[list, list] | 
     return out[0], out[1]
 
 
-def _kabsch_rms(a, b) -> float:
-    """RMS distance between point sets after the best rigid motion mapping a onto b [mm]."""
-    ca, cb = a.mean(0), b.mean(0)
-    U, _, Vt = np.linalg.svd((a - ca).T @ (b - cb))
-    D = np.diag([1, 1, np.sign(np.linalg.det(Vt.T @ U.T))])
-    R = Vt.T @ D @ U.T
-    return float(np.sqrt(np.mean(np.sum(((a - ca) @ R.T + cb - b) ** 2, axis=1))))
-
-
-def twin_truth_errors(calib, ctx: Context, det_test) -> dict:
-    """The selected model against the twin's truth.
-
-    ``focal_length_pct`` and ``baseline_mm`` compare the calibrated pinhole with the true lens
-    and camera centres; with refraction on, the calibrated camera is the *virtual* camera that the
-    window makes (longer focal length, shifted centre, §3.1 and Fig. 3), so those two numbers are
-    reported for information and ``corner_3d_rms_mm`` is the measure of accuracy: the RMS distance
-    of the triangulated held-out corners to their true positions after one rigid registration.
-    """
-    from ..optics import camera_center, triangulate
-    truth = read_json(Path(ctx.twin) / "calibration" / "truth.json")
-    from ..optics import Camera
-    c1, c2 = Camera.from_dict(truth["rig"]["cam1"]), Camera.from_dict(truth["rig"]["cam2"])
-    f_true = np.array([c1.K[0, 0], c1.K[1, 1], c2.K[0, 0], c2.K[1, 1]])
-    f_cal = np.array([calib.cam1.K[0, 0], calib.cam1.K[1, 1], calib.cam2.K[0, 0], calib.cam2.K[1, 1]])
-    base_true = float(np.linalg.norm(camera_center(c2) - camera_center(c1)))
-    npz = np.load(Path(ctx.twin) / "calibration" / "truth.npz")
-    from ..synth.pattern import BoardPose, board_corners_mm, pose_to_world
-    n_cal = truth["sets"]["calib"]
-    board = ctx.params.calibration.board
-    obj = board_corners_mm(board.inner_corners, board.square_mm)
-    tri, true_pts = [], []
-    for k, idx in enumerate(det_test["pairs"]):
-        pose = BoardPose(npz["pose_origin_mm"][n_cal + idx], npz["pose_R"][n_cal + idx])
-        pts = pose_to_world(pose, obj)
-        # the detector's corner labels may be the board's flipped or reversed order: pair each
-        # detected corner with the true corner it images
-        true_px = npz["test_cam1_corners_px"][idx]
-        px1, px2 = det_test["px1"][k], det_test["px2"][k]
-        nearest = np.argmin(((px1[:, None, :] - true_px[None]) ** 2).sum(-1), axis=1)
-        true_pts.append(pts[nearest])
-        tri.append(triangulate(px1, px2, calib.cam1, calib.cam2))
-    rms = _kabsch_rms(np.vstack(tri), np.vstack(true_pts)) if tri else float("nan")
-    return {"refraction": truth["rig"]["window"] is not None,
-            "focal_length_pct": float(np.mean(100 * (f_cal - f_true) / f_true)),
-            "baseline_mm": calib.baseline_mm - base_true,
-            "baseline_true_mm": base_true,
-            "corner_3d_rms_mm": rms}
-
-
 def _detect(ctx: Context, files, *, min_pairs: int) -> dict:
     c = ctx.params.calibration
     b = c.board
@@ -175,12 +155,6 @@ def _detect(ctx: Context, files, *, min_pairs: int) -> dict:
                                charuco=charuco, min_pairs=min_pairs)
 
 
-def _split_indices(n: int, fraction: float, seed: int) -> tuple[np.ndarray, np.ndarray]:
-    order = np.random.default_rng(seed).permutation(n)
-    k = min(max(1, int(round(fraction * n))), n - 1)
-    return np.sort(order[:k]), np.sort(order[k:])
-
-
 def _set(det: dict, idx, obj_of) -> dict:
     t = det["table"]
     rows = det["pairs"][idx]
@@ -188,16 +162,6 @@ def _set(det: dict, idx, obj_of) -> dict:
             "obj": [obj_of(det["ids"][i]) for i in idx],
             "files1": list(t.loc[rows, "file1"]), "files2": list(t.loc[rows, "file2"]),
             "pairs": rows, "table": t}
-
-
-def _broken_statistics(n: int) -> dict:
-    """Held-out statistics of a calibration whose triangulation fails (non-finite points): every
-    size infinite, so the ranking rule refuses it and the verdict fails."""
-    inf = float("inf")
-    return {"n": n, "mean_mm": inf, "std_mm": inf, "max_mm": inf, "mean_abs_mm": inf,
-            "mean_pct": inf, "mean_abs_pct": inf, "max_pct": inf, "skewness": float("nan"),
-            "kurtosis": float("nan"), "outlier_share": 1.0, "outlier_threshold_mm": float("nan"),
-            "bimodality": float("nan")}
 
 
 def run(ctx: Context, *, enforce: bool = True) -> CalibrationRun:
@@ -259,10 +223,7 @@ def run(ctx: Context, *, enforce: bool = True) -> CalibrationRun:
         if len(idx) < cal.MIN_PAIRS + 1:
             raise InputError(f"only {len(idx)} checked stereo pairs; the split needs at least "
                              f"{cal.MIN_PAIRS + 1} ({cal.MIN_PAIRS} to calibrate, 1 held out)")
-        ci, ti = _split_indices(len(idx), c.split.calibration_fraction, c.split.seed)
-        if len(ci) < cal.MIN_PAIRS:
-            order = np.random.default_rng(c.split.seed).permutation(len(idx))
-            ci, ti = np.sort(order[:cal.MIN_PAIRS]), np.sort(order[cal.MIN_PAIRS:])
+        ci, ti = cal.split_pairs(len(idx), c.split.calibration_fraction, seed=c.split.seed)
         det_cal, det_test = _set(dets["calib"], idx[ci], obj_of), _set(dets["calib"], idx[ti], obj_of)
         tables[0].loc[det_cal["pairs"], "set"] = "calib"
         tables[0].loc[det_test["pairs"], "set"] = "test"
@@ -283,7 +244,7 @@ def run(ctx: Context, *, enforce: bool = True) -> CalibrationRun:
                                square_mm=board.square_mm)
         calibs[model], errors[model] = cm, e
         stats[model] = cal.heldout_statistics(e) if np.isfinite(e["error_mm"]).all() \
-            else _broken_statistics(len(e))
+            else cal.broken_statistics(len(e))
     ranking = cal.rank_models(stats)
     selected = cal.select_model(ranking, c.select)
     # a separate test set stays held out (on the twin, refitting on its test pairs too moved
@@ -336,11 +297,10 @@ def run(ctx: Context, *, enforce: bool = True) -> CalibrationRun:
     d = delivered
     dropped = [{"file1": r.file1, "file2": r.file2, "reason": r.reason}
                for r in pairs.itertuples() if not r.used]
-    summary = {"verdict": verdict["verdict"], "verdict_reasons": verdict["reasons"],
-               "verdict_measures": verdict["measures"],
-               "accepted": not failed,
-               "condition": p.condition.name,
-               "delivered": {"fitted_on": "all checked pairs" if final == "all"
+    summary = CalibrationSummary(
+        verdict=verdict["verdict"], verdict_reasons=verdict["reasons"],
+        verdict_measures=verdict["measures"], accepted=not failed, condition=p.condition.name,
+        delivered={"fitted_on": "all checked pairs" if final == "all"
                              else "calibration pairs", "model": int(d.model),
                              "n_pairs": int(d.n_pairs),
                              "rms_px": {"cam1": d.rms_px[0], "cam2": d.rms_px[1]},
@@ -348,22 +308,23 @@ def run(ctx: Context, *, enforce: bool = True) -> CalibrationRun:
                              "baseline_squares": d.baseline_mm / board.square_mm,
                              "focal_px": {"cam1": [d.cam1.K[0, 0], d.cam1.K[1, 1]],
                                           "cam2": [d.cam2.K[0, 0], d.cam2.K[1, 1]]}},
-               "models": per_model, "selected_model": selected,
-               "selection": "override" if c.select else "ranking rule",
-               "n_pairs_used": int(len(det_cal["px1"])),
-               "n_test_pairs_used": int(len(det_test["px1"])),
-               "n_board_not_found": {k: v["n_missing"] for k, v in dets.items()},
-               "dropped_pairs": dropped,
-               "reoriented_pairs": [{"file1": r.file1, "file2": r.file2}
-                                    for r in pairs.itertuples() if r.reoriented],
-               "pairing": {k: v["pairing"] for k, v in dets.items()},
-               "unpaired": {k: v["unpaired"] for k, v in dets.items()},
-               "reject_threshold_px": scr["threshold_px"],
-               "image_size": list(size), "board_type": board.type,
-               "square_mm": board.square_mm}
+        models=per_model, selected_model=selected,
+        selection="override" if c.select else "ranking rule",
+        n_pairs_used=int(len(det_cal["px1"])), n_test_pairs_used=int(len(det_test["px1"])),
+        n_board_not_found={k: v["n_missing"] for k, v in dets.items()}, dropped_pairs=dropped,
+        reoriented_pairs=[{"file1": r.file1, "file2": r.file2}
+                          for r in pairs.itertuples() if r.reoriented],
+        pairing={k: v["pairing"] for k, v in dets.items()},
+        unpaired={k: v["unpaired"] for k, v in dets.items()},
+        reject_threshold_px=scr["threshold_px"], image_size=list(size), board_type=board.type,
+        square_mm=board.square_mm)
     if p.is_twin:
-        summary["twin_truth"] = twin_truth_errors(calibs[selected], ctx, det_test)
-    files["summary"] = write_json(ctx.data / "01_summary.json", summary, provenance=prov)
+        summary.twin_truth = score.calibration_truth(
+            calibs[selected], twin_dir=ctx.twin, inner_corners=board.inner_corners,
+            square_mm=board.square_mm, test_pairs=det_test["pairs"], px1=det_test["px1"],
+            px2=det_test["px2"])
+    files["summary"] = write_json(ctx.data / "01_summary.json", summary.to_dict(),
+                                  provenance=prov)
     result = CalibrationRun(calibs, errors, stats, ranking, selected,
                             {"calib": det_cal, "test": det_test}, summary, files,
                             delivered=delivered, pairs=pairs, accept_poor=c.accept_poor)
@@ -460,18 +421,18 @@ def example_pair(result: CalibrationRun, *, which: str = "test"):
 def check_facts(result: CalibrationRun) -> dict:
     """Facts for nbval: counts and tolerance checks that do not depend on last digits."""
     s = result.summary
-    sel = s["models"][str(result.selected)]["heldout"]
-    facts = {"n_models": len(s["models"]), "n_pairs_used": s["n_pairs_used"],
-             "n_test_pairs_used": s["n_test_pairs_used"],
+    sel = s.models[str(result.selected)]["heldout"]
+    facts = {"n_models": len(s.models), "n_pairs_used": s.n_pairs_used,
+             "n_test_pairs_used": s.n_test_pairs_used,
              "selected_model_in_1_8": 1 <= result.selected <= 8,
-             "mean_abs_error_below_1pct_of_square": sel["mean_abs_mm"] < 0.01 * s["square_mm"],
+             "mean_abs_error_below_1pct_of_square": sel["mean_abs_mm"] < 0.01 * s.square_mm,
              "bimodal": sel["bimodality"] > 5 / 9,
-             "verdict": s["verdict"], "rank_1_is_selected":
+             "verdict": s.verdict, "rank_1_is_selected":
                  int(result.ranking.loc[result.ranking["rank"] == 1, "model"].iloc[0])
                  == result.selected,
-             "n_pairs_dropped": len(s["dropped_pairs"])}
-    if "twin_truth" in s:
-        facts["corner_3d_rms_below_0.5mm"] = s["twin_truth"]["corner_3d_rms_mm"] < 0.5
+             "n_pairs_dropped": len(s.dropped_pairs)}
+    if s.twin_truth is not None:
+        facts["corner_3d_rms_below_0.5mm"] = s.twin_truth["corner_3d_rms_mm"] < 0.5
     return facts
 
 
