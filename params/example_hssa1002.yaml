@@ -16,17 +16,12 @@ bubbles:
   # guesses, so areas stay in px2 here (mm_from_chord: false): give `mm_per_px` if you know it.
   scale: {leading_edge_px: 40, trailing_edge_px: 603, mm_from_chord: false}
   segment:
-    method: classical            # `unet` once the learned segmenter ships (issue 13 part 1)
-    polarity: bright             # front-lit: vapour is bright on the dark foil
-    roi: [40, 238, 603, 572]     # the foil between its edges (edges.csv: upper 238, lower 572)
-    # no bubble-free recording exists: the video's own 5th percentile per pixel (its darkest
-    # state, the bare foil) is the background
-    reference: ../../shared/data/cavitation_video_hssa1002/*.tif
-    reference_percentile: 5
-    reference_gain: false
-    low: 1.0                     # the sheet's dim parts are ~1-2 noise sigma above the foil
-    high: 2.0
-    closing_px: 8                # rejoin the textured sheet/cloud into one structure
+    # the learned segmenter (cavilib/models/cavitation_unet.onnx, trained on 267 labelled
+    # frames of the same campaign: validation IoU 0.853); the classical one needs a
+    # bubble-free reference, which this video does not have (see docs/example_hssa1002.md)
+    method: unet
+    roi: [40, 238, 603, 572]     # the foil between its edges (edges.csv: upper 238, lower 572);
+                                 # blacked out outside, like the training frames
     min_area_px: 200             # structures, not specks [px]
   tracking:
     search_range_px: 60          # clouds move ~10-30 px per frame at 18 kfps

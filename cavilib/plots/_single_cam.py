@@ -61,8 +61,8 @@ def segmentation_overlay(images, labels, *, titles=None, roi=None, ax=None):
             a.plot([x0, x1, x1, x0, x0], [y0, y0, y1, y1, y0], "--", color="gold", lw=0.8)
         a.set_title(titles[k] if titles else f"{int(np.asarray(lab).max())} regions", fontsize=8)
         a.set_xlabel("x [px]", fontsize=8)
+        a.set_ylabel("y [px]", fontsize=8)     # every panel: each is read on its own
         a.tick_params(labelsize=7)
-    axes[0].set_ylabel("y [px]", fontsize=8)
     return axes
 
 
