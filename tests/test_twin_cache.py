@@ -7,6 +7,7 @@ import pytest
 
 from cavilib.params import load
 from cavilib.synth import campaign
+from cavilib.synth import cache
 from cavilib.synth.campaign import ensure_calibration, twin_key
 
 
@@ -42,7 +43,7 @@ def test_keys_cover_what_shapes_each_part_only():
 def test_code_version_is_in_the_key(monkeypatch):
     p = _p()
     k = twin_key(p, "calibration")
-    monkeypatch.setattr(campaign, "TWIN_VERSION", campaign.TWIN_VERSION + 1)
+    monkeypatch.setattr(cache, "TWIN_VERSION", cache.TWIN_VERSION + 1)
     assert twin_key(p, "calibration") != k
 
 

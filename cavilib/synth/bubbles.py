@@ -79,6 +79,7 @@ from .foilpose import foil_hits, true_foil_pose
 from .imaging import _key as _ray_key
 from .imaging import RayTable, lighting_field, ray_table, sensor_image
 from ._timing import twin_time
+from .cache import condition_window, is_current, mark_current, twin_key, twin_rig, TWIN_VERSION
 
 __all__ = ["BubbleWorld", "FoilView", "BubbleVideo", "bubble_world", "states_at", "foil_view",
            "render_frame", "render_reference", "set_view_cache", "truth_footprints", "footprint_index_sy", "true_cavities",
@@ -178,7 +179,6 @@ def surface_true_sy(params, cams, H, points_mm, projections):
     """
     from ..dewarp import apply_homography
     from ..optics import distort_normalized, pixel_rays, trace_to_water
-    from .campaign import condition_window, twin_rig
     rig = twin_rig(params)
     win = condition_window(params, rig)
     pose = true_foil_pose(params)
@@ -328,7 +328,6 @@ _WORLD_CACHE: dict = {}
 
 
 def _world_key(params) -> str:
-    from .campaign import twin_key
     d = params.to_dict()
     return twin_key(params, "bubbles", _MODEL_VERSION, d["stereo_fps"], d["aero"], d["rp"],
                     d["foil"]["surface"])
@@ -356,7 +355,6 @@ def bubble_world(params, *, twin_dir=None) -> BubbleWorld:
         return _WORLD_CACHE[key]
     world = None
     if twin_dir is not None:
-        from .campaign import is_current
         folder = Path(twin_dir) / "bubbles"
         if is_current(folder, key):
             try:
@@ -374,7 +372,6 @@ def bubble_world(params, *, twin_dir=None) -> BubbleWorld:
 
 
 def _save_world(world: BubbleWorld, folder: Path, key: str) -> None:
-    from .campaign import mark_current
     write_table(folder / "bubbles.parquet", world.bubbles)
     write_table(folder / "path.parquet", world.path)
     mark_current(folder, key)
@@ -850,7 +847,6 @@ def set_view_cache(folder) -> None:
 def _view_dir(camera, window, pose, ss):
     if _VIEW_DISK["dir"] is None:
         return None
-    from .campaign import TWIN_VERSION
     blob = repr((camera.K.tobytes(), camera.dist.tobytes(), camera.R.tobytes(),
                  camera.T.tobytes(), tuple(camera.image_size), camera.name, repr(window),
                  int(ss), np.asarray(pose.offset_mm, float).tobytes(),
@@ -1151,7 +1147,6 @@ class BubbleVideo:
             raise ValueError(f"n_frames = {n_frames}; need >= 1")
         path = None
         if self.cache_dir is not None:      # rendered once per params, read by every worker
-            from .campaign import twin_key
             key = twin_key(self.params, "bubbles", "reference", self.part, self.cam_index,
                            int(n_frames), self.ss)
             path = self.cache_dir / f"reference_{self.part}_{self.camera.name}_{key}.npy"
@@ -1175,7 +1170,6 @@ class BubbleVideo:
 
 def stereo_video(params, world: BubbleWorld | None = None, *, twin_dir=None):
     """The stereo pair's bubble videos (cam1, cam2) at ``stereo_fps``: lazy frame sources."""
-    from .campaign import condition_window, twin_rig
     world = world or bubble_world(params, twin_dir=twin_dir)
     rig = twin_rig(params)
     win = condition_window(params, rig)
@@ -1190,7 +1184,6 @@ def stereo_video(params, world: BubbleWorld | None = None, *, twin_dir=None):
 
 def fast_video(params, world: BubbleWorld | None = None, *, twin_dir=None) -> BubbleVideo:
     """The fast camera's bubble video at ``bubbles.fps`` (frame 10 k is stereo frame k)."""
-    from .campaign import condition_window, twin_rig
     world = world or bubble_world(params, twin_dir=twin_dir)
     rig = twin_rig(params)
     win = condition_window(params, rig)

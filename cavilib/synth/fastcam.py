@@ -39,6 +39,7 @@ from ..optics import project_through_window
 from .bubbles import (KIND_FREE, KIND_SINGLE, BubbleWorld, _body_normal, bubble_world,
                       render_frame, states_at)
 from ._timing import twin_time
+from .cache import condition_window, is_current, mark_current, twin_key, twin_rig
 
 __all__ = ["FastVideo", "FastTwin", "flicker_schedule", "fast_truth", "ensure_fast",
            "n_fast_frames", "stereo_cavities_standin", "DROPOUT_RATE", "TRUTH_COLUMNS"]
@@ -126,7 +127,6 @@ class FastVideo:
     cam_index = 2
 
     def __init__(self, params, world: BubbleWorld, *, n_frames: int, flicker: pd.DataFrame):
-        from .campaign import condition_window, twin_rig
         rig = twin_rig(params)
         self.params = params
         self.world = world
@@ -281,10 +281,8 @@ class FastTwin:
 def ensure_fast(params, twin_dir) -> FastTwin:
     """The twin part ``fast``: writes ``twin/fast/truth.parquet`` and ``flicker.parquet``
     (small tables; the frames are rendered on demand by :class:`FastVideo`)."""
-    from .campaign import is_current, mark_current, twin_key
     folder = Path(twin_dir) / "fast"
     d = params.to_dict()
-    from .campaign import twin_rig
     key = twin_key(params, "fast", d["bubbles"]["fps"], d["bubbles"]["stereo_every"],
                    d["stereo_fps"], d["aero"], d["rp"], d["foil"]["surface"], DROPOUT_RATE,
                    DROPOUT_FRAMES, twin_rig(params).fast.to_dict(), TRUTH_COLUMNS)

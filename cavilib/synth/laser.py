@@ -39,6 +39,7 @@ from ..optics import project_through_window
 from .foilpose import true_foil_pose
 from .imaging import lighting_field, ray_table, sensor_image
 from ._timing import twin_time
+from .cache import condition_window, is_current, mark_current, part_dir, twin_key, twin_rig
 
 __all__ = ["LaserVideo", "LaserScene", "ensure_laser", "laser_scene", "foil_hit_map",
            "pointer_paths", "TRUTH_COLUMNS", "KIND_DOT", "KIND_REFLECTION", "KIND_GLINT"]
@@ -250,7 +251,6 @@ def _glare(image_size, rng):
 @twin_time
 def laser_scene(params) -> LaserScene:
     """Build (or reuse) the scene of the laser video for ``params`` (truth, hit maps, backgrounds)."""
-    from .campaign import condition_window, twin_key, twin_rig
     key = twin_key(params, "laser")
     if key in _SCENES:
         return _SCENES[key]
@@ -464,7 +464,6 @@ def ensure_laser(params, twin_dir) -> dict:
         ``videos`` {"cam1": LaserVideo, "cam2": LaserVideo}, ``truth`` (path of truth.parquet),
         ``truth_json`` (true pose, rig, window), ``pose`` (the true FoilPose, tunnel frame).
     """
-    from .campaign import is_current, mark_current, part_dir, twin_key, twin_rig, condition_window
     folder = part_dir(params, twin_dir, "laser")
     key = twin_key(params, "laser")
     truth_path = folder / "truth.parquet"

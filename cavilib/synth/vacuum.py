@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import hashlib
 import logging
-from pathlib import Path
 
 import numpy as np
 
@@ -38,6 +37,8 @@ from ..io import write_json, write_npz, write_png
 from ..optics import tunnel_pressure_pa
 from .pattern import render_board, sample_board_poses, true_corner_pixels
 from ._timing import twin_time
+from .cache import (condition_window, is_current, mark_current, part_dir,
+                    part_rng, twin_key, twin_rig)
 
 __all__ = ["ensure_dewarp", "vacuum_state", "dewarp_poses", "true_corners", "SETS", "STATES"]
 
@@ -59,7 +60,6 @@ def vacuum_state(params, rig=None) -> dict:
         refraction) [mm], ``window_atm`` / ``window_vacuum`` (:class:`cavilib.optics.Window`
         or None).
     """
-    from .campaign import condition_window, twin_rig
     rig = rig or twin_rig(params)
     c, f = params.condition, params.fluid
     p_inf = tunnel_pressure_pa(c.sigma_v, velocity_m_s=c.velocity_m_s, rho_kg_m3=f.rho_kg_m3,
@@ -88,10 +88,9 @@ def dewarp_poses(params, rig=None) -> dict:
     Poses are drawn so that the board is seen by both cameras through the atmospheric window (the
     bulge moves the image by a fraction of a pixel, well inside ``sample_board_poses``' margin).
     """
-    from .campaign import _rng, twin_rig
     rig = rig or twin_rig(params)
     counts, _, ic, sq = _layout(params)
-    rng = _rng(params, "dewarp")
+    rng = part_rng(params, "dewarp")
     return {s: sample_board_poses(counts[s], [rig.cam1, rig.cam2], rig.window, rng=rng,
                                   inner_corners=ic, square_mm=sq,
                                   max_tilt_deg=params.twin.dewarp.max_tilt_deg)
@@ -107,7 +106,6 @@ def true_corners(params, *, rig=None, poses=None) -> dict:
         ``"<set>_<state>_<cam>_corners_px"``: (n_images, n_corners, 2) ndarray [px], corners in
         the board's row-major order (:func:`cavilib.synth.pattern.board_corners_mm`).
     """
-    from .campaign import twin_rig
     rig = rig or twin_rig(params)
     poses = poses or dewarp_poses(params, rig)
     _, states, ic, sq = _layout(params)
@@ -142,7 +140,6 @@ def ensure_dewarp(params, twin_dir) -> dict:
         {cam: [paths]}}}; ``truth`` (truth.npz path); ``truth_json``; ``board``
         {"inner_corners", "square_mm"}.
     """
-    from .campaign import is_current, mark_current, part_dir, twin_key, twin_rig
     folder = part_dir(params, twin_dir, "dewarp")
     key = twin_key(params, "dewarp")
     counts, states, ic, sq = _layout(params)
