@@ -23,6 +23,17 @@ Executor specification (a dict, e.g. the ``executor`` block of a params file):
     Stages send chunks of frames as items (``cavities.chunk_frames``, 50 fast frames in stage
     05), each well above 100 ms of work, so the pools' overhead stays small.
 
+Setup shipped once: the per-frame work of a stage needs a setup that is costly to build (maps,
+projections, reference backgrounds, the twin's ray tables) and identical for every frame. Pass
+it as ``setup=``: ``func`` is then called as ``func(item, setup)``. The caller builds it once;
+the process pool pickles it once and each worker unpickles it once, in the pool's initializer;
+on Dask it is scattered to every worker once (``broadcast=True``) and the tasks refer to it.
+No worker builds it again, and the items stay small (frame ranges)::
+
+    setup = build_setup(job)                       # once, in the caller
+    results = run_frames(measure, [(0, 50), (50, 100)], setup=setup,
+                         executor={"kind": "process", "workers": 2})
+
 Progress: with ``progress=True`` a ``tqdm.auto`` bar counts the items as they complete (a
 widget in JupyterLab, a line on stderr in a terminal or in the papermill log); stages 04 and
 05 show it by default.
@@ -99,9 +110,38 @@ def executor_spec(executor: dict | None) -> dict:
     return spec
 
 
-def _apply_chunk(func: Callable, chunk: list) -> list:
+_NO_SETUP = object()
+# the setup of this worker process, unpickled once by the pool's initializer
+_WORKER: dict = {}
+
+
+def _apply_chunk(func: Callable, chunk: list, setup=_NO_SETUP) -> list:
     """Apply ``func`` to each item of a chunk (runs on the worker)."""
-    return [func(item) for item in chunk]
+    if setup is _NO_SETUP:
+        return [func(item) for item in chunk]
+    return [func(item, setup) for item in chunk]
+
+
+def _init_worker(blob: bytes) -> None:
+    """Pool initializer: unpickle the shipped setup once per worker process."""
+    _WORKER["setup"] = pickle.loads(blob)
+
+
+class _Boxed:
+    """Holds a setup for ``Client.scatter``, which would otherwise scatter a dict's or a list's
+    elements one by one (and rebuild the container in every task)."""
+
+    def __init__(self, value):
+        self.value = value
+
+
+def _apply_chunk_boxed(func: Callable, chunk: list, box: _Boxed) -> list:
+    return _apply_chunk(func, chunk, box.value)
+
+
+def _apply_chunk_shipped(func: Callable, chunk: list) -> list:
+    """Apply ``func(item, setup)`` with the setup this worker received at start-up."""
+    return _apply_chunk(func, chunk, _WORKER["setup"])
 
 
 def _progress(iterable, total, enabled, desc):
@@ -120,8 +160,8 @@ def _check_picklable(func):
                           "executor.kind 'serial'") from None
 
 
-def run_frames(func: Callable[[Any], Any], items: Iterable, *, executor: dict | None = None,
-               progress: bool = False) -> list:
+def run_frames(func: Callable[..., Any], items: Iterable, *, executor: dict | None = None,
+               progress: bool = False, setup: Any = _NO_SETUP) -> list:
     """Map ``func`` over ``items`` (frame indices or chunks), preserving order.
 
     Parameters
@@ -135,11 +175,15 @@ def run_frames(func: Callable[[Any], Any], items: Iterable, *, executor: dict | 
         Backend specification (see the module docstring); None runs serially in this process.
     progress : bool
         Show a tqdm progress bar (per item, or per chunk for the pools).
+    setup : object, optional
+        Shared read-only input of every call, built once by the caller: ``func`` is called as
+        ``func(item, setup)``, and the setup is sent to each worker once (pool initializer,
+        Dask scatter), not with every item. Workers must not modify it.
 
     Returns
     -------
     list
-        ``[func(item) for item in items]``, in order.
+        ``[func(item) for item in items]`` (``func(item, setup)`` with a setup), in order.
 
     Raises
     ------
@@ -152,25 +196,38 @@ def run_frames(func: Callable[[Any], Any], items: Iterable, *, executor: dict | 
         raise ParamsError(f"`func` must be callable; got {type(func).__name__}")
     items = list(items)
     kind = spec["kind"]
+    shipped = setup is not _NO_SETUP
     if kind == "serial" or not items:
-        return [func(it) for it in _progress(items, len(items), progress, "frames")]
+        it = _progress(items, len(items), progress, "frames")
+        return [func(i, setup) for i in it] if shipped else [func(i) for i in it]
     _check_picklable(func)
+    blob = _pickled_setup(setup) if shipped else None
     cs = spec["chunksize"]
     chunks = [items[i:i + cs] for i in range(0, len(items), cs)]
     log.info("run_frames: %d items in %d chunks on %s x%d", len(items), len(chunks), kind,
              spec["workers"])
     if kind == "process":
         ctx = multiprocessing.get_context("spawn")
+        init = {} if blob is None else {"initializer": _init_worker, "initargs": (blob,)}
+        task = _apply_chunk if blob is None else _apply_chunk_shipped
         with ProcessPoolExecutor(max_workers=min(spec["workers"], len(chunks)),
-                                 mp_context=ctx) as pool:
-            futures = [pool.submit(_apply_chunk, func, ch) for ch in chunks]
+                                 mp_context=ctx, **init) as pool:
+            futures = [pool.submit(task, func, ch) for ch in chunks]
             parts = [f.result() for f in _progress(futures, len(futures), progress, "chunks")]
     else:
-        parts = _run_dask(func, chunks, spec, progress)
+        parts = _run_dask(func, chunks, spec, progress, setup)
     return [r for part in parts for r in part]
 
 
-def _run_dask(func, chunks, spec, progress):
+def _pickled_setup(setup) -> bytes:
+    try:
+        return pickle.dumps(setup, protocol=pickle.HIGHEST_PROTOCOL)
+    except Exception as exc:  # noqa: BLE001 - any pickling failure means the same thing
+        raise ParamsError(f"the setup {type(setup).__name__} cannot be sent to worker processes "
+                          f"({exc}); make it picklable, or use executor.kind 'serial'") from None
+
+
+def _run_dask(func, chunks, spec, progress, setup=_NO_SETUP):
     try:
         from dask.distributed import Client, LocalCluster
     except ImportError:  # pragma: no cover - dask is a declared dependency
@@ -184,7 +241,12 @@ def _run_dask(func, chunks, spec, progress):
     else:
         client = Client(spec["address"])
     try:
-        futures = client.map(_apply_chunk, [func] * len(chunks), chunks, pure=False)
+        if setup is _NO_SETUP:
+            futures = client.map(_apply_chunk, [func] * len(chunks), chunks, pure=False)
+        else:                 # one copy per worker, referred to by every task
+            shared = client.scatter(_Boxed(setup), broadcast=True, hash=False)
+            futures = [client.submit(_apply_chunk_boxed, func, ch, shared, pure=False)
+                       for ch in chunks]
         if progress:
             parts = [f.result() for f in _progress(futures, len(futures), True, "chunks")]
         else:

@@ -71,3 +71,50 @@ def test_unpicklable_function_rejected_for_pools():
         run_frames(lambda i: i, ITEMS, executor={"kind": "process"})
     # serial accepts anything callable
     assert run_frames(lambda i: i * 2, [1, 2]) == [2, 4]
+
+
+def work_with_setup(i, setup):
+    """Frame work that reads a shared setup; reports which copy of the setup it saw."""
+    import os
+    return frame_work(i + setup["offset"]), os.getpid(), id(setup), float(setup["table"].sum())
+
+
+SETUP = {"offset": 100, "table": np.arange(50_000, dtype=float)}
+
+
+def _check_shipped(got, items):
+    _same([g[0] for g in got], _expected([i + 100 for i in items]))
+    assert all(g[3] == float(SETUP["table"].sum()) for g in got)
+    # one copy of the setup per worker process: every task of a worker saw the same object,
+    # i.e. it was unpickled once (in the initializer / by the scatter), not with every chunk
+    copies = {}
+    for _, pid, ident, _ in got:
+        copies.setdefault(pid, set()).add(ident)
+    assert all(len(ids) == 1 for ids in copies.values()), copies
+
+
+def test_setup_serial_is_passed_unchanged():
+    got = run_frames(work_with_setup, ITEMS, setup=SETUP)
+    _check_shipped(got, ITEMS)
+    assert {g[2] for g in got} == {id(SETUP)}   # the caller's object itself, no copy
+
+
+def test_setup_shipped_once_per_process_worker():
+    items = list(range(12))
+    got = run_frames(work_with_setup, items, setup=SETUP,
+                     executor={"kind": "process", "workers": 2, "chunksize": 1})
+    _check_shipped(got, items)
+
+
+def test_setup_scattered_once_per_dask_worker():
+    items = list(range(8))
+    got = run_frames(work_with_setup, items, setup=SETUP,
+                     executor={"kind": "dask", "workers": 2, "chunksize": 1})
+    _check_shipped(got, items)
+
+
+def test_unpicklable_setup_rejected_for_pools():
+    import threading
+    with pytest.raises(ParamsError, match="setup"):
+        run_frames(work_with_setup, ITEMS, setup={"offset": 0, "lock": threading.Lock()},
+                   executor={"kind": "process"})

@@ -95,3 +95,49 @@ def test_sample_margin_interpolates_only_candidates():
     cand, m = sample_margin(lab, margin, px)
     np.testing.assert_array_equal(cand, [1, 1, 0, 0])
     assert m[0] == 1.0 and -1.0 < m[1] < 0.0 and m[2] == -1.0 and m[3] == -1.0
+
+
+def test_box_rendering_equals_whole_frame_integration(monkeypatch):
+    """render_frame integrates and downsamples only the boxes that hold a bubble, in persistent
+    buffers restored after each frame: the pixel radiance and the truth labels equal those of
+    the whole supersampled frame, and a frame rendered again after others is identical."""
+    from cavilib.params import load
+    from cavilib.synth import bubbles
+    from cavilib.synth.imaging import block_mean
+    p = load("params/ci.yaml", twin__image_size=[320, 200], twin__refraction=False,
+             twin__bubbles__n_frames=6)
+    v1, _ = bubbles.stereo_video(p)
+    seen = {}
+
+    def capture(pix, **kw):
+        seen["pix"] = pix.copy()
+        return np.zeros(pix.shape, np.uint8)
+    monkeypatch.setattr(bubbles, "expose_pixels", capture)
+    view = bubbles.foil_view(v1.camera, v1.window, v1.world.pose, v1.ss)
+    n_boxes = 0
+    for i in range(len(v1)):
+        _, lab = v1.render(i)
+        rad = view.background.copy()
+        full_lab = np.zeros(rad.shape, np.int32)
+        dirty = []
+        bubbles._paint(v1.world, v1.time_s(i), view, rad, full_lab, dirty)
+        n_boxes += len(dirty)
+        np.testing.assert_array_equal(seen["pix"], block_mean(rad, v1.ss))
+        np.testing.assert_array_equal(lab, bubbles._downsample_labels(full_lab, v1.ss))
+    assert n_boxes > 10                               # the frames do hold bubbles
+    # the buffers are back to the background: frame 2 again is frame 2
+    monkeypatch.undo()
+    a = v1.render(2)
+    v1.render(4)
+    b = v1.render(2)
+    np.testing.assert_array_equal(a[0], b[0])
+    np.testing.assert_array_equal(a[1], b[1])
+
+
+def test_downsample_labels_of_a_box_matches_the_whole_image():
+    rng = np.random.default_rng(5)
+    lab = (rng.random((40, 60)) < 0.5).astype(np.int32) * 3
+    full = _downsample_labels(lab, 2)
+    for r0, c0 in ((0, 0), (2, 4), (4, 2), (6, 10)):   # odd and even pixel origins
+        part = _downsample_labels(lab[r0:r0 + 20, c0:c0 + 30], 2, origin=(r0 // 2, c0 // 2))
+        np.testing.assert_array_equal(part, full[r0 // 2:r0 // 2 + 10, c0 // 2:c0 // 2 + 15])

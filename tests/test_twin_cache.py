@@ -107,3 +107,28 @@ def test_foil_views_cached_on_disk_and_read_back_identical(tmp_path, monkeypatch
     np.testing.assert_array_equal(img2, img)
     np.testing.assert_array_equal(lab2, lab)
     bubbles.set_view_cache(None)
+
+
+def test_unpickled_video_reads_the_views_from_disk(tmp_path, monkeypatch):
+    """A stereo video shipped to a worker process (pickled) reads its foil views from the run's
+    disk cache: the worker starts with empty module caches and must not trace them again."""
+    import pickle
+
+    from cavilib.synth import bubbles
+    p = _p(twin__image_size=[240, 160], twin__bubbles__n_frames=2)
+    bubbles._VIEW_CACHE.clear()           # (a view from another test is not on this disk)
+    v1, _ = bubbles.stereo_video(p, twin_dir=tmp_path)
+    img, lab = v1.render(1)
+    assert len(list((tmp_path / "views").glob("foilview_*"))) == 1
+    blob = pickle.dumps(v1)
+    bubbles._VIEW_CACHE.clear()           # as in a fresh worker process
+    bubbles.set_view_cache(None)
+
+    def no_trace(*a, **k):
+        raise AssertionError("foil view rebuilt")
+    monkeypatch.setattr(bubbles, "foil_hits", no_trace)
+    w1 = pickle.loads(blob)
+    img2, lab2 = w1.render(1)
+    np.testing.assert_array_equal(img2, img)
+    np.testing.assert_array_equal(lab2, lab)
+    bubbles.set_view_cache(None)

@@ -38,7 +38,6 @@ kind (:func:`structure_table`), since sheet and cloud footage has few single bub
 from __future__ import annotations
 
 import dataclasses
-import functools
 import logging
 from dataclasses import dataclass
 from pathlib import Path
@@ -442,6 +441,11 @@ def _detect_chunk(source, seg_opts, fps, chunk, roi=None):
     return df
 
 
+def _detect_shared(chunk, setup):
+    source, opts, fps, roi = setup
+    return _detect_chunk(source, opts, fps, chunk, roi=roi)
+
+
 def detect_frames(source, params, *, n_frames: int | None = None, chunk: int = 50,
                   executor: dict | None = None, progress: bool = False) -> pd.DataFrame:
     """Segment and measure every fast frame (one row per detected object).
@@ -476,8 +480,9 @@ def detect_frames(source, params, *, n_frames: int | None = None, chunk: int = 5
     roi = check_roi(params.bubbles.segment.roi, np.shape(source[0]), key="bubbles.segment",
                     path=params.path)
     chunks = [(a, min(a + chunk, n)) for a in range(0, n, chunk)]
-    func = functools.partial(_detect_chunk, source, opts, float(params.bubbles.fps), roi=roi)
-    parts = run_frames(func, chunks, executor=executor, progress=progress)
+    shared = (source, opts, float(params.bubbles.fps), roi)   # sent once to each worker
+    parts = run_frames(_detect_shared, chunks, executor=executor, progress=progress,
+                       setup=shared)
     parts = [p for p in parts if len(p)]
     if not parts:
         raise InputError("no bubble was detected in any fast frame; check `bubbles.segment` "

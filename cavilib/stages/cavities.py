@@ -569,9 +569,12 @@ def _truth(job, st, i, cav, kpt, segs, truths) -> dict:
             "n_true": int(len(groups))}
 
 
-def _measure_chunk(item) -> dict:
-    """Worker task: frames [a, b) of a job -> cavity rows, reports, occupancies."""
-    job, a, b = item
+def _measure_chunk(item, setup: _Setup) -> dict:
+    """Worker task: frames ``item = (a, b)`` -> cavity rows, reports, occupancies. ``setup`` is
+    built once by :func:`run` and shipped once to each worker (``run_frames(setup=)``)."""
+    a, b = item
+    job = setup.job
+    _SETUP.setdefault(job.key or str(id(job)), setup)   # process_frame finds it, not rebuilt
     occ = stats.occupancy_init(job.surface["area_mm2"])
     occ_true = stats.occupancy_init(job.surface["area_mm2"]) if job.truth_sy is not None else None
     cavs, reports, ious = [], [], []
@@ -694,11 +697,11 @@ def run(ctx: Context, *, calibration=None, dewarp: dict | None = None,
     if p.cavities.max_frames:
         n = min(n, int(p.cavities.max_frames))
     cs = int(p.cavities.chunk_frames)
-    items = [(job, a, min(a + cs, n)) for a in range(0, n, cs)]
+    items = [(a, min(a + cs, n)) for a in range(0, n, cs)]
     ex = {"kind": p.executor.kind, "workers": p.executor.workers}
     if p.executor.address:
         ex["address"] = p.executor.address
-    parts = run_frames(_measure_chunk, items, executor=ex, progress=progress)
+    parts = run_frames(_measure_chunk, items, executor=ex, progress=progress, setup=st)
     cav_list = [c for part in parts for c in part["cavities"]]
     cavs = (pd.concat(cav_list, ignore_index=True) if cav_list
             else pd.DataFrame(columns=CAVITY_TABLE_COLUMNS))

@@ -77,7 +77,7 @@ from ..io import read_json, read_table, write_json, write_table
 from ..optics import Camera, Window
 from .foilpose import foil_hits, true_foil_pose
 from .imaging import _key as _ray_key
-from .imaging import RayTable, lighting_field, ray_table, sensor_image
+from .imaging import RayTable, block_mean, expose_pixels, lighting_field, ray_table
 from ._timing import twin_time
 from .cache import condition_window, is_current, mark_current, twin_key, twin_rig, TWIN_VERSION
 
@@ -583,11 +583,12 @@ def _shape_rows(world, ids):
 
 def _inside_q(s, y, st, shape):
     """Normalised radius q (inside where q < 1) of points (s, y) for one footprint state."""
-    s_c = arc_length_mm(st["x_c"])
-    u = (s - s_c) / st["a_mm"]
-    v = (y - st["y_mm"]) / st["b_mm"]
+    # in the precision of (s, y) (float32 for the foil views): Python floats keep it
+    s_c = float(arc_length_mm(st["x_c"]))
+    u = (s - s_c) / float(st["a_mm"])
+    v = (y - float(st["y_mm"])) / float(st["b_mm"])
     r = np.hypot(u, v)
-    _, c2, c3, c4, p2, p3, p4 = shape
+    _, c2, c3, c4, p2, p3, p4 = (float(c) for c in shape)
     # rho <= 1 + |c2| + |c3| + |c4|: points farther out are outside (q >= 1) whatever their
     # angle, so the angular terms are evaluated only within that radius (when rho > 0)
     bound = 1.0 + abs(c2) + abs(c3) + abs(c4)
@@ -605,9 +606,10 @@ def _inside_q(s, y, st, shape):
     co2, si2 = co * co - si * si, 2.0 * co * si
     co3, si3 = co2 * co - si2 * si, si2 * co + co2 * si
     co4, si4 = co2 * co2 - si2 * si2, 2.0 * co2 * si2
-    rho = (1.0 + c2 * (co2 * np.cos(p2) - si2 * np.sin(p2))
-           + c3 * (co3 * np.cos(p3) - si3 * np.sin(p3))
-           + c4 * (co4 * np.cos(p4) - si4 * np.sin(p4)))
+    cs = [float(f(ph)) for ph in (p2, p3, p4) for f in (np.cos, np.sin)]  # Python floats
+    rho = (1.0 + c2 * (co2 * cs[0] - si2 * cs[1])
+           + c3 * (co3 * cs[2] - si3 * cs[3])
+           + c4 * (co4 * cs[4] - si4 * cs[5]))
     if q is None:
         return rr / rho, u, v
     q.ravel()[sel] = rr / rho
@@ -954,8 +956,55 @@ def render_frame(world: BubbleWorld, t_s: float, camera: Camera, window: Window 
     """
     view = foil if foil is not None else foil_view(camera, window, world.pose, ss)
     ss = view.ss
-    rad = view.background.copy()
-    lab = np.zeros(rad.shape, np.int32)
+    # only the boxes that hold a bubble differ from the static background: they are painted
+    # into persistent work buffers (the background and zero labels, restored afterwards), and
+    # only they are integrated to pixels and their labels downsampled
+    rad, lab, base = _work_buffers(view)
+    dirty: list = []
+    try:
+        _paint(world, t_s, view, rad, lab, dirty)
+        pix = base.copy()
+        labels = np.zeros(base.shape, np.int32)
+        for r0, r1, c0, c1 in dirty:
+            sl = np.s_[r0 // ss:r1 // ss, c0 // ss:c1 // ss]
+            pix[sl] = block_mean(rad[r0:r1, c0:c1], ss)
+            labels[sl] = _downsample_labels(lab[r0:r1, c0:c1], ss, origin=(r0 // ss, c0 // ss))
+    finally:
+        for r0, r1, c0, c1 in dirty:
+            rad[r0:r1, c0:c1] = view.background[r0:r1, c0:c1]
+            lab[r0:r1, c0:c1] = 0
+    return _expose(view, pix, rng, noise), labels
+
+
+#: Per foil view (by id): the supersampled work buffers (radiance = background, labels = 0
+#: between frames) and the pixel-integrated background.
+_WORK: dict = {}
+
+
+def _work_buffers(view: FoilView):
+    entry = _WORK.get(id(view))
+    if entry is None or entry[0] is not view:
+        if len(_WORK) > 4:
+            _WORK.pop(next(iter(_WORK)))
+        bg = np.asarray(view.background, np.float32)
+        entry = (view, bg.copy(), np.zeros(bg.shape, np.int32), block_mean(bg, view.ss))
+        _WORK[id(view)] = entry
+    return entry[1:]
+
+
+def _aligned(box, ss, shape):
+    """A supersampled box (r0, r1, c0, c1) grown to whole ss x ss pixel blocks."""
+    r0, r1, c0, c1 = box
+    H, W = (shape[0] // ss) * ss, (shape[1] // ss) * ss
+    return ((r0 // ss) * ss, min(-(-r1 // ss) * ss, H), (c0 // ss) * ss,
+            min(-(-c1 // ss) * ss, W))
+
+
+def _paint(world, t_s, view, rad, lab, dirty):
+    """Paint the sheet, the wall bubbles and the free bubbles at ``t_s`` into ``rad`` / ``lab``
+    (supersampled), appending each painted box (pixel-block aligned) to ``dirty`` before it is
+    painted."""
+    ss = view.ss
     st = states_at(world, t_s)
     if world.sheet is not None and (st["kind"] == KIND_AGGLOMERATE).any():
         bid = int(st.loc[st["kind"] == KIND_AGGLOMERATE, "bubble_id"].iloc[0])
@@ -964,12 +1013,13 @@ def render_frame(world: BubbleWorld, t_s: float, camera: Camera, window: Window 
         y = view.y_mm[ok]
         up, dn = _sheet_edges(world.sheet, y, t_s)
         m = (s > up) & (s < dn)
-        vals = rad[ok]
-        vals[m] = _sheet_radiance(s[m], y[m], t_s, vals[m], world.seed)
-        rad[ok] = vals
-        lv = lab[ok]
-        lv[m] = bid + 1
-        lab[ok] = lv
+        if m.any():
+            rr, cc = np.nonzero(ok)
+            rr, cc = rr[m], cc[m]
+            dirty.append(_aligned((int(rr.min()), int(rr.max()) + 1, int(cc.min()),
+                                   int(cc.max()) + 1), ss, rad.shape))
+            rad[rr, cc] = _sheet_radiance(s[m], y[m], t_s, rad[rr, cc], world.seed)
+            lab[rr, cc] = bid + 1
     shape_all = world._arrays["shape"]
     for row in st[st["kind"] == KIND_SINGLE].itertuples(index=False):
         r = max(row.a_mm, row.b_mm) * 1.15
@@ -985,20 +1035,20 @@ def render_frame(world: BubbleWorld, t_s: float, camera: Camera, window: Window 
             inside = q < 1.0
         if not inside.any():
             continue
+        dirty.append(_aligned(box, ss, rad.shape))
         patch = rad[r0:r1, c0:c1]
         patch[inside] = _bubble_radiance(q[inside], u[inside], v[inside], patch[inside])
         lab[r0:r1, c0:c1][inside] = row.bubble_id + 1
     free = st[st["kind"] == KIND_FREE]
     if len(free):
-        _render_free(world, free, view, rad, lab)
-    return _expose(view, rad, rng, noise), _downsample_labels(lab, ss)
+        _render_free(world, free, view, rad, lab, dirty)
 
 
-def _expose(view: FoilView, rad: np.ndarray, rng: np.random.Generator, noise: dict | None):
-    """The sensor image of a supersampled radiance: the strobes' light with its frame-to-frame
-    flicker (a global gain ``N(1, 0.015)``), blur, shot and read noise."""
-    return sensor_image(rad, view.ss, rng=rng, lighting=view.lighting * rng.normal(1.0, 0.015),
-                        blur_px=0.6, **(noise or {}))
+def _expose(view: FoilView, pix: np.ndarray, rng: np.random.Generator, noise: dict | None):
+    """The sensor image of a pixel-integrated radiance: the strobes' light with its
+    frame-to-frame flicker (a global gain ``N(1, 0.015)``), blur, shot and read noise."""
+    return expose_pixels(pix, rng=rng, lighting=view.lighting * rng.normal(1.0, 0.015),
+                         blur_px=0.6, **(noise or {}))
 
 
 @twin_time
@@ -1013,10 +1063,10 @@ def render_reference(camera: Camera, window: Window | None, pose: FoilPose, *,
     (rows, cols) uint8 image.
     """
     view = foil if foil is not None else foil_view(camera, window, pose, ss)
-    return _expose(view, view.background.copy(), rng, noise)
+    return _expose(view, _work_buffers(view)[2], rng, noise)
 
 
-def _render_free(world, free, view, rad, lab):
+def _render_free(world, free, view, rad, lab, dirty):
     """Free bubbles: bright spheres 1-5 mm off the wall (ray-sphere intersection)."""
     pose = world.pose
     R = pose.matrix
@@ -1042,18 +1092,21 @@ def _render_free(world, free, view, rad, lab):
         if not hit.any():
             continue
         depth = np.sqrt(np.clip(disc, 0, None)) / row.R_mm     # 1 at the centre, 0 at the limb
+        dirty.append(_aligned(box, view.ss, rad.shape))
         patch = rad[r0:r1, c0:c1]
         patch[hit] = 0.35 + 0.5 * depth[hit] ** 0.5
         lab[r0:r1, c0:c1][hit] = -(row.bubble_id + 1)
 
 
-def _downsample_labels(lab, ss):
+def _downsample_labels(lab, ss, *, origin=(0, 0)):
     """Pixel labels from supersampled labels: labelled if more than half the samples are.
 
     A pixel covered by exactly half its samples (possible for even ``ss``) is a tie; ties are
     broken by a checkerboard of pixels so that the truth is unbiased on average. Counting every
     tie as inside would put the true outline ~0.25 px outside the footprint at ``ss = 2`` (every
     pixel whose covered fraction is between 1/4 and 3/4 along an axis-aligned edge is a tie).
+    ``origin`` (row, col) [px] places ``lab`` in the full image (the checkerboard's parity), so
+    that a box downsampled alone gives the pixels of the whole image's downsampling.
     """
     h, w = lab.shape[0] // ss, lab.shape[1] // ss
     cover = np.zeros((h, w), np.int32)
@@ -1069,8 +1122,9 @@ def _downsample_labels(lab, ss):
     inside = cover * 2 > n
     if n % 2 == 0:
         tie = cover * 2 == n
-        tie[1::2, 0::2] = False          # ties inside on the checkerboard (r + c even) only
-        tie[0::2, 1::2] = False
+        odd = (int(origin[0]) + int(origin[1])) % 2   # ties inside where r + c is even only
+        tie[1 - odd::2, 0::2] = False
+        tie[odd::2, 1::2] = False
         inside |= tie
     first[~inside] = 0
     return first
@@ -1102,6 +1156,14 @@ class BubbleVideo:
         self.t0_s = float(t0_s)
         self.ss = int(params.twin.supersample)
         self._tag = _tag(f"{part}-frames")
+        # the on-disk cache of foil views this video reads (set_view_cache): a copy unpickled in
+        # a worker process reads the views memory-mapped from there instead of tracing them
+        self.view_dir = _VIEW_DISK["dir"]
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        if self.__dict__.get("view_dir") is not None and _VIEW_DISK["dir"] is None:
+            set_view_cache(self.view_dir)
 
     def __len__(self) -> int:
         return self.n

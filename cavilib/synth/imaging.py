@@ -13,7 +13,8 @@ import numpy as np
 
 from ..optics import Camera, Window, pixel_rays, trace_to_water
 
-__all__ = ["RayTable", "ray_table", "sensor_image", "lighting_field", "intersect_plane"]
+__all__ = ["RayTable", "ray_table", "sensor_image", "block_mean", "expose_pixels", "lighting_field",
+           "intersect_plane"]
 
 
 @dataclass(frozen=True)
@@ -83,28 +84,59 @@ def lighting_field(image_size, *, rng: np.random.Generator, strength: float = 0.
     return (field / field.mean()).astype(np.float32)
 
 
+def block_mean(radiance: np.ndarray, ss: int) -> np.ndarray:
+    """Pixel integration: the mean of each ``ss`` x ``ss`` block of a supersampled radiance,
+    as float32 ((rows // ss, cols // ss))."""
+    if ss == 1:
+        return np.asarray(radiance, np.float32)
+    h, w = radiance.shape[0] // ss, radiance.shape[1] // ss
+    return radiance[:h * ss, :w * ss].reshape(h, ss, w, ss).mean(axis=(1, 3)).astype(np.float32)
+
+
 def sensor_image(radiance: np.ndarray, ss: int, *, rng: np.random.Generator,
                  lighting: np.ndarray | None = None, blur_px: float = 0.6,
                  full_well_e: float = 8000.0, read_noise_e: float = 12.0,
                  exposure: float = 0.85, bit_depth: int = 8) -> np.ndarray:
     """Turn supersampled scene radiance in [0, 1] into a noisy sensor image.
 
-    Box-average each ss x ss block (pixel integration), blur (optics and motion), multiply by the
-    lighting field, then shot noise (Poisson in electrons) and read noise, and quantise.
+    Box-average each ss x ss block (pixel integration, :func:`block_mean`), then
+    :func:`expose_pixels`: blur (optics and motion), lighting, shot and read noise, quantise.
 
     Returns
     -------
     (rows, cols) uint8 or uint16 image.
     """
-    h, w = radiance.shape[0] // ss, radiance.shape[1] // ss
-    img = radiance.reshape(h, ss, w, ss).mean(axis=(1, 3)).astype(np.float32)
+    return expose_pixels(block_mean(radiance, ss), rng=rng, lighting=lighting, blur_px=blur_px,
+                         full_well_e=full_well_e, read_noise_e=read_noise_e, exposure=exposure,
+                         bit_depth=bit_depth)
+
+
+def expose_pixels(img: np.ndarray, *, rng: np.random.Generator,
+                  lighting: np.ndarray | None = None, blur_px: float = 0.6,
+                  full_well_e: float = 8000.0, read_noise_e: float = 12.0,
+                  exposure: float = 0.85, bit_depth: int = 8) -> np.ndarray:
+    """The sensor's response to a pixel-integrated radiance ``img`` in [0, 1] (float32).
+
+    Blur by ``blur_px`` [px], multiply by the ``lighting`` field, convert to electrons
+    (``exposure * full_well_e`` at radiance 1 [e-]), add shot and read noise, quantise to
+    ``bit_depth`` bits. The shot noise (Poisson, mean = variance = the electron count) and the
+    read noise (``read_noise_e`` [e-] rms) are drawn together as one float32 Gaussian of variance
+    ``electrons + read_noise_e**2``: at the counts of a lit pixel (hundreds to thousands of
+    electrons, one grey level is ``full_well_e / 255`` = 31 e-) the Poisson law is that Gaussian
+    to well below a grey level, and the draw is 6x cheaper.
+
+    Returns
+    -------
+    (rows, cols) uint8 or uint16 image.
+    """
+    img = np.asarray(img, np.float32)
     if blur_px > 0:
         img = cv2.GaussianBlur(img, (0, 0), blur_px)
     if lighting is not None:
         img = img * lighting
-    electrons = np.clip(img * exposure, 0, None) * full_well_e
-    electrons = rng.poisson(electrons).astype(np.float32)
-    electrons += rng.normal(0.0, read_noise_e, electrons.shape).astype(np.float32)
+    electrons = np.clip(img * np.float32(exposure), 0, None) * np.float32(full_well_e)
+    sigma = np.sqrt(electrons + np.float32(read_noise_e) ** 2)
+    electrons += sigma * rng.standard_normal(electrons.shape, dtype=np.float32)
     top = 2 ** bit_depth - 1
-    out = np.clip(np.round(electrons / full_well_e * top), 0, top)
+    out = np.clip(np.round(electrons * np.float32(top / full_well_e)), 0, top)
     return out.astype(np.uint8 if bit_depth <= 8 else np.uint16)
