@@ -118,3 +118,20 @@ def test_unpicklable_setup_rejected_for_pools():
     with pytest.raises(ParamsError, match="setup"):
         run_frames(work_with_setup, ITEMS, setup={"offset": 0, "lock": threading.Lock()},
                    executor={"kind": "process"})
+
+
+def test_stage05_detection_process_pool_equals_serial(tmp_path):
+    """Stage 05 sends (start, stop) frame ranges and ships the frame source and the segmenter
+    options once per worker: the detections are the serial ones, row for row."""
+    import pandas as pd
+
+    from cavilib.params import load
+    from cavilib.stages import bubbles as stage
+    from cavilib.stages._common import context
+    p = load("params/ci.yaml", twin__refraction=False, twin__bubbles__n_frames=2,
+             twin__bubbles__n_fast_frames=12)
+    src = stage.fast_source(context(p, str(tmp_path / "r")))[0]
+    serial = stage.detect_frames(src, p, chunk=3)
+    pool = stage.detect_frames(src, p, chunk=3, executor={"kind": "process", "workers": 2})
+    assert len(serial) > 0 and serial["frame"].nunique() > 6
+    pd.testing.assert_frame_equal(pool, serial)
