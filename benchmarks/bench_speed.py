@@ -18,7 +18,11 @@ Rows
   640x400 (supersample 2, no refraction). Reference: area downsampling of the supersampled
   image + blur + Gaussian noise (cv2.randn) + conversion to uint8, twice for a pair.
 
-Usage: python benchmarks/bench_speed.py [--repeat 10] [--no-twin]
+With ``--paper`` the twin rows use condition A's twin (supersample 3, refraction through the
+bulged window, 600 stereo pairs / 6000 fast frames), the foil views cached under
+``--twin-dir`` (built once, ~2 min; reused while TWIN_VERSION is unchanged).
+
+Usage: python benchmarks/bench_speed.py [--repeat 10] [--no-twin] [--paper --twin-dir DIR]
 """
 import argparse
 import pathlib
@@ -79,13 +83,15 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=10)
     ap.add_argument("--no-twin", action="store_true")
+    ap.add_argument("--paper", action="store_true", help="condition A's twin (ss 3, refraction)")
+    ap.add_argument("--twin-dir", default=None, help="disk cache of the twin's foil views")
     args = ap.parse_args()
     rows = []
 
     shape = (800, 1280)
     img, truth = frontlit(shape=shape, n=100, seed=0)
     ref = cv2.GaussianBlur(_background(shape, 120.0).astype(np.float32), (0, 0), 0.8)
-    kw = dict(background=ref, edge_mode="local", psf_sigma_px=0.8, closing_px=2, min_area_px=6,
+    kw = dict(method="classical", background=ref, edge_mode="local", psf_sigma_px=0.8, closing_px=2, min_area_px=6,
               return_margin=True)
     try:                                      # a video's reference is filtered once
         from cavilib.segment import prepare_reference
@@ -102,7 +108,7 @@ def main():
     fimg, ftruth = frontlit(shape=fshape, n=25, seed=1)
 
     def det():
-        lab = segment(fimg, closing_px=2, min_area_px=6)
+        lab = segment(fimg, method="classical", closing_px=2, min_area_px=6)
         return lab, regionprops_table(lab, image=fimg)
     dt, (flab, _) = cpu(det, 3 * args.repeat)
     dr, _ = cpu(lambda: ref_detect(fimg), 3 * args.repeat)
@@ -113,27 +119,33 @@ def main():
     if not args.no_twin:
         from cavilib.params import load
         from cavilib.synth.bubbles import fast_video, stereo_video
-        p = load(ROOT / "params/ci.yaml", twin__refraction=False, twin__bubbles__n_frames=40,
-                 twin__image_size=[1280, 800], twin__fast_image_size=[640, 400],
-                 twin__bubbles__n_fast_frames=400)
-        v1, v2 = stereo_video(p)
-        fv = fast_video(p)
+        if args.paper:
+            p = load(ROOT / "params/condition_A.yaml")
+        else:
+            p = load(ROOT / "params/ci.yaml", twin__refraction=False, twin__bubbles__n_frames=40,
+                     twin__image_size=[1280, 800], twin__fast_image_size=[640, 400],
+                     twin__bubbles__n_fast_frames=400)
+        ss = int(p.twin.supersample)
+        v1, v2 = stereo_video(p, twin_dir=args.twin_dir)
+        fv = fast_video(p, twin_dir=args.twin_dir)
+        step = max(1, len(v1) // 7)
         ii = iter(range(1, 10 ** 6))
 
         def pair():
-            i = next(ii) % len(v1)
+            i = (next(ii) * step) % len(v1)
             return v1.render(i), v2.render(i)
         dt, _ = cpu(pair, max(3, args.repeat // 2))
-        one = ref_render((800, 1280), 2, None)
+        one = ref_render((800, 1280), ss, None)
         dr, _ = cpu(lambda: (one(), one()), args.repeat)
-        rows.append({"step": "twin stereo pair", "size": "1280x800 ss2", "ms": 1e3 * dt,
+        rows.append({"step": "twin stereo pair", "size": f"1280x800 ss{ss}", "ms": 1e3 * dt,
                      "per_s": 1 / dt, "opencv_ms": 1e3 * dr, "ratio": dt / dr,
                      "median_iou": np.nan})
         jj = iter(range(1, 10 ** 6))
-        dt, _ = cpu(lambda: fv.render(next(jj) % len(fv)), args.repeat)
-        one = ref_render((400, 640), 2, None)
+        fstep = max(1, len(fv) // 11)
+        dt, _ = cpu(lambda: fv.render((next(jj) * fstep) % len(fv)), args.repeat)
+        one = ref_render((400, 640), ss, None)
         dr, _ = cpu(one, args.repeat)
-        rows.append({"step": "twin fast frame", "size": "640x400 ss2", "ms": 1e3 * dt,
+        rows.append({"step": "twin fast frame", "size": f"640x400 ss{ss}", "ms": 1e3 * dt,
                      "per_s": 1 / dt, "opencv_ms": 1e3 * dr, "ratio": dt / dr,
                      "median_iou": np.nan})
     with pd.option_context("display.width", 160, "display.float_format", "{:.3f}".format):
