@@ -141,3 +141,21 @@ def test_downsample_labels_of_a_box_matches_the_whole_image():
     for r0, c0 in ((0, 0), (2, 4), (4, 2), (6, 10)):   # odd and even pixel origins
         part = _downsample_labels(lab[r0:r0 + 20, c0:c0 + 30], 2, origin=(r0 // 2, c0 // 2))
         np.testing.assert_array_equal(part, full[r0 // 2:r0 // 2 + 10, c0 // 2:c0 // 2 + 15])
+
+
+def test_frames_rendered_in_threads_equal_serial_ones():
+    """The work buffers are per thread: frames rendered concurrently (a Dask worker with
+    several threads) are the frames rendered one after the other."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from cavilib.params import load
+    from cavilib.synth import bubbles
+    p = load("params/ci.yaml", twin__image_size=[320, 200], twin__refraction=False,
+             twin__bubbles__n_frames=8)
+    v1, _ = bubbles.stereo_video(p)
+    serial = [v1.render(i) for i in range(8)]
+    with ThreadPoolExecutor(4) as pool:
+        threaded = list(pool.map(v1.render, range(8)))
+    for (a, la), (b, lb) in zip(serial, threaded):
+        np.testing.assert_array_equal(a, b)
+        np.testing.assert_array_equal(la, lb)

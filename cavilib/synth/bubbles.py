@@ -61,6 +61,7 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import threading
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
@@ -976,19 +977,21 @@ def render_frame(world: BubbleWorld, t_s: float, camera: Camera, window: Window 
     return _expose(view, pix, rng, noise), labels
 
 
-#: Per foil view (by id): the supersampled work buffers (radiance = background, labels = 0
-#: between frames) and the pixel-integrated background.
+#: Per foil view and thread: the supersampled work buffers (radiance = background, labels = 0
+#: between frames) and the pixel-integrated background. Per thread, so that frames rendered
+#: concurrently (e.g. a Dask worker with several threads) never share a buffer.
 _WORK: dict = {}
 
 
 def _work_buffers(view: FoilView):
-    entry = _WORK.get(id(view))
+    key = (id(view), threading.get_ident())
+    entry = _WORK.get(key)
     if entry is None or entry[0] is not view:
         if len(_WORK) > 4:
             _WORK.pop(next(iter(_WORK)))
         bg = np.asarray(view.background, np.float32)
         entry = (view, bg.copy(), np.zeros(bg.shape, np.int32), block_mean(bg, view.ss))
-        _WORK[id(view)] = entry
+        _WORK[key] = entry
     return entry[1:]
 
 
