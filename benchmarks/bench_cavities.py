@@ -6,6 +6,7 @@ speed-up on 2 workers. Runs on the refraction-free ci twin (inputs built in memo
 from __future__ import annotations
 
 import dataclasses
+import os
 import sys
 import tempfile
 import time
@@ -99,9 +100,10 @@ def main(n=8):
     print(f"{'executor':<18}{'wall s':>10}{'frames / s':>12}")
     for k, v in runs.items():
         print(f"{k:<18}{v:>10.2f}{n / v:>12.2f}")
-    print(f"speed-up on 2 workers: {runs['serial'] / runs['process']:.2f}x (each worker starts "
-          "Python, reads the foil views and references from the run's disk cache and builds "
-          "its maps and surface projections once)")
+    print(f"speed-up on 2 workers: {runs['serial'] / runs['process']:.2f}x (the setup is built "
+          "once in the parent and shipped once to each worker; each worker starts Python and "
+          f"reads the foil views memory-mapped from the run's disk cache); load average "
+          f"{os.getloadavg()[0]:.1f}")
 
 
 if __name__ == "__main__":
