@@ -7,6 +7,7 @@ import pytest
 
 from cavilib.params import load
 from cavilib.synth import campaign
+from cavilib.synth import cache
 from cavilib.synth.campaign import ensure_calibration, twin_key
 
 
@@ -42,7 +43,7 @@ def test_keys_cover_what_shapes_each_part_only():
 def test_code_version_is_in_the_key(monkeypatch):
     p = _p()
     k = twin_key(p, "calibration")
-    monkeypatch.setattr(campaign, "TWIN_VERSION", campaign.TWIN_VERSION + 1)
+    monkeypatch.setattr(cache, "TWIN_VERSION", cache.TWIN_VERSION + 1)
     assert twin_key(p, "calibration") != k
 
 
@@ -102,6 +103,31 @@ def test_foil_views_cached_on_disk_and_read_back_identical(tmp_path, monkeypatch
         raise AssertionError("foil view rebuilt")
     monkeypatch.setattr(bubbles, "foil_hits", no_trace)
     w1, _ = bubbles.stereo_video(p, twin_dir=tmp_path)
+    img2, lab2 = w1.render(1)
+    np.testing.assert_array_equal(img2, img)
+    np.testing.assert_array_equal(lab2, lab)
+    bubbles.set_view_cache(None)
+
+
+def test_unpickled_video_reads_the_views_from_disk(tmp_path, monkeypatch):
+    """A stereo video shipped to a worker process (pickled) reads its foil views from the run's
+    disk cache: the worker starts with empty module caches and must not trace them again."""
+    import pickle
+
+    from cavilib.synth import bubbles
+    p = _p(twin__image_size=[240, 160], twin__bubbles__n_frames=2)
+    bubbles._VIEW_CACHE.clear()           # (a view from another test is not on this disk)
+    v1, _ = bubbles.stereo_video(p, twin_dir=tmp_path)
+    img, lab = v1.render(1)
+    assert len(list((tmp_path / "views").glob("foilview_*"))) == 1
+    blob = pickle.dumps(v1)
+    bubbles._VIEW_CACHE.clear()           # as in a fresh worker process
+    bubbles.set_view_cache(None)
+
+    def no_trace(*a, **k):
+        raise AssertionError("foil view rebuilt")
+    monkeypatch.setattr(bubbles, "foil_hits", no_trace)
+    w1 = pickle.loads(blob)
     img2, lab2 = w1.render(1)
     np.testing.assert_array_equal(img2, img)
     np.testing.assert_array_equal(lab2, lab)

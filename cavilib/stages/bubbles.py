@@ -28,7 +28,6 @@ says which; ``data/structures.csv`` has one row per track of any kind
 from __future__ import annotations
 
 import dataclasses
-import functools
 import logging
 from dataclasses import dataclass
 from pathlib import Path
@@ -285,6 +284,11 @@ def _detect_chunk(source, seg_opts, fps, chunk, roi=None):
     return df
 
 
+def _detect_shared(chunk, setup):
+    source, opts, fps, roi = setup
+    return _detect_chunk(source, opts, fps, chunk, roi=roi)
+
+
 def detect_frames(source, params, *, n_frames: int | None = None, chunk: int = 50,
                   executor: dict | None = None, progress: bool = False) -> pd.DataFrame:
     """Segment and measure every fast frame (one row per detected object).
@@ -309,8 +313,9 @@ def detect_frames(source, params, *, n_frames: int | None = None, chunk: int = 5
         raise InputError(f"the fast video has {n} frame(s); tracking needs at least 3")
     opts, roi = _segment_setup(params, np.shape(source[0]))
     chunks = [(a, min(a + chunk, n)) for a in range(0, n, chunk)]
-    func = functools.partial(_detect_chunk, source, opts, float(params.bubbles.fps), roi=roi)
-    parts = run_frames(func, chunks, executor=executor, progress=progress)
+    shared = (source, opts, float(params.bubbles.fps), roi)   # sent once to each worker
+    parts = run_frames(_detect_shared, chunks, executor=executor, progress=progress,
+                       setup=shared)
     parts = [p for p in parts if len(p)]
     if not parts:
         raise InputError("no bubble was detected in any fast frame; check `bubbles.segment` "

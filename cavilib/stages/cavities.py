@@ -299,13 +299,11 @@ def process_frame(job: FrameJob, i: int, *, setup: FrameSetup | None = None,
     return out
 
 
-def _measure_chunk(item) -> dict:
-    """Worker task: frames [a, b) of a job -> cavity rows, reports, occupancies.
-
-    ``item``: (job, a, b[, setup]); without a setup (a worker process) it is built here, once
-    for the chunk."""
-    job, a, b = item[:3]
-    setup = item[3] if len(item) > 3 and item[3] is not None else frame_setup(job)
+def _measure_chunk(item, setup: FrameSetup) -> dict:
+    """Worker task: frames ``item = (a, b)`` -> cavity rows, reports, occupancies. ``setup`` is
+    built once by :func:`run` and shipped once to each worker (``run_frames(setup=)``)."""
+    a, b = item
+    job = setup.job
     occ = stats.occupancy_init(job.surface["area_mm2"])
     occ_true = stats.occupancy_init(job.surface["area_mm2"]) if job.truth_sy is not None else None
     cavs, reports, ious = [], [], []
@@ -402,13 +400,11 @@ def run(ctx: Context, *, calibration=None, dewarp: dict | None = None,
     if p.cavities.max_frames:
         n = min(n, int(p.cavities.max_frames))
     cs = int(p.cavities.chunk_frames)
-    # serially the chunks share this process's setup; a worker process builds its own per chunk
-    shared = st if p.executor.kind == "serial" else None
-    items = [(job, a, min(a + cs, n), shared) for a in range(0, n, cs)]
+    items = [(a, min(a + cs, n)) for a in range(0, n, cs)]
     ex = {"kind": p.executor.kind, "workers": p.executor.workers}
     if p.executor.address:
         ex["address"] = p.executor.address
-    parts = run_frames(_measure_chunk, items, executor=ex, progress=progress)
+    parts = run_frames(_measure_chunk, items, executor=ex, progress=progress, setup=st)
     cav_list = [c for part in parts for c in part["cavities"]]
     cavs = (pd.concat(cav_list, ignore_index=True) if cav_list
             else pd.DataFrame(columns=CAVITY_TABLE_COLUMNS))
