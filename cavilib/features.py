@@ -17,18 +17,22 @@ maximum of the rebound (if any) and disappearance. From them, Table 4:
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass
 from itertools import combinations
 
 import numpy as np
 import pandas as pd
 
+from . import rp as _rp
 from .errors import InputError
 
 log = logging.getLogger(__name__)
 
 __all__ = ["KeyEvents", "key_events", "area_noise", "rebound_count", "speed_curve", "bubble_features", "correlations",
-           "correlation_matrix", "distribution_summary", "FEATURE_COLUMNS"]
+           "correlation_matrix", "distribution_summary", "FEATURE_COLUMNS",
+           "TRACK_COLUMNS", "SPEED_COLUMNS", "validate_tracks", "curve_events", "measured_events",
+           "select_complete", "measured_speeds", "median_curve", "normalise"]
 
 FEATURE_COLUMNS = ("max_area_mm2", "max_rebound_area_mm2", "growth_time_s", "collapse_time_s",
                    "rebound_time_s", "lifetime_s", "growth_slope_mm2_s", "speed_m_s")
@@ -596,3 +600,310 @@ def distribution_summary(features, *, columns=None):
     f = features[columns].astype(float)
     return pd.DataFrame({"mean": f.mean(), "std": f.std(), "median": f.median(),
                          "skew": f.skew(), "n": f.notna().sum()})
+
+
+# ----------------------------------------------------------------------------- curves along the chord
+# single-bubble tracks as area against x/c, for the R-P comparison (notebook 06, Fig. 13)
+#: columns of a features table that may hold a bubble's mean convection speed [m/s]
+SPEED_COLUMNS = ("speed_m_s", "mean_speed_m_s", "cavity_speed_m_s", "velocity_m_s", "u_m_s")
+#: columns every single-bubble track table needs (:func:`validate_tracks`)
+TRACK_COLUMNS = ("bubble", "x_c", "area_mm2")
+
+
+def validate_tracks(tracks, *, what: str = "tracks") -> pd.DataFrame:
+    """Check and tidy a single-bubble track table.
+
+    Parameters
+    ----------
+    tracks : DataFrame
+        Columns ``bubble`` (id), ``x_c`` [-] (centroid position, chord fraction), ``area_mm2``
+        [mm2]; optional ``t_s`` [s] (then rows are ordered by time within a bubble, otherwise
+        the given row order is kept). Other columns are ignored. If a ``kind`` column is
+        present only rows with ``kind == 'single'`` are kept; if an ``interpolated`` column is
+        present (gap rows filled by the tracker) those rows are dropped: they are not
+        measurements.
+    what : str
+        Name of the input in messages (e.g. the file).
+
+    Returns
+    -------
+    DataFrame
+        ``bubble, x_c, area_mm2[, t_s]``, a copy, rows with NaN dropped (counted in the log),
+        bubbles with fewer than 3 points or no positive area dropped.
+
+    Raises
+    ------
+    InputError
+        Not a DataFrame, a missing column (named, with the fix), negative or non-numeric values,
+        or nothing usable left.
+    """
+    if not isinstance(tracks, pd.DataFrame):
+        raise InputError(f"{what}: expected a DataFrame with columns {', '.join(TRACK_COLUMNS)} "
+                         f"(t_s optional); got {type(tracks).__name__}")
+    missing = [c for c in TRACK_COLUMNS if c not in tracks.columns]
+    if missing:
+        raise InputError(f"{what}: missing column(s) {missing}; a track table needs one row per "
+                         "bubble and frame with columns bubble (id), x_c (centroid position as a "
+                         "chord fraction), area_mm2 (cavity area), optionally t_s (time)")
+    df = tracks
+    if "kind" in df.columns:
+        df = df[df["kind"].astype(str) == "single"]
+    if "interpolated" in df.columns:
+        df = df[~df["interpolated"].fillna(False).astype(bool)]
+    cols = list(TRACK_COLUMNS) + (["t_s"] if "t_s" in df.columns else [])
+    df = df[cols].copy()
+    try:
+        for c in cols[1:]:
+            df[c] = pd.to_numeric(df[c]).astype(float)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"{what}: columns {cols[1:]} must be numbers ({exc})") from None
+    bad = ~np.isfinite(df[cols[1:]].to_numpy()).all(axis=1)
+    if bad.any():
+        log.info("%s: %d of %d rows with NaN/inf dropped", what, int(bad.sum()), len(df))
+        df = df[~bad]
+    if (df["area_mm2"] < 0).any():
+        raise InputError(f"{what}: area_mm2 must be >= 0 [mm2] (found {df['area_mm2'].min():g})")
+    if len(df) and (df["x_c"].abs() > 2).any():
+        raise InputError(f"{what}: x_c must be a chord fraction (found up to "
+                         f"{df['x_c'].abs().max():g}); convert mm to x/c = x_mm / chord_mm")
+    if "t_s" in df.columns:
+        df = df.sort_values(["bubble", "t_s"], kind="stable")
+    else:
+        df = df.sort_values("bubble", kind="stable")
+    g = df.groupby("bubble")["area_mm2"]
+    keep = (g.transform("size") >= 3) & (g.transform("max") > 0)
+    if (~keep).any():
+        log.info("%s: %d bubbles with < 3 points or no area dropped", what,
+                 int(df.loc[~keep, "bubble"].nunique()))
+    df = df[keep].reset_index(drop=True)
+    if df.empty:
+        raise InputError(f"{what}: no bubble with at least 3 points and a positive area; "
+                         "check the single-bubble selection of notebook 05")
+    return df
+
+
+def curve_events(x, a, t=None, *, rebound_ratio=0.1):
+    """Events of one measured area curve along the chord, in frame order.
+
+    Maximum and first collapse from :func:`cavilib.rp.area_events` on the frame sequence, with
+    undetected gaps in ``t`` (steps longer than 1.5 median steps) counted as area 0 (below the
+    detection limit); rebounds from measured regrowth above the track's own noise
+    (:func:`rebound_count`), never from gaps, counted when larger than ``rebound_ratio`` of the
+    maximum.
+
+    Parameters
+    ----------
+    x : ndarray
+        Centroid positions [-] (chord fraction), frame order.
+    a : ndarray
+        Areas [mm2], same length.
+    t : ndarray, optional
+        Times [s]; without them no gaps are inserted.
+    rebound_ratio : float
+        Smallest rebound as a share of the maximum area [-].
+
+    Returns
+    -------
+    events : dict
+        ``n_points, x_start, x_end, first_area_ratio, x_max, area_max_mm2, x_collapse,
+        collapse_at_end, n_rebounds, rebound1_ratio, rebound_max_ratio, x_rebound1``.
+    last : int
+        Index of the last sample up to the first collapse (the whole track without one).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> x = np.linspace(0.05, 0.4, 36)
+    >>> a = np.r_[np.linspace(1, 20, 18), np.linspace(18, 1, 12), [3, 6, 8, 6, 3, 1]]
+    >>> ev, last = curve_events(x, a)
+    >>> round(ev["x_max"], 2), ev["n_rebounds"], last
+    (0.22, 1, 29)
+    """
+    n = a.size
+    seq_x, seq_a, orig = x, a, np.arange(n)
+    if t is not None and n >= 3:
+        dt = np.diff(t)
+        step = np.median(dt)
+        gap = np.flatnonzero(dt > 1.5 * step) if step > 0 else np.empty(0, int)
+        if gap.size:
+            seq_x = np.insert(x, gap + 1, 0.5 * (x[gap] + x[gap + 1]))
+            seq_a = np.insert(a, gap + 1, 0.0)
+            orig = np.insert(orig, gap + 1, -1)
+    ev = _rp.area_events(np.arange(seq_a.size, dtype=float), seq_a, rebound_ratio=rebound_ratio)
+    amax = ev["area_max"]
+    i_max = int(ev["x_max"])
+    out = {"n_points": n, "x_start": float(x[0]), "x_end": float(x[-1]),
+           "first_area_ratio": float(a[0] / amax), "x_max": float(seq_x[i_max]),
+           "area_max_mm2": float(amax), "x_collapse": np.nan, "collapse_at_end": False,
+           "n_rebounds": 0, "rebound1_ratio": np.nan, "rebound_max_ratio": np.nan,
+           "x_rebound1": np.nan}
+    if ev["x_collapse"] is not None:
+        ic = int(ev["x_collapse"])
+    elif a[-1] <= 0.5 * amax:      # the track ends while collapsing: the bubble vanished
+        ic = seq_a.size - 1
+        out["collapse_at_end"] = True
+    else:
+        ic = None
+    if ic is not None:
+        out["x_collapse"] = float(seq_x[ic])
+        # rebounds: measured regrowth above the track's own noise, never detection gaps
+        rc = rebound_count(a)
+        ri = [i for i in rc["i_rebounds"] if a[i] >= rebound_ratio * amax]
+        out["n_rebounds"] = int(len(ri))
+        if ri:
+            rr = a[ri] / amax
+            out["rebound1_ratio"], out["rebound_max_ratio"] = float(rr[0]), float(rr.max())
+            out["x_rebound1"] = float(x[ri[0]])
+        last = int(orig[: ic + 1][orig[: ic + 1] >= 0].max())
+    else:
+        last = n - 1
+    return out, last
+
+
+def measured_events(tracks: pd.DataFrame, *, rebound_ratio: float = 0.1) -> tuple[pd.DataFrame, pd.Series]:
+    """Key events of every measured curve (:func:`curve_events` on each).
+
+    Events are found along the frame order (time), so a centroid that wobbles back and forth
+    does not break them; with ``t_s`` a gap of undetected frames counts as area 0 (the bubble is
+    below the detection limit, e.g. at a collapse before a rebound). A track that ends below half
+    of its maximum without a trough collapses at its last point (``collapse_at_end``); one that
+    ends above it has no collapse (NaN: it left the view or its track was cut).
+
+    Parameters
+    ----------
+    tracks : DataFrame
+        From :func:`validate_tracks`.
+    rebound_ratio : float
+        A peak after the first collapse is a rebound if its area exceeds this share of the
+        maximum [-].
+
+    Returns
+    -------
+    events : DataFrame
+        One row per bubble: ``bubble, n_points, x_start, x_end, first_area_ratio, x_max,
+        area_max_mm2, x_collapse, collapse_at_end, n_rebounds, rebound1_ratio,
+        rebound_max_ratio, x_rebound1`` (positions [-], areas [mm2], ratios of the maximum [-]).
+    before_collapse : Series of bool
+        Aligned with ``tracks``: the row precedes (or is) the bubble's first collapse.
+    """
+    rows, flags = [], np.zeros(len(tracks), bool)
+    has_t = "t_s" in tracks.columns
+    for b, g in tracks.groupby("bubble", sort=True):      # a loop over bubbles, not points
+        t = g["t_s"].to_numpy() if has_t else None
+        ev, last = curve_events(g["x_c"].to_numpy(), g["area_mm2"].to_numpy(), t,
+                                rebound_ratio=rebound_ratio)
+        rows.append({"bubble": b, **ev})
+        idx = tracks.index.get_indexer(g.index)
+        flags[idx[: last + 1]] = True
+    return pd.DataFrame(rows), pd.Series(flags, index=tracks.index, name="before_collapse")
+
+
+def select_complete(events: pd.DataFrame, *, max_first_area_ratio: float = 0.5,
+                    k_mad: float = 3.0) -> tuple[np.ndarray, dict]:
+    """Bubbles whose whole first life was seen: the ones the R-P comparison can use.
+
+    A bubble is kept if (1) it was first detected at no more than ``max_first_area_ratio`` of
+    its maximum (its growth was observed, it is not a rebound or a fragment tracked on its own),
+    (2) a first collapse was found, and (3) its maximum area is not a size outlier (log area
+    beyond ``k_mad`` scaled MADs (at least 0.15) from the median: an agglomerate labelled
+    single).
+
+    Returns
+    -------
+    keep : ndarray of bubble ids
+    excluded : dict
+        Counts per reason (a bubble counts under its first failing reason).
+    """
+    e = events
+    grow = e["first_area_ratio"] <= max_first_area_ratio
+    col = np.isfinite(e["x_collapse"])
+    la = np.log(e["area_max_mm2"].clip(lower=1e-9))
+    med = np.median(la[grow & col]) if (grow & col).any() else np.median(la)
+    mad = 1.4826 * np.median(np.abs(la[grow & col] - med)) if (grow & col).sum() >= 3 else np.inf
+    size = np.abs(la - med) <= k_mad * max(mad, 0.15)     # floor: +-45 % in area at k_mad = 3
+    keep = grow & col & size
+    excluded = {"growth_not_seen": int((~grow).sum()), "no_collapse": int((grow & ~col).sum()),
+                "size_outlier": int((grow & col & ~size).sum())}
+    return e.loc[keep, "bubble"].to_numpy(), excluded
+
+
+def measured_speeds(tracks: pd.DataFrame, features: pd.DataFrame | None = None, *,
+                    chord: float = 0.2) -> pd.Series | None:
+    """Each bubble's mean convection speed [m/s], indexed by bubble.
+
+    From the features table (first of :data:`SPEED_COLUMNS` present, matched on ``bubble``),
+    else the least-squares slope of ``x_c * chord`` against ``t_s`` of each track; None if
+    neither is available.
+    """
+    if features is not None and "bubble" in features.columns:
+        col = next((c for c in SPEED_COLUMNS if c in features.columns), None)
+        if col is not None:
+            s = features.set_index("bubble")[col].astype(float)
+            s = s[np.isfinite(s) & (s > 0)]
+            if len(s):
+                return s.rename("speed_m_s")
+    if "t_s" not in tracks.columns:
+        return None
+    x = tracks["x_c"].to_numpy() * chord
+    t = tracks["t_s"].to_numpy()
+    g = tracks["bubble"].to_numpy()
+    df = pd.DataFrame({"b": g, "x": x, "t": t, "xt": x * t, "tt": t * t})
+    m = df.groupby("b").mean()
+    var = m["tt"] - m["t"] ** 2
+    slope = (m["xt"] - m["x"] * m["t"]) / var.where(var > 0)
+    slope = slope[np.isfinite(slope) & (slope > 0)]
+    return slope.rename("speed_m_s") if len(slope) else None
+
+
+def median_curve(tracks: pd.DataFrame, grid, *, x: str = "x_c", area: str = "area_mm2",
+                 min_bubbles: int | None = None) -> pd.DataFrame:
+    """Median, quartiles and count of the measured areas on a common position grid.
+
+    Each bubble is interpolated linearly within its own observed range (its positions made
+    non-decreasing along the frame order) and counts only there; a grid point is kept when at
+    least ``min_bubbles`` bubbles cover it (default ``max(min(3, n), ceil(0.1 n))``).
+
+    Returns
+    -------
+    DataFrame
+        ``x, median, q25, q75, n`` (``x`` in the unit of the ``x`` column).
+    """
+    grid = np.asarray(grid, float)
+    ids = tracks["bubble"].unique()
+    nb = ids.size
+    if min_bubbles is None:
+        min_bubbles = max(min(3, nb), math.ceil(0.1 * nb))
+    M = np.full((nb, grid.size), np.nan)
+    for k, (_, g) in enumerate(tracks.groupby("bubble", sort=True)):
+        xs = np.maximum.accumulate(g[x].to_numpy(float))
+        a = g[area].to_numpy(float)
+        keep = np.r_[True, np.diff(xs) > 0]
+        xs, a = xs[keep], a[keep]
+        inside = (grid >= xs[0]) & (grid <= xs[-1])
+        if xs.size >= 2:
+            M[k, inside] = np.interp(grid[inside], xs, a)
+    n = np.sum(np.isfinite(M), axis=0)
+    ok = n >= min_bubbles
+    with np.errstate(all="ignore"):
+        q = np.full((3, grid.size), np.nan)
+        if ok.any():
+            q[:, ok] = np.nanpercentile(M[:, ok], [50, 25, 75], axis=0)
+    return pd.DataFrame({"x": grid[ok], "median": q[0, ok], "q25": q[1, ok], "q75": q[2, ok],
+                         "n": n[ok]})
+
+
+def normalise(tracks: pd.DataFrame, events: pd.DataFrame) -> pd.DataFrame:
+    """Fig. 13(b): ``x_n = (x - x_start)/(x_collapse - x_start)``, ``area_n = A / A_max``.
+
+    ``x_start``: first detection, ``x_collapse``: first collapse, ``A_max``: maximum (from
+    :func:`measured_events`). Bubbles without a collapse (or with x_collapse <= x_start) are left
+    out. Returns ``tracks`` rows with the extra columns ``x_n``, ``area_n`` [-].
+    """
+    ev = events.set_index("bubble")
+    ev = ev[np.isfinite(ev["x_collapse"]) & (ev["x_collapse"] > ev["x_start"])]
+    t = tracks[tracks["bubble"].isin(ev.index)].copy()
+    e = ev.loc[t["bubble"]]
+    t["x_n"] = (t["x_c"].to_numpy() - e["x_start"].to_numpy()) / (
+        e["x_collapse"].to_numpy() - e["x_start"].to_numpy())
+    t["area_n"] = t["area_mm2"].to_numpy() / e["area_max_mm2"].to_numpy()
+    return t.reset_index(drop=True)

@@ -10,7 +10,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
-__all__ = ["Summary", "to_dict"]
+__all__ = ["Summary", "to_dict", "quartiles", "median_or_none"]
 
 
 def to_dict(obj: Any) -> Any:
@@ -68,3 +68,46 @@ class Summary:
 
     def get(self, key: str, default=None):
         return self.to_dict().get(key, default)
+
+
+def quartiles(values) -> dict:
+    """Median and quartiles of the finite values, for a summary entry.
+
+    Parameters
+    ----------
+    values : array_like
+        Numbers in any unit; NaN/inf are left out.
+
+    Returns
+    -------
+    dict
+        ``median, q25, q75`` (None when nothing is finite) and ``n`` (finite values counted).
+
+    Examples
+    --------
+    >>> quartiles([1.0, 2.0, 3.0, float("nan")])
+    {'median': 2.0, 'q25': 1.5, 'q75': 2.5, 'n': 3}
+    """
+    import numpy as np
+
+    v = np.asarray(values, float)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return {"median": None, "q25": None, "q75": None, "n": 0}
+    q25, med, q75 = np.percentile(v, [25, 50, 75])
+    return {"median": float(med), "q25": float(q25), "q75": float(q75), "n": int(v.size)}
+
+
+def median_or_none(values) -> float | None:
+    """Median of the finite values, None when there are none.
+
+    Examples
+    --------
+    >>> median_or_none([3.0, float("nan"), 1.0]), median_or_none([])
+    (2.0, None)
+    """
+    import numpy as np
+
+    v = np.asarray(values, float)
+    v = v[np.isfinite(v)]
+    return float(np.median(v)) if v.size else None

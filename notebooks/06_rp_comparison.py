@@ -48,9 +48,10 @@ import matplotlib.pyplot as plt
 import pandas as pd
 from IPython.display import display
 
-from cavilib import aero, plots
+from cavilib import aero, plots, rp_fit
 from cavilib.stages import rp_compare as stage
 from cavilib.stages._common import context
+from cavilib.synth import score
 
 ctx = context(params_path, runs_dir or None)
 rpp = ctx.params.rp
@@ -138,7 +139,7 @@ ctx.save(ax.figure, "06_rp_area")
 
 # %%
 pd.set_option("display.width", 160)
-stage.summary_table(result)
+rp_fit.summary_table(result)
 
 # %% [markdown]
 # ## The paper's statements, measured
@@ -150,7 +151,7 @@ stage.summary_table(result)
 # model-form error (its bias against the twin's true nuclei is printed below the table).
 
 # %%
-stage.statements(result)
+rp_fit.statements(result)
 
 # %%
 tt = s.get("twin_truth")
@@ -220,7 +221,7 @@ pd.DataFrame({
 truth = result.truth["R0_mm"] if result.truth else None
 ax = plots.r0_histogram(1e3 * result.per_bubble["R0_m"], truth_mm=truth, fit_mm=s["R0_fit_mm"])
 ctx.save(ax.figure, "06_sensitivity_r0_per_bubble")
-ax = plots.r0_vs_truth(stage.tracked_r0(result))
+ax = plots.r0_vs_truth(score.rp_tracked_r0(result))
 ctx.save(ax.figure, "06_sensitivity_r0_vs_truth")
 {"per_bubble_R0_mm": s["per_bubble_R0_mm"], "twin_truth": s.get("twin_truth", "no ground truth: user data")}
 
@@ -244,12 +245,12 @@ result.sensitivity.round(3)
 # to the median curve and gives their uncertainty by a bootstrap over the bubbles.
 
 # %%
-sens_sigma = stage.sigma_sensitivity(result.setup)
+sens_sigma = rp_fit.sigma_sensitivity(result.setup)
 axes = plots.rp_sigma_sensitivity(sens_sigma, sigma_eff=s["sigma"])
 ctx.save(axes[0].figure, "06_sensitivity_sigma")
 
 # %%
-joint = stage.joint_uncertainty(result, n_boot=100, seed=ctx.params.seed)
+joint = rp_fit.joint_uncertainty(result, n_boot=100, seed=ctx.params.seed)
 axes = plots.rp_joint_fit(joint)
 ctx.save(axes[0].figure, "06_sensitivity_joint")
 {k: joint[k] for k in ("R0_mm", "R0_std_mm", "R0_ci95_mm", "sigma", "sigma_std", "sigma_ci95",
@@ -265,13 +266,13 @@ ctx.save(axes[0].figure, "06_sensitivity_joint")
 
 # %%
 if plots.live_kernel():
-    display(plots.rp_widget(result.tracks, result.median, functools.partial(stage.model_for, result),
+    display(plots.rp_widget(result.tracks, result.median, functools.partial(rp_fit.model_for, result),
                             R0_mm=round(s["R0_fit_mm"], 3), events=result.events))
 else:
     ax = plots.rp_area(result.tracks, result.median, result.model, events=result.events,
                        title="Model for 0.5x and 2x the fitted R0 (static: no live front-end)",
                        extra_models=[(f"R0 = {f * s['R0_fit_mm']:.3f} mm",
-                                      stage.model_for(result, f * s["R0_fit_mm"]))
+                                      rp_fit.model_for(result, f * s["R0_fit_mm"]))
                                      for f in (0.5, 2.0)])
     plt.show()
 

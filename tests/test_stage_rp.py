@@ -6,7 +6,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from cavilib import features, rp_fit
 from cavilib import params as P
+from cavilib.synth import score
 from cavilib.errors import ChainError, InputError
 from cavilib.stages import rp_compare as st
 from cavilib.stages._common import context
@@ -36,13 +38,13 @@ def setup():
 def same_r0(setup):
     """Six bubbles of R0 = 0.3 mm: noise, late first detection, gaps at collapses, rebounds."""
     rng = np.random.default_rng(42)
-    return st.synthetic_tracks(np.full(6, 0.3e-3), sigma=setup.sigma(), rng=rng, setup=setup,
+    return rp_fit.synthetic_tracks(np.full(6, 0.3e-3), sigma=setup.sigma(), rng=rng, setup=setup,
                                x_end_c=0.45, detect_mm2=0.8, noise_rel=0.03, noise_mm2=0.08)
 
 
 @pytest.fixture(scope="module")
 def result(same_r0, setup):
-    return st.compare(same_r0, setup, per_bubble=False, with_sensitivity=False)
+    return rp_fit.compare(same_r0, setup, per_bubble=False, with_sensitivity=False)
 
 
 def test_population_fit_recovers_R0_and_event_positions(result, same_r0):
@@ -67,9 +69,9 @@ def test_population_R0_is_the_median_nucleus_of_a_spread_population(setup):
     median within 5 % and the check fact holds; the former objective falls below it."""
     rng = np.random.default_rng(8)
     R0 = 0.3e-3 * np.exp(0.25 * rng.standard_normal(16))
-    tr = st.synthetic_tracks(R0, sigma=setup.sigma(), rng=rng, setup=setup, x_end_c=0.45)
-    res = st.compare(tr, setup, per_bubble=False, with_sensitivity=False,
-                     truth={"R0_mm": 1e3 * R0})
+    tr = rp_fit.synthetic_tracks(R0, sigma=setup.sigma(), rng=rng, setup=setup, x_end_c=0.45)
+    res = score.rp_scores(rp_fit.compare(tr, setup, per_bubble=False, with_sensitivity=False),
+                          {"R0_mm": 1e3 * R0})
     s = res.summary
     med = 1e3 * np.median(R0)
     assert s["fit_objective"] == "median_curve"
@@ -77,18 +79,18 @@ def test_population_R0_is_the_median_nucleus_of_a_spread_population(setup):
     assert abs(s["twin_truth"]["fit_error_pct"]) < 5
     assert st.check_facts(res)["R0_fit_vs_true_median_within_20pct"]
     assert res.fit["target"]["x_c"].iloc[-1] > 0.2                  # the fit reaches the growth
-    old = st.fit_population(res.tracks, res.tracks["before_collapse"],
+    old = rp_fit.fit_population(res.tracks, res.tracks["before_collapse"],
                             dataclasses.replace(setup, fit_objective="relative_points"))
     assert old["objective"] == "relative_points" and 1e3 * old["R0_m"] < 0.97 * med
 
 
 def test_per_bubble_fit_recovers_each_R0(setup):
     truth = np.array([0.2e-3, 0.3e-3, 0.45e-3])
-    tr = st.synthetic_tracks(truth, sigma=setup.sigma(), rng=np.random.default_rng(5),
+    tr = rp_fit.synthetic_tracks(truth, sigma=setup.sigma(), rng=np.random.default_rng(5),
                              setup=setup, x_end_c=0.45)
-    t = st.validate_tracks(tr)
-    ev, before = st.measured_events(t)
-    per = st.fit_per_bubble(t, before, setup)
+    t = features.validate_tracks(tr)
+    ev, before = features.measured_events(t)
+    per = rp_fit.fit_per_bubble(t, before, setup)
     np.testing.assert_allclose(per["R0_m"].to_numpy(), truth[per["bubble"].to_numpy()], rtol=0.05)
 
 
@@ -114,9 +116,9 @@ def test_normalisation_maps_first_collapse_and_max_to_one(result):
 
 def test_user_tracks_missing_column_is_a_clear_error(same_r0, setup, tmp_path):
     with pytest.raises(InputError, match=r"missing column\(s\) \['area_mm2'\]"):
-        st.compare(same_r0.drop(columns="area_mm2"), setup)
+        rp_fit.compare(same_r0.drop(columns="area_mm2"), setup)
     with pytest.raises(InputError, match="DataFrame"):
-        st.validate_tracks([1, 2, 3])
+        features.validate_tracks([1, 2, 3])
     # the same through a params file naming the user's table
     path = tmp_path / "my_tracks.csv"
     same_r0.rename(columns={"x_c": "x_mm"}).to_csv(path, index=False)
@@ -150,25 +152,25 @@ def test_user_table_round_trip_and_files(same_r0, tmp_path):
 def test_nominal_sigma_that_never_cavitates_is_reported(same_r0, setup):
     nominal = dataclasses.replace(setup, sigma_mode="nominal")
     assert nominal.sigma() > -nominal.cp_min and not nominal.cavitates()
-    res = st.compare(same_r0, nominal, per_bubble=False, with_sensitivity=False)
+    res = rp_fit.compare(same_r0, nominal, per_bubble=False, with_sensitivity=False)
     s = res.summary
     assert s["model_cavitates"] is False
     assert s["model_growth_ratio"] < 3                    # only the gas expands
     assert np.isfinite(s["fit_rmse"]) and s["fit_rmse_unit"] == "mm2"
     assert s["fit_rmse_rel"] > 2 * 0.05                   # far worse than a cavitating fit
-    st.summary_table(res)
+    rp_fit.summary_table(res)
     assert st.check_facts(res)["model_cavitates"] is False
 
 
 def test_measured_speed_needs_speeds(same_r0, setup):
     meas = dataclasses.replace(setup, speed="measured")
     with pytest.raises(InputError, match="speed"):
-        st.compare(same_r0.drop(columns="t_s"), meas, per_bubble=False, with_sensitivity=False)
-    sp = st.measured_speeds(st.validate_tracks(same_r0), chord=setup.chord)
+        rp_fit.compare(same_r0.drop(columns="t_s"), meas, per_bubble=False, with_sensitivity=False)
+    sp = features.measured_speeds(features.validate_tracks(same_r0), chord=setup.chord)
     # local inviscid speed over the first half chord is between V and V sqrt(1 - Cp,min)
     assert np.all((sp > 8.0) & (sp < 8.0 * np.sqrt(1 - setup.cp_min)))
     feats = pd.DataFrame({"bubble": sp.index, "speed_m_s": 9.0})
-    assert np.all(st.measured_speeds(same_r0, feats) == 9.0)
+    assert np.all(features.measured_speeds(same_r0, feats) == 9.0)
 
 
 def test_cp_from_a_user_table(tmp_path):
@@ -183,7 +185,7 @@ def test_cp_from_a_user_table(tmp_path):
 
 def test_statements_on_model_made_tracks(result):
     """Tracks made by the model itself: maximum and collapse agree; the model is not larger."""
-    tab = st.statements(result)
+    tab = rp_fit.statements(result)
     assert {"paper", "model", "this run", "criterion", "holds"} <= set(tab.columns)
     assert tab.loc["maximum size agrees [mm2]", "holds"]
     assert tab.loc["collapse position agrees [x/c]", "holds"]
@@ -193,7 +195,7 @@ def test_statements_on_model_made_tracks(result):
 
 def test_sigma_sensitivity_is_monotone(setup):
     s0 = setup.sigma()
-    tab = st.sigma_sensitivity(setup, R0_mm=(0.25, 0.3), sigma=[s0 - 0.005, s0, s0 + 0.005])
+    tab = rp_fit.sigma_sensitivity(setup, R0_mm=(0.25, 0.3), sigma=[s0 - 0.005, s0, s0 + 0.005])
     assert len(tab) == 6
     for _, g in tab.groupby("R0_mm"):
         assert np.all(np.diff(g.sort_values("sigma")["area_max_mm2"]) < 0)   # lower sigma: larger
@@ -202,7 +204,7 @@ def test_sigma_sensitivity_is_monotone(setup):
 
 
 def test_joint_uncertainty_contains_the_truth(result):
-    ju = st.joint_uncertainty(result, n_boot=30, seed=1)
+    ju = rp_fit.joint_uncertainty(result, n_boot=30, seed=1)
     # six bubbles of R0 = 0.3 mm at the model's own sigma: the joint fit finds both
     assert ju["R0_ci95_mm"][0] - 0.02 <= 0.3 <= ju["R0_ci95_mm"][1] + 0.02
     assert abs(ju["sigma"] - result.setup.sigma()) < 3 * ju["sigma_std"] + 1e-3

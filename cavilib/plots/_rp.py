@@ -41,7 +41,7 @@ def rp_area(tracks, median, model, *, ax=None, R0_mm=None, events=None, title=No
     median : DataFrame
         ``x, median, q25, q75`` (bold line and band).
     model : dict
-        From :func:`cavilib.stages.rp_compare.model_solution` (``curve``, ``x_max``,
+        From :func:`cavilib.rp_fit.model_solution` (``curve``, ``x_max``,
         ``x_collapse``, ``R0_m``, ``x_inflection``).
     events : DataFrame, optional
         Measured per-bubble events (medians of ``x_max``, ``x_collapse`` marked).
@@ -145,7 +145,7 @@ def r0_histogram(R0_mm, *, truth_mm=None, fit_mm=None, paper_mm=0.3, ax=None, bi
 def r0_vs_truth(pairs: pd.DataFrame | None, *, ax=None):
     """Each tracked bubble's fitted R0 against its own true nucleus [mm] (twin only).
 
-    ``pairs``: :func:`cavilib.stages.rp_compare.tracked_r0` (columns ``R0_fit_mm``,
+    ``pairs``: :func:`cavilib.synth.score.rp_tracked_r0` (columns ``R0_fit_mm``,
     ``R0_true_mm``), or None for user data (the axes then say so).
     """
     fig, ax = new_axes(ax, figsize=(4.6, 4.2))
@@ -175,7 +175,7 @@ def r0_vs_truth(pairs: pd.DataFrame | None, *, ax=None):
 def rp_sensitivity(table: pd.DataFrame, *, ax=None):
     """Fitted R0 and fit RMSE for every sigma mode x convection-speed model.
 
-    ``table``: :func:`cavilib.stages.rp_compare.sensitivity` (the RMSE axis is labelled with its
+    ``table``: :func:`cavilib.rp_fit.sensitivity` (the RMSE axis is labelled with its
     ``rms_unit`` column: mm2 for the median-curve objective). Non-cavitating combinations
     (sigma >= -Cp,min) are hatched; fits at a search bound are marked with '!'.
     """
@@ -215,7 +215,7 @@ def rp_sensitivity(table: pd.DataFrame, *, ax=None):
 def rp_sigma_sensitivity(table: pd.DataFrame, *, sigma_eff=None, ax=None):
     """The model's maximum area and first-collapse x/c against sigma, one line per R0.
 
-    ``table``: :func:`cavilib.stages.rp_compare.sigma_sensitivity`; ``sigma_eff`` [-] (the
+    ``table``: :func:`cavilib.rp_fit.sigma_sensitivity`; ``sigma_eff`` [-] (the
     run's model sigma) is marked.
     """
     fig, ax = new_axes(ax, ncols=2, figsize=(10, 3.8))
@@ -240,7 +240,7 @@ def rp_sigma_sensitivity(table: pd.DataFrame, *, sigma_eff=None, ax=None):
 def rp_joint_fit(joint: dict, *, ax=None):
     """Objective of the joint (R0, sigma) fit, its bootstrap best fit and the fixed-sigma fit.
 
-    ``joint``: :func:`cavilib.stages.rp_compare.joint_uncertainty`. Left: the RMS [mm²] over the
+    ``joint``: :func:`cavilib.rp_fit.joint_uncertainty`. Left: the RMS [mm²] over the
     (R0, sigma) grid (contours) with the joint best fit and its bootstrap 1-sigma ellipse; right:
     the profile (RMS minimised over sigma) against R0.
     """
@@ -285,7 +285,7 @@ def rp_widget(tracks, median, model_fn, *, R0_mm=0.3, sigma_mode="inception_scal
         As :func:`rp_area`.
     model_fn : callable
         ``model_fn(R0_mm, sigma_mode) -> model dict`` (e.g.
-        ``functools.partial(cavilib.stages.rp_compare.model_for, result)``).
+        ``functools.partial(cavilib.rp_fit.model_for, result)``).
 
     Returns
     -------
