@@ -861,7 +861,21 @@ def median_curve(tracks: pd.DataFrame, grid, *, x: str = "x_c", area: str = "are
 
     Each bubble is interpolated linearly within its own observed range (its positions made
     non-decreasing along the frame order) and counts only there; a grid point is kept when at
-    least ``min_bubbles`` bubbles cover it (default ``max(min(3, n), ceil(0.1 n))``).
+    least ``min_bubbles`` bubbles cover it (default ``max(min(3, n), ceil(0.1 n))``). Bubbles
+    are absent outside their range; the population fit's target, which ranks the undetected
+    ones lowest, is :func:`cavilib.rp.population_median_curve`; both interpolate with
+    :func:`cavilib.rp.curves_on_grid`.
+
+    Parameters
+    ----------
+    tracks : DataFrame
+        ``bubble`` and the ``x`` and ``area`` columns, rows of a bubble in frame order.
+    grid : array_like
+        Positions of the curve, in the unit of ``x``.
+    x, area : str
+        Column names (e.g. ``x_n, area_n`` for the normalised curves of Fig. 13(b)).
+    min_bubbles : int, optional
+        Fewest bubbles covering a kept grid point.
 
     Returns
     -------
@@ -869,19 +883,10 @@ def median_curve(tracks: pd.DataFrame, grid, *, x: str = "x_c", area: str = "are
         ``x, median, q25, q75, n`` (``x`` in the unit of the ``x`` column).
     """
     grid = np.asarray(grid, float)
-    ids = tracks["bubble"].unique()
-    nb = ids.size
+    nb = tracks["bubble"].nunique()
     if min_bubbles is None:
         min_bubbles = max(min(3, nb), math.ceil(0.1 * nb))
-    M = np.full((nb, grid.size), np.nan)
-    for k, (_, g) in enumerate(tracks.groupby("bubble", sort=True)):
-        xs = np.maximum.accumulate(g[x].to_numpy(float))
-        a = g[area].to_numpy(float)
-        keep = np.r_[True, np.diff(xs) > 0]
-        xs, a = xs[keep], a[keep]
-        inside = (grid >= xs[0]) & (grid <= xs[-1])
-        if xs.size >= 2:
-            M[k, inside] = np.interp(grid[inside], xs, a)
+    M, _ = _rp.curves_on_grid(_rp.bubble_curves(tracks, x=x, area=area), grid)
     n = np.sum(np.isfinite(M), axis=0)
     ok = n >= min_bubbles
     with np.errstate(all="ignore"):

@@ -38,6 +38,7 @@ log = logging.getLogger(__name__)
 __all__ = ["Fluid", "RPResult", "TravelResult", "Population", "solve", "effective_sigma",
            "travelling_bubble", "travelling_population", "fit_R0", "area_events",
            "radius_events", "minnaert_omega", "rayleigh_collapse_time", "population_median_curve",
+           "bubble_curves", "curves_on_grid",
            "FIT_OBJECTIVES"]
 
 RAYLEIGH_FACTOR = 0.914681
@@ -710,6 +711,71 @@ def _model_areas(R0s, bub_index, x_meas, kw):
 FIT_OBJECTIVES = ("median_curve", "relative_points")
 
 
+def bubble_curves(measured, *, x="x_c", area="area_mm2"):
+    """Each bubble's area curve in frame order, its positions made non-decreasing.
+
+    Parameters
+    ----------
+    measured : DataFrame
+        Columns ``bubble``, ``x`` and ``area``; rows of a bubble in frame order.
+    x, area : str
+        Position column [-] (or any unit) and area column [mm2].
+
+    Returns
+    -------
+    list of (ndarray, ndarray)
+        ``(positions, areas)`` per bubble in bubble-id order, a repeated position dropped (its
+        first sample kept), so positions are strictly increasing.
+    """
+    out = []
+    for _, g in measured.groupby("bubble", sort=True):     # a loop over bubbles, not points
+        xs = np.maximum.accumulate(g[x].to_numpy(float))
+        a = g[area].to_numpy(float)
+        keep = np.r_[True, np.diff(xs) > 0]
+        out.append((xs[keep], a[keep]))
+    return out
+
+
+def curves_on_grid(curves, grid, *, eps=0.0):
+    """Bubble curves interpolated linearly on a common grid, each within its own range.
+
+    The one interpolation behind every median area curve (:func:`population_median_curve`,
+    :func:`cavilib.features.median_curve`).
+
+    Parameters
+    ----------
+    curves : list of (ndarray, ndarray)
+        From :func:`bubble_curves`.
+    grid : array_like
+        Common positions, in the unit of the curves' positions.
+    eps : float, optional
+        Grid points within ``eps`` outside a curve's ends count inside.
+
+    Returns
+    -------
+    areas : ndarray
+        ``(n_curves, n_grid)``; NaN outside a curve's range and for curves of < 2 points.
+    below : ndarray of bool
+        Grid points before each curve's first position (not yet detected).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> M, below = curves_on_grid([(np.array([0.1, 0.3]), np.array([1.0, 3.0]))], [0.0, 0.2, 0.4])
+    >>> M.tolist(), below.tolist()
+    ([[nan, 2.0, nan]], [[True, False, False]])
+    """
+    grid = np.asarray(grid, float)
+    M = np.full((len(curves), grid.size), np.nan)
+    below = np.zeros(M.shape, bool)
+    for k, (xs, a) in enumerate(curves):                 # a loop over bubbles, not points
+        if xs.size >= 2:
+            inside = (grid >= xs[0] - eps) & (grid <= xs[-1] + eps)
+            M[k, inside] = np.interp(grid[inside], xs, a)
+        below[k] = grid < xs[0] - eps
+    return M, below
+
+
 def population_median_curve(measured, *, step=0.0025, min_coverage=0.9):
     """The population's median area curve along the chord, the target of the population fit.
 
@@ -744,13 +810,7 @@ def population_median_curve(measured, *, step=0.0025, min_coverage=0.9):
         raise InputError(f"population_median_curve: step={step!r} must be > 0 and "
                          f"min_coverage={min_coverage!r} in (0, 1]")
     m = measured[["bubble", "x_c", "area_mm2"]].dropna()
-    curves = []
-    for _, g in m.groupby("bubble", sort=True):          # a loop over bubbles, not points
-        xs = np.maximum.accumulate(g["x_c"].to_numpy(float))
-        a = g["area_mm2"].to_numpy(float)
-        keep = np.r_[True, np.diff(xs) > 0]
-        if keep.sum() >= 2:
-            curves.append((xs[keep], a[keep]))
+    curves = [c for c in bubble_curves(m) if c[0].size >= 2]
     cols = ["x_c", "area_mm2", "n_seen", "n_below", "n_absent"]
     if not curves:
         return pd.DataFrame(columns=cols)
@@ -758,13 +818,7 @@ def population_median_curve(measured, *, step=0.0025, min_coverage=0.9):
     hi = max(c[0][-1] for c in curves)
     grid = np.arange(np.floor(lo / step) * step, hi + 1e-9 * step, step)
     nb = len(curves)
-    M = np.full((nb, grid.size), np.nan)
-    below = np.zeros((nb, grid.size), bool)
-    eps = 1e-9 * step                                    # grid points on an end count inside
-    for k, (xs, a) in enumerate(curves):
-        inside = (grid >= xs[0] - eps) & (grid <= xs[-1] + eps)
-        M[k, inside] = np.interp(grid[inside], xs, a)
-        below[k] = grid < xs[0] - eps
+    M, below = curves_on_grid(curves, grid, eps=1e-9 * step)   # ends count inside
     seen = np.isfinite(M)
     M[below] = 0.0                                       # lowest rank: not yet detected
     n_seen, n_below = seen.sum(0), below.sum(0)
