@@ -408,6 +408,17 @@ def solve(R0, p_inf, t_end, *, fluid=Fluid(), gas=True, rtol=1e-8, atol=1e-10, m
     Returns
     -------
     RPResult
+
+    Examples
+    --------
+    Rayleigh's empty cavity (no gas, surface tension or viscosity) of 1 mm under 1 bar collapses
+    in ``0.914681 R0 sqrt(rho / (p_inf - pv))``:
+
+    >>> fluid = Fluid(surface_tension=0.0, nu=0.0)
+    >>> res = solve(1e-3, lambda t: 1e5, 2e-4, fluid=fluid, gas=False)
+    >>> t_r = rayleigh_collapse_time(1e-3, 1e5 - fluid.p_vapour, rho=fluid.rho)
+    >>> round(res.t_collapse * 1e6, 2), round(float(t_r) * 1e6, 2)      # [us]
+    (92.47, 92.47)
     """
     R0 = float(_check_R0(R0).ravel()[0]) if np.ndim(R0) == 0 else None
     if R0 is None:
@@ -895,6 +906,23 @@ def fit_R0(measured, *, per_bubble=False, objective="median_curve", bounds=(0.02
         a share of the target's maximum area; ``n_grid``, ``x_range``, ``target``: the median
         curve's grid points, span and table (:func:`population_median_curve`), None for
         ``relative_points``). Per bubble: a DataFrame ``bubble, R0_m, rms, rms_rel``.
+
+    Examples
+    --------
+    Three model bubbles of 0.25, 0.30 and 0.35 mm on a foil with a suction peak of Cp = -0.5:
+    the population fit returns the median nucleus, the per-bubble fit each one.
+
+    >>> import numpy as np
+    >>> kw = dict(velocity=8.0, cp=lambda x: -0.5 * np.sin(np.pi * np.clip(x, 0, 1)) ** 0.5,
+    ...           chord=0.2)
+    >>> R0 = np.array([0.25e-3, 0.30e-3, 0.35e-3])
+    >>> curves = travelling_population(R0, sigma=0.45, x_end_c=0.5, **kw).table
+    >>> fit = fit_R0(curves, sigma=0.45, bounds=(0.1e-3, 1e-3), **kw)
+    >>> round(fit["R0_m"] * 1e3, 3), fit["rms_unit"]
+    (0.3, 'mm2')
+    >>> per = fit_R0(curves, per_bubble=True, sigma=0.45, bounds=(0.1e-3, 1e-3), **kw)
+    >>> np.round(per["R0_m"].to_numpy() * 1e3, 2).tolist()
+    [0.25, 0.3, 0.35]
     """
     from scipy.optimize import minimize_scalar
 
