@@ -99,6 +99,23 @@ _ROWS = [
     ("bubbles.max_over_mean_max_area", 3.0, None, None, "1", "approx", "§4.2, Fig. 15",
      "largest maximum extension over the mean"),
     ("rp.R0_mm", 0.3, None, None, "mm", "approx", "§4.2, Eq. 6", "fitted initial radius R0"),
+    # §4.2 and Fig. 13: the single bubbles against the R-P model (notebook 06); positions of the
+    # measured single bubbles are held against condition A's §4.1.1 values, with which §4.2 says
+    # the model agrees
+    ("rp.x_max_x_c", 0.29, 0.27, 0.31, "x/c", "stated", "§4.1.1 (27-31 %), §4.2 (R-P agrees)",
+     "single bubbles' maximum (median)"),
+    ("rp.collapse_x_c", 0.35, None, None, "x/c", "approx", "§4.1.1 (~35 %), §4.2 (R-P agrees)",
+     "single bubbles' first collapse (median)"),
+    ("rp.rebound_end_x_c", 0.43, None, None, "x/c", "approx", "§4.1.1 (up to 43 %), §4.2",
+     "end of the rebounds (90th percentile over the bubbles with one)"),
+    ("rp.model_inflection_x_c", 0.17, None, None, "x/c", "approx", "§4.2",
+     "model growth's change of concavity"),
+    ("rp.max_area_model_over_measured", 1.0, None, None, "1", "approx",
+     "§4.2 (good agreement of the maximum size)", "model / measured median maximum area"),
+    ("rp.share_one_rebound", 0.5, 0.5, 1.0, "1", "bound", "§4.2 (one rebound in most experiments)",
+     "share of the rebounding bubbles with exactly one rebound"),
+    ("rp.model_rebounds", 2.0, 2.0, np.inf, "1", "bound", "§4.2 (more rebounds in the model)",
+     "model rebounds within the measured range"),
 ]
 
 
@@ -275,9 +292,37 @@ def bubbles_values(summary05: Mapping, features: pd.DataFrame | None = None) -> 
     return out
 
 
-def rp_values(R0_mm: float | None) -> dict:
-    """The fitted initial radius of §4.2 [mm]."""
-    return {"rp.R0_mm": R0_mm}
+def rp_values(summary06: Mapping, events: pd.DataFrame | None = None) -> dict:
+    """§4.2 values (the ``rp.*`` keys) from ``06_summary.json``.
+
+    Parameters
+    ----------
+    summary06 : mapping
+        Stage 06's summary (``result.summary`` or the file).
+    events : DataFrame, optional
+        Stage 06's per-bubble events (``result.events``: ``x_end, n_rebounds``) for the end of
+        the rebounds; without them that row is not measured.
+
+    Returns
+    -------
+    dict
+        ``{key: value}`` for :func:`compare_to_paper` (None where not measured).
+    """
+    s = summary06
+    reb = s.get("rebounds", {})
+    hist = {int(k): int(v) for k, v in (reb.get("measured", {}).get("count_histogram") or {}).items()}
+    n_reb = sum(v for k, v in hist.items() if k >= 1)
+    am, ae = s.get("area_max_model_mm2"), (s.get("area_max_measured_mm2") or {}).get("median")
+    out = {"rp.R0_mm": s.get("R0_fit_mm"), "rp.x_max_x_c": s.get("x_c_max_measured"),
+           "rp.collapse_x_c": s.get("x_c_collapse_measured"), "rp.rebound_end_x_c": None,
+           "rp.model_inflection_x_c": s.get("growth", {}).get("x_inflection_model"),
+           "rp.max_area_model_over_measured": am / ae if am and ae else None,
+           "rp.share_one_rebound": hist.get(1, 0) / n_reb if n_reb else None,
+           "rp.model_rebounds": reb.get("model", {}).get("count_within_measured_range")}
+    if events is not None and len(events) and {"x_end", "n_rebounds"} <= set(events.columns):
+        x = events.loc[events["n_rebounds"] >= 1, "x_end"].to_numpy(float)
+        out["rp.rebound_end_x_c"] = float(np.percentile(x, 90)) if x.size else None
+    return out
 
 
 def table3(summary01: Mapping, summary02: Mapping, summary04: Mapping, *,

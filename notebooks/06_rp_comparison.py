@@ -48,7 +48,7 @@ import matplotlib.pyplot as plt
 import pandas as pd
 from IPython.display import display
 
-from cavilib import aero, plots, rp_fit
+from cavilib import aero, paper, plots, rp_fit
 from cavilib.stages import rp_compare as stage
 from cavilib.stages._common import context
 from cavilib.synth import score
@@ -275,6 +275,18 @@ else:
                                       rp_fit.model_for(result, f * s["R0_fit_mm"]))
                                      for f in (0.5, 2.0)])
     plt.show()
+
+# %% [markdown]
+# ## This run against the paper's numbers (§4.2)
+# Every number §4.2 gives for the single bubbles and the R-P fit, with the range it is held against
+# (`cavilib.paper.PAPER`: the paper's own range, or ±20 % / ±0.03 x/c of an "approximately"
+# value). The bubbles' positions are the medians over the compared bubbles, held against
+# condition A's §4.1.1 values, with which the paper says the model agrees; the end of the rebounds
+# is where 90 % of the rebounding bubbles were last seen; the model's concavity change and its
+# rebound count are the model's, the rest are measured.
+
+# %%
+paper.compare_to_paper(paper.rp_values(s, result.events))
 
 # %%
 # NBVAL_CHECK_OUTPUT

@@ -210,3 +210,19 @@ def test_joint_uncertainty_contains_the_truth(result):
     assert abs(ju["sigma"] - result.setup.sigma()) < 3 * ju["sigma_std"] + 1e-3
     assert ju["R0_std_mm"] > 0 and ju["sigma_std"] > 0
     assert len(ju["grid"]) == 81 and ju["profile"]["rms_mm2"].min() >= 0
+
+
+def test_paper_comparison_of_section_4_2(result):
+    """Notebook 06's last table: every rp.* number of the paper, this run's value beside it."""
+    from cavilib import paper
+    vals = paper.rp_values(result.summary, result.events)
+    t = paper.compare_to_paper(vals)
+    assert list(t.index) == [k for k in paper.PAPER.index if k.startswith("rp.")]
+    assert t.loc["rp.R0_mm", "this run"] == pytest.approx(result.summary["R0_fit_mm"], abs=1e-4)
+    assert bool(t.loc["rp.R0_mm", "within"])                   # model-made bubbles of 0.3 mm
+    ev = result.events
+    x_end = ev.loc[ev["n_rebounds"] >= 1, "x_end"]
+    assert vals["rp.rebound_end_x_c"] == pytest.approx(np.percentile(x_end, 90))
+    assert vals["rp.max_area_model_over_measured"] == pytest.approx(
+        result.summary["area_max_model_mm2"] / result.summary["area_max_measured_mm2"]["median"])
+    assert paper.rp_values({})["rp.R0_mm"] is None               # nothing measured: no crash
