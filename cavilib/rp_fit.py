@@ -57,14 +57,15 @@ import pandas as pd
 
 from . import aero, rp
 from .errors import InputError
-from .summary import median_or_none, quartiles
+from .summary import Summary, median_or_none, quartiles
 from .features import (SPEED_COLUMNS, measured_events, measured_speeds, median_curve, normalise,
                        select_complete, validate_tracks)
 
 __all__ = ["ModelSetup", "RPComparison", "OBJECTIVE_DOC", "pressure_coefficient", "model_solution",
            "fit_population", "fit_per_bubble", "sensitivity", "compare", "model_for",
            "synthetic_tracks", "summary_table", "statements", "sigma_sensitivity",
-           "joint_uncertainty", "AGREE_X_C", "AGREE_REBOUND_X_C", "AGREE_AREA_SHARE",
+           "joint_uncertainty", "RPSummary", "GrowthSummary", "ReboundSummary",
+           "AGREE_X_C", "AGREE_REBOUND_X_C", "AGREE_AREA_SHARE",
            "LARGER_SHARE"]
 
 log = logging.getLogger(__name__)
@@ -391,6 +392,90 @@ def sensitivity(tracks, before, setup: ModelSetup, *, speeds=None, start_ratio=0
 
 
 # ----------------------------------------------------------------------------------------------
+# the typed summary (written as ``06_summary.json``; field order = the file's key order)
+_OMIT = {"omit_none": True}
+
+
+@dataclass(frozen=True)
+class GrowthSummary(Summary):
+    """The growth shape of model and measurements (positions [-], areas [mm2], R2 [-])."""
+
+    x_inflection_model: float | None
+    paper_x_inflection_model: float
+    r2_linear_model: float | None
+    window_model: list
+    r2_linear_measured_median: float | None
+    window_measured_median: tuple | None
+    r2_linear_measured_per_bubble_median: float | None
+    area_at_x010_model_mm2: float
+    area_at_x010_measured_median_mm2: float | None
+    model_start_ratio: float
+    x_start_model: float | None
+    x_start_measured_median: float | None
+
+
+@dataclass(frozen=True)
+class ReboundSummary(Summary):
+    """Rebounds of the model and the measurements; ``per_bubble_vs_truth`` on the twin only
+    (:func:`cavilib.synth.score.rp_scores`)."""
+
+    threshold_share_of_max: float
+    model: dict
+    measured: dict
+    per_bubble_vs_truth: dict | None = field(default=None, metadata=_OMIT)
+
+
+@dataclass(frozen=True)
+class RPSummary(Summary):
+    """Stage 06's summary: the fit, the model and the measured events in numbers.
+
+    Positions are chord fractions [-], areas [mm2], radii [mm]; ``sensitivity`` and
+    ``twin_truth`` (from :func:`cavilib.synth.score.rp_scores`) are left out of the file when
+    not computed.
+    """
+
+    R0_fit_mm: float
+    fit_rmse: float
+    fit_rmse_unit: str
+    fit_rmse_rel: float
+    fit_objective: str
+    fit_x_range: list | None
+    fit_at_bound: bool
+    fit_n_points: int
+    fit_n_bubbles: int
+    fit_range: str
+    paper_R0_mm: float
+    sigma_mode: str
+    sigma: float
+    speed: str
+    cp_source: str
+    cp_min: float
+    x_cp_min: float
+    model_x0_c: float
+    model_cavitates: bool
+    model_growth_ratio: float | None
+    n_bubbles: int
+    n_with_collapse: int
+    n_single_tracked: int
+    n_excluded: dict | None
+    n_collapse_at_track_end: int
+    x_c_max_model: float | None
+    x_c_max_measured: float | None
+    x_c_collapse_model: float | None
+    x_c_collapse_measured: float | None
+    area_max_model_mm2: float | None
+    area_max_measured_mm2: dict
+    rebounds: ReboundSummary
+    growth: GrowthSummary
+    measured_speed_m_s: dict | None
+    per_bubble_R0_mm: dict | None
+    normalisation: str
+    n_normalised: int
+    sensitivity: dict | None = field(default=None, metadata=_OMIT)
+    twin_truth: dict | None = field(default=None, metadata=_OMIT)
+
+
+# ----------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class RPComparison:
     """Everything notebook 06 shows.
@@ -421,7 +506,7 @@ class RPComparison:
     sensitivity : DataFrame or None
     truth : dict or None
         The twin's true single-bubble R0 population.
-    summary : dict
+    summary : RPSummary
     files : dict
     """
 
@@ -438,7 +523,7 @@ class RPComparison:
     model_normalised: pd.DataFrame
     sensitivity: pd.DataFrame | None
     truth: dict | None
-    summary: dict
+    summary: RPSummary
     files: dict = field(default_factory=dict)
 
 
@@ -516,62 +601,62 @@ def compare(tracks, setup: ModelSetup, *, features: pd.DataFrame | None = None,
     area_at = lambda xq: float(np.interp(xq, mc["x_c"], mc["area_mm2"]))   # noqa: E731
     med_at = (lambda xq: float(np.interp(xq, med["x"], med["median"])) if len(med) and
               med["x"].iloc[0] <= xq <= med["x"].iloc[-1] else None)
-    growth = {"x_inflection_model": model["x_inflection"],
-              "paper_x_inflection_model": 0.17,
-              "r2_linear_model": model["r2_linear_growth"],
-              "window_model": [model["x_start"], model["x_max"]],
-              "r2_linear_measured_median": r2_med, "window_measured_median": gm,
-              "r2_linear_measured_per_bubble_median": median_or_none(r2_each),
-              "area_at_x010_model_mm2": area_at(0.10), "area_at_x010_measured_median_mm2": med_at(0.10),
-              "model_start_ratio": start_ratio, "x_start_model": model["x_start"],
-              "x_start_measured_median": median_or_none(ev["x_start"])}
+    growth = GrowthSummary(
+        x_inflection_model=model["x_inflection"], paper_x_inflection_model=0.17,
+        r2_linear_model=model["r2_linear_growth"], window_model=[model["x_start"], model["x_max"]],
+        r2_linear_measured_median=r2_med, window_measured_median=gm,
+        r2_linear_measured_per_bubble_median=median_or_none(r2_each),
+        area_at_x010_model_mm2=area_at(0.10), area_at_x010_measured_median_mm2=med_at(0.10),
+        model_start_ratio=start_ratio, x_start_model=model["x_start"],
+        x_start_measured_median=median_or_none(ev["x_start"]))
     has_col = np.isfinite(ev["x_collapse"])
     x_end_meas = float(t["x_c"].max())
     reb_model_in = [x for x in model["x_rebounds"] if x <= x_end_meas]
-    rebounds = {
-        "threshold_share_of_max": setup.rebound_ratio,
-        "model": {"count": len(model["x_rebounds"]), "count_within_measured_range": len(reb_model_in),
-                  "x_c": model["x_rebounds"], "size_share_of_max": model["rebound_ratios"],
-                  "x_end_c": setup.x_end_c},
-        "measured": {"mean_count": float(ev.loc[has_col, "n_rebounds"].mean()) if has_col.any() else None,
-                     "share_with_rebound": float((ev.loc[has_col, "n_rebounds"] >= 1).mean()) if has_col.any() else None,
-                     "share_with_2plus": float((ev.loc[has_col, "n_rebounds"] >= 2).mean()) if has_col.any() else None,
-                     "count_histogram": {int(k): int(v) for k, v in ev.loc[has_col, "n_rebounds"].value_counts().sort_index().items()},
-                     "first_size_share_of_max": quartiles(ev["rebound1_ratio"]),
-                     "x_rebound1": median_or_none(ev["x_rebound1"]), "x_end_c": x_end_meas}}
+    rebounds = ReboundSummary(
+        threshold_share_of_max=setup.rebound_ratio,
+        model={"count": len(model["x_rebounds"]), "count_within_measured_range": len(reb_model_in),
+               "x_c": model["x_rebounds"], "size_share_of_max": model["rebound_ratios"],
+               "x_end_c": setup.x_end_c},
+        measured={"mean_count": float(ev.loc[has_col, "n_rebounds"].mean()) if has_col.any() else None,
+                  "share_with_rebound": float((ev.loc[has_col, "n_rebounds"] >= 1).mean()) if has_col.any() else None,
+                  "share_with_2plus": float((ev.loc[has_col, "n_rebounds"] >= 2).mean()) if has_col.any() else None,
+                  "count_histogram": {int(k): int(v) for k, v in ev.loc[has_col, "n_rebounds"].value_counts().sort_index().items()},
+                  "first_size_share_of_max": quartiles(ev["rebound1_ratio"]),
+                  "x_rebound1": median_or_none(ev["x_rebound1"]), "x_end_c": x_end_meas})
     per_q = quartiles(per["R0_m"] * 1e3) if per is not None else None
     if per_q is not None:
         per_q["n_at_bound"] = int(per["at_bound"].sum())
-    summary = {
-        "R0_fit_mm": 1e3 * fit["R0_m"], "fit_rmse": fit["rms"], "fit_rmse_unit": fit["rms_unit"],
-        "fit_rmse_rel": fit["rms_rel"], "fit_objective": fit["objective"],
-        "fit_x_range": fit["x_range"], "fit_at_bound": fit["at_bound"],
-        "fit_n_points": fit["n_points"], "fit_n_bubbles": fit["n_bubbles"],
-        "fit_range": setup.fit_range, "paper_R0_mm": 0.3,
-        "sigma_mode": setup.sigma_mode, "sigma": fit["sigma"], "speed": setup.speed,
-        "cp_source": setup.cp_source, "cp_min": setup.cp_min, "x_cp_min": setup.x_cp_min,
-        "model_x0_c": setup.x0_c,
-        "model_cavitates": model["cavitates"], "model_growth_ratio": model["growth_ratio"],
-        "n_bubbles": int(ev.shape[0]), "n_with_collapse": int(has_col.sum()),
-        "n_single_tracked": n_tracked, "n_excluded": excluded,
-        "n_collapse_at_track_end": int(ev["collapse_at_end"].sum()),
-        "x_c_max_model": model["x_max"], "x_c_max_measured": median_or_none(ev["x_max"]),
-        "x_c_collapse_model": model["x_collapse"], "x_c_collapse_measured": median_or_none(ev["x_collapse"]),
-        "area_max_model_mm2": model["area_max_mm2"], "area_max_measured_mm2": quartiles(ev["area_max_mm2"]),
-        "rebounds": rebounds, "growth": growth,
-        "measured_speed_m_s": quartiles(speeds.to_numpy()) if speeds is not None else None,
-        "per_bubble_R0_mm": per_q,
-        "normalisation": "A' = A/A_max; x' = (x - x_start)/(x_collapse - x_start); x_start = first "
-                         "detection (model: first A >= model_start_ratio * A_max), x_collapse = "
-                         "first collapse (rebounds excluded)",
-        "n_normalised": int(norm["bubble"].nunique()) if len(norm) else 0,
-    }
+    sens_summary = None
     if sens is not None:
-        summary["sensitivity"] = {
+        sens_summary = {
             "rows": sens.to_dict(orient="records"),
             "R0_mm_range": [float(sens["R0_mm"].min()), float(sens["R0_mm"].max())],
             "nominal_cavitates": bool(sens.loc[sens.sigma_mode == "nominal", "cavitates"].any()),
             "best": sens.loc[sens["rms"].idxmin(), ["sigma_mode", "speed"]].to_dict()}
+    summary = RPSummary(
+        R0_fit_mm=1e3 * fit["R0_m"], fit_rmse=fit["rms"], fit_rmse_unit=fit["rms_unit"],
+        fit_rmse_rel=fit["rms_rel"], fit_objective=fit["objective"],
+        fit_x_range=fit["x_range"], fit_at_bound=fit["at_bound"],
+        fit_n_points=fit["n_points"], fit_n_bubbles=fit["n_bubbles"],
+        fit_range=setup.fit_range, paper_R0_mm=0.3,
+        sigma_mode=setup.sigma_mode, sigma=fit["sigma"], speed=setup.speed,
+        cp_source=setup.cp_source, cp_min=setup.cp_min, x_cp_min=setup.x_cp_min,
+        model_x0_c=setup.x0_c,
+        model_cavitates=model["cavitates"], model_growth_ratio=model["growth_ratio"],
+        n_bubbles=int(ev.shape[0]), n_with_collapse=int(has_col.sum()),
+        n_single_tracked=n_tracked, n_excluded=excluded,
+        n_collapse_at_track_end=int(ev["collapse_at_end"].sum()),
+        x_c_max_model=model["x_max"], x_c_max_measured=median_or_none(ev["x_max"]),
+        x_c_collapse_model=model["x_collapse"], x_c_collapse_measured=median_or_none(ev["x_collapse"]),
+        area_max_model_mm2=model["area_max_mm2"], area_max_measured_mm2=quartiles(ev["area_max_mm2"]),
+        rebounds=rebounds, growth=growth,
+        measured_speed_m_s=quartiles(speeds.to_numpy()) if speeds is not None else None,
+        per_bubble_R0_mm=per_q,
+        normalisation="A' = A/A_max; x' = (x - x_start)/(x_collapse - x_start); x_start = first "
+                      "detection (model: first A >= model_start_ratio * A_max), x_collapse = "
+                      "first collapse (rebounds excluded)",
+        n_normalised=int(norm["bubble"].nunique()) if len(norm) else 0,
+        sensitivity=sens_summary)
     return RPComparison(setup, t, ev, speeds, fit, model, per, med, norm, med_n, model_n, sens,
                         None, summary)
 
@@ -581,7 +666,7 @@ def model_for(result: RPComparison, R0_mm: float, sigma_mode: str | None = None,
     """The model for another R0 / sigma mode (the interactive panel), detected like the fit's."""
     return model_solution(R0_mm * 1e-3, result.setup, sigma_mode=sigma_mode, speed=speed,
                           speeds=result.speeds, rtol=1e-6,
-                          start_ratio=result.summary["growth"]["model_start_ratio"])
+                          start_ratio=result.summary.growth.model_start_ratio)
 
 
 def synthetic_tracks(R0_m, *, sigma, rng, setup: ModelSetup | None = None, speed="local",
@@ -627,18 +712,18 @@ def synthetic_tracks(R0_m, *, sigma, rng, setup: ModelSetup | None = None, speed
 def summary_table(result: RPComparison, *, digits: int = 3) -> pd.DataFrame:
     """Model against measurements: the key positions, sizes and shapes, rounded."""
     s = result.summary
-    g, r = s["growth"], s["rebounds"]
+    g, r = s.growth, s.rebounds
     rows = [
-        ("x/c of the maximum", s["x_c_max_model"], s["x_c_max_measured"]),
-        ("x/c of the first collapse", s["x_c_collapse_model"], s["x_c_collapse_measured"]),
-        ("maximum area [mm2]", s["area_max_model_mm2"], s["area_max_measured_mm2"]["median"]),
-        ("area at x/c = 0.10 [mm2]", g["area_at_x010_model_mm2"], g["area_at_x010_measured_median_mm2"]),
-        ("x/c of first detection", g["x_start_model"], g["x_start_measured_median"]),
-        ("R2 of a linear growth", g["r2_linear_model"], g["r2_linear_measured_median"]),
-        ("x/c of the growth inflection", g["x_inflection_model"], None),
-        ("rebounds (count)", r["model"]["count"], r["measured"]["mean_count"]),
-        ("first rebound / maximum area", (r["model"]["size_share_of_max"] or [None])[0],
-         r["measured"]["first_size_share_of_max"]["median"]),
+        ("x/c of the maximum", s.x_c_max_model, s.x_c_max_measured),
+        ("x/c of the first collapse", s.x_c_collapse_model, s.x_c_collapse_measured),
+        ("maximum area [mm2]", s.area_max_model_mm2, s.area_max_measured_mm2["median"]),
+        ("area at x/c = 0.10 [mm2]", g.area_at_x010_model_mm2, g.area_at_x010_measured_median_mm2),
+        ("x/c of first detection", g.x_start_model, g.x_start_measured_median),
+        ("R2 of a linear growth", g.r2_linear_model, g.r2_linear_measured_median),
+        ("x/c of the growth inflection", g.x_inflection_model, None),
+        ("rebounds (count)", r.model["count"], r.measured["mean_count"]),
+        ("first rebound / maximum area", (r.model["size_share_of_max"] or [None])[0],
+         r.measured["first_size_share_of_max"]["median"]),
     ]
     df = pd.DataFrame(rows, columns=["quantity", "model", "measured (median)"]).set_index("quantity")
     return df.astype(float).round(digits)
@@ -671,7 +756,7 @@ def statements(result: RPComparison) -> pd.DataFrame:
         quantity is missing).
     """
     s = result.summary
-    g, r = s["growth"], s["rebounds"]
+    g, r = s.growth, s.rebounds
     f = lambda v: float(v) if v is not None and np.isfinite(v) else np.nan   # noqa: E731
     rows = []
 
@@ -679,25 +764,25 @@ def statements(result: RPComparison) -> pd.DataFrame:
         rows.append({"statement": name, "paper": paper, "model": f(model), "this run": f(meas),
                      "criterion": crit, "holds": bool(ok) if ok is not None else False})
 
-    am, ae = s["area_max_model_mm2"], s["area_max_measured_mm2"]["median"]
+    am, ae = s.area_max_model_mm2, s.area_max_measured_mm2["median"]
     add("maximum size agrees [mm2]", "good agreement of the maximum bubble size (R0 = 0.3 mm)", am,
         ae, f"|model/measured - 1| <= {AGREE_AREA_SHARE:g}",
         None if am is None or ae is None else abs(am / ae - 1) <= AGREE_AREA_SHARE)
-    xm, xe = s["x_c_collapse_model"], s["x_c_collapse_measured"]
+    xm, xe = s.x_c_collapse_model, s.x_c_collapse_measured
     add("collapse position agrees [x/c]", "good agreement of the collapse position (~0.35)", xm,
         xe, f"|difference| <= {AGREE_X_C:g}",
         None if xm is None or xe is None else abs(xm - xe) <= AGREE_X_C)
-    xrm = (r["model"]["x_c"] or [None])[0]
-    xre = r["measured"]["x_rebound1"]
+    xrm = (r.model["x_c"] or [None])[0]
+    xre = r.measured["x_rebound1"]
     add("extent of the rebound agrees [x/c]", "good agreement of the extent of rebound (to ~0.43)",
         xrm, xre, f"|difference| <= {AGREE_REBOUND_X_C:g}",
         None if xrm is None or xre is None else abs(xrm - xre) <= AGREE_REBOUND_X_C)
-    a10m, a10e = g["area_at_x010_model_mm2"], g["area_at_x010_measured_median_mm2"]
+    a10m, a10e = g.area_at_x010_model_mm2, g.area_at_x010_measured_median_mm2
     add("model larger near 10 % chord [mm2]", "the model is larger than the measurements around "
         "10 % of the chord", a10m, a10e, f"model > (1 + {LARGER_SHARE:g}) measured",
         None if a10m is None or a10e is None else a10m > (1 + LARGER_SHARE) * a10e)
-    r2m, r2e = g["r2_linear_model"], g["r2_linear_measured_median"]
-    xi = g["x_inflection_model"]
+    r2m, r2e = g.r2_linear_model, g.r2_linear_measured_median
+    xi = g.x_inflection_model
     add("measured growth more linear [R2]", "measured growth almost linear; the model's is more "
         "than linear at first and changes concavity near 17 % chord", r2m, r2e,
         "R2 measured > R2 model and a model inflection within 0.10-0.25",
@@ -705,15 +790,15 @@ def statements(result: RPComparison) -> pd.DataFrame:
                                                  and 0.10 <= xi <= 0.25))
     add("model inflection [x/c]", "change of concavity around 17 % of the chord", xi, np.nan,
         "within 0.10-0.25", None if xi is None else 0.10 <= xi <= 0.25)
-    hist = r["measured"]["count_histogram"] or {}
+    hist = r.measured["count_histogram"] or {}
     n_tot = sum(hist.values())
     share1 = hist.get(1, 0) / n_tot if n_tot else np.nan
-    nm = r["model"]["count_within_measured_range"]
+    nm = r.model["count_within_measured_range"]
     add("one rebound measured, more in the model [count]", "only one rebound in most experiments, "
-        "more rebounds predicted by the model", nm, r["measured"]["mean_count"],
+        "more rebounds predicted by the model", nm, r.measured["mean_count"],
         "model count >= 2 and most measured bubbles with a rebound have exactly one",
         n_tot > 0 and nm >= 2 and share1 >= 0.5 * (1 - hist.get(0, 0) / n_tot))
-    tr = r.get("per_bubble_vs_truth")
+    tr = r.per_bubble_vs_truth
     if tr:
         add("measured rebound count = twin truth [share]", "(twin only)", np.nan,
             tr["share_equal"], ">= 0.8 of the tracked bubbles", tr["share_equal"] >= 0.8)

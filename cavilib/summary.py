@@ -69,6 +69,9 @@ class Summary:
     def get(self, key: str, default=None):
         return self.to_dict().get(key, default)
 
+    def __contains__(self, key: str) -> bool:
+        return key in self.to_dict()
+
 
 def quartiles(values) -> dict:
     """Median and quartiles of the finite values, for a summary entry.

@@ -112,7 +112,7 @@ def run(ctx: Context, *, tracks: pd.DataFrame | None = None) -> RPComparison:
     if p.is_twin and not own:         # the twin's truth is read and scored in synth only
         from ..synth import score
         res = score.rp_scores(res, score.rp_truth(p, ctx.twin, ctx.data))
-    prov = ctx.provenance("06_rp_comparison", inputs=inputs, R0_fit_mm=res.summary["R0_fit_mm"])
+    prov = ctx.provenance("06_rp_comparison", inputs=inputs, R0_fit_mm=res.summary.R0_fit_mm)
     fitdoc = {"population": {k: res.fit[k] for k in ("R0_m", "rms", "rms_unit", "rms_rel",
                                                       "objective", "n_points", "n_bubbles",
                                                       "n_grid", "x_range", "sigma", "sigma_mode",
@@ -128,38 +128,39 @@ def run(ctx: Context, *, tracks: pd.DataFrame | None = None) -> RPComparison:
                              if res.per_bubble is not None else None)}
     files = {"fit": write_json(ctx.data / "rp_fit.json", fitdoc, provenance=prov),
              "summary": write_json(ctx.data / "06_summary.json",
-                                   {"condition": p.condition.name, **res.summary}, provenance=prov)}
+                                   {"condition": p.condition.name, **res.summary.to_dict()}, provenance=prov)}
     return replace(res, files=files)
 
 
 def check_facts(result: RPComparison) -> dict:
     """Facts for nbval: counts and tolerance booleans that do not depend on last digits."""
     s = result.summary
-    facts = {"n_bubbles_ge_3": s["n_bubbles"] >= 3,
-             "model_cavitates": bool(s["model_cavitates"]),
-             "R0_fit_within_0.1_1mm": 0.1 <= s["R0_fit_mm"] <= 1.0,
-             "fit_not_at_bound": not s["fit_at_bound"],
+    facts = {"n_bubbles_ge_3": s.n_bubbles >= 3,
+             "model_cavitates": bool(s.model_cavitates),
+             "R0_fit_within_0.1_1mm": 0.1 <= s.R0_fit_mm <= 1.0,
+             "fit_not_at_bound": not s.fit_at_bound,
              "x_max_model_vs_measured_within_0.1": (
-                 s["x_c_max_measured"] is not None and s["x_c_max_model"] is not None
-                 and abs(s["x_c_max_model"] - s["x_c_max_measured"]) < 0.1),
-             "collapse_after_max": (s["x_c_collapse_model"] or 0) > (s["x_c_max_model"] or 1)}
-    if "sensitivity" in s:
-        facts["nominal_sigma_cavitates"] = s["sensitivity"]["nominal_cavitates"]
-    if "twin_truth" in s and s["twin_truth"]["median_error_pct"] is not None:
-        facts["R0_median_vs_truth_within_50pct"] = abs(s["twin_truth"]["median_error_pct"]) < 50
-    tracked = s.get("twin_truth", {}).get("tracked") or {}
+                 s.x_c_max_measured is not None and s.x_c_max_model is not None
+                 and abs(s.x_c_max_model - s.x_c_max_measured) < 0.1),
+             "collapse_after_max": (s.x_c_collapse_model or 0) > (s.x_c_max_model or 1)}
+    if s.sensitivity is not None:
+        facts["nominal_sigma_cavitates"] = s.sensitivity["nominal_cavitates"]
+    tt = s.twin_truth or {}
+    if tt.get("median_error_pct") is not None:
+        facts["R0_median_vs_truth_within_50pct"] = abs(tt["median_error_pct"]) < 50
+    tracked = tt.get("tracked") or {}
     if (tracked.get("per_bubble_error_pct") or {}).get("bias") is not None:
         # each bubble's R0 against its own true nucleus. The twin's bubbles are Keller-Miksis wall
         # bubbles (synth/bubble_physics.py), not the R-P model fitted here: R0 carries the
         # model-form error. Per-bubble bias, ci chain seeds 11, 12: -5.8 %, -9.8 %; threshold 20 %
         # (margin of 10 points over the largest).
         facts["per_bubble_R0_bias_within_20pct"] = abs(tracked["per_bubble_error_pct"]["bias"]) < 20
-    if "twin_truth" in s and s["twin_truth"].get("fit_error_pct") is not None:
+    if tt.get("fit_error_pct") is not None:
         # population fit under model mismatch: ci chain seeds 11, 12: -11.6 %, -11.8 %; on
         # KM-made tracks of 40 bubbles (seeds 1-3): -15 %, -17 %, -5 %. Threshold 20 %: a margin of
         # 8 points over the chain seeds, 3 over the worst small-sample value
-        facts["R0_fit_vs_true_median_within_20pct"] = abs(s["twin_truth"]["fit_error_pct"]) < 20
-    tr = s["rebounds"].get("per_bubble_vs_truth")
+        facts["R0_fit_vs_true_median_within_20pct"] = abs(tt["fit_error_pct"]) < 20
+    tr = s.rebounds.per_bubble_vs_truth
     if tr:
         # rebounds from regrowth above the noise against the twin's truth (at most one per
         # bubble): ci chain seeds 11, 12: mean 0.98 / 0.95 against 1.0, the same count for 86 % /

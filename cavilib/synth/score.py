@@ -126,16 +126,17 @@ def rp_scores(result, truth: dict):
     Returns
     -------
     RPComparison
-        A copy with ``truth`` set and the summary extended.
+        A copy with ``truth`` set and the summary's ``rebounds.per_bubble_vs_truth`` and
+        ``twin_truth`` filled in.
     """
-    import copy
     from dataclasses import replace
 
     import numpy as np
 
     from ..summary import median_or_none, quartiles
 
-    summary = copy.deepcopy(result.summary)
+    s = result.summary
+    rebounds, twin = s.rebounds, None
     ev = result.events
     has_col = np.isfinite(ev["x_collapse"])
     tr_reb = truth.get("tracked_rebounds")
@@ -144,30 +145,29 @@ def rp_scores(result, truth: dict):
         common = m.index.intersection(tr_reb.index)
         if len(common):
             meas, true = m.loc[common].to_numpy(int), tr_reb.loc[common].to_numpy(int)
-            summary["rebounds"]["per_bubble_vs_truth"] = {
+            rebounds = replace(rebounds, per_bubble_vs_truth={
                 "n": int(common.size), "share_equal": float(np.mean(meas == true)),
                 "measured_mean": float(meas.mean()), "true_mean": float(true.mean()),
                 "n_more_than_truth": int(np.sum(meas > true)),
-                "n_fewer_than_truth": int(np.sum(meas < true))}
-    per_q = summary["per_bubble_R0_mm"]
+                "n_fewer_than_truth": int(np.sum(meas < true))})
+    per_q = s.per_bubble_R0_mm
     fit_mm = 1e3 * result.fit["R0_m"]
     tq = quartiles(truth["R0_mm"])
-    summary["twin_truth"] = {"R0_true_mm": tq, "R0_recovered_mm": per_q, "R0_fit_mm": fit_mm,
-                             "fit_error_pct": (100 * (fit_mm / tq["median"] - 1)
-                                               if tq["median"] else None),
-                             "median_error_pct": (100 * (per_q["median"] / tq["median"] - 1)
-                                                  if per_q and per_q["median"] and tq["median"]
-                                                  else None),
-                             "note": truth.get("note", "")}
+    twin = {"R0_true_mm": tq, "R0_recovered_mm": per_q, "R0_fit_mm": fit_mm,
+            "fit_error_pct": 100 * (fit_mm / tq["median"] - 1) if tq["median"] else None,
+            "median_error_pct": (100 * (per_q["median"] / tq["median"] - 1)
+                                 if per_q and per_q["median"] and tq["median"] else None),
+            "note": truth.get("note", "")}
     pairs = rp_tracked_pairs(result.per_bubble, truth.get("tracked"))
     if pairs is not None:
         e = 100 * (pairs["R0_fit_mm"].to_numpy() / pairs["R0_true_mm"].to_numpy() - 1)
-        summary["twin_truth"]["tracked"] = {
+        twin["tracked"] = {
             "R0_true_mm": quartiles(pairs["R0_true_mm"].to_numpy()),
             "n": int(len(pairs)),
             "per_bubble_error_pct": {"median_abs": median_or_none(np.abs(e)),
                                      "bias": median_or_none(e)} if len(pairs) else None}
-    return replace(result, truth=truth, summary=summary)
+    return replace(result, truth=truth,
+                   summary=replace(s, rebounds=rebounds, twin_truth=twin))
 
 
 def rp_tracked_r0(result):
