@@ -205,6 +205,27 @@ def _refine(t, a, i):
     return float(tv), float(A * tv ** 2 + B * tv + C)
 
 
+def _trough_events(a, i_max, prominence_ratio, rebound_ratio):
+    """``trough`` rule of :func:`key_events`: (index of the first collapse or None, index of the
+    first rebound maximum or None)."""
+    from scipy.signal import find_peaks
+
+    amax = float(a[i_max])
+    if amax <= 0:
+        return None, None
+    prom = prominence_ratio * amax
+    peaks = find_peaks(np.concatenate([[0.0], a, [0.0]]), prominence=prom)[0] - 1   # ends can peak
+    troughs = find_peaks(-a, prominence=prom)[0]
+    troughs = troughs[troughs > i_max]
+    zeros = np.flatnonzero((a <= 0) & (np.arange(a.size) > i_max))
+    cand = [c for c in (troughs[:1], zeros[:1]) if c.size]
+    if not cand:
+        return None, None
+    ic = int(min(c[0] for c in cand))
+    reb = peaks[(peaks > ic) & (a[np.clip(peaks, 0, a.size - 1)] >= rebound_ratio * amax)]
+    return ic, (int(reb[0]) if reb.size else None)
+
+
 # ----------------------------------------------------------------------------- key events
 @dataclass(frozen=True)
 class KeyEvents:
@@ -224,8 +245,12 @@ class KeyEvents:
     t_end_s: float
 
 
-def key_events(t_s, area_mm2, *, smooth=1, rebound_prominence=0.05, refine=True):
-    """Find the key events of one bubble's life cycle.
+def key_events(t_s, area_mm2, *, smooth=1, rebound_prominence=0.05, refine=True,
+               collapse="running_min", prominence_ratio=0.05):
+    """Find the key events of one bubble's life cycle: the one event finder of cavilib.
+
+    Stage 05's features (Table 4, Fig. 14) use the default collapse rule; stage 06's curves along
+    the chord (:func:`curve_events`, Fig. 13) the ``trough`` rule.
 
     Parameters
     ----------
@@ -245,6 +270,16 @@ def key_events(t_s, area_mm2, *, smooth=1, rebound_prominence=0.05, refine=True)
     refine : bool
         Refine the maximum, collapse and rebound instants and values by a parabola through the
         sample and its two neighbours (sub-frame accuracy).
+    collapse : {'running_min', 'trough'}
+        ``running_min``: the rule of ``rebound_prominence`` above. ``trough``: the first collapse
+        is the first trough after the maximum with a prominence of at least
+        ``prominence_ratio * max area`` (:func:`scipy.signal.find_peaks`, so that pixel noise
+        makes no events) or the first zero area after the maximum, whichever comes first; NaN
+        (``t_collapse_s``) when there is neither. The rebound is then the first peak after the
+        collapse of that prominence and larger than ``rebound_prominence * max area``.
+    prominence_ratio : float
+        Smallest prominence of a trough or peak of the ``trough`` rule, a share of the maximum
+        area [-].
 
     Returns
     -------
@@ -265,12 +300,23 @@ def key_events(t_s, area_mm2, *, smooth=1, rebound_prominence=0.05, refine=True)
         raise InputError("`t_s` must be strictly increasing; sort the samples by time")
     if isinstance(smooth, bool) or not isinstance(smooth, (int, np.integer)) or smooth < 1:
         raise InputError(f"`smooth` must be an integer >= 1 [samples], got {smooth!r}")
-    if not (0 < rebound_prominence < 1):
-        raise InputError(f"`rebound_prominence` must be in (0, 1), got {rebound_prominence!r}")
+    lo_ok = rebound_prominence >= 0 if collapse == "trough" else rebound_prominence > 0
+    if not (lo_ok and rebound_prominence < 1):
+        raise InputError(f"`rebound_prominence` must be in (0, 1) ([0, 1) with collapse='trough'), "
+                         f"got {rebound_prominence!r}")
+    if collapse not in ("running_min", "trough"):
+        raise InputError(f"`collapse` must be 'running_min' or 'trough', got {collapse!r}")
     s = _smooth(a, int(smooth))
     ref = _refine if refine else (lambda tt, aa, i: (float(tt[i]), float(aa[i])))
     i_max = int(np.argmax(s))
     t_max, a_max = ref(t, s, i_max)
+    if collapse == "trough":
+        i_col, i_reb = _trough_events(s, i_max, prominence_ratio, rebound_prominence)
+        t_col, a_col = ref(t, s, i_col) if i_col is not None else (float("nan"), float("nan"))
+        t_reb, a_reb = ref(t, s, i_reb) if i_reb is not None else (float("nan"), 0.0)
+        return KeyEvents(t_start_s=float(t[0]), t_max_s=t_max, area_max_mm2=a_max,
+                         t_collapse_s=t_col, area_collapse_mm2=a_col, has_rebound=i_reb is not None,
+                         t_rebound_s=t_reb, area_rebound_mm2=a_reb, t_end_s=float(t[-1]))
     post = s[i_max:]
     run_min = np.minimum.accumulate(post)
     rise = post - run_min
@@ -685,7 +731,7 @@ def validate_tracks(tracks, *, what: str = "tracks") -> pd.DataFrame:
 def curve_events(x, a, t=None, *, rebound_ratio=0.1):
     """Events of one measured area curve along the chord, in frame order.
 
-    Maximum and first collapse from :func:`cavilib.rp.area_events` on the frame sequence, with
+    Maximum and first collapse from :func:`key_events` (``collapse='trough'``) on the frame sequence, with
     undetected gaps in ``t`` (steps longer than 1.5 median steps) counted as area 0 (below the
     detection limit); rebounds from measured regrowth above the track's own noise
     (:func:`rebound_count`), never from gaps, counted when larger than ``rebound_ratio`` of the
@@ -729,16 +775,17 @@ def curve_events(x, a, t=None, *, rebound_ratio=0.1):
             seq_x = np.insert(x, gap + 1, 0.5 * (x[gap] + x[gap + 1]))
             seq_a = np.insert(a, gap + 1, 0.0)
             orig = np.insert(orig, gap + 1, -1)
-    ev = _rp.area_events(np.arange(seq_a.size, dtype=float), seq_a, rebound_ratio=rebound_ratio)
-    amax = ev["area_max"]
-    i_max = int(ev["x_max"])
+    ke = key_events(np.arange(seq_a.size, dtype=float), seq_a, refine=False, collapse="trough",
+                    rebound_prominence=rebound_ratio)
+    amax = ke.area_max_mm2
+    i_max = int(ke.t_max_s)
     out = {"n_points": n, "x_start": float(x[0]), "x_end": float(x[-1]),
            "first_area_ratio": float(a[0] / amax), "x_max": float(seq_x[i_max]),
            "area_max_mm2": float(amax), "x_collapse": np.nan, "collapse_at_end": False,
            "n_rebounds": 0, "rebound1_ratio": np.nan, "rebound_max_ratio": np.nan,
            "x_rebound1": np.nan}
-    if ev["x_collapse"] is not None:
-        ic = int(ev["x_collapse"])
+    if np.isfinite(ke.t_collapse_s):
+        ic = int(ke.t_collapse_s)
     elif a[-1] <= 0.5 * amax:      # the track ends while collapsing: the bubble vanished
         ic = seq_a.size - 1
         out["collapse_at_end"] = True

@@ -36,7 +36,7 @@ from .fluid import Fluid, effective_sigma  # noqa: F401  (shared with the twin; 
 log = logging.getLogger(__name__)
 
 __all__ = ["Fluid", "RPResult", "TravelResult", "Population", "solve", "effective_sigma",
-           "travelling_bubble", "travelling_population", "fit_R0", "area_events",
+           "travelling_bubble", "travelling_population", "fit_R0",
            "radius_events", "minnaert_omega", "rayleigh_collapse_time", "population_median_curve",
            "bubble_curves", "curves_on_grid",
            "FIT_OBJECTIVES"]
@@ -224,64 +224,6 @@ def _events_from_q(t, R, q, rebound_ratio, tx=None, Rx=None, kind=None):
     else:
         after = np.flatnonzero((kind == -1) & (np.arange(kind.size) > reb[-1]))
         ev["t_final_collapse"] = float(tx[after[0]]) if after.size else None
-    return ev
-
-
-def area_events(x_c, area, *, rebound_ratio=0.05, prominence_ratio=0.05):
-    """Key events of an area-vs-position (or -time) curve, measured or modelled.
-
-    Peaks and troughs are found with :func:`scipy.signal.find_peaks` with a prominence of at
-    least ``prominence_ratio * max(area)`` so that pixel noise does not make events.
-
-    Parameters
-    ----------
-    x_c : array_like
-        Positions [-] (chord fraction) or times [s], increasing.
-    area : array_like
-        Cavity area [mm2].
-    rebound_ratio : float, optional
-        A peak after the first collapse is a rebound if its area exceeds
-        ``rebound_ratio * area_max``.
-    prominence_ratio : float, optional
-        Minimal prominence of peaks and troughs as a fraction of the maximum area.
-
-    Returns
-    -------
-    dict
-        ``x_max, area_max`` (the largest peak before the first collapse: the global maximum),
-        ``x_collapse, area_collapse`` (first trough after the maximum, or the first zero area /
-        end of the curve if there is no trough), ``x_rebounds, area_rebounds`` (arrays).
-    """
-    from scipy.signal import find_peaks
-
-    x = np.asarray(x_c, float)
-    a = np.asarray(area, float)
-    if x.ndim != 1 or x.shape != a.shape or x.size < 3:
-        raise InputError("area_events: x_c and area must be 1-D arrays of the same length >= 3")
-    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(a))):
-        raise InputError("area_events: x_c and area must be finite")
-    if np.any(np.diff(x) <= 0):
-        raise InputError("area_events: x_c must be strictly increasing")
-    amax = float(a.max())
-    ev = {"x_max": None, "area_max": None, "x_collapse": None, "area_collapse": None,
-          "x_rebounds": np.empty(0), "area_rebounds": np.empty(0)}
-    if amax <= 0:
-        return ev
-    prom = prominence_ratio * amax
-    pad = np.concatenate([[0.0], a, [0.0]])       # so end points can be peaks
-    peaks, _ = find_peaks(pad, prominence=prom)
-    peaks = peaks - 1
-    i_max = int(np.argmax(a))
-    ev["x_max"], ev["area_max"] = float(x[i_max]), amax
-    troughs, _ = find_peaks(-a, prominence=prom)
-    troughs = troughs[troughs > i_max]
-    zeros = np.flatnonzero((a <= 0) & (np.arange(a.size) > i_max))
-    cand = [c for c in (troughs[:1], zeros[:1]) if c.size]
-    if cand:
-        ic = int(min(c[0] for c in cand))
-        ev["x_collapse"], ev["area_collapse"] = float(x[ic]), float(a[ic])
-        reb = peaks[(peaks > ic) & (a[np.clip(peaks, 0, a.size - 1)] >= rebound_ratio * amax)]
-        ev["x_rebounds"], ev["area_rebounds"] = x[reb].copy(), a[reb].copy()
     return ev
 
 

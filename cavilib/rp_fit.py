@@ -24,7 +24,7 @@ What it does
    bubble's points up to its first collapse (``rp.fit_range``), because the rebounds are where
    the spherical model is known to be poorest (§4.2).
 5. The comparison in numbers: positions of the maximum and of the first collapse (model events
-   exactly from the integration; measured: median over bubbles of :func:`cavilib.rp.area_events`
+   exactly from the integration; measured: median over bubbles of :func:`cavilib.features.curve_events`
    on each curve), the growth shape, the rebounds, and the sensitivity of the fitted R0 and of the
    fit RMSE to the sigma choice and to the speed model.
 

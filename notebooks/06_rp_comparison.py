@@ -120,7 +120,7 @@ if ctx.params.aero.source == "panel":
 # ## Fig. 13(a): measured areas along the chord and the R–P solution
 # Every measured single bubble is a thin line, their median the bold line (each bubble counts only
 # where it was observed), and the model for the fitted R0 is red. Dashed: the maxima; dotted: the
-# first collapses (black: median of the measured bubbles, from `cavilib.rp.area_events` on each
+# first collapses (black: median of the measured bubbles, from `cavilib.features.curve_events` on each
 # curve; red: the model). The open circle marks where the model's growth changes concavity. The
 # dashed line is the fit's target, the median before the first collapse with undetected bubbles at
 # the lowest rank, over the grid where at least 90 % of the bubbles are accounted for.

@@ -5,6 +5,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from cavilib import rp
+from cavilib.features import key_events
 from cavilib.errors import InputError, PhysicsError
 
 EMPTY = rp.Fluid(surface_tension=0.0, nu=0.0)
@@ -196,15 +197,18 @@ def test_population_median_curve_ranks_undetected_bubbles_lowest():
         rp.population_median_curve(m, min_coverage=0.0)
 
 
-def test_area_events_on_noisy_curve():
+def test_trough_events_on_noisy_curve():
     rng = np.random.default_rng(0)
     x = np.linspace(0, 0.5, 400)
     a = np.where(x < 0.35, 20 * np.sin(np.pi * x / 0.35) ** 2, 0) + \
         np.where((x > 0.35) & (x < 0.45), 6 * np.sin(np.pi * (x - 0.35) / 0.1) ** 2, 0)
-    ev = rp.area_events(x, a + rng.normal(0, 0.1, x.size).clip(0))
-    assert ev["x_max"] == pytest.approx(0.175, abs=0.01)
-    assert ev["x_collapse"] == pytest.approx(0.35, abs=0.01)
-    assert ev["x_rebounds"].size == 1 and ev["x_rebounds"][0] == pytest.approx(0.40, abs=0.01)
+    ev = key_events(x, a + rng.normal(0, 0.1, x.size).clip(0), collapse="trough", refine=False)
+    assert ev.t_max_s == pytest.approx(0.175, abs=0.01)
+    assert ev.t_collapse_s == pytest.approx(0.35, abs=0.01)
+    assert ev.has_rebound and ev.t_rebound_s == pytest.approx(0.40, abs=0.01)
+    # without a trough or a zero after the maximum there is no collapse
+    grow = key_events(x, 1 + x, collapse="trough")
+    assert np.isnan(grow.t_collapse_s) and not grow.has_rebound
 
 
 def test_bad_values():
@@ -227,7 +231,9 @@ def test_bad_values():
     with pytest.raises(InputError, match="overlap"):      # disjoint ranges: no median curve
         rp.fit_R0(two, sigma=0.5)
     with pytest.raises(InputError):
-        rp.area_events([0, 1, 0.5], [1, 2, 3])
+        key_events([0, 1, 0.5], [1, 2, 3], collapse="trough")
+    with pytest.raises(InputError, match="collapse"):
+        key_events([0, 1, 2], [1, 2, 1], collapse="bogus")
 
 
 @settings(max_examples=12, deadline=None, derandomize=True)
