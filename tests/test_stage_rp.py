@@ -226,3 +226,21 @@ def test_paper_comparison_of_section_4_2(result):
     assert vals["rp.max_area_model_over_measured"] == pytest.approx(
         result.summary["area_max_model_mm2"] / result.summary["area_max_measured_mm2"]["median"])
     assert paper.rp_values({})["rp.R0_mm"] is None               # nothing measured: no crash
+
+
+def test_truth_scoring_of_rebounds_and_nuclei(result):
+    """synth.score.rp_scores: the rebound count per bubble against a known truth, the fit's
+    error against the true median nucleus; the input result is left as it was."""
+    ev = result.events
+    n_meas = ev.set_index("bubble")["n_rebounds"]
+    truth = {"R0_mm": np.full(6, 0.3), "tracked": None,
+             "tracked_rebounds": (n_meas + (n_meas.index == n_meas.index[0])).astype(int)}
+    scored = score.rp_scores(result, truth)
+    tr = scored.summary.rebounds.per_bubble_vs_truth
+    assert tr["n"] == len(ev) and tr["n_fewer_than_truth"] == 1 and tr["n_more_than_truth"] == 0
+    assert tr["share_equal"] == pytest.approx(1 - 1 / len(ev))
+    tt = scored.summary.twin_truth
+    assert tt["fit_error_pct"] == pytest.approx(100 * (result.summary.R0_fit_mm / 0.3 - 1))
+    assert result.summary.twin_truth is None and result.summary.rebounds.per_bubble_vs_truth is None
+    assert "twin_truth" in scored.summary and "twin_truth" not in result.summary
+    assert score.rp_tracked_r0(scored) is None                     # no per-bubble fits here

@@ -15,8 +15,9 @@ from pathlib import Path
 
 import pandas as pd
 
-from .. import rp, rp_fit
+from .. import rp_fit
 from ..errors import ChainError, InputError, ParamsError
+from ..fluid import fluid_from_params
 from ..io import read_table, write_json
 from ..rp_fit import ModelSetup, RPComparison
 from ._common import Context
@@ -32,7 +33,7 @@ def setup_from_params(params) -> ModelSetup:
     ``foil.naca`` at ``condition.alpha_deg`` with ``aero.n_panels``) or ``table`` (the CSV in
     ``aero.table``); see :func:`cavilib.rp_fit.pressure_coefficient`.
     """
-    a, f, c, r = params.aero, params.fluid, params.condition, params.rp
+    a, c, r = params.aero, params.condition, params.rp
     if a.source == "table" and not a.table:
         raise ParamsError(f"{params.path}: `aero.table`: required with `aero.source: table` "
                           "(a CSV with columns x_c, cp, optionally side)")
@@ -49,8 +50,7 @@ def setup_from_params(params) -> ModelSetup:
     return ModelSetup(cp=cpf, cp_min=cmin, x_cp_min=xmin, cp_source=src,
                       sigma_ratio=c.sigma_ratio, sigma_vi=c.sigma_vi, velocity=c.velocity_m_s,
                       chord=params.foil.chord_mm * 1e-3,
-                      fluid=rp.Fluid(rho=f.rho_kg_m3, p_vapour=f.p_vapour_pa,
-                                     surface_tension=f.surface_tension_n_m, nu=f.nu_m2_s),
+                      fluid=fluid_from_params(params),
                       sigma_mode=r.sigma_mode, speed=r.speed, R0_bounds=(lo * 1e-3, hi * 1e-3),
                       x_end_c=r.x_end_c, rebound_ratio=r.rebound_ratio, rtol=r.rtol,
                       fit_range=r.fit_range, fit_objective=r.fit_objective, x0_c=r.x0_c,
@@ -128,7 +128,8 @@ def run(ctx: Context, *, tracks: pd.DataFrame | None = None) -> RPComparison:
                              if res.per_bubble is not None else None)}
     files = {"fit": write_json(ctx.data / "rp_fit.json", fitdoc, provenance=prov),
              "summary": write_json(ctx.data / "06_summary.json",
-                                   {"condition": p.condition.name, **res.summary.to_dict()}, provenance=prov)}
+                                   {"condition": p.condition.name, **res.summary.to_dict()},
+                                   provenance=prov)}
     return replace(res, files=files)
 
 
