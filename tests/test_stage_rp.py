@@ -244,3 +244,17 @@ def test_truth_scoring_of_rebounds_and_nuclei(result):
     assert result.summary.twin_truth is None and result.summary.rebounds.per_bubble_vs_truth is None
     assert "twin_truth" in scored.summary and "twin_truth" not in result.summary
     assert score.rp_tracked_r0(scored) is None                     # no per-bubble fits here
+
+
+def test_true_lives_sampled_like_the_camera():
+    """synth.score.rp_true_tracks on a small twin: every track is one true single bubble, seen
+    above the detection limit at the camera's rate, with its true nucleus and rebound count."""
+    p = P.loads(YAML + "twin:\n  bubbles: {n_frames: 20}\n")
+    tracks, truth = score.rp_true_tracks(p, detect_mm2=0.5)
+    assert len(tracks) and tracks["area_mm2"].min() >= 0.5
+    dt = tracks.groupby("bubble")["t_s"].diff().dropna()
+    assert dt.min() >= 1 / p.bubbles.fps * (1 - 1e-9)             # sampled at most at the fps
+    ids = tracks["bubble"].unique()
+    assert set(truth["tracked"].index) == set(ids) == set(truth["tracked_rebounds"].index)
+    assert truth["tracked_rebounds"].isin([0, 1]).all()
+    assert 0.2 < np.median(truth["R0_mm"]) < 0.4                  # the twin's nuclei, ~0.3 mm

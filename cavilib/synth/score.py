@@ -26,6 +26,19 @@ from __future__ import annotations
 
 
 # --- 06 rp_compare ----------------------------------------------------------------------------
+#: a true bubble rebounds (at most once) when its life goes on this long after its collapse [s]
+RP_TRUE_REBOUND_S = 2.5e-4
+
+
+def _rp_true_rebounds(bubbles, truth_ids):
+    """The twin's rebound count (0 or 1) of the bubbles ``truth_ids`` of a bubble table."""
+    import numpy as np
+
+    bi = bubbles.set_index("bubble_id")
+    after = (bi["t_end_s"] - bi["t_collapse_s"]).loc[truth_ids].to_numpy(float)
+    return np.where(np.isfinite(after) & (after > RP_TRUE_REBOUND_S), 1, 0)
+
+
 def rp_truth(params, twin_dir=None, data_dir=None) -> dict:
     """The twin's true R0 of its single bubbles (``cavilib.synth.bubbles.bubble_world``).
 
@@ -70,12 +83,8 @@ def rp_truth(params, twin_dir=None, data_dir=None) -> dict:
         tracked = pd.Series(r0.loc[link["truth_id"]].to_numpy(float),
                             index=link["bubble"].to_numpy(), name="R0_true_mm")
         if {"t_collapse_s", "t_end_s"} <= set(b.columns):
-            # the twin's truth: a rebound (at most one) when the life goes on after the collapse
-            bi = b.set_index("bubble_id")
-            life_after = (bi["t_end_s"] - bi["t_collapse_s"]).loc[link["truth_id"]].to_numpy(float)
-            tracked_rebounds = pd.Series(np.where(np.isfinite(life_after) & (life_after > 2.5e-4),
-                                                  1, 0), index=link["bubble"].to_numpy(),
-                                         name="n_rebounds_true")
+            tracked_rebounds = pd.Series(_rp_true_rebounds(b, link["truth_id"]),
+                                         index=link["bubble"].to_numpy(), name="n_rebounds_true")
     return {"R0_mm": b["R0_mm"].to_numpy(float), "x0_c_median": x0, "tracked": tracked,
             "tracked_rebounds": tracked_rebounds,
             "note": "single bubbles of the twin's bubble world; its nuclei start in equilibrium at "
@@ -174,3 +183,74 @@ def rp_tracked_r0(result):
     """Twin only: ``bubble, R0_fit_mm, R0_true_mm`` of stage 06's per-bubble fits whose track is
     linked to a true bubble (``data/bubble_truth.csv`` of notebook 05); None otherwise."""
     return rp_tracked_pairs(result.per_bubble, (result.truth or {}).get("tracked"))
+
+
+def rp_true_tracks(params, *, twin_dir=None, fps: float | None = None, detect_mm2: float = 0.5,
+                   noise_rel: float = 0.03, noise_mm2: float = 0.05, x_noise: float = 5e-4):
+    """The twin's true single-bubble lives sampled like the fast camera, without imaging.
+
+    Each single bubble of the bubble world whose whole life lies within the recording is
+    sampled at ``fps`` from a random phase, given multiplicative and additive area noise and
+    centroid noise, and kept where its area reaches ``detect_mm2``. Fed to
+    :func:`cavilib.rp_fit.compare` and :func:`rp_scores`, it separates the model-form error of
+    the R-P fit (the twin's Keller-Miksis wall bubbles against the R-P sphere) from the error
+    of the images and the segmentation, and it reaches paper scale in minutes (condition A:
+    about 3,900 bubbles) where the imaged chain takes hours.
+
+    Parameters
+    ----------
+    params : cavilib.params.Params
+    twin_dir : path, optional
+        The run's twin folder (cache of the bubble world).
+    fps : float, optional
+        Sampling rate [1/s]; default ``bubbles.fps``.
+    detect_mm2 : float
+        Detection limit [mm2].
+    noise_rel, noise_mm2, x_noise : float
+        Relative [-] and absolute [mm2] area noise, centroid noise [-] (chord fraction).
+
+    Returns
+    -------
+    tracks : DataFrame
+        ``bubble, t_s, x_c, area_mm2`` (``bubble`` = the true ``bubble_id``).
+    truth : dict
+        As :func:`rp_truth`, with every track linked to its own bubble.
+    """
+    import numpy as np
+    import pandas as pd
+
+    from .bubbles import bubble_world
+
+    world = bubble_world(params, twin_dir=twin_dir)
+    b = world.bubbles[world.bubbles["kind"].astype(str) == "single"]
+    rate = float(fps or params.bubbles.fps)
+    rng = np.random.default_rng([params.seed, 606])
+    path = world.path
+    rows = []
+    for bid, st, n in zip(b["bubble_id"], b["path_start"], b["path_n"]):   # a loop over bubbles
+        g = path.iloc[int(st):int(st) + int(n)]
+        t, x, a = g["t_s"].to_numpy(), g["x_c"].to_numpy(), g["area_mm2"].to_numpy()
+        if t.size < 3 or t[0] < 0 or t[-1] > world.duration_s:
+            continue
+        tf = np.arange(t[0] + rng.uniform(0, 1 / rate), t[-1], 1 / rate)
+        af = np.interp(tf, t, a) * (1 + noise_rel * rng.standard_normal(tf.size))
+        af = np.clip(af + noise_mm2 * rng.standard_normal(tf.size), 0, None)
+        xf = np.interp(tf, t, x) + x_noise * rng.standard_normal(tf.size)
+        seen = af >= detect_mm2
+        if seen.sum() >= 3:
+            rows.append(pd.DataFrame({"bubble": int(bid), "t_s": tf[seen], "x_c": xf[seen],
+                                      "area_mm2": af[seen]}))
+    tracks = (pd.concat(rows, ignore_index=True) if rows else
+              pd.DataFrame(columns=["bubble", "t_s", "x_c", "area_mm2"]))
+    ids = tracks["bubble"].unique()
+    bi = b.set_index("bubble_id")
+    truth = {"R0_mm": b["R0_mm"].to_numpy(float),
+             "x0_c_median": float(np.median(b["x0_c"])),
+             "tracked": pd.Series(bi["R0_mm"].loc[ids].to_numpy(float), index=ids,
+                                  name="R0_true_mm"),
+             "tracked_rebounds": pd.Series(_rp_true_rebounds(b, ids), index=ids,
+                                           name="n_rebounds_true"),
+             "note": f"true lives sampled at {rate:g} fps (no imaging), detected from "
+                     f"{detect_mm2:g} mm2"}
+    return tracks, truth
+
