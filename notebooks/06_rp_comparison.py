@@ -162,6 +162,24 @@ print("rebounds per bubble, measured against the twin's truth:",
       s["rebounds"].get("per_bubble_vs_truth", "no truth (user data)"))
 
 # %% [markdown]
+# ## The model-form error alone (twin only)
+# The R0 fitted above errs for two reasons: the twin's bubbles are not R–P bubbles (model form),
+# and their areas were measured from rendered images (imaging and segmentation). The twin's own
+# single-bubble lives, sampled at the fast camera's rate with its noise but without images
+# (`cavilib.synth.score.rp_true_tracks`), fitted the same way, give the model-form part alone.
+
+# %%
+if ctx.params.is_twin and tt:
+    true_tracks, true_nuclei = score.rp_true_tracks(ctx.params, twin_dir=ctx.twin)
+    alone = score.rp_scores(rp_fit.compare(true_tracks, result.setup, per_bubble=False,
+                                           with_sensitivity=False), true_nuclei)
+    print(f"R0 fitted to {alone.summary.n_bubbles} true lives: {alone.summary.R0_fit_mm:.3f} mm, "
+          f"bias {alone.summary.twin_truth['fit_error_pct']:+.1f} % (model form alone); "
+          f"from the images: {tt['fit_error_pct']:+.1f} %")
+else:
+    print("no truth: user data")
+
+# %% [markdown]
 # ## Fig. 13(b): shifted and normalised
 # As in the paper, the area is divided by each bubble's maximum and the position is shifted and
 # scaled by the first collapse (rebounds excluded):
