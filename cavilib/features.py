@@ -13,6 +13,12 @@ maximum of the rebound (if any) and disappearance. From them, Table 4:
 ``growth_slope_mm2_s`` slope of a straight-line fit of area against time during growth
 ``speed_m_s``          mean convection speed from the centroid displacement, reliable part only
 =====================  ======================================================================
+
+The same events along the chord for the R-P comparison (notebook 06, Fig. 13): a track table
+tidied by :func:`validate_tracks`, each curve's events (:func:`curve_events`,
+:func:`measured_events`), the bubbles whose whole first life was seen (:func:`select_complete`),
+the median curve (:func:`median_curve`), the Fig. 13(b) normalisation (:func:`normalise`) and the
+bubbles' speeds (:func:`measured_speeds`). :func:`key_events` is the one event finder behind both.
 """
 from __future__ import annotations
 
