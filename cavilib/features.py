@@ -13,10 +13,17 @@ maximum of the rebound (if any) and disappearance. From them, Table 4:
 ``growth_slope_mm2_s`` slope of a straight-line fit of area against time during growth
 ``speed_m_s``          mean convection speed from the centroid displacement, reliable part only
 =====================  ======================================================================
+
+The same events along the chord for the R-P comparison (notebook 06, Fig. 13): a track table
+tidied by :func:`validate_tracks`, each curve's events (:func:`curve_events`,
+:func:`measured_events`), the bubbles whose whole first life was seen (:func:`select_complete`),
+the median curve (:func:`median_curve`), the Fig. 13(b) normalisation (:func:`normalise`) and the
+bubbles' speeds (:func:`measured_speeds`). :func:`key_events` is the one event finder behind both.
 """
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass
 from itertools import combinations
 
@@ -24,12 +31,15 @@ import numpy as np
 import pandas as pd
 
 from . import robust
+from . import rp as _rp
 from .errors import InputError
 
 log = logging.getLogger(__name__)
 
 __all__ = ["KeyEvents", "key_events", "area_noise", "rebound_count", "speed_curve", "bubble_features", "correlations",
-           "correlation_matrix", "distribution_summary", "FEATURE_COLUMNS"]
+           "correlation_matrix", "distribution_summary", "FEATURE_COLUMNS",
+           "TRACK_COLUMNS", "SPEED_COLUMNS", "validate_tracks", "curve_events", "measured_events",
+           "select_complete", "measured_speeds", "median_curve", "normalise"]
 
 FEATURE_COLUMNS = ("max_area_mm2", "max_rebound_area_mm2", "growth_time_s", "collapse_time_s",
                    "rebound_time_s", "lifetime_s", "growth_slope_mm2_s", "speed_m_s")
@@ -202,6 +212,27 @@ def _refine(t, a, i):
     return float(tv), float(A * tv ** 2 + B * tv + C)
 
 
+def _trough_events(a, i_max, prominence_ratio, rebound_ratio):
+    """``trough`` rule of :func:`key_events`: (index of the first collapse or None, index of the
+    first rebound maximum or None)."""
+    from scipy.signal import find_peaks
+
+    amax = float(a[i_max])
+    if amax <= 0:
+        return None, None
+    prom = prominence_ratio * amax
+    peaks = find_peaks(np.concatenate([[0.0], a, [0.0]]), prominence=prom)[0] - 1   # ends can peak
+    troughs = find_peaks(-a, prominence=prom)[0]
+    troughs = troughs[troughs > i_max]
+    zeros = np.flatnonzero((a <= 0) & (np.arange(a.size) > i_max))
+    cand = [c for c in (troughs[:1], zeros[:1]) if c.size]
+    if not cand:
+        return None, None
+    ic = int(min(c[0] for c in cand))
+    reb = peaks[(peaks > ic) & (a[np.clip(peaks, 0, a.size - 1)] >= rebound_ratio * amax)]
+    return ic, (int(reb[0]) if reb.size else None)
+
+
 # ----------------------------------------------------------------------------- key events
 @dataclass(frozen=True)
 class KeyEvents:
@@ -221,8 +252,12 @@ class KeyEvents:
     t_end_s: float
 
 
-def key_events(t_s, area_mm2, *, smooth=1, rebound_prominence=0.05, refine=True):
-    """Find the key events of one bubble's life cycle.
+def key_events(t_s, area_mm2, *, smooth=1, rebound_prominence=0.05, refine=True,
+               collapse="running_min", prominence_ratio=0.05):
+    """Find the key events of one bubble's life cycle: the one event finder of cavilib.
+
+    Stage 05's features (Table 4, Fig. 14) use the default collapse rule; stage 06's curves along
+    the chord (:func:`curve_events`, Fig. 13) the ``trough`` rule.
 
     Parameters
     ----------
@@ -242,6 +277,16 @@ def key_events(t_s, area_mm2, *, smooth=1, rebound_prominence=0.05, refine=True)
     refine : bool
         Refine the maximum, collapse and rebound instants and values by a parabola through the
         sample and its two neighbours (sub-frame accuracy).
+    collapse : {'running_min', 'trough'}
+        ``running_min``: the rule of ``rebound_prominence`` above. ``trough``: the first collapse
+        is the first trough after the maximum with a prominence of at least
+        ``prominence_ratio * max area`` (:func:`scipy.signal.find_peaks`, so that pixel noise
+        makes no events) or the first zero area after the maximum, whichever comes first; NaN
+        (``t_collapse_s``) when there is neither. The rebound is then the first peak after the
+        collapse of that prominence and larger than ``rebound_prominence * max area``.
+    prominence_ratio : float
+        Smallest prominence of a trough or peak of the ``trough`` rule, a share of the maximum
+        area [-].
 
     Returns
     -------
@@ -262,12 +307,23 @@ def key_events(t_s, area_mm2, *, smooth=1, rebound_prominence=0.05, refine=True)
         raise InputError("`t_s` must be strictly increasing; sort the samples by time")
     if isinstance(smooth, bool) or not isinstance(smooth, (int, np.integer)) or smooth < 1:
         raise InputError(f"`smooth` must be an integer >= 1 [samples], got {smooth!r}")
-    if not (0 < rebound_prominence < 1):
-        raise InputError(f"`rebound_prominence` must be in (0, 1), got {rebound_prominence!r}")
+    lo_ok = rebound_prominence >= 0 if collapse == "trough" else rebound_prominence > 0
+    if not (lo_ok and rebound_prominence < 1):
+        raise InputError(f"`rebound_prominence` must be in (0, 1) ([0, 1) with collapse='trough'), "
+                         f"got {rebound_prominence!r}")
+    if collapse not in ("running_min", "trough"):
+        raise InputError(f"`collapse` must be 'running_min' or 'trough', got {collapse!r}")
     s = _smooth(a, int(smooth))
     ref = _refine if refine else (lambda tt, aa, i: (float(tt[i]), float(aa[i])))
     i_max = int(np.argmax(s))
     t_max, a_max = ref(t, s, i_max)
+    if collapse == "trough":
+        i_col, i_reb = _trough_events(s, i_max, prominence_ratio, rebound_prominence)
+        t_col, a_col = ref(t, s, i_col) if i_col is not None else (float("nan"), float("nan"))
+        t_reb, a_reb = ref(t, s, i_reb) if i_reb is not None else (float("nan"), 0.0)
+        return KeyEvents(t_start_s=float(t[0]), t_max_s=t_max, area_max_mm2=a_max,
+                         t_collapse_s=t_col, area_collapse_mm2=a_col, has_rebound=i_reb is not None,
+                         t_rebound_s=t_reb, area_rebound_mm2=a_reb, t_end_s=float(t[-1]))
     post = s[i_max:]
     run_min = np.minimum.accumulate(post)
     rise = post - run_min
@@ -554,3 +610,316 @@ def distribution_summary(features, *, columns=None):
     f = features[columns].astype(float)
     return pd.DataFrame({"mean": f.mean(), "std": f.std(), "median": f.median(),
                          "skew": f.skew(), "n": f.notna().sum()})
+
+
+# ----------------------------------------------------------------------------- curves along the chord
+# single-bubble tracks as area against x/c, for the R-P comparison (notebook 06, Fig. 13)
+#: columns of a features table that may hold a bubble's mean convection speed [m/s]
+SPEED_COLUMNS = ("speed_m_s", "mean_speed_m_s", "cavity_speed_m_s", "velocity_m_s", "u_m_s")
+#: columns every single-bubble track table needs (:func:`validate_tracks`)
+TRACK_COLUMNS = ("bubble", "x_c", "area_mm2")
+
+
+def validate_tracks(tracks, *, what: str = "tracks") -> pd.DataFrame:
+    """Check and tidy a single-bubble track table.
+
+    Parameters
+    ----------
+    tracks : DataFrame
+        Columns ``bubble`` (id), ``x_c`` [-] (centroid position, chord fraction), ``area_mm2``
+        [mm2]; optional ``t_s`` [s] (then rows are ordered by time within a bubble, otherwise
+        the given row order is kept). Other columns are ignored. If a ``kind`` column is
+        present only rows with ``kind == 'single'`` are kept; if an ``interpolated`` column is
+        present (gap rows filled by the tracker) those rows are dropped: they are not
+        measurements.
+    what : str
+        Name of the input in messages (e.g. the file).
+
+    Returns
+    -------
+    DataFrame
+        ``bubble, x_c, area_mm2[, t_s]``, a copy, rows with NaN dropped (counted in the log),
+        bubbles with fewer than 3 points or no positive area dropped.
+
+    Raises
+    ------
+    InputError
+        Not a DataFrame, a missing column (named, with the fix), negative or non-numeric values,
+        or nothing usable left.
+    """
+    if not isinstance(tracks, pd.DataFrame):
+        raise InputError(f"{what}: expected a DataFrame with columns {', '.join(TRACK_COLUMNS)} "
+                         f"(t_s optional); got {type(tracks).__name__}")
+    missing = [c for c in TRACK_COLUMNS if c not in tracks.columns]
+    if missing:
+        raise InputError(f"{what}: missing column(s) {missing}; a track table needs one row per "
+                         "bubble and frame with columns bubble (id), x_c (centroid position as a "
+                         "chord fraction), area_mm2 (cavity area), optionally t_s (time)")
+    df = tracks
+    if "kind" in df.columns:
+        df = df[df["kind"].astype(str) == "single"]
+    if "interpolated" in df.columns:
+        df = df[~df["interpolated"].fillna(False).astype(bool)]
+    cols = list(TRACK_COLUMNS) + (["t_s"] if "t_s" in df.columns else [])
+    df = df[cols].copy()
+    try:
+        for c in cols[1:]:
+            df[c] = pd.to_numeric(df[c]).astype(float)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"{what}: columns {cols[1:]} must be numbers ({exc})") from None
+    bad = ~np.isfinite(df[cols[1:]].to_numpy()).all(axis=1)
+    if bad.any():
+        log.info("%s: %d of %d rows with NaN/inf dropped", what, int(bad.sum()), len(df))
+        df = df[~bad]
+    if (df["area_mm2"] < 0).any():
+        raise InputError(f"{what}: area_mm2 must be >= 0 [mm2] (found {df['area_mm2'].min():g})")
+    if len(df) and (df["x_c"].abs() > 2).any():
+        raise InputError(f"{what}: x_c must be a chord fraction (found up to "
+                         f"{df['x_c'].abs().max():g}); convert mm to x/c = x_mm / chord_mm")
+    if "t_s" in df.columns:
+        df = df.sort_values(["bubble", "t_s"], kind="stable")
+    else:
+        df = df.sort_values("bubble", kind="stable")
+    g = df.groupby("bubble")["area_mm2"]
+    keep = (g.transform("size") >= 3) & (g.transform("max") > 0)
+    if (~keep).any():
+        log.info("%s: %d bubbles with < 3 points or no area dropped", what,
+                 int(df.loc[~keep, "bubble"].nunique()))
+    df = df[keep].reset_index(drop=True)
+    if df.empty:
+        raise InputError(f"{what}: no bubble with at least 3 points and a positive area; "
+                         "check the single-bubble selection of notebook 05")
+    return df
+
+
+def curve_events(x, a, t=None, *, rebound_ratio=0.1):
+    """Events of one measured area curve along the chord, in frame order.
+
+    Maximum and first collapse from :func:`key_events` (``collapse='trough'``) on the frame sequence, with
+    undetected gaps in ``t`` (steps longer than 1.5 median steps) counted as area 0 (below the
+    detection limit); rebounds from measured regrowth above the track's own noise
+    (:func:`rebound_count`), never from gaps, counted when larger than ``rebound_ratio`` of the
+    maximum.
+
+    Parameters
+    ----------
+    x : ndarray
+        Centroid positions [-] (chord fraction), frame order.
+    a : ndarray
+        Areas [mm2], same length.
+    t : ndarray, optional
+        Times [s]; without them no gaps are inserted.
+    rebound_ratio : float
+        Smallest rebound as a share of the maximum area [-].
+
+    Returns
+    -------
+    events : dict
+        ``n_points, x_start, x_end, first_area_ratio, x_max, area_max_mm2, x_collapse,
+        collapse_at_end, n_rebounds, rebound1_ratio, rebound_max_ratio, x_rebound1``.
+    last : int
+        Index of the last sample up to the first collapse (the whole track without one).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> x = np.linspace(0.05, 0.4, 36)
+    >>> a = np.r_[np.linspace(1, 20, 18), np.linspace(18, 1, 12), [3, 6, 8, 6, 3, 1]]
+    >>> ev, last = curve_events(x, a)
+    >>> round(ev["x_max"], 2), ev["n_rebounds"], last
+    (0.22, 1, 29)
+    """
+    n = a.size
+    seq_x, seq_a, orig = x, a, np.arange(n)
+    if t is not None and n >= 3:
+        dt = np.diff(t)
+        step = np.median(dt)
+        gap = np.flatnonzero(dt > 1.5 * step) if step > 0 else np.empty(0, int)
+        if gap.size:
+            seq_x = np.insert(x, gap + 1, 0.5 * (x[gap] + x[gap + 1]))
+            seq_a = np.insert(a, gap + 1, 0.0)
+            orig = np.insert(orig, gap + 1, -1)
+    ke = key_events(np.arange(seq_a.size, dtype=float), seq_a, refine=False, collapse="trough",
+                    rebound_prominence=rebound_ratio)
+    amax = ke.area_max_mm2
+    i_max = int(ke.t_max_s)
+    out = {"n_points": n, "x_start": float(x[0]), "x_end": float(x[-1]),
+           "first_area_ratio": float(a[0] / amax), "x_max": float(seq_x[i_max]),
+           "area_max_mm2": float(amax), "x_collapse": np.nan, "collapse_at_end": False,
+           "n_rebounds": 0, "rebound1_ratio": np.nan, "rebound_max_ratio": np.nan,
+           "x_rebound1": np.nan}
+    if np.isfinite(ke.t_collapse_s):
+        ic = int(ke.t_collapse_s)
+    elif a[-1] <= 0.5 * amax:      # the track ends while collapsing: the bubble vanished
+        ic = seq_a.size - 1
+        out["collapse_at_end"] = True
+    else:
+        ic = None
+    if ic is not None:
+        out["x_collapse"] = float(seq_x[ic])
+        # rebounds: measured regrowth above the track's own noise, never detection gaps
+        rc = rebound_count(a)
+        ri = [i for i in rc["i_rebounds"] if a[i] >= rebound_ratio * amax]
+        out["n_rebounds"] = int(len(ri))
+        if ri:
+            rr = a[ri] / amax
+            out["rebound1_ratio"], out["rebound_max_ratio"] = float(rr[0]), float(rr.max())
+            out["x_rebound1"] = float(x[ri[0]])
+        last = int(orig[: ic + 1][orig[: ic + 1] >= 0].max())
+    else:
+        last = n - 1
+    return out, last
+
+
+def measured_events(tracks: pd.DataFrame, *, rebound_ratio: float = 0.1) -> tuple[pd.DataFrame, pd.Series]:
+    """Key events of every measured curve (:func:`curve_events` on each).
+
+    Events are found along the frame order (time), so a centroid that wobbles back and forth
+    does not break them; with ``t_s`` a gap of undetected frames counts as area 0 (the bubble is
+    below the detection limit, e.g. at a collapse before a rebound). A track that ends below half
+    of its maximum without a trough collapses at its last point (``collapse_at_end``); one that
+    ends above it has no collapse (NaN: it left the view or its track was cut).
+
+    Parameters
+    ----------
+    tracks : DataFrame
+        From :func:`validate_tracks`.
+    rebound_ratio : float
+        A peak after the first collapse is a rebound if its area exceeds this share of the
+        maximum [-].
+
+    Returns
+    -------
+    events : DataFrame
+        One row per bubble: ``bubble, n_points, x_start, x_end, first_area_ratio, x_max,
+        area_max_mm2, x_collapse, collapse_at_end, n_rebounds, rebound1_ratio,
+        rebound_max_ratio, x_rebound1`` (positions [-], areas [mm2], ratios of the maximum [-]).
+    before_collapse : Series of bool
+        Aligned with ``tracks``: the row precedes (or is) the bubble's first collapse.
+    """
+    rows, flags = [], np.zeros(len(tracks), bool)
+    has_t = "t_s" in tracks.columns
+    for b, g in tracks.groupby("bubble", sort=True):      # a loop over bubbles, not points
+        t = g["t_s"].to_numpy() if has_t else None
+        ev, last = curve_events(g["x_c"].to_numpy(), g["area_mm2"].to_numpy(), t,
+                                rebound_ratio=rebound_ratio)
+        rows.append({"bubble": b, **ev})
+        idx = tracks.index.get_indexer(g.index)
+        flags[idx[: last + 1]] = True
+    return pd.DataFrame(rows), pd.Series(flags, index=tracks.index, name="before_collapse")
+
+
+def select_complete(events: pd.DataFrame, *, max_first_area_ratio: float = 0.5,
+                    k_mad: float = 3.0) -> tuple[np.ndarray, dict]:
+    """Bubbles whose whole first life was seen: the ones the R-P comparison can use.
+
+    A bubble is kept if (1) it was first detected at no more than ``max_first_area_ratio`` of
+    its maximum (its growth was observed, it is not a rebound or a fragment tracked on its own),
+    (2) a first collapse was found, and (3) its maximum area is not a size outlier (log area
+    beyond ``k_mad`` scaled MADs (at least 0.15) from the median: an agglomerate labelled
+    single).
+
+    Returns
+    -------
+    keep : ndarray of bubble ids
+    excluded : dict
+        Counts per reason (a bubble counts under its first failing reason).
+    """
+    e = events
+    grow = e["first_area_ratio"] <= max_first_area_ratio
+    col = np.isfinite(e["x_collapse"])
+    la = np.log(e["area_max_mm2"].clip(lower=1e-9))
+    med = np.median(la[grow & col]) if (grow & col).any() else np.median(la)
+    mad = 1.4826 * np.median(np.abs(la[grow & col] - med)) if (grow & col).sum() >= 3 else np.inf
+    size = np.abs(la - med) <= k_mad * max(mad, 0.15)     # floor: +-45 % in area at k_mad = 3
+    keep = grow & col & size
+    excluded = {"growth_not_seen": int((~grow).sum()), "no_collapse": int((grow & ~col).sum()),
+                "size_outlier": int((grow & col & ~size).sum())}
+    return e.loc[keep, "bubble"].to_numpy(), excluded
+
+
+def measured_speeds(tracks: pd.DataFrame, features: pd.DataFrame | None = None, *,
+                    chord: float = 0.2) -> pd.Series | None:
+    """Each bubble's mean convection speed [m/s], indexed by bubble.
+
+    From the features table (first of :data:`SPEED_COLUMNS` present, matched on ``bubble``),
+    else the least-squares slope of ``x_c * chord`` against ``t_s`` of each track; None if
+    neither is available.
+    """
+    if features is not None and "bubble" in features.columns:
+        col = next((c for c in SPEED_COLUMNS if c in features.columns), None)
+        if col is not None:
+            s = features.set_index("bubble")[col].astype(float)
+            s = s[np.isfinite(s) & (s > 0)]
+            if len(s):
+                return s.rename("speed_m_s")
+    if "t_s" not in tracks.columns:
+        return None
+    x = tracks["x_c"].to_numpy() * chord
+    t = tracks["t_s"].to_numpy()
+    g = tracks["bubble"].to_numpy()
+    df = pd.DataFrame({"b": g, "x": x, "t": t, "xt": x * t, "tt": t * t})
+    m = df.groupby("b").mean()
+    var = m["tt"] - m["t"] ** 2
+    slope = (m["xt"] - m["x"] * m["t"]) / var.where(var > 0)
+    slope = slope[np.isfinite(slope) & (slope > 0)]
+    return slope.rename("speed_m_s") if len(slope) else None
+
+
+def median_curve(tracks: pd.DataFrame, grid, *, x: str = "x_c", area: str = "area_mm2",
+                 min_bubbles: int | None = None) -> pd.DataFrame:
+    """Median, quartiles and count of the measured areas on a common position grid.
+
+    Each bubble is interpolated linearly within its own observed range (its positions made
+    non-decreasing along the frame order) and counts only there; a grid point is kept when at
+    least ``min_bubbles`` bubbles cover it (default ``max(min(3, n), ceil(0.1 n))``). Bubbles
+    are absent outside their range; the population fit's target, which ranks the undetected
+    ones lowest, is :func:`cavilib.rp.population_median_curve`; both interpolate with
+    :func:`cavilib.rp.curves_on_grid`.
+
+    Parameters
+    ----------
+    tracks : DataFrame
+        ``bubble`` and the ``x`` and ``area`` columns, rows of a bubble in frame order.
+    grid : array_like
+        Positions of the curve, in the unit of ``x``.
+    x, area : str
+        Column names (e.g. ``x_n, area_n`` for the normalised curves of Fig. 13(b)).
+    min_bubbles : int, optional
+        Fewest bubbles covering a kept grid point.
+
+    Returns
+    -------
+    DataFrame
+        ``x, median, q25, q75, n`` (``x`` in the unit of the ``x`` column).
+    """
+    grid = np.asarray(grid, float)
+    nb = tracks["bubble"].nunique()
+    if min_bubbles is None:
+        min_bubbles = max(min(3, nb), math.ceil(0.1 * nb))
+    M, _ = _rp.curves_on_grid(_rp.bubble_curves(tracks, x=x, area=area), grid)
+    n = np.sum(np.isfinite(M), axis=0)
+    ok = n >= min_bubbles
+    with np.errstate(all="ignore"):
+        q = np.full((3, grid.size), np.nan)
+        if ok.any():
+            q[:, ok] = np.nanpercentile(M[:, ok], [50, 25, 75], axis=0)
+    return pd.DataFrame({"x": grid[ok], "median": q[0, ok], "q25": q[1, ok], "q75": q[2, ok],
+                         "n": n[ok]})
+
+
+def normalise(tracks: pd.DataFrame, events: pd.DataFrame) -> pd.DataFrame:
+    """Fig. 13(b): ``x_n = (x - x_start)/(x_collapse - x_start)``, ``area_n = A / A_max``.
+
+    ``x_start``: first detection, ``x_collapse``: first collapse, ``A_max``: maximum (from
+    :func:`measured_events`). Bubbles without a collapse (or with x_collapse <= x_start) are left
+    out. Returns ``tracks`` rows with the extra columns ``x_n``, ``area_n`` [-].
+    """
+    ev = events.set_index("bubble")
+    ev = ev[np.isfinite(ev["x_collapse"]) & (ev["x_collapse"] > ev["x_start"])]
+    t = tracks[tracks["bubble"].isin(ev.index)].copy()
+    e = ev.loc[t["bubble"]]
+    t["x_n"] = (t["x_c"].to_numpy() - e["x_start"].to_numpy()) / (
+        e["x_collapse"].to_numpy() - e["x_start"].to_numpy())
+    t["area_n"] = t["area_mm2"].to_numpy() / e["area_max_mm2"].to_numpy()
+    return t.reset_index(drop=True)

@@ -36,8 +36,9 @@ from .fluid import Fluid, effective_sigma  # noqa: F401  (shared with the twin; 
 log = logging.getLogger(__name__)
 
 __all__ = ["Fluid", "RPResult", "TravelResult", "Population", "solve", "effective_sigma",
-           "travelling_bubble", "travelling_population", "fit_R0", "area_events",
+           "travelling_bubble", "travelling_population", "fit_R0",
            "radius_events", "minnaert_omega", "rayleigh_collapse_time", "population_median_curve",
+           "bubble_curves", "curves_on_grid",
            "FIT_OBJECTIVES"]
 
 RAYLEIGH_FACTOR = 0.914681
@@ -226,64 +227,6 @@ def _events_from_q(t, R, q, rebound_ratio, tx=None, Rx=None, kind=None):
     return ev
 
 
-def area_events(x_c, area, *, rebound_ratio=0.05, prominence_ratio=0.05):
-    """Key events of an area-vs-position (or -time) curve, measured or modelled.
-
-    Peaks and troughs are found with :func:`scipy.signal.find_peaks` with a prominence of at
-    least ``prominence_ratio * max(area)`` so that pixel noise does not make events.
-
-    Parameters
-    ----------
-    x_c : array_like
-        Positions [-] (chord fraction) or times [s], increasing.
-    area : array_like
-        Cavity area [mm2].
-    rebound_ratio : float, optional
-        A peak after the first collapse is a rebound if its area exceeds
-        ``rebound_ratio * area_max``.
-    prominence_ratio : float, optional
-        Minimal prominence of peaks and troughs as a fraction of the maximum area.
-
-    Returns
-    -------
-    dict
-        ``x_max, area_max`` (the largest peak before the first collapse: the global maximum),
-        ``x_collapse, area_collapse`` (first trough after the maximum, or the first zero area /
-        end of the curve if there is no trough), ``x_rebounds, area_rebounds`` (arrays).
-    """
-    from scipy.signal import find_peaks
-
-    x = np.asarray(x_c, float)
-    a = np.asarray(area, float)
-    if x.ndim != 1 or x.shape != a.shape or x.size < 3:
-        raise InputError("area_events: x_c and area must be 1-D arrays of the same length >= 3")
-    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(a))):
-        raise InputError("area_events: x_c and area must be finite")
-    if np.any(np.diff(x) <= 0):
-        raise InputError("area_events: x_c must be strictly increasing")
-    amax = float(a.max())
-    ev = {"x_max": None, "area_max": None, "x_collapse": None, "area_collapse": None,
-          "x_rebounds": np.empty(0), "area_rebounds": np.empty(0)}
-    if amax <= 0:
-        return ev
-    prom = prominence_ratio * amax
-    pad = np.concatenate([[0.0], a, [0.0]])       # so end points can be peaks
-    peaks, _ = find_peaks(pad, prominence=prom)
-    peaks = peaks - 1
-    i_max = int(np.argmax(a))
-    ev["x_max"], ev["area_max"] = float(x[i_max]), amax
-    troughs, _ = find_peaks(-a, prominence=prom)
-    troughs = troughs[troughs > i_max]
-    zeros = np.flatnonzero((a <= 0) & (np.arange(a.size) > i_max))
-    cand = [c for c in (troughs[:1], zeros[:1]) if c.size]
-    if cand:
-        ic = int(min(c[0] for c in cand))
-        ev["x_collapse"], ev["area_collapse"] = float(x[ic]), float(a[ic])
-        reb = peaks[(peaks > ic) & (a[np.clip(peaks, 0, a.size - 1)] >= rebound_ratio * amax)]
-        ev["x_rebounds"], ev["area_rebounds"] = x[reb].copy(), a[reb].copy()
-    return ev
-
-
 # ----------------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class RPResult:
@@ -407,6 +350,17 @@ def solve(R0, p_inf, t_end, *, fluid=Fluid(), gas=True, rtol=1e-8, atol=1e-10, m
     Returns
     -------
     RPResult
+
+    Examples
+    --------
+    Rayleigh's empty cavity (no gas, surface tension or viscosity) of 1 mm under 1 bar collapses
+    in ``0.914681 R0 sqrt(rho / (p_inf - pv))``:
+
+    >>> fluid = Fluid(surface_tension=0.0, nu=0.0)
+    >>> res = solve(1e-3, lambda t: 1e5, 2e-4, fluid=fluid, gas=False)
+    >>> t_r = rayleigh_collapse_time(1e-3, 1e5 - fluid.p_vapour, rho=fluid.rho)
+    >>> round(res.t_collapse * 1e6, 2), round(float(t_r) * 1e6, 2)      # [us]
+    (92.47, 92.47)
     """
     R0 = float(_check_R0(R0).ravel()[0]) if np.ndim(R0) == 0 else None
     if R0 is None:
@@ -710,6 +664,71 @@ def _model_areas(R0s, bub_index, x_meas, kw):
 FIT_OBJECTIVES = ("median_curve", "relative_points")
 
 
+def bubble_curves(measured, *, x="x_c", area="area_mm2"):
+    """Each bubble's area curve in frame order, its positions made non-decreasing.
+
+    Parameters
+    ----------
+    measured : DataFrame
+        Columns ``bubble``, ``x`` and ``area``; rows of a bubble in frame order.
+    x, area : str
+        Position column [-] (or any unit) and area column [mm2].
+
+    Returns
+    -------
+    list of (ndarray, ndarray)
+        ``(positions, areas)`` per bubble in bubble-id order, a repeated position dropped (its
+        first sample kept), so positions are strictly increasing.
+    """
+    out = []
+    for _, g in measured.groupby("bubble", sort=True):     # a loop over bubbles, not points
+        xs = np.maximum.accumulate(g[x].to_numpy(float))
+        a = g[area].to_numpy(float)
+        keep = np.r_[True, np.diff(xs) > 0]
+        out.append((xs[keep], a[keep]))
+    return out
+
+
+def curves_on_grid(curves, grid, *, eps=0.0):
+    """Bubble curves interpolated linearly on a common grid, each within its own range.
+
+    The one interpolation behind every median area curve (:func:`population_median_curve`,
+    :func:`cavilib.features.median_curve`).
+
+    Parameters
+    ----------
+    curves : list of (ndarray, ndarray)
+        From :func:`bubble_curves`.
+    grid : array_like
+        Common positions, in the unit of the curves' positions.
+    eps : float, optional
+        Grid points within ``eps`` outside a curve's ends count inside.
+
+    Returns
+    -------
+    areas : ndarray
+        ``(n_curves, n_grid)``; NaN outside a curve's range and for curves of < 2 points.
+    below : ndarray of bool
+        Grid points before each curve's first position (not yet detected).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> M, below = curves_on_grid([(np.array([0.1, 0.3]), np.array([1.0, 3.0]))], [0.0, 0.2, 0.4])
+    >>> M.tolist(), below.tolist()
+    ([[nan, 2.0, nan]], [[True, False, False]])
+    """
+    grid = np.asarray(grid, float)
+    M = np.full((len(curves), grid.size), np.nan)
+    below = np.zeros(M.shape, bool)
+    for k, (xs, a) in enumerate(curves):                 # a loop over bubbles, not points
+        if xs.size >= 2:
+            inside = (grid >= xs[0] - eps) & (grid <= xs[-1] + eps)
+            M[k, inside] = np.interp(grid[inside], xs, a)
+        below[k] = grid < xs[0] - eps
+    return M, below
+
+
 def population_median_curve(measured, *, step=0.0025, min_coverage=0.9):
     """The population's median area curve along the chord, the target of the population fit.
 
@@ -744,13 +763,7 @@ def population_median_curve(measured, *, step=0.0025, min_coverage=0.9):
         raise InputError(f"population_median_curve: step={step!r} must be > 0 and "
                          f"min_coverage={min_coverage!r} in (0, 1]")
     m = measured[["bubble", "x_c", "area_mm2"]].dropna()
-    curves = []
-    for _, g in m.groupby("bubble", sort=True):          # a loop over bubbles, not points
-        xs = np.maximum.accumulate(g["x_c"].to_numpy(float))
-        a = g["area_mm2"].to_numpy(float)
-        keep = np.r_[True, np.diff(xs) > 0]
-        if keep.sum() >= 2:
-            curves.append((xs[keep], a[keep]))
+    curves = [c for c in bubble_curves(m) if c[0].size >= 2]
     cols = ["x_c", "area_mm2", "n_seen", "n_below", "n_absent"]
     if not curves:
         return pd.DataFrame(columns=cols)
@@ -758,13 +771,7 @@ def population_median_curve(measured, *, step=0.0025, min_coverage=0.9):
     hi = max(c[0][-1] for c in curves)
     grid = np.arange(np.floor(lo / step) * step, hi + 1e-9 * step, step)
     nb = len(curves)
-    M = np.full((nb, grid.size), np.nan)
-    below = np.zeros((nb, grid.size), bool)
-    eps = 1e-9 * step                                    # grid points on an end count inside
-    for k, (xs, a) in enumerate(curves):
-        inside = (grid >= xs[0] - eps) & (grid <= xs[-1] + eps)
-        M[k, inside] = np.interp(grid[inside], xs, a)
-        below[k] = grid < xs[0] - eps
+    M, below = curves_on_grid(curves, grid, eps=1e-9 * step)   # ends count inside
     seen = np.isfinite(M)
     M[below] = 0.0                                       # lowest rank: not yet detected
     n_seen, n_below = seen.sum(0), below.sum(0)
@@ -841,6 +848,23 @@ def fit_R0(measured, *, per_bubble=False, objective="median_curve", bounds=(0.02
         a share of the target's maximum area; ``n_grid``, ``x_range``, ``target``: the median
         curve's grid points, span and table (:func:`population_median_curve`), None for
         ``relative_points``). Per bubble: a DataFrame ``bubble, R0_m, rms, rms_rel``.
+
+    Examples
+    --------
+    Three model bubbles of 0.25, 0.30 and 0.35 mm on a foil with a suction peak of Cp = -0.5:
+    the population fit returns the median nucleus, the per-bubble fit each one.
+
+    >>> import numpy as np
+    >>> kw = dict(velocity=8.0, cp=lambda x: -0.5 * np.sin(np.pi * np.clip(x, 0, 1)) ** 0.5,
+    ...           chord=0.2)
+    >>> R0 = np.array([0.25e-3, 0.30e-3, 0.35e-3])
+    >>> curves = travelling_population(R0, sigma=0.45, x_end_c=0.5, **kw).table
+    >>> fit = fit_R0(curves, sigma=0.45, bounds=(0.1e-3, 1e-3), **kw)
+    >>> round(fit["R0_m"] * 1e3, 3), fit["rms_unit"]
+    (0.3, 'mm2')
+    >>> per = fit_R0(curves, per_bubble=True, sigma=0.45, bounds=(0.1e-3, 1e-3), **kw)
+    >>> np.round(per["R0_m"].to_numpy() * 1e3, 2).tolist()
+    [0.25, 0.3, 0.35]
     """
     from scipy.optimize import minimize_scalar
 

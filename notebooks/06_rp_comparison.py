@@ -48,9 +48,10 @@ import matplotlib.pyplot as plt
 import pandas as pd
 from IPython.display import display
 
-from cavilib import aero, plots
+from cavilib import aero, paper, plots, rp_fit
 from cavilib.stages import rp_compare as stage
 from cavilib.stages._common import context
+from cavilib.synth import score
 
 ctx = context(params_path, runs_dir or None)
 rpp = ctx.params.rp
@@ -119,7 +120,7 @@ if ctx.params.aero.source == "panel":
 # ## Fig. 13(a): measured areas along the chord and the R–P solution
 # Every measured single bubble is a thin line, their median the bold line (each bubble counts only
 # where it was observed), and the model for the fitted R0 is red. Dashed: the maxima; dotted: the
-# first collapses (black: median of the measured bubbles, from `cavilib.rp.area_events` on each
+# first collapses (black: median of the measured bubbles, from `cavilib.features.curve_events` on each
 # curve; red: the model). The open circle marks where the model's growth changes concavity. The
 # dashed line is the fit's target, the median before the first collapse with undetected bubbles at
 # the lowest rank, over the grid where at least 90 % of the bubbles are accounted for.
@@ -138,7 +139,7 @@ ctx.save(ax.figure, "06_rp_area")
 
 # %%
 pd.set_option("display.width", 160)
-stage.summary_table(result)
+rp_fit.summary_table(result)
 
 # %% [markdown]
 # ## The paper's statements, measured
@@ -150,7 +151,7 @@ stage.summary_table(result)
 # model-form error (its bias against the twin's true nuclei is printed below the table).
 
 # %%
-stage.statements(result)
+rp_fit.statements(result)
 
 # %%
 tt = s.get("twin_truth")
@@ -159,6 +160,24 @@ if tt and tt.get("fit_error_pct") is not None:
           f"nucleus {tt['R0_true_mm']['median']:.3f} mm: bias {tt['fit_error_pct']:+.1f} %")
 print("rebounds per bubble, measured against the twin's truth:",
       s["rebounds"].get("per_bubble_vs_truth", "no truth (user data)"))
+
+# %% [markdown]
+# ## The model-form error alone (twin only)
+# The R0 fitted above errs for two reasons: the twin's bubbles are not R–P bubbles (model form),
+# and their areas were measured from rendered images (imaging and segmentation). The twin's own
+# single-bubble lives, sampled at the fast camera's rate with its noise but without images
+# (`cavilib.synth.score.rp_true_tracks`), fitted the same way, give the model-form part alone.
+
+# %%
+if ctx.params.is_twin and tt:
+    true_tracks, true_nuclei = score.rp_true_tracks(ctx.params, twin_dir=ctx.twin)
+    alone = score.rp_scores(rp_fit.compare(true_tracks, result.setup, per_bubble=False,
+                                           with_sensitivity=False), true_nuclei)
+    print(f"R0 fitted to {alone.summary.n_bubbles} true lives: {alone.summary.R0_fit_mm:.3f} mm, "
+          f"bias {alone.summary.twin_truth['fit_error_pct']:+.1f} % (model form alone); "
+          f"from the images: {tt['fit_error_pct']:+.1f} %")
+else:
+    print("no truth: user data")
 
 # %% [markdown]
 # ## Fig. 13(b): shifted and normalised
@@ -220,7 +239,7 @@ pd.DataFrame({
 truth = result.truth["R0_mm"] if result.truth else None
 ax = plots.r0_histogram(1e3 * result.per_bubble["R0_m"], truth_mm=truth, fit_mm=s["R0_fit_mm"])
 ctx.save(ax.figure, "06_sensitivity_r0_per_bubble")
-ax = plots.r0_vs_truth(stage.tracked_r0(result))
+ax = plots.r0_vs_truth(score.rp_tracked_r0(result))
 ctx.save(ax.figure, "06_sensitivity_r0_vs_truth")
 {"per_bubble_R0_mm": s["per_bubble_R0_mm"], "twin_truth": s.get("twin_truth", "no ground truth: user data")}
 
@@ -244,12 +263,12 @@ result.sensitivity.round(3)
 # to the median curve and gives their uncertainty by a bootstrap over the bubbles.
 
 # %%
-sens_sigma = stage.sigma_sensitivity(result.setup)
+sens_sigma = rp_fit.sigma_sensitivity(result.setup)
 axes = plots.rp_sigma_sensitivity(sens_sigma, sigma_eff=s["sigma"])
 ctx.save(axes[0].figure, "06_sensitivity_sigma")
 
 # %%
-joint = stage.joint_uncertainty(result, n_boot=100, seed=ctx.params.seed)
+joint = rp_fit.joint_uncertainty(result, n_boot=100, seed=ctx.params.seed)
 axes = plots.rp_joint_fit(joint)
 ctx.save(axes[0].figure, "06_sensitivity_joint")
 {k: joint[k] for k in ("R0_mm", "R0_std_mm", "R0_ci95_mm", "sigma", "sigma_std", "sigma_ci95",
@@ -265,15 +284,27 @@ ctx.save(axes[0].figure, "06_sensitivity_joint")
 
 # %%
 if plots.live_kernel():
-    display(plots.rp_widget(result.tracks, result.median, functools.partial(stage.model_for, result),
+    display(plots.rp_widget(result.tracks, result.median, functools.partial(rp_fit.model_for, result),
                             R0_mm=round(s["R0_fit_mm"], 3), events=result.events))
 else:
     ax = plots.rp_area(result.tracks, result.median, result.model, events=result.events,
                        title="Model for 0.5x and 2x the fitted R0 (static: no live front-end)",
                        extra_models=[(f"R0 = {f * s['R0_fit_mm']:.3f} mm",
-                                      stage.model_for(result, f * s["R0_fit_mm"]))
+                                      rp_fit.model_for(result, f * s["R0_fit_mm"]))
                                      for f in (0.5, 2.0)])
     plt.show()
+
+# %% [markdown]
+# ## This run against the paper's numbers (§4.2)
+# Every number §4.2 gives for the single bubbles and the R-P fit, with the range it is held against
+# (`cavilib.paper.PAPER`: the paper's own range, or ±20 % / ±0.03 x/c of an "approximately"
+# value). The bubbles' positions are the medians over the compared bubbles, held against
+# condition A's §4.1.1 values, with which the paper says the model agrees; the end of the rebounds
+# is where 90 % of the rebounding bubbles were last seen; the model's concavity change and its
+# rebound count are the model's, the rest are measured.
+
+# %%
+paper.compare_to_paper(paper.rp_values(s, result.events))
 
 # %%
 # NBVAL_CHECK_OUTPUT
