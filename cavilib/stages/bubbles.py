@@ -51,11 +51,10 @@ from ..tracking import (border_tracks, classify_tracks, flow_prior, free_tracks,
 from ._common import Context
 from ._segment import check_roi, mark_roi_border, segment_kwargs, segment_roi
 
-__all__ = ["BubblesRun", "BubblesSummary", "run", "fast_source",
-           "detect_frames", "orient", "OrientedFrames", "requirements", "user_scale",
-           "calibration_mode", "fast_reference", "PX_FEATURES", "track", "summary_table",
-           "segmentation_detail", "check_facts", "read_cavities",
-           # moved to the library, importable here for notebooks written before the move
+__all__ = ["BubblesRun", "BubblesSummary", "run", "fast_source", "detect_frames", "orient",
+           "OrientedFrames", "requirements", "user_scale", "calibration_mode", "fast_reference",
+           "PX_FEATURES", "track", "summary_table", "segmentation_detail", "check_facts",
+           "read_cavities",  # and, moved to the library, for notebooks written before:
            "ScaleFit", "PositionFit", "ImageScale", "pick_bubble", "lifecycle_frames",
            "bubble_life", "structure_table"]
 
