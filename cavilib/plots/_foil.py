@@ -96,7 +96,7 @@ def surface_residuals(cloud: pd.DataFrame, *, ax=None, bins: int = 50):
     a0.plot(x, sps.norm.pdf(x, med, sig), "k--", lw=1, label=f"normal, MAD sigma {sig:.3f} mm")
     a0.set_xlabel("signed normal distance to the fitted surface [mm]")
     a0.set_ylabel("probability density [1/mm]")
-    a0.legend(fontsize=8)
+    a0.legend(fontsize=8, loc="best")
     a0.set_title("Residuals of the laser dots")
     a1 = axes[1]
     lim = max(3 * sig, 1e-3)
@@ -105,7 +105,7 @@ def surface_residuals(cloud: pd.DataFrame, *, ax=None, bins: int = 50):
     if (~inl).any():
         a1.scatter(cloud["x_c"][~inl], cloud["span_mm"][~inl], c="k", marker="x", s=14,
                    label="rejected")
-        a1.legend(fontsize=8)
+        a1.legend(fontsize=8, loc="lower right", bbox_to_anchor=(1.0, 1.0), frameon=False)
     fig.colorbar(sc, ax=a1, label="residual [mm]")
     a1.set_xlabel("x/c from the measured leading edge [-]")
     a1.set_ylabel("span [mm]")

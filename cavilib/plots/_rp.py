@@ -85,7 +85,8 @@ def rp_area(tracks, median, model, *, ax=None, R0_mm=None, events=None, title=No
     ax.set_xlabel("x/c [-]")
     ax.set_ylabel("cavity area [mm²]")
     ax.set_title(title or "Fig. 13(a): single bubbles along the chord vs Rayleigh-Plesset")
-    ax.legend(fontsize=7, loc="upper right")
+    # below the x label: the curves fill the plot
+    ax.legend(fontsize=7, ncol=3, loc="upper center", bbox_to_anchor=(0.5, -0.14), frameon=False)
     return ax
 
 
@@ -168,7 +169,7 @@ def r0_vs_truth(pairs: pd.DataFrame | None, *, ax=None):
     ax.set_xlabel("true nucleus radius R0 [mm]")
     ax.set_ylabel("fitted R0 [mm]")
     ax.set_title("Per-bubble fit against its own nucleus")
-    ax.legend(fontsize=7, loc="upper left")
+    ax.legend(fontsize=7, loc="lower right")  # the points lie along the diagonal
     return ax
 
 

@@ -86,7 +86,8 @@ def tracks_on_image(image, tracks, *, ax=None, max_tracks=400):
         if kind in present:
             ax.plot([], [], color=c, label=kind)
     if present:
-        ax.legend(fontsize=7, ncol=4, loc="upper right")
+        # above the image: the tracks fill it
+        ax.legend(fontsize=7, ncol=4, loc="lower center", bbox_to_anchor=(0.5, 1.0), frameon=False)
     ax.set_xlabel("x [px]")
     ax.set_ylabel("y [px]")
     return ax
