@@ -90,8 +90,12 @@ def surface_residuals(cloud: pd.DataFrame, *, ax=None, bins: int = 50):
     a0.hist(ri, bins=edges, density=True, color="tab:blue", alpha=0.75,
             label=f"inliers ({inl.sum()})")
     if (ok & ~inl).any():
-        a0.hist(r[ok & ~inl], bins=edges, density=True, color="tab:red", alpha=0.6,
-                label=f"rejected ({int((ok & ~inl).sum())})")
+        # the rejected dots are the tails, mostly outside the histogram's range: a rug, clipped
+        # to the range, shows each one (a density of a handful of points would be noise)
+        rej = r[ok & ~inl]
+        a0.plot(np.clip(rej, edges[0], edges[-1]), np.zeros(rej.size), "|", color="tab:red",
+                ms=14, mew=1.5, clip_on=False,
+                label=f"rejected ({rej.size}; clipped to the range)")
     x = np.linspace(edges[0], edges[-1], 300)
     a0.plot(x, sps.norm.pdf(x, med, sig), "k--", lw=1, label=f"normal, MAD sigma {sig:.3f} mm")
     a0.set_xlabel("signed normal distance to the fitted surface [mm]")
