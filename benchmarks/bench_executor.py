@@ -12,6 +12,7 @@ import argparse
 import os
 import pathlib
 import sys
+import tempfile
 import time
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -29,9 +30,11 @@ def main():
     ap.add_argument("--params", default=str(ROOT / "params/condition_A.yaml"))
     ap.add_argument("--frames", type=int, default=400)
     ap.add_argument("--twin-dir", default=None, help="an existing twin folder (its foil views)")
-    ap.add_argument("--out", default="/tmp/cavilib_bench_executor")
+    ap.add_argument("--out", default=None,
+                    help="run folder parent (default: a new temporary folder)")
     args = ap.parse_args()
     p = load(args.params)
+    args.out = args.out or tempfile.mkdtemp(prefix="cavilib_bench_executor_")
     run = pathlib.Path(args.out) / p.condition.name
     run.mkdir(parents=True, exist_ok=True)
     if args.twin_dir and not (run / "twin").exists():

@@ -48,7 +48,7 @@ def robust_scale(x) -> tuple[float, float]:
     """
     v = np.asarray(x, float)
     med = np.median(v)
-    s = MAD_TO_SIGMA * np.median(np.abs(v - med))
+    s = mad(v, centre=med)
     if s <= 0:
         s = v.std()
     return med, s
@@ -90,7 +90,7 @@ def trimmed_lstsq(M, y, *, k: float = 3.0, iterations: int = 4):
     coef = np.linalg.lstsq(M, y, rcond=None)[0]
     for _ in range(iterations):
         r = y - M @ coef
-        s = MAD_TO_SIGMA * np.median(np.abs(r[keep] - np.median(r[keep])))
+        s = mad(r[keep])
         if not np.isfinite(s) or s <= 0:
             break
         new = np.abs(r) <= k * s
