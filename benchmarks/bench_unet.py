@@ -6,6 +6,10 @@ from ``../shared/data/cavitation_labelled/`` and prints a table: IoU against the
 one thread (with and without the flip test-time augmentation and a roi).
 
     python benchmarks/bench_unet.py [--methods unet classical] [--repeat 20]
+    python benchmarks/bench_unet.py --methods unet --also old.onnx   # time another model too
+
+Each timing is printed beside a reference OpenCV pipeline on the same frame in the same run
+(Gaussian blur, Otsu threshold, connected components), so the ratio holds on a loaded machine.
 """
 from __future__ import annotations
 
@@ -35,6 +39,8 @@ def main(argv=None):
     ap.add_argument("--methods", nargs="+", default=["unet", "classical"])
     ap.add_argument("--repeat", type=int, default=20)
     ap.add_argument("--data", type=Path, default=DATA)
+    ap.add_argument("--also", type=Path, nargs="*", default=[],
+                    help="other ONNX models to time (and score) beside the shipped one")
     a = ap.parse_args(argv)
     meta = json.loads(DEFAULT_MODEL.with_suffix(".json").read_text())
     frames = meta["validation"]["frames"]
@@ -50,12 +56,26 @@ def main(argv=None):
               f"{np.median(v):6.3f} {np.quantile(v, .75):6.3f}")
         print(f"  per-frame histogram (edges 0, 0.5, 0.7, 0.8, 0.85, 0.9, 0.95, 1): "
               f"{np.histogram(v, [0, .5, .7, .8, .85, .9, .95, 1.0])[0].tolist()}")
+    for path in a.also:
+        v = np.array([iou(segment_unet(im, model=path), t) for im, t in zip(imgs, masks)])
+        print(f"{path.name:10s} {v.mean():6.3f} {v.min():6.3f} {np.quantile(v, .25):6.3f} "
+              f"{np.median(v):6.3f} {np.quantile(v, .75):6.3f}   ({path})")
     load_session(None)
     img = imgs[0]
     print(f"\nCPU time per {img.shape[1]}x{img.shape[0]} frame, one onnxruntime thread "
           f"(time.process_time, mean of {a.repeat}):")
-    print(f"{'call':34s} {'ms':>7s} {'frames/s':>9s}")
-    for label, fn in (("segment_unet(img)", lambda: segment_unet(img)),
+    print(f"{'call':34s} {'ms':>7s} {'frames/s':>9s} {'x reference':>11s}")
+
+    def reference():
+        blur = cv2.GaussianBlur(img, (5, 5), 1.0)
+        _, binary = cv2.threshold(blur, 0, 1, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+        return cv2.connectedComponentsWithStats(binary, connectivity=8)
+
+    extra = tuple((f"segment_unet(img, model={p.name})", lambda p=p: segment_unet(img, model=p))
+                  for p in a.also)
+    ref_dt = None
+    for label, fn in (("reference OpenCV (blur+Otsu+CC)", reference),
+                      ("segment_unet(img)", lambda: segment_unet(img)), *extra,
                       ("segment(img)  [default]", lambda: segment(img)),
                       ("segment(img, roi=...)", lambda: segment(img, roi=(64, 48, 760, 548))),
                       ("segment_unet(img, flips=True)", lambda: segment_unet(img, flips=True)),
@@ -65,7 +85,8 @@ def main(argv=None):
         for _ in range(a.repeat):
             fn()
         dt = (time.process_time() - t0) / a.repeat
-        print(f"{label:34s} {1e3 * dt:7.1f} {1 / dt:9.1f}")
+        ref_dt = ref_dt or dt
+        print(f"{label:34s} {1e3 * dt:7.1f} {1 / dt:9.1f} {dt / ref_dt:11.1f}")
 
 if __name__ == "__main__":
     main()

@@ -6,7 +6,7 @@ labelled real frames of ``../shared/data/cavitation_labelled/`` is shipped insid
 ``cavilib/models/cavitation_unet.onnx``. An image is
 
 1. made grey (:func:`cavilib.segment.as_gray`: uint8, uint16 or float; grey or BGR),
-2. area-downsampled to the model's input size (read from the file; the shipped model: 384 x 208
+2. area-downsampled to the model's input size (read from the file; the shipped model: 512 x 288
    px, ``MODEL_SHAPE``),
 3. normalised per image to its 0.5 / 99.5 percentiles (so 8-bit, 12-bit-in-16-bit and float
    footage look alike to the model) -- :func:`normalise`, shared with the training script,
@@ -35,7 +35,7 @@ __all__ = ["MODEL_SHAPE", "DEFAULT_MODEL", "normalise", "preprocess", "load_sess
 log = logging.getLogger(__name__)
 
 #: network input size (cols, rows) [px]; images are area-resized to it
-MODEL_SHAPE = (384, 208)
+MODEL_SHAPE = (512, 288)
 #: the shipped model
 DEFAULT_MODEL = Path(__file__).resolve().parent / "models" / "cavitation_unet.onnx"
 _LO_PCT, _HI_PCT = 0.5, 99.5
@@ -118,7 +118,7 @@ def load_session(model: str | os.PathLike | None = None):
         An ONNX file with one input ``(batch, 1, rows, cols)`` (normalised grey image, see
         :func:`preprocess`; fixed ``rows, cols`` in the file set the scale, else ``MODEL_SHAPE``)
         and one output of the same spatial shape holding the cavitation *logit*. Default: the
-        shipped ``cavilib/models/cavitation_unet.onnx`` (208 x 384).
+        shipped ``cavilib/models/cavitation_unet.onnx`` (288 x 512).
 
     Returns
     -------

@@ -17,7 +17,7 @@ bubbles:
   scale: {leading_edge_px: 40, trailing_edge_px: 603, mm_from_chord: false}
   segment:
     # the learned segmenter (cavilib/models/cavitation_unet.onnx, trained on 267 labelled
-    # frames of the same campaign: validation IoU 0.853); the classical one needs a
+    # frames of the same campaign: validation IoU 0.857); the classical one needs a
     # bubble-free reference, which this video does not have (see docs/example_hssa1002.md)
     method: unet
     roi: [40, 238, 603, 572]     # the foil between its edges (edges.csv: upper 238, lower 572);

@@ -55,6 +55,8 @@ def test_real_frames_iou_above_floor(real):
     ious = np.array([_iou(segment(img) > 0, mask) for img, mask in real.values()])
     floor = META["validation"]["floor"]
     assert ious.mean() >= floor["mean"], ious
+    # the lower quartile: a typical poor frame, which a mean carried by easy frames hides
+    assert np.percentile(ious, 25) >= floor["q25"], ious
     assert ious.min() >= floor["min"], ious
 
 

@@ -4,11 +4,12 @@ Needs PyTorch (a development-only dependency, not a runtime one: ``pip install t
 labelled real frames of ``../shared/data/cavitation_labelled/`` (350 pairs, MIT licence,
 (c) 2024 Grigorios Hatzissawidis). Run from the repository root::
 
-    python tools/train_cavitation_unet.py                 # the whole RECIPE, runs A ... H
-    python tools/train_cavitation_unet.py --stage H       # only H, from runs/unet_train/G
+    python tools/train_cavitation_unet.py                 # the whole RECIPE, runs A ... I
+    python tools/train_cavitation_unet.py --stage I       # only I, from runs/unet_train/G
+    python tools/train_cavitation_unet.py --stage H       # the earlier shipped run (EARLIER)
     python tools/train_cavitation_unet.py --epochs 10 --init x/ckpt.pt --out runs/try  # custom
 
-The shipped model is the last run (H) of ``RECIPE``: a chain of runs at growing input size, each
+The shipped model is the last run (``SHIPPED``, I) of ``RECIPE``: a chain of runs at growing input size, each
 fine-tuning the previous run's last weights. Each run writes ``<out>/<run>/ckpt.pt`` (every
 epoch), ``log.csv`` (loss and validation IoU every ``--eval-every`` epochs, watched, not used to
 pick an epoch), ``val_iou.csv`` (final per-frame validation IoU at full resolution, through
@@ -122,7 +123,7 @@ def normalise_t(x):
     return torch.clamp((x - lo) / span, *_CLIP)
 
 
-#: augmentation ranges: "strong" (runs A-G), "mild" (the last fine-tuning run, H); same draws
+#: augmentation ranges: "strong" (runs A-G), "mild" (the last fine-tuning runs, H and I); same draws
 AUG = {
     "strong": dict(scale=1.15, rot=4.0, shift=0.06, gamma=1.7, con=(0.6, 0.8), off=(-0.05, 0.25),
                    ramp=(0.3, 0.2), blur=0.25, noise=0.04),
@@ -214,6 +215,15 @@ def finalize(out: Path, data: Path = DATA, args=None):
     ious_flips = val_iou(True)
     sub = sorted(set(val_n[::10].tolist()) | set(val_n[9::10].tolist()))
     sub_iou = ious[np.isin(val_n, sub)]
+    # IoU by how much of the frame is vapour: small cavities are where a fixed boundary error
+    # costs the most IoU, so a mean alone hides them
+    share = np.array([m.mean() for m in masks])
+    by_size = {}
+    for name, lo, hi in SIZE_CLASSES:
+        sel = (share >= lo) & (share < hi)
+        by_size[name] = {"vapour_share": [lo, hi if hi < 1 else 1.0], "frames": int(sel.sum()),
+                         "mean": round(float(ious[sel].mean()), 4) if sel.any() else None,
+                         "min": round(float(ious[sel].min()), 4) if sel.any() else None}
     meta = {
         "model": "cavitation_unet.onnx", "input": {"cols": SHAPE[0], "rows": SHAPE[1]},
         "widths": list(args.widths) if args else None, "seed": SEED,
@@ -237,8 +247,12 @@ def finalize(out: Path, data: Path = DATA, args=None):
                       "median": round(float(np.median(ious_flips)), 4)},
             "histogram_edges": [0, 0.5, 0.7, 0.8, 0.85, 0.9, 0.95, 1.0],
             "histogram": np.histogram(ious, [0, .5, .7, .8, .85, .9, .95, 1.0])[0].tolist(),
-            # test floors on the 14-frame subset (first + last frame of each block)
+            "quartiles": [round(float(q), 4) for q in np.percentile(ious, [25, 50, 75])],
+            "by_vapour_share": by_size,
+            # test floors on the 14-frame subset (first + last frame of each block): the mean,
+            # the lower quartile (what a typical poor frame reaches) and the worst frame
             "floor": {"mean": float(np.floor((sub_iou.mean() - 0.03) * 100) / 100),
+                      "q25": float(np.floor((np.percentile(sub_iou, 25) - 0.03) * 100) / 100),
                       "min": float(np.floor((sub_iou.min() - 0.05) * 100) / 100)},
         },
     }
@@ -246,27 +260,35 @@ def finalize(out: Path, data: Path = DATA, args=None):
     return meta
 
 
+#: size classes of the validation report: share of the frame's pixels that are vapour
+SIZE_CLASSES = (("small", 0.0, 0.05), ("medium", 0.05, 0.2), ("large", 0.2, 1.01))
+
 #: the runs that made the shipped model, in order; each starts from the previous run's last
-#: weights (a new optimiser and one-cycle schedule each time). H is the shipped one.
+#: weights (a new optimiser and one-cycle schedule each time). SHIPPED names the shipped one.
 RECIPE = {
     "A": dict(init=None, epochs=28, lr=3e-3, size=(160, 88), aug="strong"),
     "B": dict(init="A", epochs=16, lr=1e-3, size=(160, 88), aug="strong"),
     "E": dict(init="B", epochs=18, lr=1e-3, size=(256, 144), aug="strong"),
     "F": dict(init="E", epochs=16, lr=5e-4, size=(256, 144), aug="strong"),
     "G": dict(init="F", epochs=14, lr=3e-4, size=(256, 144), aug="strong"),
-    "H": dict(init="G", epochs=10, lr=1e-3, size=(384, 208), aug="mild"),
+    "I": dict(init="G", epochs=16, lr=1e-3, size=(512, 288), aug="mild"),
 }
+#: the run whose export is cavilib/models/cavitation_unet.onnx
+SHIPPED = "I"
+#: earlier shipped runs, kept so their numbers in the model card can be re-made (``--stage H``
+#: after G); not part of the chain to the shipped model
+EARLIER = {"H": dict(init="G", epochs=10, lr=1e-3, size=(384, 208), aug="mild")}
 WIDTHS = (8, 16, 32, 64, 128)
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(
         description=__doc__.splitlines()[0],
-        epilog="Without options: the whole RECIPE (A, B, E, F, G, H) under --out/<run>; the "
+        epilog="Without options: the whole RECIPE (A, B, E, F, G, I) under --out/<run>; the "
                "last run's cavitation_unet.onnx/.json are the shipped ones. With --stage X: only "
                "run X (from --out/<previous>/ckpt.pt). Any of --epochs/--lr/--size/--aug/--init/"
                "--widths makes it one custom run in --out (defaults: run H's settings).")
-    ap.add_argument("--stage", choices=["all", *RECIPE], default=None)
+    ap.add_argument("--stage", choices=["all", *RECIPE, *EARLIER], default=None)
     ap.add_argument("--epochs", type=int, default=None)
     ap.add_argument("--batch", type=int, default=8)
     ap.add_argument("--lr", type=float, default=None)
@@ -286,18 +308,21 @@ def main(argv=None):
     a = ap.parse_args(argv)
     custom = any(v is not None for v in (a.epochs, a.lr, a.size, a.aug, a.init, a.widths))
     if a.finalize or custom:
-        if a.stage not in (None, "all") and custom:
+        if a.stage not in (None, "all") and custom and not a.finalize:
             ap.error("--stage and custom run options exclude each other")
-        base = RECIPE[a.stage if a.stage not in (None, "all") else "H"]
+        stage = a.stage if a.stage not in (None, "all") else SHIPPED
+        base = {**RECIPE, **EARLIER}[stage]
         for k in ("epochs", "lr", "size", "aug"):
             if getattr(a, k) is None:
                 setattr(a, k, base[k])
+        if a.finalize and a.init is None and base["init"] is not None and not custom:
+            a.init = Path("runs/unet_train") / base["init"] / "ckpt.pt"  # the recipe's path; recorded only
         a.widths = list(a.widths or WIDTHS)
         train(a)
         return
     out = a.out
     for name in (RECIPE if a.stage in (None, "all") else [a.stage]):
-        r = RECIPE[name]
+        r = {**RECIPE, **EARLIER}[name]
         a.epochs, a.lr, a.size, a.aug = r["epochs"], r["lr"], r["size"], r["aug"]
         a.widths, a.out = list(WIDTHS), out / name
         a.init = None if r["init"] is None else out / r["init"] / "ckpt.pt"
