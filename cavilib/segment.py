@@ -213,7 +213,9 @@ def contrast_map(gray: np.ndarray, *, background_px: float = 64.0, clip: float =
     if reference is not None:
         ref = _check_reference(reference, g.shape)
         gain, sigma, _ = reference_gain(g, ref, clip=clip, passes=passes, fit=fit_gain)
-        z = ((g - np.float32(gain) * ref) / sigma).astype(np.float32)
+        z = np.multiply(ref, np.float32(gain))       # (g - gain ref) / sigma, in place
+        np.subtract(g, z, out=z)
+        np.divide(z, np.float32(sigma), out=z)
         return (z, sigma, gain) if return_gain else (z, sigma)
     bg = estimate_background(g, size_px=background_px)
     k = _sample_step(g.shape, 65_536)      # the noise from a regular ~65k-pixel subsample
@@ -344,7 +346,8 @@ def _densest(values: np.ndarray, frac: float) -> float:
     return float(v[i + h // 2])
 
 
-def _lag_sigma(res: np.ndarray, support: np.ndarray, lag: int = 3, step: int = 1) -> float:
+def _lag_sigma(g: np.ndarray, ref: np.ndarray, gain: np.float32, lit: float,
+               lag: int = 3, step: int = 1) -> float:
     """Noise from differences of pixels ``lag`` apart (rows and columns), robust (MAD).
 
     Extended objects (a sheet covering most of the frame) barely change over a few pixels, so
@@ -352,17 +355,19 @@ def _lag_sigma(res: np.ndarray, support: np.ndarray, lag: int = 3, step: int = 1
     breaks down beyond 50 %). At 3 px the blur of the optics and of the remap no longer
     correlates the noise, so ``MAD / sqrt(2)`` is close to the pixel noise (textured objects
     only raise it: a safe start for the object mask). ``step`` > 1: only the pairs starting
-    on every ``step``-th row and column (a regular ``1 / step**2`` subsample)."""
-    r, s_ = res[::step, ::step], support[::step, ::step]
-    # pairs (r, c) - (r, c + lag) and (r, c) - (r + lag, c), starting on the subsample grid
-    h = res[::step, lag::step][:, :r.shape[1]]
-    v = res[lag::step, ::step][:r.shape[0]]
-    hs = support[::step, lag::step][:, :r.shape[1]]
-    vs = support[lag::step, ::step][:r.shape[0]]
+    on every ``step``-th row and column (a regular ``1 / step**2`` subsample). The residual
+    is ``g - gain ref`` on the support ``ref >= lit``, evaluated only at the pixels the pairs
+    use, not over the whole frame."""
+    def at(r0, c0):
+        gg, rr = g[r0::step, c0::step], ref[r0::step, c0::step]
+        return gg - gain * rr, rr >= lit
+    r, s_ = at(0, 0)
+    h, hs = at(0, lag)
+    v, vs = at(lag, 0)
     d = [h - r[:, :h.shape[1]], v - r[:v.shape[0]]]
     m = [hs & s_[:, :h.shape[1]], vs & s_[:vs.shape[0]]]
     vals = np.concatenate([di[mi] for di, mi in zip(d, m)])
-    return _robust_sigma(vals, res) / np.sqrt(2.0)
+    return _robust_sigma(vals, g) / np.sqrt(2.0)
 
 
 def _sample_step(shape, max_samples: int) -> int:
@@ -388,7 +393,9 @@ def reference_gain(gray: np.ndarray, reference: np.ndarray, *, clip: float = 3.0
     The object mask is made at full resolution; the two scalars (gain, noise) are estimated on
     a regular grid subsample of about ``max_samples`` pixels (every k-th row and column), whose
     statistical error (~0.5 % of sigma for 65k pixels) is far below the spread of the noise
-    from frame to frame, at 1/16 of the cost for a 1280 x 800 frame.
+    from frame to frame, at 1/16 of the cost for a 1280 x 800 frame. The start and the passes
+    before the last use every 2nd point of that grid (they only steer the mask to its fixed
+    point); the pass that ends the iteration uses the whole grid.
 
     Parameters
     ----------
@@ -417,15 +424,20 @@ def reference_gain(gray: np.ndarray, reference: np.ndarray, *, clip: float = 3.0
     ref = np.asarray(reference, dtype=np.float32)
     k = _sample_step(g.shape, max_samples)
     gs, rs = g[::k, ::k], ref[::k, ::k]
-    support = ref >= 0.25 * float(np.quantile(rs, 0.95))
-    sup_s = support[::k, ::k]
+    lit = 0.25 * float(np.quantile(rs, 0.95))
+    sup_s = rs >= lit
     if np.count_nonzero(sup_s) < 64:
         raise InputError("`background` (reference image): fewer than 64 lit pixels; use an "
                          "image of the lit foil")
+    # The start and the passes before the last are fitted on every 2nd sample of the grid
+    # (1/4 of it: its medians run in the cache, ~10x faster); they only steer the object mask
+    # towards its fixed point. The pass that ends the iteration fits on the whole grid.
+    c = 2 if np.count_nonzero(sup_s[::2, ::2]) >= 256 else 1
     gain = 1.0
     if fit:
-        gain = _densest(gs[sup_s] / rs[sup_s], 0.2)
-    sigma = _lag_sigma(g - np.float32(gain) * ref, support, step=k)
+        gc, rc, sc = gs[::c, ::c], rs[::c, ::c], sup_s[::c, ::c]
+        gain = _densest(gc[sc] / rc[sc], 0.2)
+    sigma = _lag_sigma(g, ref, np.float32(gain), lit, step=k * c)
     mask = np.full(g.shape, 255, np.uint8)          # background (not objects) = 255
     se = np.ones((5, 5), np.uint8)
     n_pass = max(3, int(passes))
@@ -442,11 +454,15 @@ def reference_gain(gray: np.ndarray, reference: np.ndarray, *, clip: float = 3.0
                         "and noise %.3g kept from the previous pass", gain, sigma)
             break
         mask = new
+        last = (it + 1 >= n_pass and changed < 1e-3 * mask.size) or it == n_pass + 3
+        cc = 1 if last or np.count_nonzero(use[::c, ::c]) < 64 else c
+        ug, ur, uu = gs[::cc, ::cc], rs[::cc, ::cc], use[::cc, ::cc]
+        gu, ru = ug[uu], ur[uu]
         if fit:
-            rr = rs[use].astype(np.float64)    # sums, not np.dot: no BLAS threads, same
-            gain = float(np.sum(gs[use] * rr) / np.sum(rr * rr))   # answer on every machine
-        sigma = _robust_sigma(gs[use] - np.float32(gain) * rs[use], g)
-        if it + 1 >= n_pass and changed < 1e-3 * mask.size:
+            rr = ru.astype(np.float64)    # sums, not np.dot: no BLAS threads, same
+            gain = float(np.sum(gu * rr) / np.sum(rr * rr))   # answer on every machine
+        sigma = _robust_sigma(gu - np.float32(gain) * ru, g)
+        if last:
             break
     mask = mask == 0
     return float(gain), float(sigma), mask
@@ -503,7 +519,7 @@ def _hysteresis(strength: np.ndarray, low: float, high: float) -> np.ndarray:
     has_strong = np.zeros(n, bool)
     has_strong[lab[strength > high]] = True      # the few strong pixels mark their regions
     has_strong[0] = False
-    return has_strong[lab].astype(np.uint8)
+    return np.take(has_strong.view(np.uint8), lab)
 
 
 def _group_quantile(values: np.ndarray, groups: np.ndarray, n_groups: int,
@@ -586,12 +602,15 @@ def deconvolve_gaussian(gray: np.ndarray, sigma_px: float, *,
     bb, br = h - rows - pad, w - cols - pad
     if max(bb, br) >= min(rows, cols):   # reflection longer than the image: numpy's padding
         gp = np.pad(g, ((bt, bb), (bl, br)), mode="reflect", reflect_type="odd")
-    else:   # odd reflection = 2 x edge - even reflection, rows then columns (as np.pad)
-        gp = g
-        for b in ((bt, bb, 0, 0), (0, 0, bl, br)):
-            even = cv2.copyMakeBorder(gp, *b, cv2.BORDER_REFLECT_101)
-            edge = cv2.copyMakeBorder(gp, *b, cv2.BORDER_REPLICATE)
-            gp = cv2.addWeighted(edge, 2.0, even, -1.0, 0.0)
+    else:   # odd reflection = 2 x edge - even reflection, rows then columns (as np.pad):
+        # one even reflection of both axes, then only the border strips are corrected
+        gp = cv2.copyMakeBorder(g, bt, bb, bl, br, cv2.BORDER_REFLECT_101)
+        for sl, edge in ((np.s_[:bt], np.s_[bt:bt + 1]),
+                         (np.s_[h - bb:], np.s_[h - bb - 1:h - bb])):
+            gp[sl] = 2.0 * gp[edge] - gp[sl]         # rows (full width, corners included)
+        for sl, edge in ((np.s_[:, :bl], np.s_[:, bl:bl + 1]),
+                         (np.s_[:, w - br:], np.s_[:, w - br - 1:w - br])):
+            gp[sl] = 2.0 * gp[edge] - gp[sl]         # then columns
     spec = cv2.dft(gp)                   # real input: packed (CCS) spectrum, float32
     spec = cv2.mulSpectrums(spec, _wiener_ccs(h, w, float(sigma_px), float(regularisation)), 0)
     out = cv2.idft(spec, flags=cv2.DFT_SCALE | cv2.DFT_REAL_OUTPUT)
@@ -629,13 +648,20 @@ def _local_edge(strength_e: np.ndarray, region: np.ndarray, frac: float,
     """
     k = _odd(2 * window_px + 1)
     se = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
-    plateau = cv2.dilate(np.where(region > 0, strength_e, 0).astype(np.float32), se)
-    ratio = strength_e / np.maximum(plateau, 1e-6)
+    inside = region > 0
+    plateau = np.zeros(strength_e.shape, np.float32)
+    np.copyto(plateau, strength_e, where=inside)
+    plateau = cv2.dilate(plateau, se)
+    # ratio - frac, in place (float32 throughout)
+    d = np.divide(strength_e, np.maximum(plateau, np.float32(1e-6), out=plateau), out=plateau)
+    np.subtract(d, np.float32(frac), out=d)
     # normalised to [-1, 1]: -1 at the outside plateau, 0 at the edge level, +1 at the inside
     # plateau, so that the margin looks like a blurred unit step whatever the contrast
-    margin = np.where(ratio >= frac, (ratio - frac) / (1.0 - frac), (ratio - frac) / frac)
-    margin = np.clip(margin, -1.0, 1.0).astype(np.float32)
-    mask = ((region > 0) & (margin >= 0)).astype(np.uint8)
+    pos = d >= 0
+    margin = np.divide(d, np.float32(frac))
+    np.divide(d, np.float32(1.0 - frac), out=margin, where=pos)
+    np.clip(margin, np.float32(-1.0), np.float32(1.0), out=margin)
+    mask = (inside & pos).view(np.uint8)
     return mask, margin
 
 
@@ -673,9 +699,11 @@ def _compact_labels(lab: np.ndarray, min_area_px: int) -> np.ndarray:
     counts = np.bincount(lab.ravel())
     keep = counts >= max(1, min_area_px)
     keep[0] = False
+    if keep[1:].all() and lab.dtype == np.int32:    # already 1..n, nothing to drop
+        return lab
     lut = np.zeros(counts.size, np.int32)
     lut[keep] = np.arange(1, int(keep.sum()) + 1, dtype=np.int32)
-    return lut[lab]
+    return np.take(lut, lab)                         # a gather (faster than lut[lab])
 
 
 def _segment_classical(gray: np.ndarray, *, polarity: str, min_area_px: int,
