@@ -138,7 +138,12 @@ def estimate_background(gray: np.ndarray, *, size_px: float = 64.0) -> np.ndarra
     ix, wx = axis_map(cols, cs)
     iy, wy = axis_map(rows, rs)
     tmp = core[:, ix] * (1 - wx) + core[:, ix + 1] * wx
-    return (tmp[iy] * (1 - wy)[:, None] + tmp[iy + 1] * wy[:, None]).astype(np.float32)
+    out = tmp[iy]                                   # the full-size rows, combined in place
+    out *= (1 - wy)[:, None]
+    low = tmp[iy + 1]
+    low *= wy[:, None]
+    out += low
+    return out
 
 
 def _median_filter(a: np.ndarray, k: int) -> np.ndarray:
@@ -147,13 +152,29 @@ def _median_filter(a: np.ndarray, k: int) -> np.ndarray:
     windows at once (several times faster on the small images of the background)."""
     h = k // 2
     win = np.lib.stride_tricks.sliding_window_view(np.pad(a, h, mode="edge"), (k, k))
-    win = win.reshape(a.shape[0], a.shape[1], k * k)
+    win = win.reshape(a.shape[0], a.shape[1], k * k)     # a copy: partitioned in place
     mid = (k * k) // 2
-    return np.partition(win, mid, axis=-1)[..., mid]
+    win.partition(mid, axis=-1)
+    return win[..., mid].copy()
+
+
+def _median_inplace(a: np.ndarray):
+    """``np.median`` of a 1-D array that may be reordered: one partition in place at the upper
+    middle, the lower middle as the maximum below it (the same value, ~2x faster)."""
+    n = a.size
+    if n == 0:
+        return np.float64(np.nan)
+    h = n // 2
+    a.partition(h)
+    if n % 2:
+        return a[h]
+    return (a[:h].max() + a[h]) / a.dtype.type(2)
 
 
 def _robust_sigma(res: np.ndarray, scale_ref: np.ndarray) -> float:
-    mad = float(np.median(np.abs(res - np.median(res))))
+    r = np.asarray(res).ravel()
+    d = np.abs(r - _median_inplace(r.copy()))            # the MAD with two partitions in place
+    mad = float(_median_inplace(d))
     sigma = _MAD_TO_SIGMA * mad
     if sigma <= 0:  # perfectly flat or quantised image: fall back to a tiny positive floor
         sigma = max(float(np.std(res)), 1e-6 * max(1.0, float(np.abs(scale_ref).max())), 1e-12)
