@@ -825,12 +825,13 @@ def _interp_cubic(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     y = np.clip(np.asarray(y, float), 0, rows - 1)
     x0, y0 = np.floor(x).astype(np.int64), np.floor(y).astype(np.int64)
     wx, wy = _keys_weights(x - x0), _keys_weights(y - y0)
+    flat = img.ravel()
+    cc = [np.clip(x0 + i - 1, 0, cols - 1) for i in range(4)]   # the 4 columns, once
     out = np.zeros(x.shape, np.float64)
     for j in range(4):                          # 4 x 4 taps, each vectorised over all points
-        rr = np.clip(y0 + j - 1, 0, rows - 1)
+        base = np.clip(y0 + j - 1, 0, rows - 1) * cols
         for i in range(4):
-            cc = np.clip(x0 + i - 1, 0, cols - 1)
-            out += wy[:, j] * wx[:, i] * img[rr, cc]
+            out += wy[:, j] * wx[:, i] * np.take(flat, base + cc[i])
     return out
 
 
@@ -839,10 +840,10 @@ def _nearest_pixels(px, shape):
     ``floor(x + 0.5)`` of each point inside an image of ``shape`` (rows, cols)."""
     p = np.asarray(px, dtype=np.float64).reshape(-1, 2)
     rows, cols = shape
-    ok = np.all(np.isfinite(p), axis=1)
-    c = np.where(ok, np.floor(p[:, 0] + 0.5), -1)
-    r = np.where(ok, np.floor(p[:, 1] + 0.5), -1)
-    inside = ok & (c >= 0) & (c < cols) & (r >= 0) & (r < rows)
+    c = np.floor(p[:, 0] + 0.5)
+    r = np.floor(p[:, 1] + 0.5)
+    # NaN compares False and +-inf falls outside: non-finite points are not inside
+    inside = (c >= 0) & (c < cols) & (r >= 0) & (r < rows)
     return p, inside, r[inside].astype(np.int64), c[inside].astype(np.int64)
 
 
@@ -867,11 +868,13 @@ def sample_margin(labels: np.ndarray, margin: np.ndarray, px: np.ndarray):
     if m.shape != lab.shape:
         raise InputError(f"`margin` is {m.shape}, `labels` is {lab.shape}; they must match")
     p, inside, ri, ci = _nearest_pixels(px, lab.shape)
-    grown = cv2.dilate(lab.astype(np.float32), np.ones((3, 3), np.uint8)).astype(np.int64)
-    grown = np.where(lab > 0, lab, grown)            # a pixel keeps its own label
+    # the labels dilated by one pixel (exact in float32 below 2**24), read only at the points
+    grown = cv2.dilate(lab.astype(np.float32), np.ones((3, 3), np.uint8))
+    at = ri * lab.shape[1] + ci                      # flat pixel index of each inside point
+    own = np.take(lab.ravel(), at).astype(np.int64)
     out_lab = np.zeros(len(p), np.int64)
     out_m = np.full(len(p), -1.0)
-    out_lab[inside] = grown[ri, ci]
+    out_lab[inside] = np.where(own > 0, own, np.take(grown.ravel(), at).astype(np.int64))
     # the margin only matters where there is a candidate label: interpolate only there
     cand = np.flatnonzero(inside)[out_lab[inside] > 0]
     out_m[cand] = _interp_cubic(m, p[cand, 0], p[cand, 1])

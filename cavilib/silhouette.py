@@ -616,7 +616,7 @@ def relabel_in_order(labels, order) -> np.ndarray:
     order = np.asarray(order, np.int64).reshape(-1)
     lut = np.zeros(int(max(lab.max(initial=0), order.max() if len(order) else 0)) + 1, np.int32)
     lut[order] = np.arange(1, len(order) + 1, dtype=np.int32)
-    return lut[lab]
+    return np.take(lut, lab)                     # a gather (faster than lut[lab])
 
 
 def stereo_objects(labels, kept, flagged, pairs, rescued, rescued_pairs, *, z_max: float):
