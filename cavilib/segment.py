@@ -1275,7 +1275,7 @@ def filter_objects(props: pd.DataFrame, *, z_max: float = 3.0, z_side: str = "up
     out["ransac_resid"] = resid
     kept = out.loc[~removed_mask].reset_index(drop=True)
     removed = out.loc[removed_mask].assign(reason=reason[removed_mask].astype(str))
-    if len(removed):
+    if len(removed) and log.isEnabledFor(logging.INFO):     # (value_counts costs ~1 ms)
         log.info("filter_objects removed %d of %d objects: %s", len(removed), n,
                  removed["reason"].value_counts().to_dict())
     return kept, removed.reset_index(drop=True)
