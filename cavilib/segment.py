@@ -535,10 +535,11 @@ def _fill_holes(mask: np.ndarray) -> np.ndarray:
 
 def _hysteresis(strength: np.ndarray, low: float, high: float) -> np.ndarray:
     """Pixels above ``low`` connected (8-neighbourhood) to at least one pixel above ``high``."""
-    weak = (strength > low).astype(np.uint8)
+    weak = cv2.compare(strength, float(low), cv2.CMP_GT)          # 255 / 0
     n, lab = cv2.connectedComponents(weak, connectivity=8, ltype=cv2.CV_32S)
     has_strong = np.zeros(n, bool)
-    has_strong[lab[strength > high]] = True      # the few strong pixels mark their regions
+    strong = np.flatnonzero(cv2.compare(strength, float(high), cv2.CMP_GT))
+    has_strong[np.take(lab.ravel(), strong)] = True   # the few strong pixels mark their regions
     has_strong[0] = False
     return np.take(has_strong.view(np.uint8), lab)
 
@@ -1090,7 +1091,13 @@ def regionprops_table(labels: np.ndarray, *, image: np.ndarray | None = None) ->
     if fg.size == 0:
         return pd.DataFrame({c: pd.Series(dtype=float) for c in _PROP_COLUMNS}).astype(
             {"label": np.int64, "area_px": np.int64, "touches_border": bool})
-    ids, inv = np.unique(flat[fg], return_inverse=True)
+    # label -> row without sorting the pixels (labels are small integers: a lookup table)
+    vals = flat[fg]
+    present = np.bincount(vals)
+    ids = np.flatnonzero(present)
+    lut = np.zeros(present.size, np.int64)
+    lut[ids] = np.arange(ids.size)
+    inv = np.take(lut, vals)
     n = ids.size
     y, x = np.divmod(fg, cols)
     xf, yf = x.astype(np.float64), y.astype(np.float64)
@@ -1106,12 +1113,16 @@ def regionprops_table(labels: np.ndarray, *, image: np.ndarray | None = None) ->
     major, minor = 4.0 * np.sqrt(l1), 4.0 * np.sqrt(l2)
     ecc = np.where(l1 > 0, np.sqrt(1.0 - l2 / np.where(l1 > 0, l1, 1.0)), 0.0)
     orient = 0.5 * np.arctan2(2.0 * mxy, mxx - myy)
-    # bounding boxes: sort pixels by label, min/max by reduceat
-    order = np.argsort(inv, kind="stable")
-    starts = np.concatenate([[0], np.cumsum(area[:-1].astype(np.int64))])
-    xs, ys = x[order], y[order]
-    x0, x1 = np.minimum.reduceat(xs, starts), np.maximum.reduceat(xs, starts) + 1
-    y0, y1 = np.minimum.reduceat(ys, starts), np.maximum.reduceat(ys, starts) + 1
+    # bounding boxes: unbuffered min / max per label (no sort of the pixels)
+    big = np.iinfo(np.int64).max
+    x0, y0 = np.full(n, big, np.int64), np.full(n, big, np.int64)
+    x1, y1 = np.full(n, -1, np.int64), np.full(n, -1, np.int64)
+    np.minimum.at(x0, inv, x)
+    np.minimum.at(y0, inv, y)
+    np.maximum.at(x1, inv, x)
+    np.maximum.at(y1, inv, y)
+    x1 += 1
+    y1 += 1
     border = (x0 == 0) | (y0 == 0) | (x1 == cols) | (y1 == rows)
     if gray is not None:
         mean_i = np.bincount(inv, gray.ravel()[fg].astype(np.float64), n) / area
