@@ -1,8 +1,11 @@
 """The fast paths of issue 14 give the numbers of the straightforward ones: the sensor's noise
 has the closed-form mean and variance, the label downsampling and the running median are exact,
 the float32 Wiener deconvolution matches a float64 FFT, and the subsampled gain fit recovers a
-known gain and noise."""
+known gain and noise; the analysis' medians, hysteresis, region properties and sub-pixel
+sampling equal their definitions."""
+import cv2
 import numpy as np
+import pytest
 from scipy import ndimage
 
 from cavilib.segment import (_group_quantile, _median_filter, deconvolve_gaussian,
@@ -159,3 +162,85 @@ def test_frames_rendered_in_threads_equal_serial_ones():
     for (a, la), (b, lb) in zip(serial, threaded):
         np.testing.assert_array_equal(a, b)
         np.testing.assert_array_equal(la, lb)
+
+
+# --- the analysis' fast paths (issue 14, analysis at camera speed) -----------------------------
+
+def test_in_place_median_is_numpys_median():
+    from cavilib.segment import _median_inplace, _robust_sigma
+    rng = np.random.default_rng(11)
+    for n in (1, 2, 3, 4, 7, 64, 1001, 4096):
+        for v in (rng.normal(0, 3, n), np.round(rng.normal(0, 3, n)), np.full(n, 2.5)):
+            v = v.astype(np.float32)
+            assert _median_inplace(v.copy()) == np.median(v)
+            want = 1.4826 * float(np.median(np.abs(v - np.median(v))))
+            if want > 0:
+                assert _robust_sigma(v, v) == want
+
+
+def test_hysteresis_is_the_connected_regions_with_a_strong_pixel():
+    from cavilib.segment import _hysteresis
+    rng = np.random.default_rng(12)
+    s = cv2.GaussianBlur(rng.normal(0, 1, (120, 170)).astype(np.float32), (0, 0), 2.0) * 9
+    lab, n = ndimage.label(s > 1.0, structure=np.ones((3, 3)))
+    keep = np.zeros(n + 1, bool)
+    keep[np.unique(lab[s > 2.5])] = True
+    keep[0] = False
+    assert 0 < keep.sum() < n                          # some regions kept, some dropped
+    np.testing.assert_array_equal(_hysteresis(s, 1.0, 2.5), keep[lab].astype(np.uint8))
+
+
+def test_regionprops_boxes_and_moments_of_known_shapes():
+    from cavilib.segment import regionprops_table
+    lab = np.zeros((60, 90), np.int32)
+    lab[5:15, 10:30] = 7                               # a 20 x 10 rectangle
+    lab[40:60, 70:90] = 3                              # a 20 x 20 square in the corner
+    lab[30, 45] = 12                                   # a single pixel
+    p = regionprops_table(lab)
+    assert p["label"].tolist() == [3, 7, 12]
+    assert p["area_px"].tolist() == [400, 200, 1]
+    assert p[["x0_px", "y0_px", "x1_px", "y1_px"]].to_numpy().tolist() == [
+        [70, 40, 90, 60], [10, 5, 30, 15], [45, 30, 46, 31]]
+    assert p["touches_border"].tolist() == [True, False, False]
+    np.testing.assert_allclose(p[["x_px", "y_px"]].to_numpy(), [[79.5, 49.5], [19.5, 9.5],
+                                                                [45, 30]])
+    # a w x h rectangle: second moments (w**2 - 1) / 12 -> major axis 4 sqrt((w**2 - 1) / 12)
+    np.testing.assert_allclose(p["major_axis_px"][1], 4 * np.sqrt((20 ** 2 - 1) / 12))
+    np.testing.assert_allclose(p["minor_axis_px"][1], 4 * np.sqrt((10 ** 2 - 1) / 12))
+    for sl, (_, r) in zip(ndimage.find_objects(lab)[2:3], p.iloc[:1].iterrows()):
+        assert (sl[1].start, sl[0].start, sl[1].stop, sl[0].stop) == (
+            r.x0_px, r.y0_px, r.x1_px, r.y1_px)
+
+
+def test_sample_margin_equals_a_point_by_point_evaluation():
+    """The candidate label (the nearest pixel's, else the largest neighbour's) and the Keys
+    bicubic margin, evaluated for each point by hand from the definition."""
+    from cavilib.segment import _keys_weights, sample_margin
+    rng = np.random.default_rng(13)
+    lab = np.zeros((30, 40), np.int32)
+    lab[5:12, 6:15] = 2
+    lab[18:26, 20:33] = 5
+    margin = rng.uniform(-1, 1, lab.shape).astype(np.float32)
+    px = np.column_stack([rng.uniform(-2, 42, 400), rng.uniform(-2, 32, 400)])
+    px[::37] = np.nan
+    cand, m = sample_margin(lab, margin, px)
+    grown = ndimage.grey_dilation(lab, size=(3, 3), mode="nearest")
+    for (x, y), c, v in zip(px, cand, m):
+        if not np.isfinite(x):
+            assert c == 0 and v == -1.0
+            continue
+        r, q = int(np.floor(y + 0.5)), int(np.floor(x + 0.5))
+        if not (0 <= r < 30 and 0 <= q < 40):
+            assert c == 0 and v == -1.0
+            continue
+        want = lab[r, q] if lab[r, q] > 0 else grown[r, q]
+        assert c == want
+        if want == 0:
+            assert v == -1.0
+            continue
+        xc, yc = np.clip(x, 0, 39), np.clip(y, 0, 29)
+        x0, y0 = int(np.floor(xc)), int(np.floor(yc))
+        wx, wy = _keys_weights(np.array(xc - x0)), _keys_weights(np.array(yc - y0))
+        rows = np.clip(np.arange(y0 - 1, y0 + 3), 0, 29)
+        cols = np.clip(np.arange(x0 - 1, x0 + 3), 0, 39)
+        assert v == pytest.approx(float(wy @ margin[np.ix_(rows, cols)] @ wx), abs=1e-9)
