@@ -159,12 +159,32 @@ def _median_filter(a: np.ndarray, k: int) -> np.ndarray:
 
 
 def _median_inplace(a: np.ndarray):
-    """``np.median`` of a 1-D array that may be reordered: one partition in place at the upper
-    middle, the lower middle as the maximum below it (the same value, ~2x faster)."""
+    """``np.median`` of a 1-D array that may be reordered (the same value, several times faster).
+
+    Large arrays: a bracket ``[lo, hi]`` around the median from the quantiles of a 1/8 subsample
+    (+-4 standard errors), checked by counting the values below and inside it; only the values
+    inside (a few %) are partitioned (the full partition runs out of the cache). Then, or when
+    the bracket misses, one partition at the upper middle, the lower middle as the maximum
+    below it."""
     n = a.size
     if n == 0:
         return np.float64(np.nan)
     h = n // 2
+    ranks = (h - 1, h) if n % 2 == 0 else (h, h)
+    if n >= 8192:
+        s = a[::8].copy()
+        d = int(np.ceil(4.0 * np.sqrt(s.size) / 2.0))
+        klo, khi = max(0, s.size // 2 - d), min(s.size - 1, s.size // 2 + d)
+        s.partition((klo, khi))
+        lo, hi = s[klo], s[khi]
+        below = int(np.count_nonzero(a < lo))
+        inner = a[(a >= lo) & (a <= hi)]
+        if below <= ranks[0] and below + inner.size > ranks[1]:
+            r0, r1 = ranks[0] - below, ranks[1] - below
+            inner.partition(r1)
+            if r0 == r1:
+                return inner[r1]
+            return (inner[:r1].max() + inner[r1]) / a.dtype.type(2)
     a.partition(h)
     if n % 2:
         return a[h]
@@ -414,9 +434,7 @@ def reference_gain(gray: np.ndarray, reference: np.ndarray, *, clip: float = 3.0
     The object mask is made at full resolution; the two scalars (gain, noise) are estimated on
     a regular grid subsample of about ``max_samples`` pixels (every k-th row and column), whose
     statistical error (~0.5 % of sigma for 65k pixels) is far below the spread of the noise
-    from frame to frame, at 1/16 of the cost for a 1280 x 800 frame. The start and the passes
-    before the last use every 2nd point of that grid (they only steer the mask to its fixed
-    point); the pass that ends the iteration uses the whole grid.
+    from frame to frame, at 1/16 of the cost for a 1280 x 800 frame.
 
     Parameters
     ----------
@@ -450,15 +468,10 @@ def reference_gain(gray: np.ndarray, reference: np.ndarray, *, clip: float = 3.0
     if np.count_nonzero(sup_s) < 64:
         raise InputError("`background` (reference image): fewer than 64 lit pixels; use an "
                          "image of the lit foil")
-    # The start and the passes before the last are fitted on every 2nd sample of the grid
-    # (1/4 of it: its medians run in the cache, ~10x faster); they only steer the object mask
-    # towards its fixed point. The pass that ends the iteration fits on the whole grid.
-    c = 2 if np.count_nonzero(sup_s[::2, ::2]) >= 256 else 1
     gain = 1.0
     if fit:
-        gc, rc, sc = gs[::c, ::c], rs[::c, ::c], sup_s[::c, ::c]
-        gain = _densest(gc[sc] / rc[sc], 0.2)
-    sigma = _lag_sigma(g, ref, np.float32(gain), lit, step=k * c)
+        gain = _densest(gs[sup_s] / rs[sup_s], 0.2)
+    sigma = _lag_sigma(g, ref, np.float32(gain), lit, step=k)
     mask = np.full(g.shape, 255, np.uint8)          # background (not objects) = 255
     se = np.ones((5, 5), np.uint8)
     n_pass = max(3, int(passes))
@@ -475,15 +488,12 @@ def reference_gain(gray: np.ndarray, reference: np.ndarray, *, clip: float = 3.0
                         "and noise %.3g kept from the previous pass", gain, sigma)
             break
         mask = new
-        last = (it + 1 >= n_pass and changed < 1e-3 * mask.size) or it == n_pass + 3
-        cc = 1 if last or np.count_nonzero(use[::c, ::c]) < 64 else c
-        ug, ur, uu = gs[::cc, ::cc], rs[::cc, ::cc], use[::cc, ::cc]
-        gu, ru = ug[uu], ur[uu]
+        gu, ru = gs[use], rs[use]
         if fit:
             rr = ru.astype(np.float64)    # sums, not np.dot: no BLAS threads, same
             gain = float(np.sum(gu * rr) / np.sum(rr * rr))   # answer on every machine
         sigma = _robust_sigma(gu - np.float32(gain) * ru, g)
-        if last:
+        if it + 1 >= n_pass and changed < 1e-3 * mask.size:
             break
     mask = mask == 0
     return float(gain), float(sigma), mask
@@ -767,7 +777,9 @@ def _segment_classical(gray: np.ndarray, *, polarity: str, min_area_px: int,
             ze, se_ = contrast_map(e, background_px=background_px, passes=background_passes)
             ze = ze * (se_ / sigma)                      # in the detection's noise units
         else:   # the same reference through the same (linear) deconvolution, the same gain
-            ze = ((e - np.float32(gain) * ref.deconvolved) / sigma).astype(np.float32)
+            ze = np.multiply(ref.deconvolved, np.float32(gain))    # in place, as contrast_map
+            np.subtract(e, ze, out=ze)
+            np.divide(ze, np.float32(sigma), out=ze)
         strength_e = {"bright": ze, "dark": -ze, "both": np.abs(ze)}[polarity]
         mask, margin = _local_edge(strength_e, mask, edge_fraction, edge_window_px)
     elif edge_fraction > 0:
