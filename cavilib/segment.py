@@ -80,7 +80,7 @@ def as_gray(image: np.ndarray, *, name: str = "image") -> np.ndarray:
                          f"(rows, cols, 3) BGR")
     if gray.shape[0] < 8 or gray.shape[1] < 8:
         raise InputError(f"`{name}` is {gray.shape[0]}x{gray.shape[1]} px; need at least 8x8")
-    if not np.all(np.isfinite(gray)):
+    if np.issubdtype(image.dtype, np.floating) and not np.all(np.isfinite(gray)):
         raise InputError(f"`{name}` contains NaN or inf; replace them (e.g. np.nan_to_num) first")
     return gray
 
