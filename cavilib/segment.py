@@ -267,7 +267,7 @@ def contrast_map(gray: np.ndarray, *, background_px: float = 64.0, clip: float =
         bg = estimate_background(np.where(out, bg, g), size_px=background_px)
     res = g - bg
     sigma = _robust_sigma(res[::k, ::k], g)
-    z = (res / sigma).astype(np.float32)
+    z = np.divide(res, np.float32(sigma), out=res)      # in place (float32)
     return (z, sigma, 1.0) if return_gain else (z, sigma)
 
 
