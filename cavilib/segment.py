@@ -80,7 +80,7 @@ def as_gray(image: np.ndarray, *, name: str = "image") -> np.ndarray:
                          f"(rows, cols, 3) BGR")
     if gray.shape[0] < 8 or gray.shape[1] < 8:
         raise InputError(f"`{name}` is {gray.shape[0]}x{gray.shape[1]} px; need at least 8x8")
-    if not np.all(np.isfinite(gray)):
+    if np.issubdtype(image.dtype, np.floating) and not np.all(np.isfinite(gray)):
         raise InputError(f"`{name}` contains NaN or inf; replace them (e.g. np.nan_to_num) first")
     return gray
 
@@ -138,7 +138,12 @@ def estimate_background(gray: np.ndarray, *, size_px: float = 64.0) -> np.ndarra
     ix, wx = axis_map(cols, cs)
     iy, wy = axis_map(rows, rs)
     tmp = core[:, ix] * (1 - wx) + core[:, ix + 1] * wx
-    return (tmp[iy] * (1 - wy)[:, None] + tmp[iy + 1] * wy[:, None]).astype(np.float32)
+    out = tmp[iy]                                   # the full-size rows, combined in place
+    out *= (1 - wy)[:, None]
+    low = tmp[iy + 1]
+    low *= wy[:, None]
+    out += low
+    return out
 
 
 def _median_filter(a: np.ndarray, k: int) -> np.ndarray:
@@ -147,13 +152,49 @@ def _median_filter(a: np.ndarray, k: int) -> np.ndarray:
     windows at once (several times faster on the small images of the background)."""
     h = k // 2
     win = np.lib.stride_tricks.sliding_window_view(np.pad(a, h, mode="edge"), (k, k))
-    win = win.reshape(a.shape[0], a.shape[1], k * k)
+    win = win.reshape(a.shape[0], a.shape[1], k * k)     # a copy: partitioned in place
     mid = (k * k) // 2
-    return np.partition(win, mid, axis=-1)[..., mid]
+    win.partition(mid, axis=-1)
+    return win[..., mid].copy()
+
+
+def _median_inplace(a: np.ndarray):
+    """``np.median`` of a 1-D array that may be reordered (the same value, several times faster).
+
+    Large arrays: a bracket ``[lo, hi]`` around the median from the quantiles of a 1/8 subsample
+    (+-4 standard errors), checked by counting the values below and inside it; only the values
+    inside (a few %) are partitioned (the full partition runs out of the cache). Then, or when
+    the bracket misses, one partition at the upper middle, the lower middle as the maximum
+    below it."""
+    n = a.size
+    if n == 0:
+        return np.float64(np.nan)
+    h = n // 2
+    ranks = (h - 1, h) if n % 2 == 0 else (h, h)
+    if n >= 8192:
+        s = a[::8].copy()
+        d = int(np.ceil(4.0 * np.sqrt(s.size) / 2.0))
+        klo, khi = max(0, s.size // 2 - d), min(s.size - 1, s.size // 2 + d)
+        s.partition((klo, khi))
+        lo, hi = s[klo], s[khi]
+        below = int(np.count_nonzero(a < lo))
+        inner = a[(a >= lo) & (a <= hi)]
+        if below <= ranks[0] and below + inner.size > ranks[1]:
+            r0, r1 = ranks[0] - below, ranks[1] - below
+            inner.partition(r1)
+            if r0 == r1:
+                return inner[r1]
+            return (inner[:r1].max() + inner[r1]) / a.dtype.type(2)
+    a.partition(h)
+    if n % 2:
+        return a[h]
+    return (a[:h].max() + a[h]) / a.dtype.type(2)
 
 
 def _robust_sigma(res: np.ndarray, scale_ref: np.ndarray) -> float:
-    mad = float(np.median(np.abs(res - np.median(res))))
+    r = np.asarray(res).ravel()
+    d = np.abs(r - _median_inplace(r.copy()))            # the MAD with two partitions in place
+    mad = float(_median_inplace(d))
     sigma = _MAD_TO_SIGMA * mad
     if sigma <= 0:  # perfectly flat or quantised image: fall back to a tiny positive floor
         sigma = max(float(np.std(res)), 1e-6 * max(1.0, float(np.abs(scale_ref).max())), 1e-12)
@@ -213,7 +254,9 @@ def contrast_map(gray: np.ndarray, *, background_px: float = 64.0, clip: float =
     if reference is not None:
         ref = _check_reference(reference, g.shape)
         gain, sigma, _ = reference_gain(g, ref, clip=clip, passes=passes, fit=fit_gain)
-        z = ((g - np.float32(gain) * ref) / sigma).astype(np.float32)
+        z = np.multiply(ref, np.float32(gain))       # (g - gain ref) / sigma, in place
+        np.subtract(g, z, out=z)
+        np.divide(z, np.float32(sigma), out=z)
         return (z, sigma, gain) if return_gain else (z, sigma)
     bg = estimate_background(g, size_px=background_px)
     k = _sample_step(g.shape, 65_536)      # the noise from a regular ~65k-pixel subsample
@@ -224,7 +267,7 @@ def contrast_map(gray: np.ndarray, *, background_px: float = 64.0, clip: float =
         bg = estimate_background(np.where(out, bg, g), size_px=background_px)
     res = g - bg
     sigma = _robust_sigma(res[::k, ::k], g)
-    z = (res / sigma).astype(np.float32)
+    z = np.divide(res, np.float32(sigma), out=res)      # in place (float32)
     return (z, sigma, 1.0) if return_gain else (z, sigma)
 
 
@@ -344,7 +387,8 @@ def _densest(values: np.ndarray, frac: float) -> float:
     return float(v[i + h // 2])
 
 
-def _lag_sigma(res: np.ndarray, support: np.ndarray, lag: int = 3, step: int = 1) -> float:
+def _lag_sigma(g: np.ndarray, ref: np.ndarray, gain: np.float32, lit: float,
+               lag: int = 3, step: int = 1) -> float:
     """Noise from differences of pixels ``lag`` apart (rows and columns), robust (MAD).
 
     Extended objects (a sheet covering most of the frame) barely change over a few pixels, so
@@ -352,17 +396,19 @@ def _lag_sigma(res: np.ndarray, support: np.ndarray, lag: int = 3, step: int = 1
     breaks down beyond 50 %). At 3 px the blur of the optics and of the remap no longer
     correlates the noise, so ``MAD / sqrt(2)`` is close to the pixel noise (textured objects
     only raise it: a safe start for the object mask). ``step`` > 1: only the pairs starting
-    on every ``step``-th row and column (a regular ``1 / step**2`` subsample)."""
-    r, s_ = res[::step, ::step], support[::step, ::step]
-    # pairs (r, c) - (r, c + lag) and (r, c) - (r + lag, c), starting on the subsample grid
-    h = res[::step, lag::step][:, :r.shape[1]]
-    v = res[lag::step, ::step][:r.shape[0]]
-    hs = support[::step, lag::step][:, :r.shape[1]]
-    vs = support[lag::step, ::step][:r.shape[0]]
+    on every ``step``-th row and column (a regular ``1 / step**2`` subsample). The residual
+    is ``g - gain ref`` on the support ``ref >= lit``, evaluated only at the pixels the pairs
+    use, not over the whole frame."""
+    def at(r0, c0):
+        gg, rr = g[r0::step, c0::step], ref[r0::step, c0::step]
+        return gg - gain * rr, rr >= lit
+    r, s_ = at(0, 0)
+    h, hs = at(0, lag)
+    v, vs = at(lag, 0)
     d = [h - r[:, :h.shape[1]], v - r[:v.shape[0]]]
     m = [hs & s_[:, :h.shape[1]], vs & s_[:vs.shape[0]]]
     vals = np.concatenate([di[mi] for di, mi in zip(d, m)])
-    return _robust_sigma(vals, res) / np.sqrt(2.0)
+    return _robust_sigma(vals, g) / np.sqrt(2.0)
 
 
 def _sample_step(shape, max_samples: int) -> int:
@@ -417,15 +463,15 @@ def reference_gain(gray: np.ndarray, reference: np.ndarray, *, clip: float = 3.0
     ref = np.asarray(reference, dtype=np.float32)
     k = _sample_step(g.shape, max_samples)
     gs, rs = g[::k, ::k], ref[::k, ::k]
-    support = ref >= 0.25 * float(np.quantile(rs, 0.95))
-    sup_s = support[::k, ::k]
+    lit = 0.25 * float(np.quantile(rs, 0.95))
+    sup_s = rs >= lit
     if np.count_nonzero(sup_s) < 64:
         raise InputError("`background` (reference image): fewer than 64 lit pixels; use an "
                          "image of the lit foil")
     gain = 1.0
     if fit:
         gain = _densest(gs[sup_s] / rs[sup_s], 0.2)
-    sigma = _lag_sigma(g - np.float32(gain) * ref, support, step=k)
+    sigma = _lag_sigma(g, ref, np.float32(gain), lit, step=k)
     mask = np.full(g.shape, 255, np.uint8)          # background (not objects) = 255
     se = np.ones((5, 5), np.uint8)
     n_pass = max(3, int(passes))
@@ -442,10 +488,11 @@ def reference_gain(gray: np.ndarray, reference: np.ndarray, *, clip: float = 3.0
                         "and noise %.3g kept from the previous pass", gain, sigma)
             break
         mask = new
+        gu, ru = gs[use], rs[use]
         if fit:
-            rr = rs[use].astype(np.float64)    # sums, not np.dot: no BLAS threads, same
-            gain = float(np.sum(gs[use] * rr) / np.sum(rr * rr))   # answer on every machine
-        sigma = _robust_sigma(gs[use] - np.float32(gain) * rs[use], g)
+            rr = ru.astype(np.float64)    # sums, not np.dot: no BLAS threads, same
+            gain = float(np.sum(gu * rr) / np.sum(rr * rr))   # answer on every machine
+        sigma = _robust_sigma(gu - np.float32(gain) * ru, g)
         if it + 1 >= n_pass and changed < 1e-3 * mask.size:
             break
     mask = mask == 0
@@ -498,12 +545,13 @@ def _fill_holes(mask: np.ndarray) -> np.ndarray:
 
 def _hysteresis(strength: np.ndarray, low: float, high: float) -> np.ndarray:
     """Pixels above ``low`` connected (8-neighbourhood) to at least one pixel above ``high``."""
-    weak = (strength > low).astype(np.uint8)
+    weak = cv2.compare(strength, float(low), cv2.CMP_GT)          # 255 / 0
     n, lab = cv2.connectedComponents(weak, connectivity=8, ltype=cv2.CV_32S)
     has_strong = np.zeros(n, bool)
-    has_strong[lab[strength > high]] = True      # the few strong pixels mark their regions
+    strong = np.flatnonzero(cv2.compare(strength, float(high), cv2.CMP_GT))
+    has_strong[np.take(lab.ravel(), strong)] = True   # the few strong pixels mark their regions
     has_strong[0] = False
-    return has_strong[lab].astype(np.uint8)
+    return np.take(has_strong.view(np.uint8), lab)
 
 
 def _group_quantile(values: np.ndarray, groups: np.ndarray, n_groups: int,
@@ -586,12 +634,15 @@ def deconvolve_gaussian(gray: np.ndarray, sigma_px: float, *,
     bb, br = h - rows - pad, w - cols - pad
     if max(bb, br) >= min(rows, cols):   # reflection longer than the image: numpy's padding
         gp = np.pad(g, ((bt, bb), (bl, br)), mode="reflect", reflect_type="odd")
-    else:   # odd reflection = 2 x edge - even reflection, rows then columns (as np.pad)
-        gp = g
-        for b in ((bt, bb, 0, 0), (0, 0, bl, br)):
-            even = cv2.copyMakeBorder(gp, *b, cv2.BORDER_REFLECT_101)
-            edge = cv2.copyMakeBorder(gp, *b, cv2.BORDER_REPLICATE)
-            gp = cv2.addWeighted(edge, 2.0, even, -1.0, 0.0)
+    else:   # odd reflection = 2 x edge - even reflection, rows then columns (as np.pad):
+        # one even reflection of both axes, then only the border strips are corrected
+        gp = cv2.copyMakeBorder(g, bt, bb, bl, br, cv2.BORDER_REFLECT_101)
+        for sl, edge in ((np.s_[:bt], np.s_[bt:bt + 1]),
+                         (np.s_[h - bb:], np.s_[h - bb - 1:h - bb])):
+            gp[sl] = 2.0 * gp[edge] - gp[sl]         # rows (full width, corners included)
+        for sl, edge in ((np.s_[:, :bl], np.s_[:, bl:bl + 1]),
+                         (np.s_[:, w - br:], np.s_[:, w - br - 1:w - br])):
+            gp[sl] = 2.0 * gp[edge] - gp[sl]         # then columns
     spec = cv2.dft(gp)                   # real input: packed (CCS) spectrum, float32
     spec = cv2.mulSpectrums(spec, _wiener_ccs(h, w, float(sigma_px), float(regularisation)), 0)
     out = cv2.idft(spec, flags=cv2.DFT_SCALE | cv2.DFT_REAL_OUTPUT)
@@ -629,13 +680,20 @@ def _local_edge(strength_e: np.ndarray, region: np.ndarray, frac: float,
     """
     k = _odd(2 * window_px + 1)
     se = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
-    plateau = cv2.dilate(np.where(region > 0, strength_e, 0).astype(np.float32), se)
-    ratio = strength_e / np.maximum(plateau, 1e-6)
+    inside = region > 0
+    plateau = np.zeros(strength_e.shape, np.float32)
+    np.copyto(plateau, strength_e, where=inside)
+    plateau = cv2.dilate(plateau, se)
+    # ratio - frac, in place (float32 throughout)
+    d = np.divide(strength_e, np.maximum(plateau, np.float32(1e-6), out=plateau), out=plateau)
+    np.subtract(d, np.float32(frac), out=d)
     # normalised to [-1, 1]: -1 at the outside plateau, 0 at the edge level, +1 at the inside
     # plateau, so that the margin looks like a blurred unit step whatever the contrast
-    margin = np.where(ratio >= frac, (ratio - frac) / (1.0 - frac), (ratio - frac) / frac)
-    margin = np.clip(margin, -1.0, 1.0).astype(np.float32)
-    mask = ((region > 0) & (margin >= 0)).astype(np.uint8)
+    pos = d >= 0
+    margin = np.divide(d, np.float32(frac))
+    np.divide(d, np.float32(1.0 - frac), out=margin, where=pos)
+    np.clip(margin, np.float32(-1.0), np.float32(1.0), out=margin)
+    mask = (inside & pos).view(np.uint8)
     return mask, margin
 
 
@@ -673,9 +731,11 @@ def _compact_labels(lab: np.ndarray, min_area_px: int) -> np.ndarray:
     counts = np.bincount(lab.ravel())
     keep = counts >= max(1, min_area_px)
     keep[0] = False
+    if keep[1:].all() and lab.dtype == np.int32:    # already 1..n, nothing to drop
+        return lab
     lut = np.zeros(counts.size, np.int32)
     lut[keep] = np.arange(1, int(keep.sum()) + 1, dtype=np.int32)
-    return lut[lab]
+    return np.take(lut, lab)                         # a gather (faster than lut[lab])
 
 
 def _segment_classical(gray: np.ndarray, *, polarity: str, min_area_px: int,
@@ -717,7 +777,9 @@ def _segment_classical(gray: np.ndarray, *, polarity: str, min_area_px: int,
             ze, se_ = contrast_map(e, background_px=background_px, passes=background_passes)
             ze = ze * (se_ / sigma)                      # in the detection's noise units
         else:   # the same reference through the same (linear) deconvolution, the same gain
-            ze = ((e - np.float32(gain) * ref.deconvolved) / sigma).astype(np.float32)
+            ze = np.multiply(ref.deconvolved, np.float32(gain))    # in place, as contrast_map
+            np.subtract(e, ze, out=ze)
+            np.divide(ze, np.float32(sigma), out=ze)
         strength_e = {"bright": ze, "dark": -ze, "both": np.abs(ze)}[polarity]
         mask, margin = _local_edge(strength_e, mask, edge_fraction, edge_window_px)
     elif edge_fraction > 0:
@@ -776,12 +838,13 @@ def _interp_cubic(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     y = np.clip(np.asarray(y, float), 0, rows - 1)
     x0, y0 = np.floor(x).astype(np.int64), np.floor(y).astype(np.int64)
     wx, wy = _keys_weights(x - x0), _keys_weights(y - y0)
+    flat = img.ravel()
+    cc = [np.clip(x0 + i - 1, 0, cols - 1) for i in range(4)]   # the 4 columns, once
     out = np.zeros(x.shape, np.float64)
     for j in range(4):                          # 4 x 4 taps, each vectorised over all points
-        rr = np.clip(y0 + j - 1, 0, rows - 1)
+        base = np.clip(y0 + j - 1, 0, rows - 1) * cols
         for i in range(4):
-            cc = np.clip(x0 + i - 1, 0, cols - 1)
-            out += wy[:, j] * wx[:, i] * img[rr, cc]
+            out += wy[:, j] * wx[:, i] * np.take(flat, base + cc[i])
     return out
 
 
@@ -790,10 +853,10 @@ def _nearest_pixels(px, shape):
     ``floor(x + 0.5)`` of each point inside an image of ``shape`` (rows, cols)."""
     p = np.asarray(px, dtype=np.float64).reshape(-1, 2)
     rows, cols = shape
-    ok = np.all(np.isfinite(p), axis=1)
-    c = np.where(ok, np.floor(p[:, 0] + 0.5), -1)
-    r = np.where(ok, np.floor(p[:, 1] + 0.5), -1)
-    inside = ok & (c >= 0) & (c < cols) & (r >= 0) & (r < rows)
+    c = np.floor(p[:, 0] + 0.5)
+    r = np.floor(p[:, 1] + 0.5)
+    # NaN compares False and +-inf falls outside: non-finite points are not inside
+    inside = (c >= 0) & (c < cols) & (r >= 0) & (r < rows)
     return p, inside, r[inside].astype(np.int64), c[inside].astype(np.int64)
 
 
@@ -818,11 +881,13 @@ def sample_margin(labels: np.ndarray, margin: np.ndarray, px: np.ndarray):
     if m.shape != lab.shape:
         raise InputError(f"`margin` is {m.shape}, `labels` is {lab.shape}; they must match")
     p, inside, ri, ci = _nearest_pixels(px, lab.shape)
-    grown = cv2.dilate(lab.astype(np.float32), np.ones((3, 3), np.uint8)).astype(np.int64)
-    grown = np.where(lab > 0, lab, grown)            # a pixel keeps its own label
+    # the labels dilated by one pixel (exact in float32 below 2**24), read only at the points
+    grown = cv2.dilate(lab.astype(np.float32), np.ones((3, 3), np.uint8))
+    at = ri * lab.shape[1] + ci                      # flat pixel index of each inside point
+    own = np.take(lab.ravel(), at).astype(np.int64)
     out_lab = np.zeros(len(p), np.int64)
     out_m = np.full(len(p), -1.0)
-    out_lab[inside] = grown[ri, ci]
+    out_lab[inside] = np.where(own > 0, own, np.take(grown.ravel(), at).astype(np.int64))
     # the margin only matters where there is a candidate label: interpolate only there
     cand = np.flatnonzero(inside)[out_lab[inside] > 0]
     out_m[cand] = _interp_cubic(m, p[cand, 0], p[cand, 1])
@@ -1038,7 +1103,13 @@ def regionprops_table(labels: np.ndarray, *, image: np.ndarray | None = None) ->
     if fg.size == 0:
         return pd.DataFrame({c: pd.Series(dtype=float) for c in _PROP_COLUMNS}).astype(
             {"label": np.int64, "area_px": np.int64, "touches_border": bool})
-    ids, inv = np.unique(flat[fg], return_inverse=True)
+    # label -> row without sorting the pixels (labels are small integers: a lookup table)
+    vals = flat[fg]
+    present = np.bincount(vals)
+    ids = np.flatnonzero(present)
+    lut = np.zeros(present.size, np.int64)
+    lut[ids] = np.arange(ids.size)
+    inv = np.take(lut, vals)
     n = ids.size
     y, x = np.divmod(fg, cols)
     xf, yf = x.astype(np.float64), y.astype(np.float64)
@@ -1054,12 +1125,16 @@ def regionprops_table(labels: np.ndarray, *, image: np.ndarray | None = None) ->
     major, minor = 4.0 * np.sqrt(l1), 4.0 * np.sqrt(l2)
     ecc = np.where(l1 > 0, np.sqrt(1.0 - l2 / np.where(l1 > 0, l1, 1.0)), 0.0)
     orient = 0.5 * np.arctan2(2.0 * mxy, mxx - myy)
-    # bounding boxes: sort pixels by label, min/max by reduceat
-    order = np.argsort(inv, kind="stable")
-    starts = np.concatenate([[0], np.cumsum(area[:-1].astype(np.int64))])
-    xs, ys = x[order], y[order]
-    x0, x1 = np.minimum.reduceat(xs, starts), np.maximum.reduceat(xs, starts) + 1
-    y0, y1 = np.minimum.reduceat(ys, starts), np.maximum.reduceat(ys, starts) + 1
+    # bounding boxes: unbuffered min / max per label (no sort of the pixels)
+    big = np.iinfo(np.int64).max
+    x0, y0 = np.full(n, big, np.int64), np.full(n, big, np.int64)
+    x1, y1 = np.full(n, -1, np.int64), np.full(n, -1, np.int64)
+    np.minimum.at(x0, inv, x)
+    np.minimum.at(y0, inv, y)
+    np.maximum.at(x1, inv, x)
+    np.maximum.at(y1, inv, y)
+    x1 += 1
+    y1 += 1
     border = (x0 == 0) | (y0 == 0) | (x1 == cols) | (y1 == rows)
     if gray is not None:
         mean_i = np.bincount(inv, gray.ravel()[fg].astype(np.float64), n) / area
@@ -1223,7 +1298,7 @@ def filter_objects(props: pd.DataFrame, *, z_max: float = 3.0, z_side: str = "up
     out["ransac_resid"] = resid
     kept = out.loc[~removed_mask].reset_index(drop=True)
     removed = out.loc[removed_mask].assign(reason=reason[removed_mask].astype(str))
-    if len(removed):
+    if len(removed) and log.isEnabledFor(logging.INFO):     # (value_counts costs ~1 ms)
         log.info("filter_objects removed %d of %d objects: %s", len(removed), n,
                  removed["reason"].value_counts().to_dict())
     return kept, removed.reset_index(drop=True)
