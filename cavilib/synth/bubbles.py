@@ -125,7 +125,7 @@ _SHED_SPEED = 0.7          # convection speed of the shed vortices / the local s
 _SPAN_MARGIN_MM = 8.0
 _ALBEDO = 0.34             # diffuse foil
 _TUNNEL_DARK = 0.05
-_CELL_MM = 2.0             # cells of the (s, y) -> pixel bounding-box lookup
+_CELL_MM = 0.5             # cells of the (s, y) -> pixel bounding-box lookup
 _CHORD_MM = 200.0
 _THICK = 0.15
 _MODEL_VERSION = 5         # bump when the world's model changes: invalidates cached twin tables
@@ -670,10 +670,14 @@ def _shape_rows(world, ids):
     return world._arrays["shape"][ids]
 
 
-def _inside_q(s, y, st, shape, *, chord_mm: float = _CHORD_MM, t: float = _THICK):
-    """Normalised radius q (inside where q < 1) of points (s, y) for one footprint state."""
+def _inside_q(s, y, st, shape, *, chord_mm: float = _CHORD_MM, t: float = _THICK,
+              s_c: float | None = None):
+    """Normalised radius q (inside where q < 1) of points (s, y) for one footprint state
+    (``s_c``: the footprint centre's arc length [mm], computed from ``st["x_c"]`` if None)."""
     # in the precision of (s, y) (float32 for the foil views): Python floats keep it
-    s_c = float(arc_length_mm(st["x_c"], chord_mm=chord_mm, t=t))
+    if s_c is None:
+        s_c = float(arc_length_mm(st["x_c"], chord_mm=chord_mm, t=t))
+    s_c = float(s_c)
     u = (s - s_c) / float(st["a_mm"])
     v = (y - float(st["y_mm"])) / float(st["b_mm"])
     r = np.hypot(u, v)
@@ -944,7 +948,7 @@ def _view_dir(camera, window, pose, ss, foil=(_CHORD_MM, _THICK)):
     blob = repr((camera.K.tobytes(), camera.dist.tobytes(), camera.R.tobytes(),
                  camera.T.tobytes(), tuple(camera.image_size), camera.name, repr(window),
                  int(ss), np.asarray(pose.offset_mm, float).tobytes(),
-                 np.asarray(pose.angles_deg, float).tobytes(), TWIN_VERSION)
+                 np.asarray(pose.angles_deg, float).tobytes(), TWIN_VERSION, _CELL_MM)
                 + (() if tuple(foil) == (_CHORD_MM, _THICK) else (tuple(foil),)))
     return _VIEW_DISK["dir"] / f"foilview_{hashlib.sha256(blob.encode()).hexdigest()[:16]}"
 
@@ -1116,25 +1120,34 @@ def _paint(world, t_s, view, rad, lab, dirty):
             rad[rr, cc] = _sheet_radiance(s[m], y[m], t_s, rad[rr, cc], world.seed)
             lab[rr, cc] = bid + 1
     shape_all = world._arrays["shape"]
-    for row in st[st["kind"] == KIND_SINGLE].itertuples(index=False):
-        r = max(row.a_mm, row.b_mm) * 1.15
-        s_c = float(arc_length_mm(row.x_c, chord_mm=world.chord_mm, t=world.t))
-        box = _box(view, s_c - r, s_c + r, row.y_mm - r, row.y_mm + r)
-        if box is None:
-            continue
-        r0, r1, c0, c1 = box
-        S = view.s_mm[r0:r1, c0:c1]
-        Y = view.y_mm[r0:r1, c0:c1]
-        with np.errstate(invalid="ignore"):
-            q, u, v = _inside_q(S, Y, row._asdict(), shape_all[row.bubble_id],
-                                chord_mm=world.chord_mm, t=world.t)
-            inside = q < 1.0
-        if not inside.any():
-            continue
-        dirty.append(_aligned(box, ss, rad.shape))
-        patch = rad[r0:r1, c0:c1]
-        patch[inside] = _bubble_radiance(q[inside], u[inside], v[inside], patch[inside])
-        lab[r0:r1, c0:c1][inside] = row.bubble_id + 1
+    single = st[st["kind"] == KIND_SINGLE]
+    if len(single):
+        ids = single["bubble_id"].to_numpy(np.int64)
+        shp = shape_all[ids]
+        # q < 1 needs |s - s_c| < a * bound and |y - y_c| < b * bound (bound = 1 + |c2| + |c3|
+        # + |c4| >= rho): the box of exactly that (s, y) rectangle holds every inside sample
+        bound = 1.0 + np.abs(shp[:, 1:4]).sum(axis=1)
+        s_cs = arc_length_mm(single["x_c"].to_numpy(float), chord_mm=world.chord_mm, t=world.t)
+        ra = single["a_mm"].to_numpy(float) * bound
+        rb = single["b_mm"].to_numpy(float) * bound
+        yc = single["y_mm"].to_numpy(float)
+        for k, row in enumerate(single.itertuples(index=False)):
+            box = _box(view, s_cs[k] - ra[k], s_cs[k] + ra[k], yc[k] - rb[k], yc[k] + rb[k])
+            if box is None:
+                continue
+            r0, r1, c0, c1 = box
+            S = view.s_mm[r0:r1, c0:c1]
+            Y = view.y_mm[r0:r1, c0:c1]
+            with np.errstate(invalid="ignore"):
+                q, u, v = _inside_q(S, Y, row._asdict(), shp[k], chord_mm=world.chord_mm,
+                                    t=world.t, s_c=s_cs[k])
+                inside = q < 1.0
+            if not inside.any():
+                continue
+            dirty.append(_aligned(box, ss, rad.shape))
+            patch = rad[r0:r1, c0:c1]
+            patch[inside] = _bubble_radiance(q[inside], u[inside], v[inside], patch[inside])
+            lab[r0:r1, c0:c1][inside] = row.bubble_id + 1
     free = st[st["kind"] == KIND_FREE]
     if len(free):
         _render_free(world, free, view, rad, lab, dirty)

@@ -45,7 +45,7 @@ def condition_window(params, rig: TwinRig | None = None) -> Window | None:
 
 #: Version of the twin's rendering code: bump it whenever a change to cavilib/synth alters what
 #: a part renders, so every cached part made by the old code is rebuilt.
-TWIN_VERSION = 7
+TWIN_VERSION = 8
 
 # the true rig (cameras, lenses, window at atmospheric pressure) and the rendering resolution
 _RIG = ("twin.image_size", "twin.fast_image_size", "twin.refraction", "twin.lens_seed",

@@ -14,7 +14,7 @@ import numpy as np
 from ..optics import Camera, Window, pixel_rays, trace_to_water
 
 __all__ = ["RayTable", "ray_table", "sensor_image", "block_mean", "expose_pixels", "lighting_field",
-           "intersect_plane"]
+           "intersect_plane", "noise_bank"]
 
 
 @dataclass(frozen=True)
@@ -86,11 +86,49 @@ def lighting_field(image_size, *, rng: np.random.Generator, strength: float = 0.
 
 def block_mean(radiance: np.ndarray, ss: int) -> np.ndarray:
     """Pixel integration: the mean of each ``ss`` x ``ss`` block of a supersampled radiance,
-    as float32 ((rows // ss, cols // ss))."""
+    as float32 ((rows // ss, cols // ss)).
+
+    Summed in float32 as ``ss`` strided column slices, then ``ss`` strided row slices (a fixed
+    order per block, so a box integrated alone gives exactly the whole image's pixels), ~7x
+    faster than a reshaped numpy mean.
+    """
+    img = np.asarray(radiance, np.float32)
     if ss == 1:
-        return np.asarray(radiance, np.float32)
-    h, w = radiance.shape[0] // ss, radiance.shape[1] // ss
-    return radiance[:h * ss, :w * ss].reshape(h, ss, w, ss).mean(axis=(1, 3)).astype(np.float32)
+        return img
+    h, w = img.shape[0] // ss, img.shape[1] // ss
+    img = img[:h * ss, :w * ss]
+    cols = img[:, 0::ss].copy()
+    for k in range(1, ss):
+        cols += img[:, k::ss]
+    out = cols[0::ss].copy()
+    for k in range(1, ss):
+        out += cols[k::ss]
+    out *= np.float32(1.0 / (ss * ss))
+    return out
+
+
+#: The sensor's noise bank: standard normal float32 deviates drawn once per process from a
+#: fixed seed; a frame takes a contiguous run of it at an offset drawn from the frame's own
+#: generator (see :func:`expose_pixels`).
+_BANK: dict = {}
+_BANK_SEED = 0x5E7500
+
+
+def noise_bank(n: int) -> np.ndarray:
+    """The float32 standard normal bank from which images of ``n`` pixels draw their noise.
+
+    Its length, ``max(2**22, 4 n)``, depends on ``n`` only, so a frame's noise is a function of
+    its size and its generator alone (deterministic in every process).
+    """
+    size = max(1 << 22, 4 * int(n))
+    bank = _BANK.get(size)
+    if bank is None:
+        bank = np.random.default_rng(_BANK_SEED).standard_normal(size, dtype=np.float32)
+        bank.setflags(write=False)
+        if len(_BANK) > 2:
+            _BANK.pop(next(iter(_BANK)))
+        _BANK[size] = bank
+    return bank
 
 
 def sensor_image(radiance: np.ndarray, ss: int, *, rng: np.random.Generator,
@@ -123,7 +161,11 @@ def expose_pixels(img: np.ndarray, *, rng: np.random.Generator,
     read noise (``read_noise_e`` [e-] rms) are drawn together as one float32 Gaussian of variance
     ``electrons + read_noise_e**2``: at the counts of a lit pixel (hundreds to thousands of
     electrons, one grey level is ``full_well_e / 255`` = 31 e-) the Poisson law is that Gaussian
-    to well below a grey level, and the draw is 6x cheaper.
+    to well below a grey level. The unit deviates are a contiguous run of the process's
+    :func:`noise_bank` at an offset drawn from ``rng`` (i.i.d. within the frame; two frames
+    share a pixel's deviate only if their offsets coincide, chance ~1e-7), which costs nothing
+    against a fresh draw of a million deviates per frame (~10 ms). The arithmetic is float32
+    in OpenCV, rounded half to even and saturated like ``np.clip(np.round(x), 0, top)``.
 
     Returns
     -------
@@ -131,12 +173,25 @@ def expose_pixels(img: np.ndarray, *, rng: np.random.Generator,
     """
     img = np.asarray(img, np.float32)
     if blur_px > 0:
-        img = cv2.GaussianBlur(img, (0, 0), blur_px)
+        e = cv2.GaussianBlur(img, (0, 0), blur_px)
+    else:
+        e = img.copy()
     if lighting is not None:
-        img = img * lighting
-    electrons = np.clip(img * np.float32(exposure), 0, None) * np.float32(full_well_e)
-    sigma = np.sqrt(electrons + np.float32(read_noise_e) ** 2)
-    electrons += sigma * rng.standard_normal(electrons.shape, dtype=np.float32)
+        cv2.multiply(e, np.asarray(lighting, np.float32), dst=e,
+                     scale=float(exposure) * float(full_well_e))
+    else:
+        cv2.multiply(e, float(exposure) * float(full_well_e), dst=e)
+    np.maximum(e, np.float32(0.0), out=e)
+    sigma = cv2.add(e, float(read_noise_e) ** 2)
+    cv2.sqrt(sigma, dst=sigma)
+    n = e.size
+    bank = noise_bank(n)
+    off = int(rng.integers(0, bank.size - n + 1))
+    cv2.multiply(sigma, bank[off:off + n].reshape(e.shape), dst=sigma)
+    cv2.add(e, sigma, dst=e)
     top = 2 ** bit_depth - 1
-    out = np.clip(np.round(electrons * np.float32(top / full_well_e)), 0, top)
-    return out.astype(np.uint8 if bit_depth <= 8 else np.uint16)
+    cv2.multiply(e, top / float(full_well_e), dst=e)
+    if bit_depth <= 8:
+        np.maximum(e, np.float32(0.0), out=e)        # then |x| = x: saturating uint8 cast
+        return cv2.convertScaleAbs(e)
+    return np.clip(np.round(e), 0, top).astype(np.uint16)
