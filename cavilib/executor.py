@@ -10,8 +10,9 @@ Results always come back in the order of ``items``, and are identical whichever 
 Executor specification (a dict, e.g. the ``executor`` block of a params file):
 
 ``kind``
-    ``"serial"`` (default), ``"process"`` (``concurrent.futures.ProcessPoolExecutor`` with the
-    ``spawn`` start method, safe with OpenCV/BLAS threads and on every OS) or ``"dask"``
+    ``"serial"`` (default), ``"process"`` (``concurrent.futures.ProcessPoolExecutor``, workers
+    forked from a ``forkserver`` that has imported cavilib once, ``spawn`` where the OS has no
+    fork server; both safe with OpenCV/BLAS threads) or ``"dask"``
     (``dask.distributed``).
 ``workers``
     Number of worker processes (default 2).
@@ -207,7 +208,7 @@ def run_frames(func: Callable[..., Any], items: Iterable, *, executor: dict | No
     log.info("run_frames: %d items in %d chunks on %s x%d", len(items), len(chunks), kind,
              spec["workers"])
     if kind == "process":
-        ctx = multiprocessing.get_context("spawn")
+        ctx = _pool_context()
         init = {} if blob is None else {"initializer": _init_worker, "initargs": (blob,)}
         task = _apply_chunk if blob is None else _apply_chunk_shipped
         with ProcessPoolExecutor(max_workers=min(spec["workers"], len(chunks)),
@@ -217,6 +218,28 @@ def run_frames(func: Callable[..., Any], items: Iterable, *, executor: dict | No
     else:
         parts = _run_dask(func, chunks, spec, progress, setup)
     return [r for part in parts for r in part]
+
+
+#: Modules the fork server imports once, so a worker forked from it starts with them loaded.
+_PRELOAD = ["cavilib.stages.cavities", "cavilib.stages.bubbles", "cavilib.synth.bubbles",
+            "cavilib.synth.fastcam"]
+
+
+def _pool_context():
+    """The start method of the process pool's workers.
+
+    ``forkserver`` where the OS has it (Linux, macOS): a single-threaded server process, started
+    once per parent process like a ``spawn`` worker (same interpreter, same environment, e.g.
+    the pinned SIMD level), imports cavilib's stages once; every worker of every later pool is
+    a fork of it, so a pool starts in milliseconds instead of each worker importing numpy,
+    pandas, OpenCV and cavilib afresh (~3-5 s). ``spawn`` elsewhere. Both are safe with the
+    parent's OpenCV/BLAS threads (the parent is never forked).
+    """
+    if "forkserver" in multiprocessing.get_all_start_methods():
+        ctx = multiprocessing.get_context("forkserver")
+        ctx.set_forkserver_preload(_PRELOAD)
+        return ctx
+    return multiprocessing.get_context("spawn")
 
 
 def _pickled_setup(setup) -> bytes:

@@ -126,6 +126,7 @@ _SPAN_MARGIN_MM = 8.0
 _ALBEDO = 0.34             # diffuse foil
 _TUNNEL_DARK = 0.05
 _CELL_MM = 0.5             # cells of the (s, y) -> pixel bounding-box lookup
+_FREE_STRIDE = 6           # coarse sample stride of the free bubbles' first pass
 _CHORD_MM = 200.0
 _THICK = 0.15
 _MODEL_VERSION = 5         # bump when the world's model changes: invalidates cached twin tables
@@ -1178,35 +1179,72 @@ def render_reference(camera: Camera, window: Window | None, pose: FoilPose, *,
 
 
 def _render_free(world, free, view, rad, lab, dirty):
-    """Free bubbles: bright spheres 1-5 mm off the wall (ray-sphere intersection)."""
+    """Free bubbles: bright spheres 1-5 mm off the wall (ray-sphere intersection).
+
+    A sphere's samples are found in two passes over the (s, y) box around its foot (wide, for
+    the parallax of a sphere off the wall): the closest approach to the centre of the rays of
+    every ``_FREE_STRIDE``-th sample, which bounds where the sphere can be (between a sample
+    and its nearest coarse sample the closest-approach distance changes by at most
+    ``L sqrt(2) (k - 1)``, ``L`` the largest change per sample on the coarse grid; the coarse
+    rays within ``R + 2 L k`` are kept), then the exact test on the samples around those only.
+    The closest-approach vector ``w = oc - (oc . d) d`` (``oc`` from the centre to the ray's
+    origin, unit ``d``) keeps float32 exact to ~1e-4 mm where ``(oc . d)**2 - |oc|**2``
+    would cancel.
+    """
     pose = world.pose
-    R = pose.matrix
     o_all, d_all = view.table.origin, view.table.direction
-    for row in free.itertuples(index=False):
-        x_c = row.x_c
-        nb = _body_normal(x_c, t=world.t, chord_mm=world.chord_mm)
-        zb = float(naca_section(x_c, t=world.t, chord_mm=world.chord_mm))
-        cb = np.array([row.x_mm, row.y_mm, zb]) + nb * (row.z_off_mm + row.R_mm)
-        c = R @ cb + pose.offset_mm
-        s_c = float(arc_length_mm(x_c, chord_mm=world.chord_mm, t=world.t))
-        m = row.z_off_mm * 1.2 + 2 * row.R_mm + 1.0
-        box = _box(view, s_c - m, s_c + m, row.y_mm - m, row.y_mm + m)
+    k = _FREE_STRIDE
+    x_c = free["x_c"].to_numpy(float)
+    nb = _body_normal(x_c, t=world.t, chord_mm=world.chord_mm)
+    zb = naca_section(x_c, t=world.t, chord_mm=world.chord_mm)
+    R_mm = free["R_mm"].to_numpy(float)
+    z_off = free["z_off_mm"].to_numpy(float)
+    cb = (np.column_stack([free["x_mm"].to_numpy(float), free["y_mm"].to_numpy(float), zb])
+          + nb * (z_off + R_mm)[:, None])
+    centres = (cb @ pose.matrix.T + pose.offset_mm).astype(np.float32)
+    s_cs = arc_length_mm(x_c, chord_mm=world.chord_mm, t=world.t)
+    margins = z_off * 1.2 + 2 * R_mm + 1.0
+    y_cs = free["y_mm"].to_numpy(float)
+    ids = free["bubble_id"].to_numpy(np.int64)
+    for j in range(len(free)):
+        m, R = margins[j], float(R_mm[j])
+        box = _box(view, s_cs[j] - m, s_cs[j] + m, y_cs[j] - m, y_cs[j] + m)
         if box is None:
             continue
         r0, r1, c0, c1 = box
-        o = o_all[r0:r1, c0:c1].astype(np.float64)
-        d = d_all[r0:r1, c0:c1].astype(np.float64)
-        oc = o - c
-        bq = np.sum(oc * d, axis=-1)
-        disc = bq ** 2 - (np.sum(oc * oc, axis=-1) - row.R_mm ** 2)
+        w = _closest_approach(o_all[r0:r1:k, c0:c1:k], d_all[r0:r1:k, c0:c1:k], centres[j])
+        dist = _norm(w)
+        # the largest change of w per coarse step (k samples), along rows and columns
+        lip = max([float(_norm(np.diff(w, axis=ax)).max()) for ax in (0, 1)
+                   if w.shape[ax] > 1] or [0.0])
+        near = dist < R + 2.0 * lip
+        if not near.any():
+            continue
+        rows = np.flatnonzero(near.any(axis=1))
+        cols = np.flatnonzero(near.any(axis=0))
+        f0, f1 = max(r0, r0 + (rows[0] - 1) * k), min(r1, r0 + (rows[-1] + 1) * k + 1)
+        g0, g1 = max(c0, c0 + (cols[0] - 1) * k), min(c1, c0 + (cols[-1] + 1) * k + 1)
+        w = _closest_approach(o_all[f0:f1, g0:g1], d_all[f0:f1, g0:g1], centres[j])
+        disc = np.float32(R * R) - np.einsum("...i,...i->...", w, w)
         hit = disc > 0
         if not hit.any():
             continue
-        depth = np.sqrt(np.clip(disc, 0, None)) / row.R_mm     # 1 at the centre, 0 at the limb
-        dirty.append(_aligned(box, view.ss, rad.shape))
-        patch = rad[r0:r1, c0:c1]
-        patch[hit] = 0.35 + 0.5 * depth[hit] ** 0.5
-        lab[r0:r1, c0:c1][hit] = -(row.bubble_id + 1)
+        depth = np.sqrt(disc[hit]) / np.float32(R)   # 1 at the centre, 0 at the limb
+        dirty.append(_aligned((f0, f1, g0, g1), view.ss, rad.shape))
+        rad[f0:f1, g0:g1][hit] = 0.35 + 0.5 * np.sqrt(depth)
+        lab[f0:f1, g0:g1][hit] = -(ids[j] + 1)
+
+
+def _norm(w):
+    """Euclidean norm over the last axis."""
+    return np.sqrt(np.einsum("...i,...i->...", w, w))
+
+
+def _closest_approach(o, d, c):
+    """Vector from ``c`` to the closest point of each ray (origins ``o``, unit directions
+    ``d``, (..., 3) float32) [mm]."""
+    oc = o - c
+    return oc - np.einsum("...i,...i->...", oc, d)[..., None] * d
 
 
 def _downsample_labels(lab, ss, *, origin=(0, 0)):
