@@ -70,6 +70,7 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import math
 import threading
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -644,6 +645,17 @@ def _alive(world: BubbleWorld, t_s: float):
     return idx, r0, frac
 
 
+def _states(world: BubbleWorld, t_s: float) -> dict:
+    """:func:`states_at` as a dict of arrays (no DataFrame: the renderer's per-frame path)."""
+    A = world._arrays
+    idx, r0, frac = _alive(world, t_s)
+    out = {"bubble_id": A["id"][idx], "kind": A["kind"][idx]}
+    for c in ("x_mm", "y_mm", "x_c", "a_mm", "b_mm", "R_mm", "area_mm2", "z_off_mm"):
+        v = A[c]
+        out[c] = v[r0] * (1 - frac) + v[r0 + 1] * frac
+    return out
+
+
 def states_at(world: BubbleWorld, t_s: float) -> pd.DataFrame:
     """The bubbles alive at time ``t_s``, interpolated on the path grid.
 
@@ -654,13 +666,7 @@ def states_at(world: BubbleWorld, t_s: float) -> pd.DataFrame:
     along the surface, chordwise and spanwise [mm]), ``R_mm`` (equivalent radius [mm]),
     ``area_mm2`` (true footprint area [mm2]; 0 for free bubbles), ``z_off_mm``.
     """
-    A = world._arrays
-    idx, r0, frac = _alive(world, t_s)
-    out = {"bubble_id": A["id"][idx], "kind": A["kind"][idx]}
-    for c in ("x_mm", "y_mm", "x_c", "a_mm", "b_mm", "R_mm", "area_mm2", "z_off_mm"):
-        v = A[c]
-        out[c] = v[r0] * (1 - frac) + v[r0 + 1] * frac
-    return pd.DataFrame(out, columns=STATE_COLUMNS)
+    return pd.DataFrame(_states(world, t_s), columns=STATE_COLUMNS)
 
 
 # --------------------------------------------------------------------------------------------
@@ -960,10 +966,11 @@ def _load_view(folder: Path):
         return None
     try:
         m = read_json(meta)
-        a = {k: np.load(folder / f"{k}.npy", mmap_mode="r") for k in _VIEW_ARRAYS}
-        table = RayTable(np.load(folder / "origin.npy", mmap_mode="r"),
-                         np.load(folder / "direction.npy", mmap_mode="r"), int(m["ss"]),
-                         tuple(m["table_image_size"]))
+        # memory-mapped, seen as plain arrays (no memmap bookkeeping on every slice)
+        a = {k: np.asarray(np.load(folder / f"{k}.npy", mmap_mode="r")) for k in _VIEW_ARRAYS}
+        table = RayTable(np.asarray(np.load(folder / "origin.npy", mmap_mode="r")),
+                         np.asarray(np.load(folder / "direction.npy", mmap_mode="r")),
+                         int(m["ss"]), tuple(m["table_image_size"]))
         return FoilView(a["s_mm"], a["y_mm"], a["cos_inc"], a["background"], a["cell_box"],
                         float(m["y0_cell_mm"]), a["lighting"], int(m["ss"]),
                         tuple(m["image_size"]), table)
@@ -995,17 +1002,18 @@ def _save_view(folder: Path, view) -> None:
 def _box(view: FoilView, s_lo, s_hi, y_lo, y_hi):
     """Pixel bounding box (r0, r1, c0, c1), exclusive ends, of the cells covering a patch."""
     ns, ny = view.cell_box.shape[:2]
-    i0 = int(np.clip(np.floor(s_lo / _CELL_MM), 0, ns))
-    i1 = int(np.clip(np.floor(s_hi / _CELL_MM) + 1, 0, ns))
-    j0 = int(np.clip(np.floor((y_lo - view.y0_cell_mm) / _CELL_MM), 0, ny))
-    j1 = int(np.clip(np.floor((y_hi - view.y0_cell_mm) / _CELL_MM) + 1, 0, ny))
+    i0 = min(max(math.floor(s_lo / _CELL_MM), 0), ns)
+    i1 = min(max(math.floor(s_hi / _CELL_MM) + 1, 0), ns)
+    j0 = min(max(math.floor((y_lo - view.y0_cell_mm) / _CELL_MM), 0), ny)
+    j1 = min(max(math.floor((y_hi - view.y0_cell_mm) / _CELL_MM) + 1, 0), ny)
     if i1 <= i0 or j1 <= j0:
         return None
     b = view.cell_box[i0:i1, j0:j1].reshape(-1, 4)
-    r0, r1, c0, c1 = b[:, 0].min(), b[:, 1].max(), b[:, 2].min(), b[:, 3].max()
+    lo, hi = b.min(axis=0), b.max(axis=0)
+    r0, r1, c0, c1 = int(lo[0]), int(hi[1]), int(lo[2]), int(hi[3])
     if r1 < r0 or c1 < c0:
         return None
-    return int(r0), int(r1) + 1, int(c0), int(c1) + 1
+    return r0, r1 + 1, c0, c1 + 1
 
 
 def _bubble_radiance(q, u, v, bg):
@@ -1106,52 +1114,72 @@ def _paint(world, t_s, view, rad, lab, dirty):
     (supersampled), appending each painted box (pixel-block aligned) to ``dirty`` before it is
     painted."""
     ss = view.ss
-    st = states_at(world, t_s)
-    if world.sheet is not None and (st["kind"] == KIND_AGGLOMERATE).any():
-        bid = int(st.loc[st["kind"] == KIND_AGGLOMERATE, "bubble_id"].iloc[0])
-        ok = np.isfinite(view.s_mm)
-        s = view.s_mm[ok]
-        y = view.y_mm[ok]
-        m = _sheet_inside(world.sheet, s, y, t_s)
-        if m.any():
-            rr, cc = np.nonzero(ok)
-            rr, cc = rr[m], cc[m]
-            dirty.append(_aligned((int(rr.min()), int(rr.max()) + 1, int(cc.min()),
-                                   int(cc.max()) + 1), ss, rad.shape))
-            rad[rr, cc] = _sheet_radiance(s[m], y[m], t_s, rad[rr, cc], world.seed)
-            lab[rr, cc] = bid + 1
+    st = _states(world, t_s)
+    kind = st["kind"]
+    agg = np.flatnonzero(kind == KIND_AGGLOMERATE)
+    if world.sheet is not None and agg.size:
+        bid = int(st["bubble_id"][agg[0]])
+        lo, hi = _sheet_s_bounds(world.sheet)
+        y_all = (view.y0_cell_mm, view.y0_cell_mm + view.cell_box.shape[1] * _CELL_MM)
+        box = _box(view, lo, hi, *y_all)
+        if box is not None:
+            r0, _, c0, _ = box
+            S = view.s_mm[box[0]:box[1], box[2]:box[3]]
+            with np.errstate(invalid="ignore"):
+                rr, cc = np.nonzero((S > lo) & (S < hi))     # NaN (no foil): outside
+            s = S[rr, cc]
+            rr, cc = rr + r0, cc + c0
+            y = view.y_mm[rr, cc]
+            m = _sheet_inside(world.sheet, s, y, t_s)
+            if m.any():
+                rr, cc = rr[m], cc[m]
+                dirty.append(_aligned((int(rr.min()), int(rr.max()) + 1, int(cc.min()),
+                                       int(cc.max()) + 1), ss, rad.shape))
+                rad[rr, cc] = _sheet_radiance(s[m], y[m], t_s, rad[rr, cc], world.seed)
+                lab[rr, cc] = bid + 1
     shape_all = world._arrays["shape"]
-    single = st[st["kind"] == KIND_SINGLE]
-    if len(single):
-        ids = single["bubble_id"].to_numpy(np.int64)
+    sel = np.flatnonzero(kind == KIND_SINGLE)
+    if sel.size:
+        ids = st["bubble_id"][sel]
         shp = shape_all[ids]
         # q < 1 needs |s - s_c| < a * bound and |y - y_c| < b * bound (bound = 1 + |c2| + |c3|
         # + |c4| >= rho): the box of exactly that (s, y) rectangle holds every inside sample
         bound = 1.0 + np.abs(shp[:, 1:4]).sum(axis=1)
-        s_cs = arc_length_mm(single["x_c"].to_numpy(float), chord_mm=world.chord_mm, t=world.t)
-        ra = single["a_mm"].to_numpy(float) * bound
-        rb = single["b_mm"].to_numpy(float) * bound
-        yc = single["y_mm"].to_numpy(float)
-        for k, row in enumerate(single.itertuples(index=False)):
+        s_cs = arc_length_mm(st["x_c"][sel], chord_mm=world.chord_mm, t=world.t)
+        a_mm, b_mm, yc = st["a_mm"][sel], st["b_mm"][sel], st["y_mm"][sel]
+        ra, rb = a_mm * bound, b_mm * bound
+        for k in range(sel.size):
             box = _box(view, s_cs[k] - ra[k], s_cs[k] + ra[k], yc[k] - rb[k], yc[k] + rb[k])
             if box is None:
                 continue
             r0, r1, c0, c1 = box
             S = view.s_mm[r0:r1, c0:c1]
             Y = view.y_mm[r0:r1, c0:c1]
+            row = {"a_mm": a_mm[k], "b_mm": b_mm[k], "y_mm": yc[k]}
             with np.errstate(invalid="ignore"):
-                q, u, v = _inside_q(S, Y, row._asdict(), shp[k], chord_mm=world.chord_mm,
-                                    t=world.t, s_c=s_cs[k])
+                q, u, v = _inside_q(S, Y, row, shp[k], chord_mm=world.chord_mm, t=world.t,
+                                    s_c=s_cs[k])
                 inside = q < 1.0
             if not inside.any():
                 continue
             dirty.append(_aligned(box, ss, rad.shape))
             patch = rad[r0:r1, c0:c1]
             patch[inside] = _bubble_radiance(q[inside], u[inside], v[inside], patch[inside])
-            lab[r0:r1, c0:c1][inside] = row.bubble_id + 1
-    free = st[st["kind"] == KIND_FREE]
-    if len(free):
-        _render_free(world, free, view, rad, lab, dirty)
+            lab[r0:r1, c0:c1][inside] = ids[k] + 1
+    sel = np.flatnonzero(kind == KIND_FREE)
+    if sel.size:
+        _render_free(world, {c: v[sel] for c, v in st.items()}, view, rad, lab, dirty)
+
+
+def _sheet_s_bounds(sheet: dict) -> tuple[float, float]:
+    """Arc lengths [mm] between which every point of the agglomerate and its shed vortices
+    lies at any time (the edges' mean positions plus the sums of their modes' amplitudes, the
+    shedding's excursion, the vortices' end of travel)."""
+    half = 0.5 * sheet["shed_mm"]
+    au, ad = float(np.abs(sheet["a_u"]).sum()), float(np.abs(sheet["a_d"]).sum())
+    lo = min(sheet["s_up"] - au, sheet["s_dn"] - ad - half)
+    hi = max(sheet["s_dn"] + ad + half, sheet["s_up"] + au + 1.0, sheet["s_shed_end"] + half)
+    return float(lo) - 1e-3, float(hi) + 1e-3
 
 
 def _expose(view: FoilView, pix: np.ndarray, rng: np.random.Generator, noise: dict | None):
@@ -1194,19 +1222,19 @@ def _render_free(world, free, view, rad, lab, dirty):
     pose = world.pose
     o_all, d_all = view.table.origin, view.table.direction
     k = _FREE_STRIDE
-    x_c = free["x_c"].to_numpy(float)
+    x_c = free["x_c"]
     nb = _body_normal(x_c, t=world.t, chord_mm=world.chord_mm)
     zb = naca_section(x_c, t=world.t, chord_mm=world.chord_mm)
-    R_mm = free["R_mm"].to_numpy(float)
-    z_off = free["z_off_mm"].to_numpy(float)
-    cb = (np.column_stack([free["x_mm"].to_numpy(float), free["y_mm"].to_numpy(float), zb])
+    R_mm = free["R_mm"]
+    z_off = free["z_off_mm"]
+    cb = (np.column_stack([free["x_mm"], free["y_mm"], zb])
           + nb * (z_off + R_mm)[:, None])
     centres = (cb @ pose.matrix.T + pose.offset_mm).astype(np.float32)
     s_cs = arc_length_mm(x_c, chord_mm=world.chord_mm, t=world.t)
     margins = z_off * 1.2 + 2 * R_mm + 1.0
-    y_cs = free["y_mm"].to_numpy(float)
-    ids = free["bubble_id"].to_numpy(np.int64)
-    for j in range(len(free)):
+    y_cs = free["y_mm"]
+    ids = free["bubble_id"]
+    for j in range(len(ids)):
         m, R = margins[j], float(R_mm[j])
         box = _box(view, s_cs[j] - m, s_cs[j] + m, y_cs[j] - m, y_cs[j] + m)
         if box is None:
