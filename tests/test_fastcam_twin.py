@@ -103,3 +103,41 @@ def test_bad_frame_index(tiny):
         tw.video.render(40)
     with pytest.raises(InputError, match="integer"):
         tw.video["3"]
+
+
+def test_free_spheres_found_by_the_coarse_pass_are_every_sample_the_rays_hit():
+    """The renderer finds a free bubble's samples by a coarse closest-approach pass and then
+    the exact ray-sphere test near them: its labels are those of the exact test on every
+    supersampled ray of the view (through the bulged window), sphere by sphere."""
+    from cavilib.synth import bubbles as B
+    p = load("params/ci.yaml", twin__bubbles__n_frames=8, twin__image_size=[320, 200],
+             twin__bubbles__free_fraction=0.5)
+    v1, _ = stereo_video(p)
+    world = v1.world
+    view = B.foil_view(v1.camera, v1.window, world.pose, v1.ss, chord_mm=world.chord_mm,
+                       t=world.t)
+    o = np.asarray(view.table.origin, np.float64)
+    d = np.asarray(view.table.direction, np.float64)
+    d = d / np.linalg.norm(d, axis=-1, keepdims=True)
+    n_hit = 0
+    for i in range(len(v1)):
+        st = B._states(world, v1.time_s(i))
+        sel = np.flatnonzero(st["kind"] == B.KIND_FREE)
+        free = {c: v[sel] for c, v in st.items()}
+        lab = np.zeros(view.s_mm.shape, np.int32)
+        B._render_free(world, free, view, view.background.copy(), lab, [])
+        exact = np.zeros_like(lab)
+        for j in range(sel.size):                    # float64, every ray of the view
+            x_c = free["x_c"][j]
+            nb = B._body_normal(x_c, t=world.t, chord_mm=world.chord_mm)
+            zb = float(B.naca_section(x_c, t=world.t, chord_mm=world.chord_mm))
+            cb = np.array([free["x_mm"][j], free["y_mm"][j], zb]) + nb * (
+                free["z_off_mm"][j] + free["R_mm"][j])
+            c = world.pose.matrix @ cb + world.pose.offset_mm
+            oc = o - c
+            w = oc - np.sum(oc * d, axis=-1)[..., None] * d
+            exact[np.sum(w * w, axis=-1) < free["R_mm"][j] ** 2] = -(free["bubble_id"][j] + 1)
+        n_hit += int((exact != 0).sum())
+        # float32 against float64: at most a sample or two on a limb may differ
+        assert (lab != exact).sum() <= 2 + 0.002 * (exact != 0).sum()
+    assert n_hit > 500                                # the frames do hold free bubbles
