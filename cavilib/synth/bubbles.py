@@ -70,6 +70,7 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import math
 import threading
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -125,7 +126,8 @@ _SHED_SPEED = 0.7          # convection speed of the shed vortices / the local s
 _SPAN_MARGIN_MM = 8.0
 _ALBEDO = 0.34             # diffuse foil
 _TUNNEL_DARK = 0.05
-_CELL_MM = 2.0             # cells of the (s, y) -> pixel bounding-box lookup
+_CELL_MM = 0.5             # cells of the (s, y) -> pixel bounding-box lookup
+_FREE_STRIDE = 6           # coarse sample stride of the free bubbles' first pass
 _CHORD_MM = 200.0
 _THICK = 0.15
 _MODEL_VERSION = 5         # bump when the world's model changes: invalidates cached twin tables
@@ -643,6 +645,17 @@ def _alive(world: BubbleWorld, t_s: float):
     return idx, r0, frac
 
 
+def _states(world: BubbleWorld, t_s: float) -> dict:
+    """:func:`states_at` as a dict of arrays (no DataFrame: the renderer's per-frame path)."""
+    A = world._arrays
+    idx, r0, frac = _alive(world, t_s)
+    out = {"bubble_id": A["id"][idx], "kind": A["kind"][idx]}
+    for c in ("x_mm", "y_mm", "x_c", "a_mm", "b_mm", "R_mm", "area_mm2", "z_off_mm"):
+        v = A[c]
+        out[c] = v[r0] * (1 - frac) + v[r0 + 1] * frac
+    return out
+
+
 def states_at(world: BubbleWorld, t_s: float) -> pd.DataFrame:
     """The bubbles alive at time ``t_s``, interpolated on the path grid.
 
@@ -653,13 +666,7 @@ def states_at(world: BubbleWorld, t_s: float) -> pd.DataFrame:
     along the surface, chordwise and spanwise [mm]), ``R_mm`` (equivalent radius [mm]),
     ``area_mm2`` (true footprint area [mm2]; 0 for free bubbles), ``z_off_mm``.
     """
-    A = world._arrays
-    idx, r0, frac = _alive(world, t_s)
-    out = {"bubble_id": A["id"][idx], "kind": A["kind"][idx]}
-    for c in ("x_mm", "y_mm", "x_c", "a_mm", "b_mm", "R_mm", "area_mm2", "z_off_mm"):
-        v = A[c]
-        out[c] = v[r0] * (1 - frac) + v[r0 + 1] * frac
-    return pd.DataFrame(out, columns=STATE_COLUMNS)
+    return pd.DataFrame(_states(world, t_s), columns=STATE_COLUMNS)
 
 
 # --------------------------------------------------------------------------------------------
@@ -670,10 +677,14 @@ def _shape_rows(world, ids):
     return world._arrays["shape"][ids]
 
 
-def _inside_q(s, y, st, shape, *, chord_mm: float = _CHORD_MM, t: float = _THICK):
-    """Normalised radius q (inside where q < 1) of points (s, y) for one footprint state."""
+def _inside_q(s, y, st, shape, *, chord_mm: float = _CHORD_MM, t: float = _THICK,
+              s_c: float | None = None):
+    """Normalised radius q (inside where q < 1) of points (s, y) for one footprint state
+    (``s_c``: the footprint centre's arc length [mm], computed from ``st["x_c"]`` if None)."""
     # in the precision of (s, y) (float32 for the foil views): Python floats keep it
-    s_c = float(arc_length_mm(st["x_c"], chord_mm=chord_mm, t=t))
+    if s_c is None:
+        s_c = float(arc_length_mm(st["x_c"], chord_mm=chord_mm, t=t))
+    s_c = float(s_c)
     u = (s - s_c) / float(st["a_mm"])
     v = (y - float(st["y_mm"])) / float(st["b_mm"])
     r = np.hypot(u, v)
@@ -944,7 +955,7 @@ def _view_dir(camera, window, pose, ss, foil=(_CHORD_MM, _THICK)):
     blob = repr((camera.K.tobytes(), camera.dist.tobytes(), camera.R.tobytes(),
                  camera.T.tobytes(), tuple(camera.image_size), camera.name, repr(window),
                  int(ss), np.asarray(pose.offset_mm, float).tobytes(),
-                 np.asarray(pose.angles_deg, float).tobytes(), TWIN_VERSION)
+                 np.asarray(pose.angles_deg, float).tobytes(), TWIN_VERSION, _CELL_MM)
                 + (() if tuple(foil) == (_CHORD_MM, _THICK) else (tuple(foil),)))
     return _VIEW_DISK["dir"] / f"foilview_{hashlib.sha256(blob.encode()).hexdigest()[:16]}"
 
@@ -955,10 +966,11 @@ def _load_view(folder: Path):
         return None
     try:
         m = read_json(meta)
-        a = {k: np.load(folder / f"{k}.npy", mmap_mode="r") for k in _VIEW_ARRAYS}
-        table = RayTable(np.load(folder / "origin.npy", mmap_mode="r"),
-                         np.load(folder / "direction.npy", mmap_mode="r"), int(m["ss"]),
-                         tuple(m["table_image_size"]))
+        # memory-mapped, seen as plain arrays (no memmap bookkeeping on every slice)
+        a = {k: np.asarray(np.load(folder / f"{k}.npy", mmap_mode="r")) for k in _VIEW_ARRAYS}
+        table = RayTable(np.asarray(np.load(folder / "origin.npy", mmap_mode="r")),
+                         np.asarray(np.load(folder / "direction.npy", mmap_mode="r")),
+                         int(m["ss"]), tuple(m["table_image_size"]))
         return FoilView(a["s_mm"], a["y_mm"], a["cos_inc"], a["background"], a["cell_box"],
                         float(m["y0_cell_mm"]), a["lighting"], int(m["ss"]),
                         tuple(m["image_size"]), table)
@@ -990,17 +1002,18 @@ def _save_view(folder: Path, view) -> None:
 def _box(view: FoilView, s_lo, s_hi, y_lo, y_hi):
     """Pixel bounding box (r0, r1, c0, c1), exclusive ends, of the cells covering a patch."""
     ns, ny = view.cell_box.shape[:2]
-    i0 = int(np.clip(np.floor(s_lo / _CELL_MM), 0, ns))
-    i1 = int(np.clip(np.floor(s_hi / _CELL_MM) + 1, 0, ns))
-    j0 = int(np.clip(np.floor((y_lo - view.y0_cell_mm) / _CELL_MM), 0, ny))
-    j1 = int(np.clip(np.floor((y_hi - view.y0_cell_mm) / _CELL_MM) + 1, 0, ny))
+    i0 = min(max(math.floor(s_lo / _CELL_MM), 0), ns)
+    i1 = min(max(math.floor(s_hi / _CELL_MM) + 1, 0), ns)
+    j0 = min(max(math.floor((y_lo - view.y0_cell_mm) / _CELL_MM), 0), ny)
+    j1 = min(max(math.floor((y_hi - view.y0_cell_mm) / _CELL_MM) + 1, 0), ny)
     if i1 <= i0 or j1 <= j0:
         return None
     b = view.cell_box[i0:i1, j0:j1].reshape(-1, 4)
-    r0, r1, c0, c1 = b[:, 0].min(), b[:, 1].max(), b[:, 2].min(), b[:, 3].max()
+    lo, hi = b.min(axis=0), b.max(axis=0)
+    r0, r1, c0, c1 = int(lo[0]), int(hi[1]), int(lo[2]), int(hi[3])
     if r1 < r0 or c1 < c0:
         return None
-    return int(r0), int(r1) + 1, int(c0), int(c1) + 1
+    return r0, r1 + 1, c0, c1 + 1
 
 
 def _bubble_radiance(q, u, v, bg):
@@ -1101,43 +1114,72 @@ def _paint(world, t_s, view, rad, lab, dirty):
     (supersampled), appending each painted box (pixel-block aligned) to ``dirty`` before it is
     painted."""
     ss = view.ss
-    st = states_at(world, t_s)
-    if world.sheet is not None and (st["kind"] == KIND_AGGLOMERATE).any():
-        bid = int(st.loc[st["kind"] == KIND_AGGLOMERATE, "bubble_id"].iloc[0])
-        ok = np.isfinite(view.s_mm)
-        s = view.s_mm[ok]
-        y = view.y_mm[ok]
-        m = _sheet_inside(world.sheet, s, y, t_s)
-        if m.any():
-            rr, cc = np.nonzero(ok)
-            rr, cc = rr[m], cc[m]
-            dirty.append(_aligned((int(rr.min()), int(rr.max()) + 1, int(cc.min()),
-                                   int(cc.max()) + 1), ss, rad.shape))
-            rad[rr, cc] = _sheet_radiance(s[m], y[m], t_s, rad[rr, cc], world.seed)
-            lab[rr, cc] = bid + 1
+    st = _states(world, t_s)
+    kind = st["kind"]
+    agg = np.flatnonzero(kind == KIND_AGGLOMERATE)
+    if world.sheet is not None and agg.size:
+        bid = int(st["bubble_id"][agg[0]])
+        lo, hi = _sheet_s_bounds(world.sheet)
+        y_all = (view.y0_cell_mm, view.y0_cell_mm + view.cell_box.shape[1] * _CELL_MM)
+        box = _box(view, lo, hi, *y_all)
+        if box is not None:
+            r0, _, c0, _ = box
+            S = view.s_mm[box[0]:box[1], box[2]:box[3]]
+            with np.errstate(invalid="ignore"):
+                rr, cc = np.nonzero((S > lo) & (S < hi))     # NaN (no foil): outside
+            s = S[rr, cc]
+            rr, cc = rr + r0, cc + c0
+            y = view.y_mm[rr, cc]
+            m = _sheet_inside(world.sheet, s, y, t_s)
+            if m.any():
+                rr, cc = rr[m], cc[m]
+                dirty.append(_aligned((int(rr.min()), int(rr.max()) + 1, int(cc.min()),
+                                       int(cc.max()) + 1), ss, rad.shape))
+                rad[rr, cc] = _sheet_radiance(s[m], y[m], t_s, rad[rr, cc], world.seed)
+                lab[rr, cc] = bid + 1
     shape_all = world._arrays["shape"]
-    for row in st[st["kind"] == KIND_SINGLE].itertuples(index=False):
-        r = max(row.a_mm, row.b_mm) * 1.15
-        s_c = float(arc_length_mm(row.x_c, chord_mm=world.chord_mm, t=world.t))
-        box = _box(view, s_c - r, s_c + r, row.y_mm - r, row.y_mm + r)
-        if box is None:
-            continue
-        r0, r1, c0, c1 = box
-        S = view.s_mm[r0:r1, c0:c1]
-        Y = view.y_mm[r0:r1, c0:c1]
-        with np.errstate(invalid="ignore"):
-            q, u, v = _inside_q(S, Y, row._asdict(), shape_all[row.bubble_id],
-                                chord_mm=world.chord_mm, t=world.t)
-            inside = q < 1.0
-        if not inside.any():
-            continue
-        dirty.append(_aligned(box, ss, rad.shape))
-        patch = rad[r0:r1, c0:c1]
-        patch[inside] = _bubble_radiance(q[inside], u[inside], v[inside], patch[inside])
-        lab[r0:r1, c0:c1][inside] = row.bubble_id + 1
-    free = st[st["kind"] == KIND_FREE]
-    if len(free):
-        _render_free(world, free, view, rad, lab, dirty)
+    sel = np.flatnonzero(kind == KIND_SINGLE)
+    if sel.size:
+        ids = st["bubble_id"][sel]
+        shp = shape_all[ids]
+        # q < 1 needs |s - s_c| < a * bound and |y - y_c| < b * bound (bound = 1 + |c2| + |c3|
+        # + |c4| >= rho): the box of exactly that (s, y) rectangle holds every inside sample
+        bound = 1.0 + np.abs(shp[:, 1:4]).sum(axis=1)
+        s_cs = arc_length_mm(st["x_c"][sel], chord_mm=world.chord_mm, t=world.t)
+        a_mm, b_mm, yc = st["a_mm"][sel], st["b_mm"][sel], st["y_mm"][sel]
+        ra, rb = a_mm * bound, b_mm * bound
+        for k in range(sel.size):
+            box = _box(view, s_cs[k] - ra[k], s_cs[k] + ra[k], yc[k] - rb[k], yc[k] + rb[k])
+            if box is None:
+                continue
+            r0, r1, c0, c1 = box
+            S = view.s_mm[r0:r1, c0:c1]
+            Y = view.y_mm[r0:r1, c0:c1]
+            row = {"a_mm": a_mm[k], "b_mm": b_mm[k], "y_mm": yc[k]}
+            with np.errstate(invalid="ignore"):
+                q, u, v = _inside_q(S, Y, row, shp[k], chord_mm=world.chord_mm, t=world.t,
+                                    s_c=s_cs[k])
+                inside = q < 1.0
+            if not inside.any():
+                continue
+            dirty.append(_aligned(box, ss, rad.shape))
+            patch = rad[r0:r1, c0:c1]
+            patch[inside] = _bubble_radiance(q[inside], u[inside], v[inside], patch[inside])
+            lab[r0:r1, c0:c1][inside] = ids[k] + 1
+    sel = np.flatnonzero(kind == KIND_FREE)
+    if sel.size:
+        _render_free(world, {c: v[sel] for c, v in st.items()}, view, rad, lab, dirty)
+
+
+def _sheet_s_bounds(sheet: dict) -> tuple[float, float]:
+    """Arc lengths [mm] between which every point of the agglomerate and its shed vortices
+    lies at any time (the edges' mean positions plus the sums of their modes' amplitudes, the
+    shedding's excursion, the vortices' end of travel)."""
+    half = 0.5 * sheet["shed_mm"]
+    au, ad = float(np.abs(sheet["a_u"]).sum()), float(np.abs(sheet["a_d"]).sum())
+    lo = min(sheet["s_up"] - au, sheet["s_dn"] - ad - half)
+    hi = max(sheet["s_dn"] + ad + half, sheet["s_up"] + au + 1.0, sheet["s_shed_end"] + half)
+    return float(lo) - 1e-3, float(hi) + 1e-3
 
 
 def _expose(view: FoilView, pix: np.ndarray, rng: np.random.Generator, noise: dict | None):
@@ -1165,35 +1207,72 @@ def render_reference(camera: Camera, window: Window | None, pose: FoilPose, *,
 
 
 def _render_free(world, free, view, rad, lab, dirty):
-    """Free bubbles: bright spheres 1-5 mm off the wall (ray-sphere intersection)."""
+    """Free bubbles: bright spheres 1-5 mm off the wall (ray-sphere intersection).
+
+    A sphere's samples are found in two passes over the (s, y) box around its foot (wide, for
+    the parallax of a sphere off the wall): the closest approach to the centre of the rays of
+    every ``_FREE_STRIDE``-th sample, which bounds where the sphere can be (between a sample
+    and its nearest coarse sample the closest-approach distance changes by at most
+    ``L sqrt(2) (k - 1)``, ``L`` the largest change per sample on the coarse grid; the coarse
+    rays within ``R + 2 L k`` are kept), then the exact test on the samples around those only.
+    The closest-approach vector ``w = oc - (oc . d) d`` (``oc`` from the centre to the ray's
+    origin, unit ``d``) keeps float32 exact to ~1e-4 mm where ``(oc . d)**2 - |oc|**2``
+    would cancel.
+    """
     pose = world.pose
-    R = pose.matrix
     o_all, d_all = view.table.origin, view.table.direction
-    for row in free.itertuples(index=False):
-        x_c = row.x_c
-        nb = _body_normal(x_c, t=world.t, chord_mm=world.chord_mm)
-        zb = float(naca_section(x_c, t=world.t, chord_mm=world.chord_mm))
-        cb = np.array([row.x_mm, row.y_mm, zb]) + nb * (row.z_off_mm + row.R_mm)
-        c = R @ cb + pose.offset_mm
-        s_c = float(arc_length_mm(x_c, chord_mm=world.chord_mm, t=world.t))
-        m = row.z_off_mm * 1.2 + 2 * row.R_mm + 1.0
-        box = _box(view, s_c - m, s_c + m, row.y_mm - m, row.y_mm + m)
+    k = _FREE_STRIDE
+    x_c = free["x_c"]
+    nb = _body_normal(x_c, t=world.t, chord_mm=world.chord_mm)
+    zb = naca_section(x_c, t=world.t, chord_mm=world.chord_mm)
+    R_mm = free["R_mm"]
+    z_off = free["z_off_mm"]
+    cb = (np.column_stack([free["x_mm"], free["y_mm"], zb])
+          + nb * (z_off + R_mm)[:, None])
+    centres = (cb @ pose.matrix.T + pose.offset_mm).astype(np.float32)
+    s_cs = arc_length_mm(x_c, chord_mm=world.chord_mm, t=world.t)
+    margins = z_off * 1.2 + 2 * R_mm + 1.0
+    y_cs = free["y_mm"]
+    ids = free["bubble_id"]
+    for j in range(len(ids)):
+        m, R = margins[j], float(R_mm[j])
+        box = _box(view, s_cs[j] - m, s_cs[j] + m, y_cs[j] - m, y_cs[j] + m)
         if box is None:
             continue
         r0, r1, c0, c1 = box
-        o = o_all[r0:r1, c0:c1].astype(np.float64)
-        d = d_all[r0:r1, c0:c1].astype(np.float64)
-        oc = o - c
-        bq = np.sum(oc * d, axis=-1)
-        disc = bq ** 2 - (np.sum(oc * oc, axis=-1) - row.R_mm ** 2)
+        w = _closest_approach(o_all[r0:r1:k, c0:c1:k], d_all[r0:r1:k, c0:c1:k], centres[j])
+        dist = _norm(w)
+        # the largest change of w per coarse step (k samples), along rows and columns
+        lip = max([float(_norm(np.diff(w, axis=ax)).max()) for ax in (0, 1)
+                   if w.shape[ax] > 1] or [0.0])
+        near = dist < R + 2.0 * lip
+        if not near.any():
+            continue
+        rows = np.flatnonzero(near.any(axis=1))
+        cols = np.flatnonzero(near.any(axis=0))
+        f0, f1 = max(r0, r0 + (rows[0] - 1) * k), min(r1, r0 + (rows[-1] + 1) * k + 1)
+        g0, g1 = max(c0, c0 + (cols[0] - 1) * k), min(c1, c0 + (cols[-1] + 1) * k + 1)
+        w = _closest_approach(o_all[f0:f1, g0:g1], d_all[f0:f1, g0:g1], centres[j])
+        disc = np.float32(R * R) - np.einsum("...i,...i->...", w, w)
         hit = disc > 0
         if not hit.any():
             continue
-        depth = np.sqrt(np.clip(disc, 0, None)) / row.R_mm     # 1 at the centre, 0 at the limb
-        dirty.append(_aligned(box, view.ss, rad.shape))
-        patch = rad[r0:r1, c0:c1]
-        patch[hit] = 0.35 + 0.5 * depth[hit] ** 0.5
-        lab[r0:r1, c0:c1][hit] = -(row.bubble_id + 1)
+        depth = np.sqrt(disc[hit]) / np.float32(R)   # 1 at the centre, 0 at the limb
+        dirty.append(_aligned((f0, f1, g0, g1), view.ss, rad.shape))
+        rad[f0:f1, g0:g1][hit] = 0.35 + 0.5 * np.sqrt(depth)
+        lab[f0:f1, g0:g1][hit] = -(ids[j] + 1)
+
+
+def _norm(w):
+    """Euclidean norm over the last axis."""
+    return np.sqrt(np.einsum("...i,...i->...", w, w))
+
+
+def _closest_approach(o, d, c):
+    """Vector from ``c`` to the closest point of each ray (origins ``o``, unit directions
+    ``d``, (..., 3) float32) [mm]."""
+    oc = o - c
+    return oc - np.einsum("...i,...i->...", oc, d)[..., None] * d
 
 
 def _downsample_labels(lab, ss, *, origin=(0, 0)):
