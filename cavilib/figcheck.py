@@ -1,4 +1,5 @@
-"""The figure check: labelled axes with units, no text over the labels, no placeholder panels.
+"""The figure check: labelled axes with units, no text over the labels, legends that hide no
+title, label or data, no placeholder panels.
 
 :func:`check_figure` is what :meth:`cavilib.stages._common.Context.save` runs on every figure a
 notebook saves; the problems are written to ``figures/figure_checks.json`` of the run (one entry
@@ -13,7 +14,8 @@ import re
 
 import numpy as np
 
-__all__ = ["figure_problems", "legend_covers_data", "placeholder_panels", "check_figure",
+__all__ = ["figure_problems", "legend_covers_data", "legend_problems", "LEGEND_MAX_SHARE",
+           "placeholder_panels", "check_figure",
            "is_paper_scale", "record_check", "check_summary", "CHECKS_FILE", "UNIT", "PLACEHOLDER"]
 
 #: an axis label's unit: "[mm]", "[-]", "[mm²]"
@@ -131,8 +133,63 @@ def figure_problems(fig) -> list[str]:
     return sorted(set(problems))
 
 
+#: largest share of an axes' data points a legend may cover [-]
+LEGEND_MAX_SHARE = 0.02
+
+
+def _legends(fig):
+    """(axes index or -1 for a figure legend, legend, axes whose data it may cover) of every
+    visible 2-D legend."""
+    out = []
+    for k, ax in enumerate(fig.axes):
+        leg = ax.get_legend()
+        if leg is not None and leg.get_visible() and not hasattr(ax, "get_zlabel"):
+            out.append((k, leg, [ax]))
+    flat = [ax for ax in fig.axes if not hasattr(ax, "get_zlabel")]
+    out += [(-1, leg, flat) for leg in fig.legends if leg.get_visible()]
+    return out
+
+
+def _data_points(ax) -> np.ndarray:
+    """(M, 2) display coordinates of the data an axes draws: line vertices (with a marker or a
+    line style), scatter offsets and the top centres of bars (patches in data coordinates)."""
+    pts = []
+    for line in ax.lines:
+        if not line.get_visible():
+            continue
+        if line.get_marker() not in (None, "None", "", " ") or line.get_linestyle() != "None":
+            xy = np.column_stack([np.asarray(line.get_xdata(orig=False), float),
+                                  np.asarray(line.get_ydata(orig=False), float)])
+            pts.append(line.get_transform().transform(xy) if xy.size else xy)
+    for c in ax.collections:
+        off = c.get_offsets()
+        if c.get_visible() and len(off) and c.get_offset_transform() is ax.transData:
+            pts.append(ax.transData.transform(np.asarray(off, float)))
+    for pa in ax.patches:
+        if pa.get_visible() and hasattr(pa, "get_bbox") and pa.get_transform() is not None \
+                and pa.get_data_transform() is ax.transData:
+            b = pa.get_bbox()
+            top = b.y1 if b.height >= 0 else b.y0
+            pts.append(ax.transData.transform([[0.5 * (b.x0 + b.x1), top]]))
+    pts = [p for p in pts if len(p)]
+    if not pts:
+        return np.zeros((0, 2))
+    P = np.concatenate(pts)
+    P = P[np.isfinite(P).all(axis=1)]
+    # only what is drawn: inside the axes' window
+    ab = ax.get_window_extent()
+    inside = (P[:, 0] >= ab.x0 - 0.5) & (P[:, 0] <= ab.x1 + 0.5) \
+        & (P[:, 1] >= ab.y0 - 0.5) & (P[:, 1] <= ab.y1 + 0.5)
+    return P[inside]
+
+
+def _covered(lb, D) -> int:
+    return int(((D[:, 0] > lb.x0) & (D[:, 0] < lb.x1) & (D[:, 1] > lb.y0)
+                & (D[:, 1] < lb.y1)).sum())
+
+
 def legend_covers_data(fig) -> int:
-    """Number of drawn data points (lines, scatter) inside a legend that is inside its axes.
+    """Number of drawn data points (line vertices, scatter points, bar tops) under legends.
 
     Parameters
     ----------
@@ -146,32 +203,66 @@ def legend_covers_data(fig) -> int:
     fig.canvas.draw()
     r = fig.canvas.get_renderer()
     n = 0
-    for ax in fig.axes:
-        leg = ax.get_legend()
-        if leg is None or hasattr(ax, "get_zlabel"):
-            continue
+    for _, leg, axes in _legends(fig):
         lb = leg.get_window_extent(r)
-        if not _overlap(lb, ax.get_window_extent(r)):
-            continue
-        pts = []
-        for line in ax.lines:
-            xy = np.column_stack([line.get_xdata(orig=False), line.get_ydata(orig=False)])
-            if line.get_marker() not in (None, "None", "", " ") or line.get_linestyle() != "None":
-                pts.append(xy.astype(float))
-        for c in ax.collections:
-            off = c.get_offsets()
-            if len(off) and c.get_offset_transform() is ax.transData:
-                pts.append(np.asarray(off, float))
-        if not pts:
-            continue
-        P = np.concatenate([p for p in pts if p.size])
-        P = P[np.isfinite(P).all(axis=1)]
-        if not len(P):
-            continue
-        D = ax.transData.transform(P)
-        n += int(((D[:, 0] > lb.x0) & (D[:, 0] < lb.x1) & (D[:, 1] > lb.y0)
-                  & (D[:, 1] < lb.y1)).sum())
+        n += sum(_covered(lb, _data_points(ax)) for ax in axes)
     return n
+
+
+def legend_problems(fig, *, max_share: float = LEGEND_MAX_SHARE) -> list[str]:
+    """Legends that hide what the reader needs: a legend box over an axes title (or a note
+    placed as one), over an axis label or tick labels, or over more than ``max_share`` of an
+    axes' data points.
+
+    Extents are the artists' own after a draw (``legend.get_window_extent()``); data points are
+    the drawn line vertices, scatter points and bar tops, transformed to display coordinates
+    (:func:`_data_points`). A legend of an axes is held against that axes' data, a figure legend
+    against every axes'.
+
+    Parameters
+    ----------
+    fig : matplotlib.figure.Figure
+    max_share : float
+        Largest share of an axes' data points a legend may cover [-].
+
+    Returns
+    -------
+    list of str
+        One line per problem (empty: the legends pass), sorted.
+    """
+    fig.canvas.draw()
+    r = fig.canvas.get_renderer()
+    problems = []
+    for k, leg, axes in _legends(fig):
+        who = "figure legend" if k < 0 else f"legend of axes {k}"
+        lb = leg.get_window_extent(r)
+        for j, ax in enumerate(fig.axes):
+            if not ax.get_visible():
+                continue
+            for t in (ax.title, ax._left_title, ax._right_title):
+                b = _bbox(t, r)
+                if b is not None and _overlap(lb, b):
+                    problems.append(f"{who} overlaps the title of axes {j}")
+            if not ax.axison or hasattr(ax, "get_zlabel"):
+                continue
+            for name, axis in (("x", ax.xaxis), ("y", ax.yaxis)):
+                b = _bbox(axis.get_label(), r)
+                if b is not None and _overlap(lb, b):
+                    problems.append(f"{who} overlaps the {name} label of axes {j}")
+                if any(b2 is not None and _overlap(lb, b2)
+                       for b2 in (_bbox(t, r) for t in axis.get_ticklabels())):
+                    problems.append(f"{who} overlaps {name} tick labels of axes {j}")
+        sup = _bbox(fig._suptitle, r) if fig._suptitle is not None else None
+        if sup is not None and _overlap(lb, sup):
+            problems.append(f"{who} overlaps the figure title")
+        for ax in axes:
+            D = _data_points(ax)
+            if len(D):
+                n = _covered(lb, D)
+                if n > max_share * len(D):
+                    problems.append(f"{who} covers {n} of the {len(D)} data points of axes "
+                                    f"{fig.axes.index(ax)} (more than {100 * max_share:.0f} %)")
+    return sorted(set(problems))
 
 
 def _texts(fig):
@@ -218,8 +309,8 @@ def is_paper_scale(params) -> bool:
 
 
 def check_figure(fig, *, paper_scale: bool = False) -> list[str]:
-    """All checks of one figure: :func:`figure_problems`, legends over data, and in a
-    paper-scale run the :func:`placeholder_panels`.
+    """All checks of one figure: :func:`figure_problems`, :func:`legend_problems` (legends over
+    titles, labels or data), and in a paper-scale run the :func:`placeholder_panels`.
 
     Parameters
     ----------
@@ -232,10 +323,7 @@ def check_figure(fig, *, paper_scale: bool = False) -> list[str]:
     list of str
         One line per problem (empty: the figure passes).
     """
-    problems = figure_problems(fig)
-    n = legend_covers_data(fig)
-    if n:
-        problems.append(f"a legend covers {n} data points")
+    problems = figure_problems(fig) + legend_problems(fig)
     if paper_scale:
         problems += placeholder_panels(fig)
     return problems

@@ -16,7 +16,8 @@ import pytest  # noqa: E402
 
 from cavilib import features as feat  # noqa: E402
 from cavilib import plots, report  # noqa: E402
-from cavilib.figcheck import check_figure, figure_problems, legend_covers_data, placeholder_panels  # noqa: E402
+from cavilib.figcheck import (LEGEND_MAX_SHARE, check_figure, figure_problems,  # noqa: E402
+                              legend_covers_data, legend_problems, placeholder_panels)
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -181,9 +182,80 @@ def test_every_figure_labelled_with_units_and_no_overlaps(figures):
     assert not bad, bad
 
 
-def test_no_legend_covers_data(figures):
-    covered = {name: n for name, fig in figures if (n := legend_covers_data(fig))}
-    assert not covered, covered
+def test_no_legend_hides_titles_labels_or_data(figures):
+    bad = {name: p for name, fig in figures if (p := legend_problems(fig))}
+    assert not bad, bad
+
+
+def _legend_axes(n=200):
+    fig, ax = plt.subplots(figsize=(5, 3.5), layout="constrained")
+    x = np.linspace(0.02, 0.98, n)
+    ax.plot(x, 0.2 + 0.1 * np.sin(6 * x), "o", ms=2, label="data")
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1)
+    ax.set_xlabel("x/c [-]")
+    ax.set_ylabel("area [mm²]")
+    ax.set_title("a title")
+    return fig, ax, x
+
+
+def test_legend_check_passes_a_clear_legend():
+    fig, ax, _ = _legend_axes()
+    ax.legend(loc="upper right")           # the data lie below y = 0.3: the corner is empty
+    assert legend_problems(fig) == [] and legend_covers_data(fig) == 0
+    assert check_figure(fig) == []
+    plt.close("all")
+
+
+def test_legend_check_flags_a_legend_over_the_title_and_labels():
+    fig, ax, _ = _legend_axes()
+    ax.legend(loc="lower center", bbox_to_anchor=(0.5, 0.97))     # up over the title
+    p = legend_problems(fig)
+    assert "legend of axes 0 overlaps the title of axes 0" in p, p
+    fig2, ax2, _ = _legend_axes()
+    ax2.legend(loc="upper center", bbox_to_anchor=(0.5, -0.02))   # down over the x label
+    p2 = legend_problems(fig2)
+    assert "legend of axes 0 overlaps the x label of axes 0" in p2, p2
+    assert "legend of axes 0 overlaps x tick labels of axes 0" in p2, p2
+    fig3, ax3, _ = _legend_axes()
+    fig3.legend(loc="outside left center")   # a figure legend beside the y label: clear
+    assert legend_problems(fig3) == []
+    fig4, ax4, _ = _legend_axes()
+    fig4.legend(loc="center left", bbox_to_anchor=(0.0, 0.5))     # over the y label
+    assert any(s.startswith("figure legend overlaps the y label") for s in legend_problems(fig4))
+    plt.close("all")
+
+
+def test_legend_check_counts_the_share_of_data_covered():
+    fig, ax, x = _legend_axes()
+    ax.legend(loc="upper left", bbox_to_anchor=(0.0, 0.32))   # on the band of points
+    fig.canvas.draw()
+    lb = ax.get_legend().get_window_extent(fig.canvas.get_renderer())
+    D = ax.transData.transform(np.column_stack([x, 0.2 + 0.1 * np.sin(6 * x)]))
+    n = int(((D[:, 0] > lb.x0) & (D[:, 0] < lb.x1) & (D[:, 1] > lb.y0) & (D[:, 1] < lb.y1)).sum())
+    assert n > LEGEND_MAX_SHARE * x.size      # the figure is made to fail
+    assert legend_covers_data(fig) == n
+    assert f"legend of axes 0 covers {n} of the {x.size} data points of axes 0 (more than 2 %)" \
+        in legend_problems(fig)
+    assert any("covers" in s for s in check_figure(fig))
+    # one point of many under the legend is within the share; a larger max_share passes it too
+    fig2, ax2, _ = _legend_axes()
+    ax2.plot([0.93], [0.93], "s", label="one")
+    ax2.legend(loc="upper right")
+    assert legend_covers_data(fig2) == 1 and legend_problems(fig2) == []
+    assert legend_problems(fig, max_share=1.0) == []
+    plt.close("all")
+
+
+def test_legend_check_sees_bars():
+    fig, ax = plt.subplots(figsize=(4, 3), layout="constrained")
+    ax.bar(np.arange(5), [1, 1, 1, 1, 9], label="counts")
+    ax.set_xlabel("bin [-]")
+    ax.set_ylabel("count [-]")
+    ax.legend(loc="upper right")            # over the top of the tall bar
+    assert legend_covers_data(fig) == 1
+    assert any("covers 1 of the 5 data points" in s for s in legend_problems(fig))
+    plt.close("all")
 
 
 def test_the_check_catches_a_bad_figure():
