@@ -317,6 +317,8 @@ class FilterParams:
     min_surface_fraction: float = F(0.6, lo=0.0, hi=1.0, lo_open=True, doc="rescue: share of the object's pixels inside the projected foil surface grid, in each view [-] (window reflections and the region off the foil fail)")
     min_shared_fraction: float = F(0.5, lo=0.0, hi=1.0, lo_open=True, doc="rescue: surface points inside both silhouettes / surface points of the smaller of the two [-] (the stereo match of an extended object: its views must cover the same foil area)")
     min_shared_points: int = F(8, lo=1, doc="rescue: least surface points inside both silhouettes [-]")
+    off_wall_margin_mm: float | None = F(0.3, lo=0.0, doc="off-wall bubbles: a single cavity (equivalent radius <= off_wall_max_radius_mm) whose stereo centroid lies more than its equivalent radius + this above the foil is a bubble carried in the flow, not touching the wall, and is dropped (stage 04, stages.cavities.drop_off_wall) [mm]; null: kept")
+    off_wall_max_radius_mm: float = F(1.5, lo=0.0, doc="off-wall bubbles: the height test applies to single cavities up to this equivalent radius, compact objects seen whole in both views whose centroids correspond [mm]")
 
 
 @dataclass(frozen=True)
