@@ -43,7 +43,7 @@ def test_world_tables_have_the_contract_columns(world_a):
     kinds = set(world_a.bubbles["kind"])
     assert {"single", "free"} <= kinds and "agglomerate" not in kinds      # A has no sheet
     single = world_a.bubbles[world_a.bubbles.kind == "single"]
-    assert single["x0_c"].between(0.02, 0.05).all()
+    assert single["x0_c"].between(0.035, 0.07).all()        # the paper's onset band, 3-7 %
     assert (world_a.bubbles.loc[world_a.bubbles.kind == "free", "z_off_mm"] > 0).all()
     assert np.isclose(world_a.duration_s, 30 / 1100.0)
     # the path grid is the fast camera's frame period
@@ -60,9 +60,11 @@ def test_condition_a_looks_like_the_paper(world_a):
     x_peak = d.loc[d["median"].idxmax(), "x_c_mid"]
     assert 0.25 <= x_peak <= 0.32
     assert 10.0 <= d["median"].max() <= 35.0
-    # rebounds damped after the first: nothing beyond ~0.6, and hardly anything beyond 0.5
-    assert wall["x_c"].max() < 0.63
-    assert (wall["x_c"] > 0.5).mean() < 0.05
+    # rebounds damped after the first, their clouds drifting near the wall: they end by ~0.46
+    # (paper: the rebounds extend up to 43 % of the chord), and the onset is at 3-7 %
+    assert wall["x_c"].max() < 0.47
+    assert (wall["x_c"] > 0.43).mean() < 0.01
+    assert 0.03 <= wall["x_c"].min() <= 0.07
 
 
 def test_truth_area_ratio_and_density_order():
