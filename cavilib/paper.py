@@ -349,6 +349,29 @@ def _profile(summary04: Mapping) -> tuple[np.ndarray, np.ndarray]:
     return x, occ
 
 
+def _truth_note(summary04: Mapping, key: str) -> str:
+    """The twin's own truth for ``key`` (empty on real data or without it)."""
+    t = summary04.get("twin_truth") or {}
+    if key.endswith(".extent_end_x_c") or key.endswith(".inception_x_c"):
+        ext = t.get("extent_x_c_true")
+        if ext:
+            return f"; the twin's truth, by the same rule: extent x/c {ext[0]:.3f}-{ext[1]:.3f}"
+    if key.endswith(".ica_tca") and t.get("ica_tca_true") is not None:
+        return f"; the twin's truth: {float(t['ica_tca_true']):.3f}"
+    if key.endswith(".collapse_x_c") and t.get("collapse_region_true"):
+        c = t["collapse_region_true"]
+        return f"; the twin's truth: collapse region x/c {c[0]:.3f}-{c[1]:.3f}"
+    return ""
+
+
+#: what the paper says lies downstream of the collapse, per condition (§4.1.1-4.1.3)
+_TAIL = {"A": "the rebound clouds of the single bubbles (\"up to 43 %\")",
+         "B": "horse-shoe vortices of micro-bubbles released by the agglomerates' collapse band "
+              "near 40 %, which vanish at about 60 % (§4.1.2); the twin has no such vortices: "
+              "its tail is the single bubbles' rebound clouds, which drift near the wall",
+         "C": "the cavitating vortices shed by the agglomerate (\"at most up to 78 %\")"}
+
+
 def _extent_reason(summary04: Mapping, key: str, *, tail_fraction: float) -> str | None:
     x, occ = _profile(summary04)
     ext = summary04.get("extent_x_c")
@@ -358,17 +381,21 @@ def _extent_reason(summary04: Mapping, key: str, *, tail_fraction: float) -> str
     peak = float(occ[ip])
     after = np.flatnonzero((np.arange(x.size) > ip) & (np.nan_to_num(occ) < tail_fraction * peak))
     x_tail = float(x[after[0]]) if after.size else float("nan")
-    hi = float(PAPER.loc[key, "high"])
+    lo, hi = float(PAPER.loc[key, "low"]), float(PAPER.loc[key, "high"])
+    n = int(summary04.get("n_frames") or 0)
+    tail = _TAIL.get(key.split(".")[0], "")
+    common = (f"the extent ends at the last point covered in more than "
+              f"cavities.extent_min_fraction of the {n} frames; the occupancy falls below "
+              f"{100 * tail_fraction:.0f} % of its peak ({100 * peak:.1f} % at x/c {x[ip]:.2f}) "
+              f"at x/c {x_tail:.2f}")
+    if float(ext[1]) < lo:
+        return (f"{common}. The paper's tail there is {tail}; this run has no cavitation beyond "
+                f"x/c {float(ext[1]):.3f}" + _truth_note(summary04, key))
     beyond = (x >= hi) & np.isfinite(occ)
     occ_beyond = float(np.nanmax(occ[beyond])) if beyond.any() else 0.0
-    n = int(summary04.get("n_frames") or 0)
-    return (f"the extent ends at the last point covered in more than "
-            f"cavities.extent_min_fraction of the {n} frames, so single cavities of the tail set "
-            f"it: the largest, latest bubbles, their rebound clouds or shed vortices, and any "
-            f"false detection. Beyond x/c {hi:.2f} "
-            f"the foil is covered in at most {100 * occ_beyond:.1f} % of the frames; the "
-            f"occupancy falls below {100 * tail_fraction:.0f} % of its peak "
-            f"({100 * peak:.1f} % at x/c {x[ip]:.2f}) at x/c {x_tail:.2f}")
+    return (f"{common}, so single cavities of the tail set it: the largest, latest bubbles, "
+            f"{tail}, and any false detection. Beyond x/c {hi:.2f} the foil is covered in at "
+            f"most {100 * occ_beyond:.1f} % of the frames" + _truth_note(summary04, key))
 
 
 def _ica_bound_reason(summary04: Mapping, key: str) -> str | None:
@@ -389,7 +416,8 @@ def _ica_bound_reason(summary04: Mapping, key: str) -> str | None:
             f"{100 * up.sum() / seen.sum():.0f} % of the cavitating chord: even an agglomerate "
             f"covering the rest in every frame gives I_ca/T_ca <= {bound:.2f}, below the "
             f"paper's {PAPER.loc[key, 'low']:.2f}; the twin's single bubbles are too sparse "
-            "there for the paper's value (the paper does not say how densely they cover it)")
+            "there for the paper's value (the paper does not say how densely they cover it)"
+            + _truth_note(summary04, key))
 
 
 def _inception_reason(summary04: Mapping, key: str) -> str | None:
@@ -399,11 +427,11 @@ def _inception_reason(summary04: Mapping, key: str) -> str | None:
     r = ch[ch["n"] > 0].iloc[0]
     med = r.get("median")
     size = "" if med is None or not np.isfinite(float(med)) else f", median {float(med):.1f} mm²"
-    return (f"cavities are seen from the first x/c bin [{r['x_c_lo']:.2f}, {r['x_c_hi']:.2f}] "
-            f"on ({int(r['n'])} single cavities{size}): the twin's nuclei are large enough to be "
-            "segmented where they reach the wall, before they grow (the paper's onset is where "
-            f"the cavities become visible, {PAPER.loc[key, 'low']:.2f}-"
-            f"{PAPER.loc[key, 'high']:.2f})")
+    return (f"cavities are seen from the x/c bin [{r['x_c_lo']:.2f}, {r['x_c_hi']:.2f}] "
+            f"on ({int(r['n'])} single cavities{size}); the onset is where the twin's nuclei "
+            "reach the wall and become visible (the paper's onset is where the cavities become "
+            f"visible, {PAPER.loc[key, 'low']:.2f}-{PAPER.loc[key, 'high']:.2f})"
+            + _truth_note(summary04, key))
 
 
 def _max_reason(summary04: Mapping, key: str, *, plateau: float = 0.9) -> str | None:
@@ -458,6 +486,8 @@ def outside_reasons(comparison: pd.DataFrame, summaries: Mapping[str, Mapping], 
             reason = _inception_reason(s, key)
         elif s is not None and key.endswith(".max_x_c"):
             reason = _max_reason(s, key)
+        if reason is None and s is not None and _truth_note(s, key):
+            reason = _truth_note(s, key).removeprefix("; ")
         rows.append({"key": key, "this run": r["this run"], "range": r["range"],
                      "reason": reason or "no computed explanation"})
     return pd.DataFrame(rows, columns=["key", "this run", "range", "reason"]).set_index("key")

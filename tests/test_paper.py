@@ -112,3 +112,17 @@ def test_outside_reasons_calls_a_flat_top_a_plateau():
     assert v["A.max_x_c"] == pytest.approx(0.23)
     why = paper.outside_reasons(paper.compare_to_paper(v, ["A.max_x_c"]), {"A": s})
     assert "from x/c 0.23 to 0.29" in why.loc["A.max_x_c", "reason"]
+
+
+def test_outside_reasons_name_a_short_tail_and_the_twins_truth():
+    x = [0.05, 0.15, 0.25, 0.35, 0.45, 0.55, 0.65]
+    sB = {"condition": "ci_B", "n_frames": 60, "extent_x_c": [0.03, 0.53],
+          "occupancy_profile": {"x_c_mid": x, "occupancy": [0.05, 0.2, 0.3, 0.2, 0.01, 0.0, 0.0]},
+          "twin_truth": {"extent_x_c_true": [0.033, 0.527], "ica_tca_true": 0.24}}
+    cmp = paper.compare_to_paper({"B.extent_end_x_c": 0.53, "B.ica_tca": 0.1})
+    why = paper.outside_reasons(cmp, {"B": sB})
+    b = why.loc["B.extent_end_x_c", "reason"]
+    # below the range: the paper's tail (B's collapse-born vortices) is named, with the run's end
+    assert "horse-shoe vortices" in b and "no cavitation beyond x/c 0.530" in b
+    assert "the twin's truth, by the same rule: extent x/c 0.033-0.527" in b
+    assert "0.240" in why.loc["B.ica_tca", "reason"]          # no profile reason: the truth

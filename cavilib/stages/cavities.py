@@ -577,6 +577,11 @@ def run(ctx: Context, *, calibration=None, dewarp: dict | None = None,
             cavs, [v for part in parts for pair in part["iou"] for v in pair], occ_true,
             single=single_cavities(cavs), min_area_mm2=p.cavities.min_area_mm2, x_c=surf["x_c"],
             bins=bins)
+        if occ_true is not None and occ_true.n_frames and int(occ_true.count.max()) > 0:
+            # the truth's extent T_ce, by the run's own rule (cavities.extent_min_fraction)
+            summary.twin_truth["extent_x_c_true"] = [float(v) for v in stats.occupancy_extent(
+                occ_true.count, surf["x_c"], n_frames=occ_true.n_frames,
+                min_fraction=p.cavities.extent_min_fraction)]
     prov = ctx.provenance("04_chordwise_distributions",
                           inputs=[f for f in (ctx.data / "calibration.json",
                                               ctx.data / "dewarp.json",
