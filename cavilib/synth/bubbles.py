@@ -130,13 +130,16 @@ _REBOUND_ENERGY = 0.4       # share of the model rebound's energy the cloud keep
 _SHED_SWIRL = 0.44         # swirl speed at a shed vortex's core edge / V (Rankine core, see _sheet_for);
                            # twin constant: with C's sigma the vortices end at the paper's 78 %
 _SHED_SPEED = 0.7          # convection speed of the shed vortices / the local surface speed [-]
+_SHED_SKEW_PER_MM = 0.003  # shedding phase change along the span [periods/mm]: the shed vortices are
+                           # spanwise (§4.1.3, "primary spanwise vortices"), skewed by a quarter
+                           # period over the imaged span (0.02 made them run oblique)
 _SPAN_MARGIN_MM = 8.0
 _ALBEDO = 0.34             # diffuse foil
 _TUNNEL_DARK = 0.05
 _CELL_MM = 2.0             # cells of the (s, y) -> pixel bounding-box lookup
 _CHORD_MM = 200.0
 _THICK = 0.15
-_MODEL_VERSION = 6         # bump when the world's model changes: invalidates cached twin tables
+_MODEL_VERSION = 7         # bump when the world's model changes: invalidates cached twin tables
 
 
 def _tag(name: str) -> int:
@@ -254,7 +257,7 @@ def _sheet_edges(sheet: dict, y_mm, t_s) -> tuple[np.ndarray, np.ndarray]:
     y1 = y[..., None]
     up = sheet["s_up"] + np.sum(sheet["a_u"] * np.sin(sheet["k_u"] * y1 + sheet["w_u"] * t1
                                                        + sheet["p_u"]), axis=-1)
-    phase = (sheet["f_shed"] * t + sheet["p_shed"] + 0.02 * y) % 1.0
+    phase = (sheet["f_shed"] * t + sheet["p_shed"] + _SHED_SKEW_PER_MM * y) % 1.0
     dn = (sheet["s_dn"] + np.sum(sheet["a_d"] * np.sin(sheet["k_d"] * y1 + sheet["w_d"] * t1
                                                        + sheet["p_d"]), axis=-1)
           + sheet["shed_mm"] * (phase - 0.5))
@@ -274,7 +277,7 @@ def _shed_bands(sheet: dict, y_mm, t_s) -> tuple[np.ndarray, np.ndarray]:
     base = sheet["s_dn"] + np.sum(sheet["a_d"] * np.sin(sheet["k_d"] * y[..., None]
                                                        + sheet["w_d"] * t[..., None]
                                                        + sheet["p_d"]), axis=-1)
-    age = ((sheet["f_shed"] * t + sheet["p_shed"] + 0.02 * y) % 1.0) / sheet["f_shed"]
+    age = ((sheet["f_shed"] * t + sheet["p_shed"] + _SHED_SKEW_PER_MM * y) % 1.0) / sheet["f_shed"]
     c = base + sheet["u_shed_mm_s"] * age
     room = sheet["s_shed_end"] - base
     with np.errstate(invalid="ignore", divide="ignore"):
