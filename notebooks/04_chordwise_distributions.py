@@ -62,6 +62,17 @@ print(f"condition {ctx.params.condition.name}: sigma_v/sigma_vi = {ctx.params.co
 # Per frame: correct, segment, filter, match, silhouette; the per-point occupancy is accumulated
 # on the way (for I_ca/T_ca and the extent). The per-frame work runs through
 # `cavilib.executor.run_frames` (serial, a process pool or Dask: `executor` in the params).
+#
+# One post-filter follows the matching (`off_wall` in the counts below,
+# `cavities.filter.off_wall_margin_mm`): bubbles carried in the flow a few millimetres off the
+# wall are seen by both cameras and stereo-matched, and their silhouettes, projected onto the
+# foil, still share a few surface points, so they would count as small cavities wherever the
+# flow takes them — far downstream of the collapse, where they set the extent (on condition A's
+# twin: detections at x/c ≈ 0.54, beyond the truth's end). A cavity on the wall has its
+# triangulated centroid within about its radius of the surface; a single cavity of equivalent
+# radius R ≤ 1.5 mm whose centroid lies more than R + 0.3 mm above the foil is dropped
+# (`height_mm` in `cavities.parquet`). Larger objects and agglomerates are exempt: the centroids
+# of their two silhouettes need not correspond.
 
 # %%
 result = stage.run(ctx)
@@ -204,15 +215,26 @@ t3
 #
 # How the twin sets the conditions (`cavilib.synth.bubbles`): the cavitation number of each
 # condition drives the bubbles through the Cp(x) of the foil, so growth, maximum and collapse
-# follow from σ and the pressure recovery. The rebound after the first collapse is a cloud of
-# fragments that keeps a share (`_REBOUND_ENERGY`) of the energy of the spherical model's
-# rebound, which the asymmetric collapse on the wall (micro-jet, fragmentation) spends; it
-# sets where the rebounds end (A: "up to 43 %"). Condition C's agglomerate sheds a spanwise
-# vortex each shedding period; a Rankine vortex core stays below the vapour pressure until the
-# pressure recovery lifts it, at σ + Cp(x) = 2 (v_θ/V)², which places the end of the shed
-# vortices (the paper's 78 %). Nuclei are released more often as σ falls. The table after the
-# comparison gives, for every value outside the paper's range, the reason computed from this
-# run's own occupancy profile (`cavilib.paper.outside_reasons`).
+# follow from σ and the pressure recovery. The nuclei reach the wall, and are first seen,
+# between 3.5 and 7 % of the chord (the paper's onset, "between 3 % and 7 %"). The rebound after
+# the first collapse is a cloud of fragments that keeps a share (`_REBOUND_ENERGY`) of the
+# energy of the spherical model's rebound, which the asymmetric collapse on the wall
+# (micro-jet, fragmentation) spends, and that drifts near the wall, in the slow inner part of
+# the boundary layer, at 0.3 times the model bubble's speed (§4.1.1: the side in contact with
+# the foil moves slower); together they set where the rebounds end (A: "up to 43 %").
+# Condition C's agglomerate sheds a spanwise vortex each shedding period; a Rankine vortex core
+# stays below the vapour pressure until the pressure recovery lifts it, at
+# σ + Cp(x) = 2 (v_θ/V)², which places the end of the shed vortices (the paper's 78 %). Nuclei
+# are released more often as σ falls.
+#
+# Two values the twin does not reach by construction. B's downstream end (paper ≈ 60 %): the
+# paper's tail there is the horse-shoe vortices of micro-bubbles released by the agglomerates'
+# collapse band near 40 % (§4.1.2); the twin has no such structures, its B tail is the rebound
+# clouds, like A's. C's I_ca/T_ca (paper ≈ 95 %): the single bubbles upstream of the
+# agglomerate cover only a fraction of the foil, which caps the ratio below the paper's value
+# even with the agglomerate covering the rest in every frame. The table after the comparison
+# gives, for every value outside the paper's range, the reason computed from this run's own
+# occupancy profile and, on the twin, the truth's value (`cavilib.paper.outside_reasons`).
 
 # %%
 comparison = stage.paper_comparison(ctx, result)
