@@ -25,7 +25,7 @@ import pandas as pd
 
 from .errors import InputError
 
-__all__ = ["PAPER", "APPROX_TOL", "APPROX_TOL_X_C", "ERROR_FACTOR", "compare_to_paper",
+__all__ = ["PAPER", "APPROX_TOL", "APPROX_TOL_X_C", "ERROR_FACTOR", "MAX_SMOOTH_BINS", "compare_to_paper",
            "calibration_values", "dewarp_values", "resolution_element_mm2", "cavities_values",
            "bubbles_values", "rp_values", "table3", "TABLE3_KEYS", "condition_letter",
            "outside_reasons", "compared_summaries"]
@@ -36,6 +36,9 @@ APPROX_TOL = 0.2
 APPROX_TOL_X_C = 0.03
 #: a Table 3 error is met when the run's is at most this many times the paper's
 ERROR_FACTOR = 2.0
+#: bins of the running mean through which the maximum of the median curve is read
+#: (:func:`cavities_values`)
+MAX_SMOOTH_BINS = 3
 
 # key, value, low, high, unit, basis, source, quantity
 _ROWS = [
@@ -248,9 +251,16 @@ def cavities_values(summary04: Mapping, *, condition: str | None = None) -> dict
     ``condition``: the paper's condition the run stands for (default: from its name, see
     :func:`condition_letter`). Keys ``<C>.ica_tca``, ``<C>.extent_end_x_c``,
     ``<C>.collapse_x_c`` (the middle of the collapse region), and for A ``A.inception_x_c``
-    (start of the extent) and ``A.max_x_c`` (bin of the largest median cavity area), for B
-    ``B.max_x_c``, for C ``C.agglomerate_start_x_c`` (where the occupancy first exceeds half
-    its maximum).
+    (start of the extent) and ``A.max_x_c`` (the maximum of the chordwise median cavity area,
+    smoothed over ``MAX_SMOOTH_BINS`` bins), for B ``B.max_x_c``, for C
+    ``C.agglomerate_start_x_c`` (where the occupancy first exceeds half its maximum).
+
+    The maximum is read off the median curve as the paper reads it off Fig. 9, not off one
+    bin: a bin's median of ~100 cavities scatters by about 10 % (the interquartile range is
+    about the median itself), as much as the curve changes over 0.04 of the chord near its
+    top, so the raw per-bin argmax picks a bin of the plateau at random. The running mean
+    over ``MAX_SMOOTH_BINS`` adjacent bins (0.06 of the chord with 50 bins) keeps the curve's
+    shape and averages the scatter.
     """
     c = condition or condition_letter(summary04.get("condition", "A"))
     ext = summary04.get("extent_x_c") or [np.nan, np.nan]
@@ -263,7 +273,9 @@ def cavities_values(summary04: Mapping, *, condition: str | None = None) -> dict
     if len(ch) and "median" in ch.columns and np.isfinite(ch["median"].astype(float)).any():
         med = ch["median"].astype(float)
         xc = ch["x_c_mid"] if "x_c_mid" in ch.columns else 0.5 * (ch["x_c_lo"] + ch["x_c_hi"])
-        x_max = float(xc.loc[med.idxmax()])
+        smooth = med.rolling(MAX_SMOOTH_BINS, center=True, min_periods=1).mean().where(
+            np.isfinite(med))
+        x_max = float(xc.loc[smooth.idxmax()])
     if c == "A":
         out["A.inception_x_c"] = ext[0]
         out["A.max_x_c"] = x_max

@@ -109,7 +109,8 @@ def test_outside_reasons_calls_a_flat_top_a_plateau():
         {"x_c_lo": 0.28, "x_c_hi": 0.30, "n": 80, "median": 26.4},
         {"x_c_lo": 0.30, "x_c_hi": 0.32, "n": 80, "median": 19.9}]}
     v = paper.cavities_values(s)
-    assert v["A.max_x_c"] == pytest.approx(0.23)
+    # the running mean over 3 bins: (26.9 + 24.6 + 26.4) / 3 at 0.25 beats the bin peak at 0.23
+    assert v["A.max_x_c"] == pytest.approx(0.25)
     why = paper.outside_reasons(paper.compare_to_paper(v, ["A.max_x_c"]), {"A": s})
     assert "from x/c 0.23 to 0.29" in why.loc["A.max_x_c", "reason"]
 
@@ -126,3 +127,23 @@ def test_outside_reasons_name_a_short_tail_and_the_twins_truth():
     assert "horse-shoe vortices" in b and "no cavitation beyond x/c 0.530" in b
     assert "the twin's truth, by the same rule: extent x/c 0.033-0.527" in b
     assert "0.240" in why.loc["B.ica_tca", "reason"]          # no profile reason: the truth
+
+
+def test_maximum_read_off_the_smoothed_median_curve():
+    # a smooth peak at x/c 0.29 (a bin centre) with 10 % scatter of each bin's median, as a
+    # median of ~100 cavities has: the smoothed curve finds the peak more closely than the bin
+    rng = np.random.default_rng(3)
+    mid = np.arange(0.01, 0.6, 0.02)
+    true = 25 * np.exp(-((mid - 0.29) / 0.1) ** 2) + 1.0
+    err_s, err_raw = [], []
+    for _ in range(200):
+        noisy = true * (1 + 0.10 * rng.standard_normal(mid.size))
+        rows = [{"x_c_lo": m - 0.01, "x_c_hi": m + 0.01, "x_c_mid": m, "n": 90, "median": v}
+                for m, v in zip(mid, noisy)]
+        rows[-1]["median"] = None                  # an empty bin stays empty
+        err_s.append(abs(paper.cavities_values({"condition": "ci", "chordwise": rows})
+                         ["A.max_x_c"] - 0.29))
+        err_raw.append(abs(mid[np.argmax(noisy)] - 0.29))
+    err_s, err_raw = np.array(err_s), np.array(err_raw)
+    assert np.mean(err_s) < 0.7 * np.mean(err_raw)
+    assert np.mean(err_s <= 0.021) > 0.9          # within one bin of the truth in > 90 % of draws
