@@ -25,7 +25,8 @@ import pandas as pd
 
 from .errors import InputError
 
-__all__ = ["PAPER", "APPROX_TOL", "APPROX_TOL_X_C", "ERROR_FACTOR", "MAX_SMOOTH_BINS", "compare_to_paper",
+__all__ = ["PAPER", "APPROX_TOL", "APPROX_TOL_X_C", "ERROR_FACTOR", "MAX_SMOOTH_BINS",
+           "median_maximum_x_c", "compare_to_paper",
            "calibration_values", "dewarp_values", "resolution_element_mm2", "cavities_values",
            "bubbles_values", "rp_values", "table3", "TABLE3_KEYS", "condition_letter",
            "outside_reasons", "compared_summaries"]
@@ -245,6 +246,30 @@ def resolution_element_mm2(summary04: Mapping) -> float | None:
     return max(vals) if vals else None
 
 
+def median_maximum_x_c(x_c_mid, median) -> float | None:
+    """x/c of the maximum of a chordwise median curve, read off its running mean over
+    :data:`MAX_SMOOTH_BINS` adjacent bins (see :func:`cavities_values`) [-].
+
+    Parameters
+    ----------
+    x_c_mid : (B,) array
+        Bin centres [-], in chordwise order.
+    median : (B,) array
+        The bins' median cavity area [mm²]; NaN / None for an empty bin.
+
+    Returns
+    -------
+    float or None
+        None when no bin has a median.
+    """
+    med = pd.Series(np.array([np.nan if v is None else v for v in median], float))
+    if not np.isfinite(med).any():
+        return None
+    smooth = med.rolling(MAX_SMOOTH_BINS, center=True, min_periods=1).mean().where(
+        np.isfinite(med))
+    return float(np.asarray(x_c_mid, float)[int(smooth.idxmax())])
+
+
 def cavities_values(summary04: Mapping, *, condition: str | None = None) -> dict:
     """§4.1 / Fig. 12 values of one condition from its ``04_summary.json``.
 
@@ -271,11 +296,8 @@ def cavities_values(summary04: Mapping, *, condition: str | None = None) -> dict
     ch = pd.DataFrame(summary04.get("chordwise") or [])
     x_max = None
     if len(ch) and "median" in ch.columns and np.isfinite(ch["median"].astype(float)).any():
-        med = ch["median"].astype(float)
         xc = ch["x_c_mid"] if "x_c_mid" in ch.columns else 0.5 * (ch["x_c_lo"] + ch["x_c_hi"])
-        smooth = med.rolling(MAX_SMOOTH_BINS, center=True, min_periods=1).mean().where(
-            np.isfinite(med))
-        x_max = float(xc.loc[smooth.idxmax()])
+        x_max = median_maximum_x_c(xc, ch["median"])
     if c == "A":
         out["A.inception_x_c"] = ext[0]
         out["A.max_x_c"] = x_max

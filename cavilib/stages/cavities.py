@@ -741,11 +741,13 @@ def frame_getter(result: CavitiesRun):
 
 
 def chordwise_marks(result: CavitiesRun) -> dict:
-    """x/c of the maximum median and of the collapse region, to mark on the distribution."""
+    """x/c of the maximum median (its 3-bin running mean, :func:`cavilib.paper.median_maximum_x_c`,
+    as in the comparison table) and of the collapse region, to mark on the distribution."""
     d = result.distribution
     marks = {}
     if d is not None and np.isfinite(d["median"]).any():
-        marks["max"] = float(d.loc[d["median"].idxmax(), "x_c_mid"])
+        from ..paper import median_maximum_x_c   # the comparison table's definition
+        marks["max"] = median_maximum_x_c(d["x_c_mid"], d["median"])
     cr = result.summary.collapse_region
     if cr:
         marks["collapse start"], marks["collapse end"] = cr
