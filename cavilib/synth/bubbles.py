@@ -25,10 +25,8 @@ Physics
   Franc & Michel 2004) that keeps the share ``_REBOUND_ENERGY`` of the energy the spherical
   model returns to its rebound (the asymmetric collapse on the wall spends the rest), so the
   model's rebound is scaled by ``_REBOUND_ENERGY**(1/3)`` in radius and duration (Rayleigh
-  scaling, :func:`_wall_life`). The fragments stay in the slow near-wall part of the boundary
-  layer: the cloud drifts downstream at ``_CLOUD_DRIFT`` times the speed of the model bubble
-  after its collapse. These set where condition A's rebounds end (paper: up to 43 % of the
-  chord; the twin's ~0.45). Its footprint covers ``_CLOUD_SPREAD`` times the projected area of the
+  scaling, :func:`_wall_life`); this sets where condition A's rebounds end (paper: up to 43 % of
+  the chord; the twin's ~0.50, see notebook 04). Its footprint covers ``_CLOUD_SPREAD`` times the projected area of the
   sphere with the rebound's vapour volume, stretched spanwise, and its life ends at the collapse
   that ends this first rebound (the cloud disintegrates): at most one rebound per bubble, the
   truth against which notebook 06 counts them.
@@ -122,9 +120,6 @@ _X0_RANGE_C = (0.035, 0.07)  # where the nuclei reach the wall and are first see
                              # footprint's upstream edge lies ~0.002 c ahead of its centre)
 _X_END_C = 0.62
 _CLOUD_SPREAD = 1.5        # footprint of the rebound cloud / the sphere's of its vapour volume
-_CLOUD_DRIFT = 0.3         # convection speed of the rebound cloud / the model bubble's after its
-                           # collapse: the fragments stay in the slow near-wall part of the boundary
-                           # layer; twin constant: A's rebounds end ~0.45 (paper: up to 43 %)
 _REBOUND_ENERGY = 0.4       # share of the model rebound's energy the cloud keeps (see _wall_life);
                            # twin constant: rebound radius ~0.5 R_max, A's rebounds end ~0.42-0.50
 _SHED_SWIRL = 0.44         # swirl speed at a shed vortex's core edge / V (Rankine core, see _sheet_for);
@@ -139,7 +134,7 @@ _TUNNEL_DARK = 0.05
 _CELL_MM = 2.0             # cells of the (s, y) -> pixel bounding-box lookup
 _CHORD_MM = 200.0
 _THICK = 0.15
-_MODEL_VERSION = 7         # bump when the world's model changes: invalidates cached twin tables
+_MODEL_VERSION = 8         # bump when the world's model changes: invalidates cached twin tables
 
 
 def _tag(name: str) -> int:
@@ -483,12 +478,9 @@ def _wall_life(t_km, x_km, R_km, t_col, dt):
     that energy; as the rebound is an inertial (Rayleigh) oscillation, whose radius scales with
     the cube root of its energy ``p R**3`` and whose duration with its radius at the same
     pressure, the model's rebound is scaled by ``k = _REBOUND_ENERGY**(1/3)`` in radius *and*
-    time (``R(t_col + tau) = k R_KM(t_col + tau / k)``). The cloud drifts downstream at
-    ``_CLOUD_DRIFT`` times the model bubble's speed at the same time (``x = x_col + _CLOUD_DRIFT
-    (x_KM(t) - x_col)``): the fragments stay close to the wall, in the slow inner part of the
-    boundary layer (§4.1.1: the side in contact with the foil moves slower than the outer
-    side). Its footprint covers ``_CLOUD_SPREAD`` times the sphere's; the life ends when the
-    rebound collapses.
+    time (``R(t_col + tau) = k R_KM(t_col + tau / k)``) while the cloud keeps travelling with the
+    flow (``x`` of the model at the same time). Its footprint covers ``_CLOUD_SPREAD`` times the
+    sphere's; the life ends when the rebound collapses.
 
     Returns
     -------
@@ -507,9 +499,6 @@ def _wall_life(t_km, x_km, R_km, t_col, dt):
         tk = np.array([0.0, dt])
     xk = np.interp(tk, t_km, x_km)
     reb = tk > t_col
-    # the fragments stay in the slow near-wall part of the boundary layer
-    x_col = float(np.interp(t_col, t_km, x_km))
-    xk = np.where(reb, x_col + _CLOUD_DRIFT * (xk - x_col), xk)
     t_model = np.where(reb, t_col + (tk - t_col) / k, tk)
     Rk = np.interp(t_model, t_km, R_km)
     Rk = np.where(reb, np.sqrt(_CLOUD_SPREAD) * k * Rk, Rk)
