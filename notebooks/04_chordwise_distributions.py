@@ -219,15 +219,18 @@ t3
 # between 3.5 and 7 % of the chord (the paper's onset, "between 3 % and 7 %"). The rebound after
 # the first collapse is a cloud of fragments that keeps a share (`_REBOUND_ENERGY`) of the
 # energy of the spherical model's rebound, which the asymmetric collapse on the wall
-# (micro-jet, fragmentation) spends, and that drifts near the wall, in the slow inner part of
-# the boundary layer, at 0.3 times the model bubble's speed (§4.1.1: the side in contact with
-# the foil moves slower); together they set where the rebounds end (A: "up to 43 %").
+# (micro-jet, fragmentation) spends; it sets where the rebounds end (A: "up to 43 %").
 # Condition C's agglomerate sheds a spanwise vortex each shedding period; a Rankine vortex core
 # stays below the vapour pressure until the pressure recovery lifts it, at
 # σ + Cp(x) = 2 (v_θ/V)², which places the end of the shed vortices (the paper's 78 %). Nuclei
 # are released more often as σ falls.
 #
-# Two values the twin does not reach by construction. B's downstream end (paper ≈ 60 %): the
+# Values the twin does not reach by construction. A's downstream end (paper 43 %): the twin's
+# largest bubbles collapse near x/c 0.42 and their rebound clouds travel on with the flow to
+# about 0.50, the truth's extent; clouds drifting near the wall at 0.3 of the bubble's speed
+# bring it to 0.45 at ci, but take B's tail to 0.52 and confuse the tracking of notebook 05
+# (the clouds linger under the next bubbles), so the twin keeps the clouds with the flow.
+# B's downstream end (paper ≈ 60 %): the
 # paper's tail there is the horse-shoe vortices of micro-bubbles released by the agglomerates'
 # collapse band near 40 % (§4.1.2); the twin has no such structures, its B tail is the rebound
 # clouds, like A's. C's I_ca/T_ca (paper ≈ 95 %): the single bubbles upstream of the
