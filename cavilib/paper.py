@@ -25,7 +25,8 @@ import pandas as pd
 
 from .errors import InputError
 
-__all__ = ["PAPER", "APPROX_TOL", "APPROX_TOL_X_C", "ERROR_FACTOR", "compare_to_paper",
+__all__ = ["PAPER", "APPROX_TOL", "APPROX_TOL_X_C", "ERROR_FACTOR", "MAX_SMOOTH_BINS",
+           "median_maximum_x_c", "compare_to_paper",
            "calibration_values", "dewarp_values", "resolution_element_mm2", "cavities_values",
            "bubbles_values", "rp_values", "table3", "TABLE3_KEYS", "condition_letter",
            "outside_reasons", "compared_summaries"]
@@ -36,6 +37,9 @@ APPROX_TOL = 0.2
 APPROX_TOL_X_C = 0.03
 #: a Table 3 error is met when the run's is at most this many times the paper's
 ERROR_FACTOR = 2.0
+#: bins of the running mean through which the maximum of the median curve is read
+#: (:func:`cavities_values`)
+MAX_SMOOTH_BINS = 3
 
 # key, value, low, high, unit, basis, source, quantity
 _ROWS = [
@@ -242,15 +246,46 @@ def resolution_element_mm2(summary04: Mapping) -> float | None:
     return max(vals) if vals else None
 
 
+def median_maximum_x_c(x_c_mid, median) -> float | None:
+    """x/c of the maximum of a chordwise median curve, read off its running mean over
+    :data:`MAX_SMOOTH_BINS` adjacent bins (see :func:`cavities_values`) [-].
+
+    Parameters
+    ----------
+    x_c_mid : (B,) array
+        Bin centres [-], in chordwise order.
+    median : (B,) array
+        The bins' median cavity area [mm²]; NaN / None for an empty bin.
+
+    Returns
+    -------
+    float or None
+        None when no bin has a median.
+    """
+    med = pd.Series(np.array([np.nan if v is None else v for v in median], float))
+    if not np.isfinite(med).any():
+        return None
+    smooth = med.rolling(MAX_SMOOTH_BINS, center=True, min_periods=1).mean().where(
+        np.isfinite(med))
+    return float(np.asarray(x_c_mid, float)[int(smooth.idxmax())])
+
+
 def cavities_values(summary04: Mapping, *, condition: str | None = None) -> dict:
     """§4.1 / Fig. 12 values of one condition from its ``04_summary.json``.
 
     ``condition``: the paper's condition the run stands for (default: from its name, see
     :func:`condition_letter`). Keys ``<C>.ica_tca``, ``<C>.extent_end_x_c``,
     ``<C>.collapse_x_c`` (the middle of the collapse region), and for A ``A.inception_x_c``
-    (start of the extent) and ``A.max_x_c`` (bin of the largest median cavity area), for B
-    ``B.max_x_c``, for C ``C.agglomerate_start_x_c`` (where the occupancy first exceeds half
-    its maximum).
+    (start of the extent) and ``A.max_x_c`` (the maximum of the chordwise median cavity area,
+    smoothed over ``MAX_SMOOTH_BINS`` bins), for B ``B.max_x_c``, for C
+    ``C.agglomerate_start_x_c`` (where the occupancy first exceeds half its maximum).
+
+    The maximum is read off the median curve as the paper reads it off Fig. 9, not off one
+    bin: a bin's median of ~100 cavities scatters by about 10 % (the interquartile range is
+    about the median itself), as much as the curve changes over 0.04 of the chord near its
+    top, so the raw per-bin argmax picks a bin of the plateau at random. The running mean
+    over ``MAX_SMOOTH_BINS`` adjacent bins (0.06 of the chord with 50 bins) keeps the curve's
+    shape and averages the scatter.
     """
     c = condition or condition_letter(summary04.get("condition", "A"))
     ext = summary04.get("extent_x_c") or [np.nan, np.nan]
@@ -261,9 +296,8 @@ def cavities_values(summary04: Mapping, *, condition: str | None = None) -> dict
     ch = pd.DataFrame(summary04.get("chordwise") or [])
     x_max = None
     if len(ch) and "median" in ch.columns and np.isfinite(ch["median"].astype(float)).any():
-        med = ch["median"].astype(float)
         xc = ch["x_c_mid"] if "x_c_mid" in ch.columns else 0.5 * (ch["x_c_lo"] + ch["x_c_hi"])
-        x_max = float(xc.loc[med.idxmax()])
+        x_max = median_maximum_x_c(xc, ch["median"])
     if c == "A":
         out["A.inception_x_c"] = ext[0]
         out["A.max_x_c"] = x_max
@@ -349,6 +383,29 @@ def _profile(summary04: Mapping) -> tuple[np.ndarray, np.ndarray]:
     return x, occ
 
 
+def _truth_note(summary04: Mapping, key: str) -> str:
+    """The twin's own truth for ``key`` (empty on real data or without it)."""
+    t = summary04.get("twin_truth") or {}
+    if key.endswith(".extent_end_x_c") or key.endswith(".inception_x_c"):
+        ext = t.get("extent_x_c_true")
+        if ext:
+            return f"; the twin's truth, by the same rule: extent x/c {ext[0]:.3f}-{ext[1]:.3f}"
+    if key.endswith(".ica_tca") and t.get("ica_tca_true") is not None:
+        return f"; the twin's truth: {float(t['ica_tca_true']):.3f}"
+    if key.endswith(".collapse_x_c") and t.get("collapse_region_true"):
+        c = t["collapse_region_true"]
+        return f"; the twin's truth: collapse region x/c {c[0]:.3f}-{c[1]:.3f}"
+    return ""
+
+
+#: what the paper says lies downstream of the collapse, per condition (§4.1.1-4.1.3)
+_TAIL = {"A": "the rebound clouds of the single bubbles (\"up to 43 %\")",
+         "B": "horse-shoe vortices of micro-bubbles released by the agglomerates' collapse band "
+              "near 40 %, which vanish at about 60 % (§4.1.2); the twin has no such vortices: "
+              "its tail is the single bubbles' rebound clouds, which drift near the wall",
+         "C": "the cavitating vortices shed by the agglomerate (\"at most up to 78 %\")"}
+
+
 def _extent_reason(summary04: Mapping, key: str, *, tail_fraction: float) -> str | None:
     x, occ = _profile(summary04)
     ext = summary04.get("extent_x_c")
@@ -358,17 +415,21 @@ def _extent_reason(summary04: Mapping, key: str, *, tail_fraction: float) -> str
     peak = float(occ[ip])
     after = np.flatnonzero((np.arange(x.size) > ip) & (np.nan_to_num(occ) < tail_fraction * peak))
     x_tail = float(x[after[0]]) if after.size else float("nan")
-    hi = float(PAPER.loc[key, "high"])
+    lo, hi = float(PAPER.loc[key, "low"]), float(PAPER.loc[key, "high"])
+    n = int(summary04.get("n_frames") or 0)
+    tail = _TAIL.get(key.split(".")[0], "")
+    common = (f"the extent ends at the last point covered in more than "
+              f"cavities.extent_min_fraction of the {n} frames; the occupancy falls below "
+              f"{100 * tail_fraction:.0f} % of its peak ({100 * peak:.1f} % at x/c {x[ip]:.2f}) "
+              f"at x/c {x_tail:.2f}")
+    if float(ext[1]) < lo:
+        return (f"{common}. The paper's tail there is {tail}; this run has no cavitation beyond "
+                f"x/c {float(ext[1]):.3f}" + _truth_note(summary04, key))
     beyond = (x >= hi) & np.isfinite(occ)
     occ_beyond = float(np.nanmax(occ[beyond])) if beyond.any() else 0.0
-    n = int(summary04.get("n_frames") or 0)
-    return (f"the extent ends at the last point covered in more than "
-            f"cavities.extent_min_fraction of the {n} frames, so single cavities of the tail set "
-            f"it: the largest, latest bubbles, their rebound clouds or shed vortices, and any "
-            f"false detection. Beyond x/c {hi:.2f} "
-            f"the foil is covered in at most {100 * occ_beyond:.1f} % of the frames; the "
-            f"occupancy falls below {100 * tail_fraction:.0f} % of its peak "
-            f"({100 * peak:.1f} % at x/c {x[ip]:.2f}) at x/c {x_tail:.2f}")
+    return (f"{common}, so single cavities of the tail set it: the largest, latest bubbles, "
+            f"{tail}, and any false detection. Beyond x/c {hi:.2f} the foil is covered in at "
+            f"most {100 * occ_beyond:.1f} % of the frames" + _truth_note(summary04, key))
 
 
 def _ica_bound_reason(summary04: Mapping, key: str) -> str | None:
@@ -389,7 +450,8 @@ def _ica_bound_reason(summary04: Mapping, key: str) -> str | None:
             f"{100 * up.sum() / seen.sum():.0f} % of the cavitating chord: even an agglomerate "
             f"covering the rest in every frame gives I_ca/T_ca <= {bound:.2f}, below the "
             f"paper's {PAPER.loc[key, 'low']:.2f}; the twin's single bubbles are too sparse "
-            "there for the paper's value (the paper does not say how densely they cover it)")
+            "there for the paper's value (the paper does not say how densely they cover it)"
+            + _truth_note(summary04, key))
 
 
 def _inception_reason(summary04: Mapping, key: str) -> str | None:
@@ -399,11 +461,11 @@ def _inception_reason(summary04: Mapping, key: str) -> str | None:
     r = ch[ch["n"] > 0].iloc[0]
     med = r.get("median")
     size = "" if med is None or not np.isfinite(float(med)) else f", median {float(med):.1f} mm²"
-    return (f"cavities are seen from the first x/c bin [{r['x_c_lo']:.2f}, {r['x_c_hi']:.2f}] "
-            f"on ({int(r['n'])} single cavities{size}): the twin's nuclei are large enough to be "
-            "segmented where they reach the wall, before they grow (the paper's onset is where "
-            f"the cavities become visible, {PAPER.loc[key, 'low']:.2f}-"
-            f"{PAPER.loc[key, 'high']:.2f})")
+    return (f"cavities are seen from the x/c bin [{r['x_c_lo']:.2f}, {r['x_c_hi']:.2f}] "
+            f"on ({int(r['n'])} single cavities{size}); the onset is where the twin's nuclei "
+            "reach the wall and become visible (the paper's onset is where the cavities become "
+            f"visible, {PAPER.loc[key, 'low']:.2f}-{PAPER.loc[key, 'high']:.2f})"
+            + _truth_note(summary04, key))
 
 
 def _max_reason(summary04: Mapping, key: str, *, plateau: float = 0.9) -> str | None:
@@ -458,6 +520,8 @@ def outside_reasons(comparison: pd.DataFrame, summaries: Mapping[str, Mapping], 
             reason = _inception_reason(s, key)
         elif s is not None and key.endswith(".max_x_c"):
             reason = _max_reason(s, key)
+        if reason is None and s is not None and _truth_note(s, key):
+            reason = _truth_note(s, key).removeprefix("; ")
         rows.append({"key": key, "this run": r["this run"], "range": r["range"],
                      "reason": reason or "no computed explanation"})
     return pd.DataFrame(rows, columns=["key", "this run", "range", "reason"]).set_index("key")

@@ -7,7 +7,8 @@ and the fast camera of notebook 05 film the same bubbles.
 Physics
 -------
 * Nuclei are released by a Poisson process over the imaged span (the surface grid's spanwise range
-  plus a margin) near the leading edge, ``x0_c ~ U(0.02, 0.05)``, with log-normal radii
+  plus a margin) near the leading edge, ``x0_c ~ U(0.035, 0.07)`` (the paper's onset band,
+  §4.1.1: where the bubbles are first seen), with log-normal radii
   (``twin.bubbles.R0_mm``, ``R0_spread``). Each one lives by the twin's own bubble physics,
   :func:`cavilib.synth.bubble_physics.travelling_lives` (Keller–Miksis with liquid
   compressibility, a gas whose polytropic exponent moves from isothermal to adiabatic with the
@@ -25,7 +26,7 @@ Physics
   model returns to its rebound (the asymmetric collapse on the wall spends the rest), so the
   model's rebound is scaled by ``_REBOUND_ENERGY**(1/3)`` in radius and duration (Rayleigh
   scaling, :func:`_wall_life`); this sets where condition A's rebounds end (paper: up to 43 % of
-  the chord). Its footprint covers ``_CLOUD_SPREAD`` times the projected area of the
+  the chord; the twin's ~0.50, see notebook 04). Its footprint covers ``_CLOUD_SPREAD`` times the projected area of the
   sphere with the rebound's vapour volume, stretched spanwise, and its life ends at the collapse
   that ends this first rebound (the cloud disintegrates): at most one rebound per bubble, the
   truth against which notebook 06 counts them.
@@ -115,7 +116,9 @@ _BASE_RATE = 8000.0        # nuclei per second over the imaged span at sigma_rat
 _RATE_SLOPE = 10.0         # d ln(rate) / d(-sigma_ratio)
 _SIGMA_TURB = 0.007        # turbulent spread of the local cavitation number [-]
 _SPEED_SPREAD = 0.05       # spread of the convection speed factor [-]
-_X0_RANGE_C = (0.02, 0.05)
+_X0_RANGE_C = (0.035, 0.07)  # where the nuclei reach the wall and are first seen (§4.1.1:
+                             # "cavitation origin occurs between 3 % and 7 % of the chord"; the
+                             # footprint's upstream edge lies ~0.002 c ahead of its centre)
 _X_END_C = 0.62
 _CLOUD_SPREAD = 1.5        # footprint of the rebound cloud / the sphere's of its vapour volume
 _REBOUND_ENERGY = 0.4       # share of the model rebound's energy the cloud keeps (see _wall_life);
@@ -123,6 +126,9 @@ _REBOUND_ENERGY = 0.4       # share of the model rebound's energy the cloud keep
 _SHED_SWIRL = 0.44         # swirl speed at a shed vortex's core edge / V (Rankine core, see _sheet_for);
                            # twin constant: with C's sigma the vortices end at the paper's 78 %
 _SHED_SPEED = 0.7          # convection speed of the shed vortices / the local surface speed [-]
+_SHED_SKEW_PER_MM = 0.003  # shedding phase change along the span [periods/mm]: the shed vortices are
+                           # spanwise (§4.1.3, "primary spanwise vortices"), skewed by a quarter
+                           # period over the imaged span (0.02 made them run oblique)
 _SPAN_MARGIN_MM = 8.0
 _ALBEDO = 0.34             # diffuse foil
 _TUNNEL_DARK = 0.05
@@ -130,7 +136,7 @@ _CELL_MM = 0.5             # cells of the (s, y) -> pixel bounding-box lookup
 _FREE_STRIDE = 6           # coarse sample stride of the free bubbles' first pass
 _CHORD_MM = 200.0
 _THICK = 0.15
-_MODEL_VERSION = 5         # bump when the world's model changes: invalidates cached twin tables
+_MODEL_VERSION = 8         # bump when the world's model changes: invalidates cached twin tables
 
 
 def _tag(name: str) -> int:
@@ -248,7 +254,7 @@ def _sheet_edges(sheet: dict, y_mm, t_s) -> tuple[np.ndarray, np.ndarray]:
     y1 = y[..., None]
     up = sheet["s_up"] + np.sum(sheet["a_u"] * np.sin(sheet["k_u"] * y1 + sheet["w_u"] * t1
                                                        + sheet["p_u"]), axis=-1)
-    phase = (sheet["f_shed"] * t + sheet["p_shed"] + 0.02 * y) % 1.0
+    phase = (sheet["f_shed"] * t + sheet["p_shed"] + _SHED_SKEW_PER_MM * y) % 1.0
     dn = (sheet["s_dn"] + np.sum(sheet["a_d"] * np.sin(sheet["k_d"] * y1 + sheet["w_d"] * t1
                                                        + sheet["p_d"]), axis=-1)
           + sheet["shed_mm"] * (phase - 0.5))
@@ -268,7 +274,7 @@ def _shed_bands(sheet: dict, y_mm, t_s) -> tuple[np.ndarray, np.ndarray]:
     base = sheet["s_dn"] + np.sum(sheet["a_d"] * np.sin(sheet["k_d"] * y[..., None]
                                                        + sheet["w_d"] * t[..., None]
                                                        + sheet["p_d"]), axis=-1)
-    age = ((sheet["f_shed"] * t + sheet["p_shed"] + 0.02 * y) % 1.0) / sheet["f_shed"]
+    age = ((sheet["f_shed"] * t + sheet["p_shed"] + _SHED_SKEW_PER_MM * y) % 1.0) / sheet["f_shed"]
     c = base + sheet["u_shed_mm_s"] * age
     room = sheet["s_shed_end"] - base
     with np.errstate(invalid="ignore", divide="ignore"):
