@@ -747,7 +747,7 @@ def chordwise_marks(result: CavitiesRun) -> dict:
     marks = {}
     if d is not None and np.isfinite(d["median"]).any():
         from ..paper import median_maximum_x_c   # the comparison table's definition
-        marks["max"] = median_maximum_x_c(d["x_c_mid"], d["median"])
+        marks["max (3-bin mean)"] = median_maximum_x_c(d["x_c_mid"], d["median"])
     cr = result.summary.collapse_region
     if cr:
         marks["collapse start"], marks["collapse end"] = cr
