@@ -402,7 +402,7 @@ def _truth_note(summary04: Mapping, key: str) -> str:
 _TAIL = {"A": "the rebound clouds of the single bubbles (\"up to 43 %\")",
          "B": "horse-shoe vortices of micro-bubbles released by the agglomerates' collapse band "
               "near 40 %, which vanish at about 60 % (§4.1.2); the twin has no such vortices: "
-              "its tail is the single bubbles' rebound clouds, which drift near the wall",
+              "its tail is the single bubbles' rebound clouds, as in A",
          "C": "the cavitating vortices shed by the agglomerate (\"at most up to 78 %\")"}
 
 
@@ -476,10 +476,19 @@ def _max_reason(summary04: Mapping, key: str, *, plateau: float = 0.9) -> str | 
     if not np.isfinite(med).any():
         return None
     xc = ch["x_c_mid"] if "x_c_mid" in ch.columns else 0.5 * (ch["x_c_lo"] + ch["x_c_hi"])
+    x_s = median_maximum_x_c(xc, med)
+    k = int(med.idxmax())
+    near = ch["n"].iloc[max(k - 1, 0):k + 2] if "n" in ch.columns else pd.Series(dtype=float)
+    counts = (f"; the bins there hold {int(near.min())}-{int(near.max())} single cavities each"
+              if len(near) else "")
     top = xc[med >= plateau * med.max()]
-    return (f"the median area is within {100 * (1 - plateau):.0f} % of its peak "
-            f"({med.max():.1f} mm²) from x/c {top.min():.2f} to {top.max():.2f}: a plateau whose "
-            "highest bin is set by the scatter of the medians, not a distinct maximum")
+    shape = (f"a plateau within {100 * (1 - plateau):.0f} % of its peak ({med.max():.1f} mm²) "
+             f"from x/c {top.min():.2f} to {top.max():.2f}" if top.max() > top.min() else
+             f"a single bin at x/c {float(xc.iloc[k]):.2f} ({med.max():.1f} mm²) above the rest "
+             f"by more than {100 * (1 - plateau):.0f} %")
+    return (f"the median curve's {MAX_SMOOTH_BINS}-bin running mean peaks at x/c {x_s:.2f}; "
+            f"its top is {shape}{counts}, so the position of the maximum is set by the scatter "
+            "of the bins' medians, not by a distinct maximum")
 
 
 def outside_reasons(comparison: pd.DataFrame, summaries: Mapping[str, Mapping], *,
