@@ -132,3 +132,30 @@ def test_unpickled_video_reads_the_views_from_disk(tmp_path, monkeypatch):
     np.testing.assert_array_equal(img2, img)
     np.testing.assert_array_equal(lab2, lab)
     bubbles.set_view_cache(None)
+
+
+def test_unpickled_fast_video_reads_its_view_from_disk(tmp_path, monkeypatch):
+    """The fast camera's video of stage 05 (``ensure_fast``) keeps its foil view in the run's
+    disk cache too: a copy shipped to a worker renders the same frame without tracing rays."""
+    import pickle
+
+    from cavilib.synth import bubbles
+    from cavilib.synth.fastcam import ensure_fast
+    p = _p(twin__image_size=[240, 160], twin__fast_image_size=[160, 100],
+           twin__bubbles__n_frames=2, twin__bubbles__n_fast_frames=12)
+    bubbles._VIEW_CACHE.clear()
+    bubbles.set_view_cache(None)
+    video = ensure_fast(p, tmp_path).video
+    img, lab = video.render(7)
+    assert len(list((tmp_path / "views").glob("foilview_*"))) == 1
+    blob = pickle.dumps(video)
+    bubbles._VIEW_CACHE.clear()           # as in a fresh worker process
+    bubbles.set_view_cache(None)
+
+    def no_trace(*a, **k):
+        raise AssertionError("foil view rebuilt")
+    monkeypatch.setattr(bubbles, "foil_hits", no_trace)
+    img2, lab2 = pickle.loads(blob).render(7)
+    np.testing.assert_array_equal(img2, img)
+    np.testing.assert_array_equal(lab2, lab)
+    bubbles.set_view_cache(None)

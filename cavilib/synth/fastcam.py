@@ -36,8 +36,8 @@ from ..errors import InputError
 from ..foil import naca_section
 from ..io import read_table, write_json, write_table
 from ..optics import project_through_window
-from .bubbles import (KIND_FREE, KIND_SINGLE, BubbleWorld, _body_normal, bubble_world,
-                      render_frame, states_at)
+from .bubbles import (_VIEW_DISK, KIND_FREE, KIND_SINGLE, BubbleWorld, _body_normal,
+                      bubble_world, render_frame, set_view_cache, states_at)
 from ._timing import twin_time
 from .cache import condition_window, is_current, mark_current, twin_key, twin_rig
 
@@ -139,6 +139,10 @@ class FastVideo:
         fl = flicker[flicker["frame"] < self.n]
         self.hidden = {int(f): tuple(int(b) for b in g["bubble_id"])
                        for f, g in fl.groupby("frame")}
+        # the on-disk cache of foil views (set_view_cache, by ensure_fast): a copy unpickled in
+        # a worker process reads the fast camera's view memory-mapped from there instead of
+        # tracing its rays again
+        self.view_dir = _VIEW_DISK["dir"]
 
     def __len__(self) -> int:
         return self.n
@@ -183,6 +187,8 @@ class FastVideo:
 
     def __setstate__(self, state):
         self.__dict__.update(state)
+        if self.__dict__.get("view_dir") is not None and _VIEW_DISK["dir"] is None:
+            set_view_cache(self.view_dir)
 
 
 def _surface_points(st: pd.DataFrame, world: BubbleWorld, ds_mm: float = 0.0,
@@ -283,6 +289,7 @@ def ensure_fast(params, twin_dir) -> FastTwin:
     """The twin part ``fast``: writes ``twin/fast/truth.parquet`` and ``flicker.parquet``
     (small tables; the frames are rendered on demand by :class:`FastVideo`)."""
     folder = Path(twin_dir) / "fast"
+    set_view_cache(Path(twin_dir) / "views")     # the fast camera's view, traced once per run
     d = params.to_dict()
     key = twin_key(params, "fast", d["bubbles"]["fps"], d["bubbles"]["stereo_every"],
                    d["stereo_fps"], d["aero"], d["rp"], d["foil"]["surface"], DROPOUT_RATE,
