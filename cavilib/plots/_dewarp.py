@@ -169,6 +169,9 @@ def vacuum_effect(compare: pd.DataFrame, *, ax=None):
     a2.set_title("2-D residuals against the vacuum", fontsize=10)
     a3.set_title("3-D error against the vacuum", fontsize=10)
     if missing:
-        fig.supxlabel("not drawn, no run of notebook 02: " + ", ".join(missing), fontsize=8,
-                      color="0.3")
+        # a condition's run compares itself with the conditions run before it (make reproduce
+        # runs B, C, then A, whose figure holds all three); say which these are
+        fig.supxlabel("conditions compared: those with notebook 02 results in this run folder ("
+                      + ", ".join(compare["condition"]) + "); " + ", ".join(missing)
+                      + " joins once its notebook 02 has run", fontsize=8, color="0.3")
     return axes
