@@ -14,7 +14,7 @@ import numpy as np
 from ..optics import Camera, Window, pixel_rays, trace_to_water
 
 __all__ = ["RayTable", "ray_table", "sensor_image", "block_mean", "expose_pixels", "lighting_field",
-           "intersect_plane", "noise_bank"]
+           "intersect_plane"]
 
 
 @dataclass(frozen=True)
@@ -107,30 +107,6 @@ def block_mean(radiance: np.ndarray, ss: int) -> np.ndarray:
     return out
 
 
-#: The sensor's noise bank: standard normal float32 deviates drawn once per process from a
-#: fixed seed; a frame takes a contiguous run of it at an offset drawn from the frame's own
-#: generator (see :func:`expose_pixels`).
-_BANK: dict = {}
-_BANK_SEED = 0x5E7500
-
-
-def noise_bank(n: int) -> np.ndarray:
-    """The float32 standard normal bank from which images of ``n`` pixels draw their noise.
-
-    Its length, ``max(2**22, 4 n)``, depends on ``n`` only, so a frame's noise is a function of
-    its size and its generator alone (deterministic in every process).
-    """
-    size = max(1 << 22, 4 * int(n))
-    bank = _BANK.get(size)
-    if bank is None:
-        bank = np.random.default_rng(_BANK_SEED).standard_normal(size, dtype=np.float32)
-        bank.setflags(write=False)
-        if len(_BANK) > 2:
-            _BANK.pop(next(iter(_BANK)))
-        _BANK[size] = bank
-    return bank
-
-
 def sensor_image(radiance: np.ndarray, ss: int, *, rng: np.random.Generator,
                  lighting: np.ndarray | None = None, blur_px: float = 0.6,
                  full_well_e: float = 8000.0, read_noise_e: float = 12.0,
@@ -161,11 +137,9 @@ def expose_pixels(img: np.ndarray, *, rng: np.random.Generator,
     read noise (``read_noise_e`` [e-] rms) are drawn together as one float32 Gaussian of variance
     ``electrons + read_noise_e**2``: at the counts of a lit pixel (hundreds to thousands of
     electrons, one grey level is ``full_well_e / 255`` = 31 e-) the Poisson law is that Gaussian
-    to well below a grey level. The unit deviates are a contiguous run of the process's
-    :func:`noise_bank` at an offset drawn from ``rng`` (i.i.d. within the frame; two frames
-    share a pixel's deviate only if their offsets coincide, chance ~1e-7), which costs nothing
-    against a fresh draw of a million deviates per frame (~10 ms). The arithmetic is float32
-    in OpenCV, rounded half to even and saturated like ``np.clip(np.round(x), 0, top)``.
+    to well below a grey level, and the draw (one float32 standard normal per pixel from
+    ``rng``) is 6x cheaper. The arithmetic is float32 in OpenCV, in place, rounded half to even
+    and saturated like ``np.clip(np.round(x), 0, top)``.
 
     Returns
     -------
@@ -184,10 +158,7 @@ def expose_pixels(img: np.ndarray, *, rng: np.random.Generator,
     np.maximum(e, np.float32(0.0), out=e)
     sigma = cv2.add(e, float(read_noise_e) ** 2)
     cv2.sqrt(sigma, dst=sigma)
-    n = e.size
-    bank = noise_bank(n)
-    off = int(rng.integers(0, bank.size - n + 1))
-    cv2.multiply(sigma, bank[off:off + n].reshape(e.shape), dst=sigma)
+    cv2.multiply(sigma, rng.standard_normal(e.shape, dtype=np.float32), dst=sigma)
     cv2.add(e, sigma, dst=e)
     top = 2 ** bit_depth - 1
     cv2.multiply(e, top / float(full_well_e), dst=e)
