@@ -19,7 +19,7 @@ the extent and the collapse region use every kept row.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import pandas as pd
@@ -28,7 +28,7 @@ from . import stats
 from .dewarp import undistort_dewarp_map
 from .errors import InputError
 from .matching import match_points
-from .optics import fundamental_matrix
+from .optics import fundamental_matrix, triangulate
 from .segment import consistent_margin, filter_objects, sample_margin
 from .silhouette import (SurfaceProjection, cavity_areas, foil_mask, joint_edge_labels,
                          object_columns, point_cavity_index, rescue_flagged,
@@ -36,6 +36,7 @@ from .silhouette import (SurfaceProjection, cavity_areas, foil_mask, joint_edge_
 from .summary import Summary
 
 __all__ = ["StereoGeometry", "stereo_geometry", "FrameOptions", "measure_frame", "filter_counts", "single_cavities",
+           "surface_normals", "wall_heights_mm", "drop_off_wall",
            "CavitiesSummary", "summarise", "distributions", "global_values",
            "condition_distributions", "figure_name", "paper_marks", "PAPER_GLOBAL",
            "FILTER_REASONS"]
@@ -250,6 +251,127 @@ def single_cavities(cavities: pd.DataFrame) -> pd.Series:
     if not len(cavities):
         return pd.Series(np.zeros(0, bool), index=cavities.index)
     return (cavities["kind"] == "cavity") & ~cavities["touches_border"].astype(bool)
+
+
+# --------------------------------------------------------------------------------------------
+# bubbles off the wall (the post-filter of stage 04)
+# --------------------------------------------------------------------------------------------
+
+def surface_normals(points_mm, grid_shape, towards) -> np.ndarray:
+    """Unit normals of the stage-03 surface grid, oriented towards the point ``towards``.
+
+    Parameters
+    ----------
+    points_mm : (N, 3) ndarray
+        The grid's points [mm], ``N = rows * cols`` in row-major order.
+    grid_shape : (rows, cols)
+    towards : (3,) array
+        A point on the measured side of the foil [mm] (the middle of the two camera centres).
+
+    Returns
+    -------
+    (N, 3) ndarray
+        Normals from the grid's central differences (one-sided at its edges).
+    """
+    g = np.asarray(points_mm, float).reshape(int(grid_shape[0]), int(grid_shape[1]), 3)
+    n = np.cross(np.gradient(g, axis=0), np.gradient(g, axis=1)).reshape(-1, 3)
+    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
+    side = np.sign(np.sum((np.asarray(towards, float) - g.reshape(-1, 3)) * n, axis=1))
+    return n * np.where(side == 0, 1.0, side)[:, None]
+
+
+def wall_heights_mm(cavities: pd.DataFrame, objects, *, cams, points_mm, normals,
+                    tree=None) -> np.ndarray:
+    """Height above the foil of each matched cavity's stereo centroid [mm].
+
+    The pixel centroids of the two matched objects (``label1`` of ``objects[0]``, ``label2``
+    of ``objects[1]``, in corrected = ideal pinhole images) are triangulated with the
+    calibrated cameras' pinhole part (:func:`cavilib.optics.triangulate` without distortion:
+    the images are undistorted and dewarped); the height is the distance
+    of that point from the nearest surface point along the surface normal there (positive on
+    the cameras' side). A cavity on the wall has a centroid within a fraction of its radius of
+    the surface (a flat footprint: 0; a hemispherical cap: about 0.4 R); a bubble carried in the
+    flow off the wall has its height.
+
+    Parameters
+    ----------
+    cavities : DataFrame
+        Rows with ``label1``, ``label2``.
+    objects : (DataFrame 1, DataFrame 2)
+        Per view the objects of :func:`measure_frame` (``objects``: row j is label j + 1, with
+        its centroid ``x_px``, ``y_px`` from :func:`cavilib.segment.regionprops_table`).
+    cams : (Camera, Camera)
+    points_mm, normals : (N, 3) ndarray
+        The surface grid [mm] and its unit normals (:func:`surface_normals`).
+    tree : scipy.spatial.cKDTree, optional
+        Of ``points_mm`` (built here when None).
+
+    Returns
+    -------
+    (len(cavities),) ndarray [mm]
+    """
+    if not len(cavities):
+        return np.zeros(0)
+    from scipy.spatial import cKDTree
+    tree = tree if tree is not None else cKDTree(points_mm)
+    px = [obj[["x_px", "y_px"]].to_numpy(float)[cavities[col].to_numpy(np.int64) - 1]
+          for obj, col in zip(objects, ("label1", "label2"))]
+    pinhole = [replace(cam, dist=np.zeros_like(cam.dist)) for cam in cams]
+    X = triangulate(px[0], px[1], *pinhole)
+    _, j = tree.query(X)
+    return np.einsum("ij,ij->i", X - np.asarray(points_mm)[j], np.asarray(normals)[j])
+
+
+def drop_off_wall(cavities: pd.DataFrame, point_cavity, objects, *, cams, points_mm, normals,
+                  tree=None, margin_mm: float | None = 0.3,
+                  max_radius_mm: float = 1.5) -> tuple[pd.DataFrame, np.ndarray, int]:
+    """The stage-04 post-filter of bubbles carried in the flow off the wall.
+
+    Surface cavitation touches the foil: the stereo centroid of a wall cavity lies on the
+    surface (a flat footprint) or within its radius of it (a cap: about 0.4 R, a sphere
+    resting on the wall: R). A bubble travelling in the flow a few millimetres off the wall
+    is seen by both cameras, stereo-matched, and its silhouettes, projected onto the foil,
+    still share a few surface points: without this rule it counts as a small cavity wherever
+    the flow carries it, far downstream of the collapse (condition A's twin: false detections
+    at x/c 0.54, beyond the truth's extent 0.50). Rule: a single cavity (``kind == 'cavity'``)
+    of equivalent radius ``R = sqrt(area / pi) <= max_radius_mm`` whose height
+    (:func:`wall_heights_mm`) exceeds ``R + margin_mm`` is dropped. Larger objects and
+    agglomerates are exempt (their two silhouettes' centroids need not correspond, so the
+    height of their triangulated centroid is not their height).
+
+    Parameters
+    ----------
+    cavities : DataFrame
+        One frame's matched cavities (``cavity``, ``label1``, ``label2``, ``area_mm2``,
+        ``kind``).
+    point_cavity : (N,) int ndarray
+        Cavity index (``cavity``) of each surface point, -1 none.
+    objects, cams, points_mm, normals, tree
+        See :func:`wall_heights_mm`.
+    margin_mm : float or None
+        ``cavities.filter.off_wall_margin_mm`` [mm]; None: nothing is dropped.
+    max_radius_mm : float
+        ``cavities.filter.off_wall_max_radius_mm`` [mm].
+
+    Returns
+    -------
+    (cavities, point_cavity, n_dropped)
+        New objects: the kept rows with their ``height_mm`` [mm], the point index without the
+        dropped cavities, and how many were dropped.
+    """
+    cav = cavities.copy()
+    kpt = np.asarray(point_cavity).copy()
+    cav["height_mm"] = wall_heights_mm(cav, objects, cams=cams, points_mm=points_mm,
+                                       normals=normals, tree=tree)
+    if margin_mm is None or not len(cav):
+        return cav, kpt, 0
+    r_eq = np.sqrt(np.maximum(cav["area_mm2"].to_numpy(float), 0.0) / np.pi)
+    off = ((cav["kind"] == "cavity").to_numpy() & (r_eq <= float(max_radius_mm))
+           & (cav["height_mm"].to_numpy() > r_eq + float(margin_mm)))
+    if off.any():
+        kpt[np.isin(kpt, cav.loc[off, "cavity"].to_numpy())] = -1
+        cav = cav.loc[~off].reset_index(drop=True)
+    return cav, kpt, int(off.sum())
 
 
 # --------------------------------------------------------------------------------------------

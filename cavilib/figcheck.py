@@ -62,8 +62,16 @@ def figure_problems(fig) -> list[str]:
     list of str
         One line per problem (empty: the figure passes), sorted.
     """
+    return _figure_problems(fig, _drawn(fig))
+
+
+def _drawn(fig):
+    """Draw the figure once and return its renderer (the extents every check reads)."""
     fig.canvas.draw()
-    r = fig.canvas.get_renderer()
+    return fig.canvas.get_renderer()
+
+
+def _figure_problems(fig, r) -> list[str]:
     problems = []
     labels, titles, ticks = [], [], []
     for k, ax in enumerate(fig.axes):
@@ -200,8 +208,7 @@ def legend_covers_data(fig) -> int:
     int
         Data points hidden under legends (0: no legend covers data).
     """
-    fig.canvas.draw()
-    r = fig.canvas.get_renderer()
+    r = _drawn(fig)
     n = 0
     for _, leg, axes in _legends(fig):
         lb = leg.get_window_extent(r)
@@ -230,8 +237,10 @@ def legend_problems(fig, *, max_share: float = LEGEND_MAX_SHARE) -> list[str]:
     list of str
         One line per problem (empty: the legends pass), sorted.
     """
-    fig.canvas.draw()
-    r = fig.canvas.get_renderer()
+    return _legend_problems(fig, _drawn(fig), max_share)
+
+
+def _legend_problems(fig, r, max_share: float) -> list[str]:
     problems = []
     for k, leg, axes in _legends(fig):
         who = "figure legend" if k < 0 else f"legend of axes {k}"
@@ -323,7 +332,8 @@ def check_figure(fig, *, paper_scale: bool = False) -> list[str]:
     list of str
         One line per problem (empty: the figure passes).
     """
-    problems = figure_problems(fig) + legend_problems(fig)
+    r = _drawn(fig)          # one draw serves both checks
+    problems = _figure_problems(fig, r) + _legend_problems(fig, r, LEGEND_MAX_SHARE)
     if paper_scale:
         problems += placeholder_panels(fig)
     return problems

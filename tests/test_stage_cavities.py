@@ -329,31 +329,33 @@ def _disk_labels(cam, centres_mm, radius_px=8.0):
 
 
 def test_off_wall_bubbles_dropped_by_their_height_above_the_foil():
+    from cavilib.cavities import drop_off_wall, surface_normals, wall_heights_mm
+    from cavilib.segment import regionprops_table
     cams = _two_cams()
     xs, ys = np.meshgrid(np.linspace(-20, 20, 81), np.linspace(-15, 15, 61))
     pts = np.column_stack([xs.ravel(), ys.ravel(), np.zeros(xs.size)])
-    normals = S.surface_normals(pts, (61, 81), 0.5 * (cams[0].center + cams[1].center))
+    normals = surface_normals(pts, (61, 81), 0.5 * (cams[0].center + cams[1].center))
     assert np.allclose(normals, [0, 0, 1])
     # a cavity on the wall, a bubble 3 mm off it, a large object 6 mm off it (exempt: too large
     # for its centroids to correspond), and a small agglomerate 3 mm off it (exempt)
     centres = [[-8.0, 2.0, 0.0], [5.0, -3.0, 3.0], [10.0, 8.0, 6.0], [-10.0, -8.0, 3.0]]
-    labels = [_disk_labels(c, centres) for c in cams]
+    objects = [regionprops_table(_disk_labels(c, centres)) for c in cams]
     cav = pd.DataFrame({"cavity": [0, 1, 2, 3], "label1": [1, 2, 3, 4], "label2": [1, 2, 3, 4],
                         "area_mm2": [1.2, 1.5, 20.0, 1.0],
                         "kind": ["cavity", "cavity", "cavity", "agglomerate"]})
-    h = S.wall_heights_mm(cav, labels, cams=cams, points_mm=pts, normals=normals)
+    h = wall_heights_mm(cav, objects, cams=cams, points_mm=pts, normals=normals)
     assert np.allclose(h, [0.0, 3.0, 6.0, 3.0], atol=0.05), h
     kpt = np.repeat([0, 1, 2, 3, -1], [5, 6, 7, 8, len(pts) - 26])
-    out, kpt2, n = S.drop_off_wall(cav, kpt, labels, cams=cams, points_mm=pts, normals=normals)
+    out, kpt2, n = drop_off_wall(cav, kpt, objects, cams=cams, points_mm=pts, normals=normals)
     assert n == 1 and out["cavity"].tolist() == [0, 2, 3]
     assert (kpt2 == 1).sum() == 0 and (kpt2 == -1).sum() == len(pts) - 20
     assert np.allclose(out["height_mm"], [0.0, 6.0, 3.0], atol=0.05)
     assert len(cav) == 4 and (kpt == 1).sum() == 6                  # inputs unchanged
     # the threshold is the radius + the margin: a bubble resting on the wall (h = R) stays
     r = np.sqrt(1.5 / np.pi)
-    labels_r = [_disk_labels(c, [[5.0, -3.0, r]]) for c in cams]
+    objects_r = [regionprops_table(_disk_labels(c, [[5.0, -3.0, r]])) for c in cams]
     one = cav.iloc[[1]].assign(label1=1, label2=1)
-    assert S.drop_off_wall(one, kpt, labels_r, cams=cams, points_mm=pts, normals=normals)[2] == 0
+    assert drop_off_wall(one, kpt, objects_r, cams=cams, points_mm=pts, normals=normals)[2] == 0
     # margin None: only the heights are written
-    assert S.drop_off_wall(cav, kpt, labels, cams=cams, points_mm=pts, normals=normals,
+    assert drop_off_wall(cav, kpt, objects, cams=cams, points_mm=pts, normals=normals,
                            margin_mm=None)[2] == 0

@@ -109,36 +109,40 @@ def test_foil_views_cached_on_disk_and_read_back_identical(tmp_path, monkeypatch
     bubbles.set_view_cache(None)
 
 
-def test_unpickled_video_reads_the_views_from_disk(tmp_path, monkeypatch):
-    """A stereo video shipped to a worker process (pickled) reads its foil views from the run's
-    disk cache: the worker starts with empty module caches and must not trace them again."""
+def _renders_in_a_fresh_worker_without_tracing(video, frame, img, lab, monkeypatch):
+    """Pickle ``video``, empty the module caches as a fresh worker has them, forbid ray tracing
+    and check the unpickled copy renders ``frame`` as ``img``/``lab``."""
     import pickle
 
     from cavilib.synth import bubbles
-    p = _p(twin__image_size=[240, 160], twin__bubbles__n_frames=2)
-    bubbles._VIEW_CACHE.clear()           # (a view from another test is not on this disk)
-    v1, _ = bubbles.stereo_video(p, twin_dir=tmp_path)
-    img, lab = v1.render(1)
-    assert len(list((tmp_path / "views").glob("foilview_*"))) == 1
-    blob = pickle.dumps(v1)
+    blob = pickle.dumps(video)
     bubbles._VIEW_CACHE.clear()           # as in a fresh worker process
     bubbles.set_view_cache(None)
 
     def no_trace(*a, **k):
         raise AssertionError("foil view rebuilt")
     monkeypatch.setattr(bubbles, "foil_hits", no_trace)
-    w1 = pickle.loads(blob)
-    img2, lab2 = w1.render(1)
+    img2, lab2 = pickle.loads(blob).render(frame)
     np.testing.assert_array_equal(img2, img)
     np.testing.assert_array_equal(lab2, lab)
+
+
+def test_unpickled_video_reads_the_views_from_disk(tmp_path, monkeypatch):
+    """A stereo video shipped to a worker process (pickled) reads its foil views from the run's
+    disk cache: the worker starts with empty module caches and must not trace them again."""
+    from cavilib.synth import bubbles
+    p = _p(twin__image_size=[240, 160], twin__bubbles__n_frames=2)
+    bubbles._VIEW_CACHE.clear()           # (a view from another test is not on this disk)
+    v1, _ = bubbles.stereo_video(p, twin_dir=tmp_path)
+    img, lab = v1.render(1)
+    assert len(list((tmp_path / "views").glob("foilview_*"))) == 1
+    _renders_in_a_fresh_worker_without_tracing(v1, 1, img, lab, monkeypatch)
     bubbles.set_view_cache(None)
 
 
 def test_unpickled_fast_video_reads_its_view_from_disk(tmp_path, monkeypatch):
     """The fast camera's video of stage 05 (``ensure_fast``) keeps its foil view in the run's
     disk cache too: a copy shipped to a worker renders the same frame without tracing rays."""
-    import pickle
-
     from cavilib.synth import bubbles
     from cavilib.synth.fastcam import ensure_fast
     p = _p(twin__image_size=[240, 160], twin__fast_image_size=[160, 100],
@@ -148,14 +152,5 @@ def test_unpickled_fast_video_reads_its_view_from_disk(tmp_path, monkeypatch):
     video = ensure_fast(p, tmp_path).video
     img, lab = video.render(7)
     assert len(list((tmp_path / "views").glob("foilview_*"))) == 1
-    blob = pickle.dumps(video)
-    bubbles._VIEW_CACHE.clear()           # as in a fresh worker process
-    bubbles.set_view_cache(None)
-
-    def no_trace(*a, **k):
-        raise AssertionError("foil view rebuilt")
-    monkeypatch.setattr(bubbles, "foil_hits", no_trace)
-    img2, lab2 = pickle.loads(blob).render(7)
-    np.testing.assert_array_equal(img2, img)
-    np.testing.assert_array_equal(lab2, lab)
+    _renders_in_a_fresh_worker_without_tracing(video, 7, img, lab, monkeypatch)
     bubbles.set_view_cache(None)

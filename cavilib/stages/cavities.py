@@ -13,8 +13,9 @@ identical results):
 3. filter, stereo matching, rescue of the flagged objects that are cavitation on the foil and
    shape-by-silhouette areas on the stage-03 surface (:func:`cavilib.cavities.measure_frame`,
    ``cavities.filter``, ``cavities.matching``, ``cavities.subpixel_edges``, ``edge_join``),
-   then the post-filter of bubbles carried in the flow off the wall (:func:`drop_off_wall`,
-   ``cavities.filter.off_wall_margin_mm``: the triangulated centroid's height above the foil);
+   then the post-filter of bubbles carried in the flow off the wall
+   (:func:`cavilib.cavities.drop_off_wall`, ``cavities.filter.off_wall_margin_mm``: the
+   triangulated centroid's height above the foil);
 4. streaming per-point occupancy for I_ca / T_ca and the extent T_ce, and the run's statistics
    (:func:`cavilib.cavities.summarise`).
 
@@ -39,8 +40,8 @@ import pandas as pd
 from .. import stats
 from ..cavities import (PAPER_GLOBAL, CavitiesSummary, FrameOptions,  # noqa: F401 (notebook 04)
                        StereoGeometry, condition_distributions, distributions, figure_name,
-                       global_values, measure_frame, paper_marks, single_cavities,
-                       stereo_geometry, summarise)
+                       drop_off_wall, global_values, measure_frame, paper_marks,
+                       single_cavities, stereo_geometry, summarise, surface_normals)
 from ..dewarp import dewarp_image
 from ..errors import InputError, ParamsError
 from ..executor import run_frames
@@ -52,8 +53,7 @@ from ._segment import check_roi, mark_roi_border, segment_kwargs, segment_roi
 from ._common import Context
 
 __all__ = ["CavitiesRun", "FrameJob", "FrameSetup", "run", "frame_sources", "reference_images",
-           "make_job", "frame_setup", "process_frame", "drop_off_wall", "wall_heights_mm",
-           "surface_normals", "label_centroids",
+           "make_job", "frame_setup", "process_frame",
            "frame_detail", "check_facts", "summary_table", "global_table", "CAVITY_TABLE_COLUMNS"]
 
 log = logging.getLogger(__name__)
@@ -94,7 +94,8 @@ class FrameSetup:
     ``geometry`` (:func:`cavilib.cavities.stereo_geometry`), the frame sources ``src``, the
     segmenter keywords ``seg_kw``, the prepared reference backgrounds ``reference`` (or None
     each), the ``options`` of :func:`cavilib.cavities.measure_frame`, the twin's ``world`` and
-    ``wall`` (surface normals and a k-d tree of the surface points, :func:`drop_off_wall`).
+    ``wall`` (surface normals and a k-d tree of the surface points,
+    :func:`cavilib.cavities.drop_off_wall`).
     """
 
     job: FrameJob
@@ -260,140 +261,6 @@ def segment_view(img, setup: FrameSetup, cam: int):
     return lab, mark_roi_border(regionprops_table(lab, image=img), roi), margin
 
 
-def surface_normals(points_mm, grid_shape, towards) -> np.ndarray:
-    """Unit normals of the stage-03 surface grid, oriented towards the point ``towards``.
-
-    Parameters
-    ----------
-    points_mm : (N, 3) ndarray
-        The grid's points [mm], ``N = rows * cols`` in row-major order.
-    grid_shape : (rows, cols)
-    towards : (3,) array
-        A point on the measured side of the foil [mm] (the middle of the two camera centres).
-
-    Returns
-    -------
-    (N, 3) ndarray
-        Normals from the grid's central differences (one-sided at its edges).
-    """
-    g = np.asarray(points_mm, float).reshape(int(grid_shape[0]), int(grid_shape[1]), 3)
-    n = np.cross(np.gradient(g, axis=0), np.gradient(g, axis=1)).reshape(-1, 3)
-    n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
-    side = np.sign(np.sum((np.asarray(towards, float) - g.reshape(-1, 3)) * n, axis=1))
-    return n * np.where(side == 0, 1.0, side)[:, None]
-
-
-def label_centroids(labels) -> tuple[np.ndarray, np.ndarray]:
-    """Pixel centroids (x, y) = (col, row) of every label of a label image (index = label) [px]."""
-    lab = np.asarray(labels)
-    m = int(lab.max()) + 1 if lab.size else 1
-    flat = lab.ravel()
-    w = np.maximum(np.bincount(flat, minlength=m), 1).astype(float)
-    cols = np.tile(np.arange(lab.shape[1], dtype=float), lab.shape[0])
-    rows = np.repeat(np.arange(lab.shape[0], dtype=float), lab.shape[1])
-    return np.bincount(flat, cols, m) / w, np.bincount(flat, rows, m) / w
-
-
-def wall_heights_mm(cavities: pd.DataFrame, labels, *, cams, points_mm, normals,
-                    tree=None) -> np.ndarray:
-    """Height above the foil of each matched cavity's stereo centroid [mm].
-
-    The pixel centroids of the two matched objects (``label1`` in ``labels[0]``, ``label2`` in
-    ``labels[1]``, corrected = ideal pinhole images) are triangulated with the calibrated
-    cameras (pinhole part: the images are undistorted and dewarped); the height is the distance
-    of that point from the nearest surface point along the surface normal there (positive on
-    the cameras' side). A cavity on the wall has a centroid within a fraction of its radius of
-    the surface (a flat footprint: 0; a hemispherical cap: about 0.4 R); a bubble carried in the
-    flow off the wall has its height.
-
-    Parameters
-    ----------
-    cavities : DataFrame
-        Rows with ``label1``, ``label2``.
-    labels : (label image 1, label image 2)
-        The matched objects' label images (``measure_frame``'s ``labels``).
-    cams : (Camera, Camera)
-    points_mm, normals : (N, 3) ndarray
-        The surface grid [mm] and its unit normals (:func:`surface_normals`).
-    tree : scipy.spatial.cKDTree, optional
-        Of ``points_mm`` (built here when None).
-
-    Returns
-    -------
-    (len(cavities),) ndarray [mm]
-    """
-    if not len(cavities):
-        return np.zeros(0)
-    from scipy.spatial import cKDTree
-    tree = tree if tree is not None else cKDTree(points_mm)
-    px = []
-    for lab, col in zip(labels, ("label1", "label2")):
-        cx, cy = label_centroids(lab)
-        k = cavities[col].to_numpy(np.int64)
-        px.append(np.column_stack([cx[k], cy[k]]))
-    proj, norm = [], []
-    for p, cam in zip(px, cams):
-        h = np.column_stack([p, np.ones(len(p))]) @ np.linalg.inv(cam.K).T
-        norm.append((h[:, :2] / h[:, 2:]).T.copy())
-        proj.append(np.hstack([cam.R, np.asarray(cam.T, float).reshape(3, 1)]))
-    X = cv2.triangulatePoints(proj[0], proj[1], norm[0], norm[1])
-    X = (X[:3] / X[3]).T
-    _, j = tree.query(X)
-    return np.einsum("ij,ij->i", X - np.asarray(points_mm)[j], np.asarray(normals)[j])
-
-
-def drop_off_wall(cavities: pd.DataFrame, point_cavity, labels, *, cams, points_mm, normals,
-                  tree=None, margin_mm: float | None = 0.3,
-                  max_radius_mm: float = 1.5) -> tuple[pd.DataFrame, np.ndarray, int]:
-    """The stage-04 post-filter of bubbles carried in the flow off the wall.
-
-    Surface cavitation touches the foil: the stereo centroid of a wall cavity lies on the
-    surface (a flat footprint) or within its radius of it (a cap: about 0.4 R, a sphere
-    resting on the wall: R). A bubble travelling in the flow a few millimetres off the wall
-    is seen by both cameras, stereo-matched, and its silhouettes, projected onto the foil,
-    still share a few surface points: without this rule it counts as a small cavity wherever
-    the flow carries it, far downstream of the collapse (condition A's twin: false detections
-    at x/c 0.54, beyond the truth's extent 0.50). Rule: a single cavity (``kind == 'cavity'``)
-    of equivalent radius ``R = sqrt(area / pi) <= max_radius_mm`` whose height
-    (:func:`wall_heights_mm`) exceeds ``R + margin_mm`` is dropped. Larger objects and
-    agglomerates are exempt (their two silhouettes' centroids need not correspond, so the
-    height of their triangulated centroid is not their height).
-
-    Parameters
-    ----------
-    cavities : DataFrame
-        One frame's matched cavities (``cavity``, ``label1``, ``label2``, ``area_mm2``,
-        ``kind``).
-    point_cavity : (N,) int ndarray
-        Cavity index (``cavity``) of each surface point, -1 none.
-    labels, cams, points_mm, normals, tree
-        See :func:`wall_heights_mm`.
-    margin_mm : float or None
-        ``cavities.filter.off_wall_margin_mm`` [mm]; None: nothing is dropped.
-    max_radius_mm : float
-        ``cavities.filter.off_wall_max_radius_mm`` [mm].
-
-    Returns
-    -------
-    (cavities, point_cavity, n_dropped)
-        New objects: the kept rows with their ``height_mm`` [mm], the point index without the
-        dropped cavities, and how many were dropped.
-    """
-    cav = cavities.copy()
-    kpt = np.asarray(point_cavity).copy()
-    cav["height_mm"] = wall_heights_mm(cav, labels, cams=cams, points_mm=points_mm,
-                                       normals=normals, tree=tree)
-    if margin_mm is None or not len(cav):
-        return cav, kpt, 0
-    r_eq = np.sqrt(np.maximum(cav["area_mm2"].to_numpy(float), 0.0) / np.pi)
-    off = ((cav["kind"] == "cavity").to_numpy() & (r_eq <= float(max_radius_mm))
-           & (cav["height_mm"].to_numpy() > r_eq + float(margin_mm)))
-    if off.any():
-        kpt[np.isin(kpt, cav.loc[off, "cavity"].to_numpy())] = -1
-        cav = cav.loc[~off].reset_index(drop=True)
-    return cav, kpt, int(off.sum())
-
-
 def process_frame(job: FrameJob, i: int, *, setup: FrameSetup | None = None,
                   detail: bool = False) -> dict:
     """Measure stereo frame ``i``: segmentation, then :func:`cavilib.cavities.measure_frame`
@@ -425,7 +292,7 @@ def process_frame(job: FrameJob, i: int, *, setup: FrameSetup | None = None,
                       geometry=st.geometry, surface=job.surface, options=st.options, seeds=([p.seed, i, 0], [p.seed, i, 1]), frame=i)
     f = p.cavities.filter
     normals, tree = st.wall if st.wall is not None else (None, None)
-    cav, kpt, n_off = drop_off_wall(m["cavities"], m["point_cavity"], m["labels"], cams=job.cams,
+    cav, kpt, n_off = drop_off_wall(m["cavities"], m["point_cavity"], m["objects"], cams=job.cams,
                                     points_mm=job.surface["points_mm"], normals=normals,
                                     tree=tree, margin_mm=f.off_wall_margin_mm,
                                     max_radius_mm=f.off_wall_max_radius_mm) \
@@ -570,18 +437,13 @@ def run(ctx: Context, *, calibration=None, dewarp: dict | None = None,
                               surface=surf, n_frames=n,
                               bins=bins, extent_min_fraction=p.cavities.extent_min_fraction,
                               condition=p.condition, executor=p.executor.kind)
-    # the stage's post-filter (drop_off_wall): bubbles carried in the flow off the wall
+    # the stage's post-filter (cavities.drop_off_wall): bubbles carried in the flow off the wall
     summary.filter["off_wall"] = int(sum(r.get("n_off_wall", 0) for r in reports))
     if job.truth_sy is not None:
         summary.twin_truth = score.cavity_truth_summary(
             cavs, [v for part in parts for pair in part["iou"] for v in pair], occ_true,
             single=single_cavities(cavs), min_area_mm2=p.cavities.min_area_mm2, x_c=surf["x_c"],
-            bins=bins)
-        if occ_true is not None and occ_true.n_frames and int(occ_true.count.max()) > 0:
-            # the truth's extent T_ce, by the run's own rule (cavities.extent_min_fraction)
-            summary.twin_truth["extent_x_c_true"] = [float(v) for v in stats.occupancy_extent(
-                occ_true.count, surf["x_c"], n_frames=occ_true.n_frames,
-                min_fraction=p.cavities.extent_min_fraction)]
+            bins=bins, extent_min_fraction=p.cavities.extent_min_fraction)
     prov = ctx.provenance("04_chordwise_distributions",
                           inputs=[f for f in (ctx.data / "calibration.json",
                                               ctx.data / "dewarp.json",

@@ -295,7 +295,8 @@ def cavity_frame_truth(cavities: pd.DataFrame, point_cavity, labels, truth_label
 
 
 def cavity_truth_summary(cavities: pd.DataFrame, ious, occupancy_true, *, single,
-                         min_area_mm2: float, x_c, bins) -> dict:
+                         min_area_mm2: float, x_c, bins,
+                         extent_min_fraction: float | None = None) -> dict:
     """Stage 04 against the twin's truth (``04_summary.json: twin_truth``).
 
     Parameters
@@ -314,12 +315,15 @@ def cavity_truth_summary(cavities: pd.DataFrame, ious, occupancy_true, *, single
         Chord fraction of each surface point (for the true collapse region).
     bins : ndarray
         Chordwise bin edges [-].
+    extent_min_fraction : float, optional
+        The run's extent rule (``cavities.extent_min_fraction``) [-]: with it and a true
+        occupancy, the truth's extent ``extent_x_c_true`` by the same rule.
 
     Returns
     -------
     dict ``area_error`` (median |%|, bias, by kind, by size, resolved), ``segmentation_iou``,
     ``matched_fraction``, ``n_unmatched_cavities`` and, with a true occupancy, ``ica_tca_true``,
-    ``total_cavitation_area_true_mm2``, ``collapse_region_true``.
+    ``total_cavitation_area_true_mm2``, ``collapse_region_true`` (and ``extent_x_c_true``).
     """
     from .. import stats
     from ..errors import InputError
@@ -379,6 +383,11 @@ def cavity_truth_summary(cavities: pd.DataFrame, ious, occupancy_true, *, single
         except InputError:
             ct = None
         out["collapse_region_true"] = None if ct is None else [float(ct[0]), float(ct[1])]
+        if extent_min_fraction is not None and occupancy_true.n_frames \
+                and int(occupancy_true.count.max()) > 0:
+            out["extent_x_c_true"] = [float(v) for v in stats.occupancy_extent(
+                occupancy_true.count, x_c, n_frames=occupancy_true.n_frames,
+                min_fraction=extent_min_fraction)]
     return out
 
 
